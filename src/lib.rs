@@ -1,0 +1,3 @@
+//! dispwatch: camera-based structural displacement monitoring.
+pub mod capture;
+pub mod track;
