@@ -1,1 +1,237 @@
-//! (in progress)
+//! Linear filters: separable Gaussian smoothing (the paper's Eq. 1) and the gradient operators.
+//!
+//! All filters replicate the edge pixel outside the image. Output buffers are caller-owned and
+//! resized in place, so a per-frame loop allocates nothing once its buffers have grown.
+//!
+//! Gradient operators (all normalised so that a linear ramp of slope 1 gives gradient 1):
+//! - `central`: `(f(x+1) - f(x-1)) / 2`.
+//! - `sobel`: `[-1 0 1] / 2` along the axis times `[1 2 1] / 4` across it.
+//! - `scharr`: `[-1 0 1] / 2` along, `[3 10 3] / 16` across (better rotational symmetry).
+//! - `central5`: `(-f(x+2) + 8 f(x+1) - 8 f(x-1) + f(x-2)) / 12`, fourth order: its gain at
+//!   angular frequency w is `(8 sin w - sin 2w) / 6w`, within 0.3 % of 1 up to w = 0.6 rad/px,
+//!   where the 3-tap difference already loses 6 %. The single-solve `lk` method turns any gain
+//!   error of the gradient straight into a scale error of the displacement, so this matters.
+//! - `sobel2`, the paper's "second-derivative Sobel" variant (Sections 2.4, 2.6 and 3.3). We
+//!   read it as follows: the frame is first differentiated with a Gaussian of variance 0.5
+//!   (sigma = 0.707 px), giving the images Gx and Gy; Lucas–Kanade is then run on those two
+//!   derivative images instead of on the intensities (gradient constancy), and the spatial
+//!   gradients the LK system needs are the Sobel derivatives of Gx and Gy, i.e. second
+//!   derivatives of the image. The derivative images do not change when the brightness gets an
+//!   offset, and their sharper structure is what the paper found to converge on large motion.
+//!   [`crate::track::lk`] implements the two-channel system; this module supplies the filters.
+
+use super::image::ImageF32;
+
+/// A normalised 1-D Gaussian kernel of standard deviation `sigma_px`, radius `ceil(3 sigma)`.
+/// `sigma_px <= 0` gives the identity kernel `[1]`.
+pub fn gaussian_kernel(sigma_px: f32) -> Vec<f32> {
+    if sigma_px <= 0.0 || !sigma_px.is_finite() {
+        return vec![1.0];
+    }
+    let r = (3.0 * sigma_px).ceil() as i32;
+    let mut k: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f32 / (2.0 * sigma_px * sigma_px)).exp())
+        .collect();
+    let s: f32 = k.iter().sum();
+    k.iter_mut().for_each(|v| *v /= s);
+    k
+}
+
+/// The derivative of a Gaussian of standard deviation `sigma_px`, normalised so that a ramp of
+/// slope 1 gives 1 (`sum(-i * k[i]) = 1`).
+pub fn gaussian_derivative_kernel(sigma_px: f32) -> Vec<f32> {
+    let sigma = sigma_px.max(0.3);
+    let r = (3.0 * sigma).ceil().max(1.0) as i32;
+    let mut k: Vec<f32> = (-r..=r)
+        .map(|i| {
+            let x = i as f32;
+            -x * (-(x * x) / (2.0 * sigma * sigma)).exp()
+        })
+        .collect();
+    // Correlation convention: out(x) = sum_i k[i] f(x + i - r); a ramp f = x gives sum k[i] i.
+    let gain: f32 = k
+        .iter()
+        .enumerate()
+        .map(|(i, v)| v * (i as i32 - r) as f32)
+        .sum();
+    k.iter_mut().for_each(|v| *v /= gain);
+    k
+}
+
+/// Horizontal correlation with a symmetric-or-not kernel centred on its middle tap.
+pub fn correlate_rows(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
+    let (w, h) = (src.width(), src.height());
+    dst.resize(w, h);
+    let r = kernel.len() / 2;
+    if w == 0 || h == 0 {
+        return;
+    }
+    for y in 0..h {
+        let s = src.row(y);
+        let d = dst.row_mut(y);
+        // Interior: no clamping, so the compiler can vectorise the inner loop.
+        if w > 2 * r {
+            for x in r..w - r {
+                let win = &s[x - r..x + r + 1];
+                let mut acc = 0.0f32;
+                for (kv, sv) in kernel.iter().zip(win) {
+                    acc += kv * sv;
+                }
+                d[x] = acc;
+            }
+        }
+        let edge = |x: usize| {
+            let mut acc = 0.0f32;
+            for (i, kv) in kernel.iter().enumerate() {
+                let sx = (x as isize + i as isize - r as isize).clamp(0, w as isize - 1) as usize;
+                acc += kv * s[sx];
+            }
+            acc
+        };
+        for x in (0..r.min(w)).chain(w.saturating_sub(r).max(r.min(w))..w) {
+            d[x] = edge(x);
+        }
+    }
+}
+
+/// Vertical correlation, kernel centred on its middle tap.
+pub fn correlate_cols(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
+    let (w, h) = (src.width(), src.height());
+    dst.resize(w, h);
+    let r = kernel.len() / 2;
+    if w == 0 || h == 0 {
+        return;
+    }
+    for y in 0..h {
+        let d = &mut dst.data_mut()[y * w..(y + 1) * w];
+        d.fill(0.0);
+        for (i, kv) in kernel.iter().enumerate() {
+            let sy = (y as isize + i as isize - r as isize).clamp(0, h as isize - 1) as usize;
+            let s = &src.data()[sy * w..(sy + 1) * w];
+            for (dv, sv) in d.iter_mut().zip(s) {
+                *dv += kv * sv;
+            }
+        }
+    }
+}
+
+/// Separable filtering: rows with `kx`, then columns with `ky`. `tmp` is scratch.
+pub fn separable(src: &ImageF32, kx: &[f32], ky: &[f32], tmp: &mut ImageF32, dst: &mut ImageF32) {
+    correlate_rows(src, kx, tmp);
+    correlate_cols(tmp, ky, dst);
+}
+
+/// Gaussian smoothing with `sigma_px` (0 copies).
+pub fn gaussian_blur(src: &ImageF32, sigma_px: f32, tmp: &mut ImageF32, dst: &mut ImageF32) {
+    let k = gaussian_kernel(sigma_px);
+    separable(src, &k, &k, tmp, dst);
+}
+
+/// The along-axis derivative and across-axis smoothing kernels of a gradient operator.
+/// `sobel2` returns Sobel's, since it is Sobel applied to derivative images.
+pub fn gradient_kernels(op: super::Gradient) -> (&'static [f32], &'static [f32]) {
+    use super::Gradient::*;
+    const D3: [f32; 3] = [-0.5, 0.0, 0.5];
+    const D5: [f32; 5] = [1.0 / 12.0, -8.0 / 12.0, 0.0, 8.0 / 12.0, -1.0 / 12.0];
+    const ID: [f32; 1] = [1.0];
+    const SOBEL: [f32; 3] = [0.25, 0.5, 0.25];
+    const SCHARR: [f32; 3] = [3.0 / 16.0, 10.0 / 16.0, 3.0 / 16.0];
+    match op {
+        Central => (&D3, &ID),
+        Central5 => (&D5, &ID),
+        Sobel | SobelSecond => (&D3, &SOBEL),
+        Scharr => (&D3, &SCHARR),
+    }
+}
+
+/// Gradient images `gx`, `gy` of `src` with operator `op` (for `sobel2`, Sobel).
+pub fn gradient(
+    src: &ImageF32,
+    op: super::Gradient,
+    tmp: &mut ImageF32,
+    gx: &mut ImageF32,
+    gy: &mut ImageF32,
+) {
+    let (d, s) = gradient_kernels(op);
+    separable(src, d, s, tmp, gx);
+    separable(src, s, d, tmp, gy);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::track::Gradient;
+
+    fn ramp(w: usize, h: usize, a: f32, b: f32) -> ImageF32 {
+        let mut im = ImageF32::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                im.set(x, y, a * x as f32 + b * y as f32);
+            }
+        }
+        im
+    }
+
+    #[test]
+    fn gaussian_kernel_is_normalised_and_symmetric() {
+        for s in [0.5, 1.0, 2.5] {
+            let k = gaussian_kernel(s);
+            assert!((k.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+            for i in 0..k.len() / 2 {
+                assert!((k[i] - k[k.len() - 1 - i]).abs() < 1e-7);
+            }
+        }
+        assert_eq!(gaussian_kernel(0.0), vec![1.0]);
+    }
+
+    #[test]
+    fn every_gradient_operator_has_unit_gain_on_a_ramp() {
+        let im = ramp(16, 12, 2.0, -3.0);
+        let (mut t, mut gx, mut gy) = Default::default();
+        for &op in Gradient::ALL {
+            gradient(&im, op, &mut t, &mut gx, &mut gy);
+            // Away from the replicated border.
+            for y in 3..9 {
+                for x in 3..13 {
+                    assert!((gx.get(x, y) - 2.0).abs() < 1e-4, "{op} gx");
+                    assert!((gy.get(x, y) + 3.0).abs() < 1e-4, "{op} gy");
+                }
+            }
+        }
+        let k = gaussian_derivative_kernel(0.707);
+        let mut out = ImageF32::default();
+        correlate_rows(&im, &k, &mut out);
+        assert!((out.get(8, 5) - 2.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn blur_keeps_a_constant_image_and_mean() {
+        let mut im = ImageF32::new(9, 7);
+        im.data_mut().iter_mut().for_each(|v| *v = 42.0);
+        let (mut t, mut o) = Default::default();
+        gaussian_blur(&im, 1.5, &mut t, &mut o);
+        assert!(o.data().iter().all(|v| (v - 42.0).abs() < 1e-4));
+        // A narrow image (narrower than the kernel) still works.
+        let im = ramp(3, 2, 1.0, 0.0);
+        gaussian_blur(&im, 2.0, &mut t, &mut o);
+        assert_eq!(o.width(), 3);
+    }
+
+    #[test]
+    fn central5_is_more_accurate_than_central_on_a_sine() {
+        let w = 64;
+        let omega = 0.6f32;
+        let mut im = ImageF32::new(w, 1);
+        for x in 0..w {
+            im.set(x, 0, (omega * x as f32).sin());
+        }
+        let err = |op| {
+            let (mut t, mut gx, mut gy) = Default::default();
+            gradient(&im, op, &mut t, &mut gx, &mut gy);
+            (10..50)
+                .map(|x| (gx.get(x, 0) - omega * (omega * x as f32).cos()).abs())
+                .fold(0.0f32, f32::max)
+        };
+        assert!(err(Gradient::Central5) < 0.2 * err(Gradient::Central));
+    }
+}

@@ -1,1 +1,234 @@
-//! (in progress)
+//! Sub-pixel interpolation: bilinear, Keys bicubic (a = -0.5) and the cubic B-spline.
+//!
+//! The B-spline interpolates exactly only after the image has been turned into spline
+//! coefficients by [`bspline_prefilter`] (a recursive filter, pole sqrt(3) - 2, run along rows
+//! and columns). In exchange its interpolation error on band-limited images is several times
+//! smaller than Keys' cubic, which in turn is far smaller than bilinear: on a speckle pattern the
+//! well-known "S-shaped" sub-pixel bias of bilinear LK is about 0.02 px, of the B-spline below
+//! 0.001 px (see `dispwatch bench accuracy`).
+//!
+//! All three are 4x4-tap separable kernels here (bilinear uses two of the taps), so one code path
+//! samples a whole window for a pure translation: the fractional offset is the same for every
+//! pixel of the window, so the kernel weights are computed once per window, not per pixel.
+
+use super::image::ImageF32;
+use super::Interp;
+
+/// The pole of the cubic B-spline prefilter.
+const POLE: f32 = -0.267_949_2; // sqrt(3) - 2
+
+/// Turns `img` into cubic B-spline coefficients in place (mirror boundary), so that
+/// [`sample_window`] with [`Interp::BSpline`] reproduces `img` exactly at integer positions.
+pub fn bspline_prefilter(img: &mut ImageF32, line: &mut Vec<f32>) {
+    let (w, h) = (img.width(), img.height());
+    for y in 0..h {
+        prefilter_line(img.row_mut(y));
+    }
+    line.resize(h, 0.0);
+    for x in 0..w {
+        for y in 0..h {
+            line[y] = img.get(x, y);
+        }
+        prefilter_line(line);
+        for y in 0..h {
+            img.set(x, y, line[y]);
+        }
+    }
+}
+
+fn prefilter_line(c: &mut [f32]) {
+    let n = c.len();
+    if n < 2 {
+        return;
+    }
+    let z = POLE;
+    let lambda = (1.0 - z) * (1.0 - 1.0 / z); // gain 6
+    c.iter_mut().for_each(|v| *v *= lambda);
+    // Causal initialisation (mirror boundary), truncated where z^k is negligible.
+    let horizon = n.min(30);
+    let mut zk = z;
+    let mut sum = c[0];
+    for v in c.iter().take(horizon).skip(1) {
+        sum += zk * v;
+        zk *= z;
+    }
+    c[0] = sum;
+    for k in 1..n {
+        c[k] += z * c[k - 1];
+    }
+    c[n - 1] = (z / (z * z - 1.0)) * (z * c[n - 2] + c[n - 1]);
+    for k in (0..n - 1).rev() {
+        c[k] = z * (c[k + 1] - c[k]);
+    }
+}
+
+/// The four weights for taps at `floor(x) - 1 ..= floor(x) + 2`, with `f = x - floor(x)`.
+#[inline]
+pub fn weights(kind: Interp, f: f32) -> [f32; 4] {
+    match kind {
+        Interp::Bilinear => [0.0, 1.0 - f, f, 0.0],
+        Interp::Bicubic => {
+            // Keys (1981), a = -0.5.
+            let a = -0.5f32;
+            let k = |t: f32| {
+                let t = t.abs();
+                if t <= 1.0 {
+                    ((a + 2.0) * t - (a + 3.0)) * t * t + 1.0
+                } else if t < 2.0 {
+                    ((a * t - 5.0 * a) * t + 8.0 * a) * t - 4.0 * a
+                } else {
+                    0.0
+                }
+            };
+            [k(1.0 + f), k(f), k(1.0 - f), k(2.0 - f)]
+        }
+        Interp::BSpline => {
+            let g = 1.0 - f;
+            [
+                g * g * g / 6.0,
+                (3.0 * f * f * f - 6.0 * f * f + 4.0) / 6.0,
+                (-3.0 * f * f * f + 3.0 * f * f + 3.0 * f + 1.0) / 6.0,
+                f * f * f / 6.0,
+            ]
+        }
+    }
+}
+
+/// Samples an `nw` x `nh` window whose top-left sample sits at `(x0, y0)` in `src` (for
+/// `BSpline`, `src` holds coefficients from [`bspline_prefilter`]). Returns `false`, leaving `out`
+/// unspecified, when any tap would fall outside `src`. `tmp` is scratch.
+pub fn sample_window(
+    src: &ImageF32,
+    kind: Interp,
+    x0: f64,
+    y0: f64,
+    nw: usize,
+    nh: usize,
+    out: &mut [f32],
+    tmp: &mut Vec<f32>,
+) -> bool {
+    if !x0.is_finite() || !y0.is_finite() {
+        return false;
+    }
+    let bx = x0.floor();
+    let by = y0.floor();
+    let (fx, fy) = ((x0 - bx) as f32, (y0 - by) as f32);
+    let (bx, by) = (bx as i64 - 1, by as i64 - 1);
+    if bx < 0
+        || by < 0
+        || bx + nw as i64 + 3 > src.width() as i64
+        || by + nh as i64 + 3 > src.height() as i64
+    {
+        return false;
+    }
+    let (bx, by) = (bx as usize, by as usize);
+    let wx = weights(kind, fx);
+    let wy = weights(kind, fy);
+    // Horizontal pass over the nh + 3 rows the vertical taps need.
+    tmp.resize((nh + 3) * nw, 0.0);
+    for r in 0..nh + 3 {
+        let s = &src.row(by + r)[bx..bx + nw + 3];
+        let t = &mut tmp[r * nw..(r + 1) * nw];
+        for (c, tv) in t.iter_mut().enumerate() {
+            *tv = wx[0] * s[c] + wx[1] * s[c + 1] + wx[2] * s[c + 2] + wx[3] * s[c + 3];
+        }
+    }
+    for r in 0..nh {
+        let o = &mut out[r * nw..(r + 1) * nw];
+        let (t0, rest) = tmp[r * nw..].split_at(nw);
+        let (t1, rest) = rest.split_at(nw);
+        let (t2, rest) = rest.split_at(nw);
+        let t3 = &rest[..nw];
+        for c in 0..nw {
+            o[c] = wy[0] * t0[c] + wy[1] * t1[c] + wy[2] * t2[c] + wy[3] * t3[c];
+        }
+    }
+    true
+}
+
+/// Samples one value at `(x, y)`; `None` outside the support.
+pub fn sample_point(src: &ImageF32, kind: Interp, x: f64, y: f64) -> Option<f32> {
+    let mut out = [0.0f32];
+    let mut tmp = Vec::with_capacity(4);
+    sample_window(src, kind, x, y, 1, 1, &mut out, &mut tmp).then_some(out[0])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn wave(w: usize, h: usize, sx: f64, sy: f64) -> ImageF32 {
+        let mut im = ImageF32::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (xf, yf) = (x as f64 + sx, y as f64 + sy);
+                im.set(
+                    x,
+                    y,
+                    (100.0 + 50.0 * (0.5 * xf).sin() * (0.37 * yf).cos()) as f32,
+                );
+            }
+        }
+        im
+    }
+
+    #[test]
+    fn weights_sum_to_one() {
+        for &k in Interp::ALL {
+            for f in [0.0, 0.25, 0.5, 0.9] {
+                let s: f32 = weights(k, f).iter().sum();
+                assert!((s - 1.0).abs() < 1e-6, "{k} {f}");
+            }
+        }
+    }
+
+    #[test]
+    fn integer_positions_reproduce_the_image() {
+        let im = wave(24, 20, 0.0, 0.0);
+        let mut c = im.clone();
+        bspline_prefilter(&mut c, &mut Vec::new());
+        for &k in Interp::ALL {
+            let src = if k == Interp::BSpline { &c } else { &im };
+            let v = sample_point(src, k, 7.0, 9.0).unwrap();
+            assert!((v - im.get(7, 9)).abs() < 1e-3, "{k}: {v} vs {}", im.get(7, 9));
+        }
+    }
+
+    #[test]
+    fn bspline_beats_bicubic_beats_bilinear_off_grid() {
+        let im = wave(40, 40, 0.0, 0.0);
+        let truth = wave(40, 40, 0.3, 0.6);
+        let mut c = im.clone();
+        bspline_prefilter(&mut c, &mut Vec::new());
+        let err = |k: Interp| {
+            let src = if k == Interp::BSpline { &c } else { &im };
+            let mut out = vec![0.0; 20 * 20];
+            let mut tmp = Vec::new();
+            assert!(sample_window(src, k, 10.3, 10.6, 20, 20, &mut out, &mut tmp));
+            let mut e = 0.0f32;
+            for r in 0..20 {
+                for q in 0..20 {
+                    e = e.max((out[r * 20 + q] - truth.get(10 + q, 10 + r)).abs());
+                }
+            }
+            e
+        };
+        let (b, c3, s) = (
+            err(Interp::Bilinear),
+            err(Interp::Bicubic),
+            err(Interp::BSpline),
+        );
+        assert!(s < c3 && c3 < b, "bspline {s} bicubic {c3} bilinear {b}");
+    }
+
+    #[test]
+    fn outside_is_refused() {
+        let im = wave(10, 10, 0.0, 0.0);
+        let mut out = vec![0.0; 4];
+        let mut tmp = Vec::new();
+        assert!(!sample_window(&im, Interp::Bicubic, 0.5, 2.0, 2, 2, &mut out, &mut tmp));
+        assert!(!sample_window(&im, Interp::Bicubic, 7.5, 2.0, 2, 2, &mut out, &mut tmp));
+        assert!(!sample_window(&im, Interp::Bicubic, f64::NAN, 2.0, 2, 2, &mut out, &mut tmp));
+        assert!(sample_window(&im, Interp::Bicubic, 1.5, 2.0, 2, 2, &mut out, &mut tmp));
+    }
+}

@@ -1,1 +1,455 @@
-//! (in progress)
+//! Lucas–Kanade solvers for one point at one pyramid level (the paper's Eq. 8–13).
+//!
+//! A point's reference window `T` (from frame 0) is matched to the current frame `I` under a
+//! translation `d`: minimise `Σ [T(x) - N(I(x + d))]²` over the window, where `N` is a
+//! photometric normalisation that maps the warped window onto the template's mean and
+//! contrast (zero-mean normalised SSD). That removes any gain and offset change of the
+//! brightness (clouds, sun, auto-exposure) from the problem instead of breaking it, at the cost
+//! of nothing: the normal matrix is unchanged.
+//!
+//! Two solvers share this module:
+//! - [`solve_once`], the traditional LK step (Eq. 11): one linearisation, one solve. The
+//!   Jacobian is the mean of the template's and the warped window's gradients (Malis' efficient
+//!   second-order minimisation), which cancels the second-order Taylor term; a plain one-sided
+//!   gradient leaves a bias of order `d²` that the paper's `0.51 px` for `0.5 px` shows.
+//! - [`solve_iterative`], the warp LK of Section 2.6.3, in inverse-compositional form (Baker &
+//!   Matthews): the Jacobian and normal matrix come from the template and are computed once per
+//!   point; each iteration re-samples the current frame at the updated position and solves for
+//!   the update, until it is below the tolerance.
+//!
+//! With several channels (the `sobel2` variant tracks the two Gaussian-derivative images) the
+//! channels' normal equations are summed.
+
+use super::filter::gradient_kernels;
+use super::image::ImageF32;
+use super::interp::sample_window;
+use super::{Gradient, Interp};
+
+/// The reference window of one point at one level, with everything the solvers precompute.
+#[derive(Clone, Debug, Default)]
+pub struct LevelTemplate {
+    /// Window centre in the reference region's level coordinates (integer pixel).
+    pub cx: usize,
+    pub cy: usize,
+    /// Half side: the window is `2 half + 1` pixels square.
+    pub half: usize,
+    /// Channels.
+    pub nch: usize,
+    /// Zero-mean template values per channel, `nch * side²`.
+    pub t: Vec<f32>,
+    /// Mean of each channel's raw template values.
+    pub tmean: Vec<f32>,
+    /// Euclidean norm of each channel's zero-mean template.
+    pub tnorm: Vec<f32>,
+    /// Template gradients, `nch * side²` each.
+    pub gx: Vec<f32>,
+    pub gy: Vec<f32>,
+    /// Inverse normal matrix `[a b; b c]` of the inverse-compositional solve.
+    pub hinv: [f64; 3],
+    /// Smallest eigenvalue of the normal matrix divided by the pixel count (grey²/px²).
+    pub min_eig: f32,
+}
+
+impl LevelTemplate {
+    /// Side of the window, px.
+    pub fn side(&self) -> usize {
+        2 * self.half + 1
+    }
+
+    /// Builds the template at centre `(cx, cy)` from reference channel images and their
+    /// gradients. Returns `None` when the window does not fit in the images or the normal
+    /// matrix is singular.
+    pub fn build(
+        cx: usize,
+        cy: usize,
+        half: usize,
+        channels: &[ImageF32],
+        grad_x: &[ImageF32],
+        grad_y: &[ImageF32],
+    ) -> Option<Self> {
+        let side = 2 * half + 1;
+        let img0 = channels.first()?;
+        if cx < half || cy < half || cx + half >= img0.width() || cy + half >= img0.height() {
+            return None;
+        }
+        let nch = channels.len();
+        let n = side * side;
+        let mut t = Vec::with_capacity(nch * n);
+        let mut gx = Vec::with_capacity(nch * n);
+        let mut gy = Vec::with_capacity(nch * n);
+        let mut tmean = Vec::with_capacity(nch);
+        let mut tnorm = Vec::with_capacity(nch);
+        let (mut a, mut b, mut c) = (0.0f64, 0.0f64, 0.0f64);
+        for ch in 0..nch {
+            let start = t.len();
+            for r in 0..side {
+                for q in 0..side {
+                    let (x, y) = (cx + q - half, cy + r - half);
+                    t.push(channels[ch].get(x, y));
+                    let (u, v) = (grad_x[ch].get(x, y), grad_y[ch].get(x, y));
+                    gx.push(u);
+                    gy.push(v);
+                    a += (u * u) as f64;
+                    b += (u * v) as f64;
+                    c += (v * v) as f64;
+                }
+            }
+            let mean = t[start..].iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+            let mut ss = 0.0f64;
+            for v in &mut t[start..] {
+                *v -= mean as f32;
+                ss += (*v as f64) * (*v as f64);
+            }
+            tmean.push(mean as f32);
+            tnorm.push(ss.sqrt() as f32);
+        }
+        let det = a * c - b * b;
+        let lmin = 0.5 * ((a + c) - ((a - c) * (a - c) + 4.0 * b * b).sqrt());
+        if det <= 1e-12 * (a + c).powi(2).max(1e-30) || !det.is_finite() {
+            return None;
+        }
+        Some(Self {
+            cx,
+            cy,
+            half,
+            nch,
+            t,
+            tmean,
+            tnorm,
+            gx,
+            gy,
+            hinv: [c / det, -b / det, a / det],
+            min_eig: (lmin / (nch * n) as f64) as f32,
+        })
+    }
+}
+
+/// Scratch buffers reused across calls.
+#[derive(Clone, Debug, Default)]
+pub struct LkScratch {
+    win: Vec<f32>,
+    tmp: Vec<f32>,
+    big: Vec<f32>,
+    wgx: Vec<f32>,
+    wgy: Vec<f32>,
+}
+
+/// Where the current level's images sit relative to the reference level's: a point at `p` in
+/// reference level coordinates displaced by `d` is at `p + offset + d` in current coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LevelOffset {
+    pub x: f64,
+    pub y: f64,
+}
+
+/// Outcome of one solve at one level.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct LevelOutcome {
+    /// Iterations run.
+    pub iterations: u32,
+    /// Last update was below the tolerance.
+    pub converged: bool,
+    /// The window stayed inside the current images and the numbers stayed finite.
+    pub valid: bool,
+}
+
+/// Samples the window of `tmpl` displaced by `d` from every current channel into `s.win`
+/// (`nch * side²`). `false` when it leaves the images.
+fn sample(
+    tmpl: &LevelTemplate,
+    cur: &[ImageF32],
+    interp: Interp,
+    off: LevelOffset,
+    d: (f64, f64),
+    margin: usize,
+    out: &mut Vec<f32>,
+    tmp: &mut Vec<f32>,
+) -> bool {
+    let side = tmpl.side() + 2 * margin;
+    let n = side * side;
+    out.resize(tmpl.nch * n, 0.0);
+    let x0 = tmpl.cx as f64 - (tmpl.half + margin) as f64 + off.x + d.0;
+    let y0 = tmpl.cy as f64 - (tmpl.half + margin) as f64 + off.y + d.1;
+    for ch in 0..tmpl.nch {
+        let dst = &mut out[ch * n..(ch + 1) * n];
+        if !sample_window(&cur[ch], interp, x0, y0, side, side, dst, tmp) {
+            return false;
+        }
+    }
+    true
+}
+
+/// Normalised residuals `e = N(w) - t` into `w` in place, channel by channel; returns the ZNCC
+/// (mean over channels) of the window with the template.
+fn normalise_residual(tmpl: &LevelTemplate, w: &mut [f32]) -> f32 {
+    let n = tmpl.side() * tmpl.side();
+    let mut zsum = 0.0f32;
+    for ch in 0..tmpl.nch {
+        let wv = &mut w[ch * n..(ch + 1) * n];
+        let t = &tmpl.t[ch * n..(ch + 1) * n];
+        let mean = wv.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+        let mut ss = 0.0f64;
+        let mut cross = 0.0f64;
+        for (v, &tv) in wv.iter().zip(t) {
+            let z = *v as f64 - mean;
+            ss += z * z;
+            cross += z * tv as f64;
+        }
+        let wnorm = ss.sqrt();
+        let tn = tmpl.tnorm[ch] as f64;
+        let gain = if wnorm > 1e-9 { tn / wnorm } else { 0.0 };
+        for (v, &tv) in wv.iter_mut().zip(t) {
+            *v = ((*v as f64 - mean) * gain) as f32 - tv;
+        }
+        zsum += if wnorm > 1e-9 && tn > 1e-9 {
+            (cross / (wnorm * tn)) as f32
+        } else {
+            0.0
+        };
+    }
+    zsum / tmpl.nch as f32
+}
+
+/// Iterative (inverse-compositional) LK at one level: refines `d` (level px) until the update
+/// is below `tol` or `max_iter` iterations have run.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_iterative(
+    tmpl: &LevelTemplate,
+    cur: &[ImageF32],
+    interp: Interp,
+    off: LevelOffset,
+    d: &mut (f64, f64),
+    max_iter: u32,
+    tol: f64,
+    s: &mut LkScratch,
+) -> LevelOutcome {
+    let mut out = LevelOutcome::default();
+    let [ha, hb, hc] = tmpl.hinv;
+    for _ in 0..max_iter {
+        out.iterations += 1;
+        if !sample(tmpl, cur, interp, off, *d, 0, &mut s.win, &mut s.tmp) {
+            return out;
+        }
+        normalise_residual(tmpl, &mut s.win);
+        let (mut bx, mut by) = (0.0f64, 0.0f64);
+        for ((e, gx), gy) in s.win.iter().zip(&tmpl.gx).zip(&tmpl.gy) {
+            bx += (gx * e) as f64;
+            by += (gy * e) as f64;
+        }
+        let ux = ha * bx + hb * by;
+        let uy = hb * bx + hc * by;
+        if !ux.is_finite() || !uy.is_finite() {
+            return out;
+        }
+        // Inverse composition for a translation: the template's update is undone on d.
+        d.0 -= ux;
+        d.1 -= uy;
+        if ux * ux + uy * uy < tol * tol {
+            out.converged = true;
+            break;
+        }
+    }
+    out.valid = true;
+    out
+}
+
+/// Traditional LK at one level (Eq. 11): one linearisation around `d`, one 2x2 solve, with the
+/// symmetric (template + current) gradient.
+pub fn solve_once(
+    tmpl: &LevelTemplate,
+    cur: &[ImageF32],
+    interp: Interp,
+    op: Gradient,
+    off: LevelOffset,
+    d: &mut (f64, f64),
+    s: &mut LkScratch,
+) -> LevelOutcome {
+    let mut out = LevelOutcome {
+        iterations: 1,
+        ..Default::default()
+    };
+    let (kd, ks) = gradient_kernels(op);
+    let m = kd.len().max(ks.len()) / 2;
+    if !sample(tmpl, cur, interp, off, *d, m, &mut s.big, &mut s.tmp) {
+        return out;
+    }
+    let side = tmpl.side();
+    let n = side * side;
+    let bs = side + 2 * m;
+    // Gradients of the warped window (interior of the sampled patch) and the window itself.
+    s.win.resize(tmpl.nch * n, 0.0);
+    s.wgx.resize(tmpl.nch * n, 0.0);
+    s.wgy.resize(tmpl.nch * n, 0.0);
+    let (rd, rs) = (kd.len() / 2, ks.len() / 2);
+    for ch in 0..tmpl.nch {
+        let big = &s.big[ch * bs * bs..(ch + 1) * bs * bs];
+        for r in 0..side {
+            for q in 0..side {
+                let (y, x) = (r + m, q + m);
+                let mut gx = 0.0f32;
+                let mut gy = 0.0f32;
+                for (i, kdv) in kd.iter().enumerate() {
+                    for (j, ksv) in ks.iter().enumerate() {
+                        let yy = y + j - rs;
+                        let xx = x + i - rd;
+                        gx += kdv * ksv * big[yy * bs + xx];
+                        let yy = y + i - rd;
+                        let xx = x + j - rs;
+                        gy += kdv * ksv * big[yy * bs + xx];
+                    }
+                }
+                let k = ch * n + r * side + q;
+                s.wgx[k] = gx;
+                s.wgy[k] = gy;
+                s.win[k] = big[y * bs + x];
+            }
+        }
+    }
+    // The current window's gradients are scaled by the photometric gain, like its values.
+    let mut gains = Vec::with_capacity(tmpl.nch);
+    for ch in 0..tmpl.nch {
+        let wv = &s.win[ch * n..(ch + 1) * n];
+        let mean = wv.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+        let ss: f64 = wv.iter().map(|&v| (v as f64 - mean).powi(2)).sum();
+        gains.push(if ss > 1e-18 {
+            tmpl.tnorm[ch] as f64 / ss.sqrt()
+        } else {
+            0.0
+        });
+    }
+    normalise_residual(tmpl, &mut s.win);
+    let (mut a, mut b, mut c, mut bx, mut by) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
+    for ch in 0..tmpl.nch {
+        let g = gains[ch];
+        for k in ch * n..(ch + 1) * n {
+            let jx = 0.5 * (tmpl.gx[k] as f64 + g * s.wgx[k] as f64);
+            let jy = 0.5 * (tmpl.gy[k] as f64 + g * s.wgy[k] as f64);
+            let e = s.win[k] as f64;
+            a += jx * jx;
+            b += jx * jy;
+            c += jy * jy;
+            bx += jx * e;
+            by += jy * e;
+        }
+    }
+    let det = a * c - b * b;
+    if !(det > 1e-12) {
+        return out;
+    }
+    // e = N(I(x + d)) - T(x) ≈ J·δ with δ the remaining motion, so d += -(J'J)⁻¹ J'e.
+    let ux = (c * bx - b * by) / det;
+    let uy = (-b * bx + a * by) / det;
+    if !ux.is_finite() || !uy.is_finite() {
+        return out;
+    }
+    d.0 -= ux;
+    d.1 -= uy;
+    out.valid = true;
+    out.converged = true;
+    out
+}
+
+/// ZNCC (mean over channels) of the template with the current window at `d`, or `None` when
+/// the window leaves the images. Also returns the RMS of the normalised residual.
+pub fn zncc_at(
+    tmpl: &LevelTemplate,
+    cur: &[ImageF32],
+    interp: Interp,
+    off: LevelOffset,
+    d: (f64, f64),
+    s: &mut LkScratch,
+) -> Option<(f32, f32)> {
+    if !sample(tmpl, cur, interp, off, d, 0, &mut s.win, &mut s.tmp) {
+        return None;
+    }
+    let z = normalise_residual(tmpl, &mut s.win);
+    let rms = (s.win.iter().map(|&e| (e as f64) * (e as f64)).sum::<f64>()
+        / s.win.len().max(1) as f64)
+        .sqrt() as f32;
+    Some((z, rms))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::track::filter::{gaussian_blur, gradient};
+    use crate::track::interp::bspline_prefilter;
+
+    fn texture(w: usize, h: usize, sx: f64, sy: f64, gain: f64) -> ImageF32 {
+        // A smooth, band-limited texture evaluated analytically, so any shift is exact.
+        let mut im = ImageF32::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = (x as f64 - sx, y as f64 - sy);
+                let val = 120.0
+                    + 40.0 * (0.31 * u + 0.2 * v).sin()
+                    + 30.0 * (0.23 * u - 0.41 * v + 1.0).cos()
+                    + 20.0 * (0.5 * u + 0.07 * v + 2.0).sin() * (0.13 * v).cos();
+                im.set(x, y, (val * gain) as f32);
+            }
+        }
+        im
+    }
+
+    fn template_of(img: &ImageF32, op: Gradient, cx: usize, cy: usize, half: usize) -> LevelTemplate {
+        let (mut t, mut gx, mut gy) = Default::default();
+        gradient(img, op, &mut t, &mut gx, &mut gy);
+        LevelTemplate::build(cx, cy, half, std::slice::from_ref(img), &[gx], &[gy]).unwrap()
+    }
+
+    #[test]
+    fn iterative_recovers_a_subpixel_shift_under_a_gain_change() {
+        let r = texture(64, 64, 0.0, 0.0, 1.0);
+        let mut c = texture(64, 64, 1.3, -0.7, 0.7);
+        bspline_prefilter(&mut c, &mut Vec::new());
+        let tm = template_of(&r, Gradient::Scharr, 32, 32, 10);
+        let mut d = (0.0, 0.0);
+        let mut s = LkScratch::default();
+        let off = LevelOffset { x: 0.0, y: 0.0 };
+        let o = solve_iterative(&tm, &[c], Interp::BSpline, off, &mut d, 30, 1e-4, &mut s);
+        assert!(o.valid && o.converged, "{o:?}");
+        assert!((d.0 - 1.3).abs() < 2e-3 && (d.1 + 0.7).abs() < 2e-3, "{d:?}");
+    }
+
+    #[test]
+    fn one_solve_is_close_for_half_a_pixel() {
+        let r = texture(64, 64, 0.0, 0.0, 1.0);
+        let c = texture(64, 64, 0.5, 0.5, 1.0);
+        let mut rb = ImageF32::default();
+        let mut cb = ImageF32::default();
+        let mut t = ImageF32::default();
+        gaussian_blur(&r, 1.0, &mut t, &mut rb);
+        gaussian_blur(&c, 1.0, &mut t, &mut cb);
+        let mut cc = cb.clone();
+        bspline_prefilter(&mut cc, &mut Vec::new());
+        let tm = template_of(&rb, Gradient::Central5, 32, 32, 10);
+        let mut d = (0.0, 0.0);
+        let mut s = LkScratch::default();
+        let off = LevelOffset { x: 0.0, y: 0.0 };
+        let o = solve_once(&tm, &[cc], Interp::BSpline, Gradient::Central5, off, &mut d, &mut s);
+        assert!(o.valid);
+        assert!((d.0 - 0.5).abs() < 0.01 && (d.1 - 0.5).abs() < 0.01, "{d:?}");
+    }
+
+    #[test]
+    fn flat_window_has_no_template_and_outside_is_invalid() {
+        let flat = ImageF32::new(30, 30);
+        let (mut t, mut gx, mut gy) = Default::default();
+        gradient(&flat, Gradient::Sobel, &mut t, &mut gx, &mut gy);
+        assert!(LevelTemplate::build(15, 15, 5, &[flat.clone()], &[gx], &[gy]).is_none());
+        let r = texture(40, 40, 0.0, 0.0, 1.0);
+        let tm = template_of(&r, Gradient::Sobel, 20, 20, 8);
+        let mut d = (30.0, 0.0);
+        let o = solve_iterative(
+            &tm,
+            &[r],
+            Interp::Bicubic,
+            LevelOffset { x: 0.0, y: 0.0 },
+            &mut d,
+            5,
+            1e-3,
+            &mut LkScratch::default(),
+        );
+        assert!(!o.valid);
+    }
+}

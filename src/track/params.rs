@@ -38,8 +38,11 @@ named_enum! {
         Warp => "warp",
         /// Iterative warp LK at every pyramid level (the default).
         PyramidWarp => "pyramid-warp",
-        /// No LK: sub-pixel template matching only (ZNCC), the cross-check method.
+        /// No LK: sub-pixel ZNCC template matching of the whole region (the cross-check).
         Template => "template",
+        /// No LK: sub-pixel SSD template matching (the paper's Eq. 14); breaks under lighting
+        /// changes, kept for comparison with the paper.
+        TemplateSsd => "template-ssd",
     }
 }
 
@@ -126,6 +129,9 @@ pub struct TrackParams {
     pub fb_max_px: f32,
     /// Search radius for re-acquiring a lost target by template matching, px.
     pub search_radius_px: u32,
+    /// Re-acquire a target by template search when LK fails (off = the solver alone, as in
+    /// the paper's traditional LK).
+    pub reacquire: bool,
     /// Template cross-check: the LK result and the ZNCC template match must agree within
     /// this, px, or the sample is suspect (0 = no cross-check).
     pub crosscheck_px: f32,
@@ -152,6 +158,7 @@ impl Default for TrackParams {
             min_inlier_share: 0.5,
             fb_max_px: 0.0,
             search_radius_px: 200,
+            reacquire: true,
             crosscheck_px: 1.0,
         }
     }

@@ -1,1 +1,140 @@
-//! (in progress)
+//! Gaussian image pyramids (the paper's Section 2.6.2).
+//!
+//! Level `l + 1` is level `l` low-passed with the binomial kernel `[1 4 6 4 1] / 16` and
+//! decimated by two, so pixel `i` of level `l + 1` sits at pixel `2 i` of level `l` and a
+//! coordinate scales exactly by one half per level: `x_{l+1} = x_l / 2`. This is what makes
+//! Eq. 12–13 (`g_{l-1} = 2 (g_l + v_l)`) hold without offsets.
+//!
+//! Pyramids here cover a region around a target, not a whole frame, and keep their buffers, so
+//! rebuilding one each frame allocates nothing.
+
+use super::image::ImageF32;
+
+const BINOMIAL: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
+
+/// Halves `src` into `dst` (size `ceil(w / 2) x ceil(h / 2)`), edge pixels replicated.
+pub fn pyr_down(src: &ImageF32, tmp: &mut ImageF32, dst: &mut ImageF32) {
+    let (w, h) = (src.width(), src.height());
+    let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
+    tmp.resize(w2, h);
+    for y in 0..h {
+        let s = src.row(y);
+        let t = tmp.row_mut(y);
+        for (i, tv) in t.iter_mut().enumerate() {
+            let c = 2 * i as isize;
+            let mut acc = 0.0;
+            for (k, kv) in BINOMIAL.iter().enumerate() {
+                let sx = (c + k as isize - 2).clamp(0, w as isize - 1) as usize;
+                acc += kv * s[sx];
+            }
+            *tv = acc;
+        }
+    }
+    dst.resize(w2, h2);
+    for j in 0..h2 {
+        let c = 2 * j as isize;
+        let d = &mut dst.data_mut()[j * w2..(j + 1) * w2];
+        d.fill(0.0);
+        for (k, kv) in BINOMIAL.iter().enumerate() {
+            let sy = (c + k as isize - 2).clamp(0, h as isize - 1) as usize;
+            let t = &tmp.data()[sy * w2..(sy + 1) * w2];
+            for (dv, tv) in d.iter_mut().zip(t) {
+                *dv += kv * tv;
+            }
+        }
+    }
+}
+
+/// A pyramid whose level 0 is a region of a frame. `levels[0]` is full resolution.
+#[derive(Clone, Debug, Default)]
+pub struct Pyramid {
+    levels: Vec<ImageF32>,
+    tmp: ImageF32,
+}
+
+impl Pyramid {
+    /// Rebuilds levels `1..=top` from `levels[0]`, which the caller has filled through
+    /// [`Pyramid::base_mut`]. Buffers are reused.
+    pub fn build_from_base(&mut self, top: usize) {
+        if self.levels.is_empty() {
+            self.levels.push(ImageF32::default());
+        }
+        while self.levels.len() < top + 1 {
+            self.levels.push(ImageF32::default());
+        }
+        for l in 1..=top {
+            let (lo, hi) = self.levels.split_at_mut(l);
+            pyr_down(&lo[l - 1], &mut self.tmp, &mut hi[0]);
+        }
+        self.levels.truncate(top + 1);
+    }
+
+    /// Level 0, to be filled before [`Pyramid::build_from_base`].
+    pub fn base_mut(&mut self) -> &mut ImageF32 {
+        if self.levels.is_empty() {
+            self.levels.push(ImageF32::default());
+        }
+        &mut self.levels[0]
+    }
+
+    /// Number of levels built.
+    pub fn len(&self) -> usize {
+        self.levels.len()
+    }
+
+    /// True before anything was built.
+    pub fn is_empty(&self) -> bool {
+        self.levels.is_empty()
+    }
+
+    /// Level `l`.
+    ///
+    /// # Panics
+    /// When `l >= len()`.
+    pub fn level(&self, l: usize) -> &ImageF32 {
+        &self.levels[l]
+    }
+
+    /// Level `l`, mutable.
+    ///
+    /// # Panics
+    /// When `l >= len()`.
+    pub fn level_mut(&mut self, l: usize) -> &mut ImageF32 {
+        &mut self.levels[l]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes_halve_and_constant_stays_constant() {
+        let mut p = Pyramid::default();
+        let b = p.base_mut();
+        b.resize(37, 20);
+        b.data_mut().fill(7.0);
+        p.build_from_base(3);
+        assert_eq!(p.len(), 4);
+        assert_eq!((p.level(1).width(), p.level(1).height()), (19, 10));
+        assert_eq!((p.level(3).width(), p.level(3).height()), (5, 3));
+        assert!(p.level(3).data().iter().all(|v| (v - 7.0).abs() < 1e-5));
+    }
+
+    #[test]
+    fn coordinates_halve_exactly() {
+        // A linear ramp stays a ramp of half the slope in level coordinates: x_{l+1} = x_l / 2.
+        let mut p = Pyramid::default();
+        let b = p.base_mut();
+        b.resize(32, 8);
+        for y in 0..8 {
+            for x in 0..32 {
+                b.set(x, y, x as f32);
+            }
+        }
+        p.build_from_base(1);
+        for i in 2..14 {
+            assert!((p.level(1).get(i, 3) - 2.0 * i as f32).abs() < 1e-4);
+        }
+    }
+}

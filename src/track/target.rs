@@ -1,6 +1,36 @@
 //! One region of interest -> one displacement per frame.
+//!
+//! A target keeps the windows of its feature points from the reference frame (frame 0) at every
+//! pyramid level, and tracks each new frame against them, so errors never accumulate (no drift).
+//!
+//! Per frame:
+//! 1. Predict the displacement from the motion so far (constant velocity over the last two
+//!    accepted frames), so that large steps per frame (a free fall past 100 px/frame) start
+//!    within reach of the solver.
+//! 2. Choose how many pyramid levels are needed from how wrong recent predictions were: with
+//!    smooth motion the solver works at full resolution only, where a periodic texture (bricks,
+//!    a grid) cannot alias; coarse levels are used only when the motion is erratic.
+//! 3. Read only the region around the predicted position from the frame, smooth it, build its
+//!    pyramid and spline coefficients (buffers reused: the cost does not grow with the frame),
+//!    and run the chosen LK solver for every point from the prediction.
+//! 4. Combine the points robustly: median consensus, inliers within `inlier_px` (or 3 robust
+//!    standard deviations), then the mean of the inliers.
+//! 5. Judge the result (inlier share, ZNCC of the windows). If it is poor, escalate: all pyramid
+//!    levels, then the prediction without velocity, then a template search (ZNCC) in a wide
+//!    radius, each candidate refined by LK; keep the best.
+//! 6. Report ok / suspect / lost with quality figures; a lost target reports the prediction and
+//!    is searched for again in the next frame.
 
-use super::{Frame, Roi, TrackError, TrackParams};
+use super::centroid;
+use super::corners::{self, CornerParams};
+use super::filter::{correlate_cols, correlate_rows, gaussian_blur, gaussian_derivative_kernel,
+    gaussian_kernel, gradient};
+use super::image::ImageF32;
+use super::interp::bspline_prefilter;
+use super::lk::{self, LevelOffset, LevelTemplate, LkScratch};
+use super::pyramid::Pyramid;
+use super::template::{score_map, Score, ScoreMap};
+use super::{FeatureKind, Frame, Gradient, Interp, Method, Roi, TrackError, TrackParams};
 
 /// How far a sample can be trusted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -10,7 +40,7 @@ pub enum Status {
     /// A value is given but something disagrees (few inliers, low correlation, cross-check).
     Suspect,
     /// No trustworthy value: the target is occluded, out of view or not found. The displacement
-    /// fields then hold the prediction, never a silently frozen measurement.
+    /// fields then hold the prediction, and the target is searched for in the next frame.
     Lost,
 }
 
@@ -35,26 +65,40 @@ impl std::fmt::Display for Status {
     }
 }
 
+impl std::str::FromStr for Status {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ok" => Ok(Status::Ok),
+            "suspect" => Ok(Status::Suspect),
+            "lost" => Ok(Status::Lost),
+            _ => Err(format!("'{s}' is not a status (ok, suspect, lost)")),
+        }
+    }
+}
+
 /// Quality figures of one sample.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct Quality {
-    /// Points tracked and kept as inliers.
+    /// Points kept as inliers.
     pub inliers: u32,
     /// Points the target has.
     pub points: u32,
-    /// Median ZNCC between each point's reference window and its window in this frame (-1..1).
+    /// Median ZNCC between the inliers' reference windows and their windows in this frame.
     pub zncc: f32,
     /// Median RMS residual after photometric normalisation, grey levels.
     pub residual: f32,
-    /// Smallest eigenvalue of the LK normal matrix, median over points (per pixel, grey^2/px^2).
+    /// Smallest eigenvalue of the LK normal matrix per pixel, median over points (grey²/px²).
     pub min_eig: f32,
     /// Median forward-backward error, px (NaN when the check is off).
     pub fb_error_px: f32,
-    /// Distance between the LK result and the template cross-check, px (NaN when not run).
+    /// Distance between the LK result and the ZNCC template cross-check, px (NaN when off).
     pub crosscheck_px: f32,
-    /// Spread of the inliers around the consensus (robust standard deviation), px.
+    /// Robust spread of the inliers around the consensus, px.
     pub spread_px: f32,
-    /// True when this frame needed a template search to find the target again.
+    /// Pyramid levels used above full resolution.
+    pub levels: u32,
+    /// True when this frame needed a template search to find the target.
     pub reacquired: bool,
 }
 
@@ -69,17 +113,167 @@ pub struct Measurement {
     pub quality: Quality,
 }
 
+/// A feature point: its position in frame 0 and its reference windows per level.
+#[derive(Clone, Debug)]
+struct TrackPoint {
+    x: f64,
+    y: f64,
+    levels: Vec<Option<LevelTemplate>>,
+}
+
+/// A region of a frame prepared for tracking: smoothed pyramid, channels, coefficients.
+#[derive(Clone, Debug, Default)]
+struct Region {
+    /// Frame coordinates of level-0 pixel (0, 0).
+    ox: i64,
+    oy: i64,
+    raw: ImageF32,
+    pyr: Pyramid,
+    /// `[level][channel]` channel images (intensity, or the two derivative images).
+    channels: Vec<Vec<ImageF32>>,
+    /// `[level][channel]` interpolation sources (spline coefficients for the B-spline).
+    coeffs: Vec<Vec<ImageF32>>,
+    tmp: ImageF32,
+    line: Vec<f32>,
+}
+
+impl Region {
+    /// Reads and prepares the region with origin `(ox, oy)`, size `w` x `h`, levels `0..=top`.
+    #[allow(clippy::too_many_arguments)]
+    fn prepare(
+        &mut self,
+        frame: &Frame,
+        ox: i64,
+        oy: i64,
+        w: usize,
+        h: usize,
+        top: usize,
+        p: &TrackParams,
+        with_coeffs: bool,
+    ) {
+        self.ox = ox;
+        self.oy = oy;
+        frame.read_region(ox, oy, w, h, &mut self.raw);
+        gaussian_blur(&self.raw, p.smooth_sigma_px, &mut self.tmp, self.pyr.base_mut());
+        self.pyr.build_from_base(top);
+        let nch = channel_count(p);
+        self.channels.resize_with(top + 1, Vec::new);
+        self.coeffs.resize_with(top + 1, Vec::new);
+        for l in 0..=top {
+            let chans = &mut self.channels[l];
+            chans.resize_with(nch, ImageF32::default);
+            let level = self.pyr.level(l);
+            if p.gradient == Gradient::SobelSecond {
+                let d = gaussian_derivative_kernel(SOBEL2_SIGMA);
+                let g = gaussian_kernel(SOBEL2_SIGMA);
+                correlate_rows(level, &d, &mut self.tmp);
+                correlate_cols(&self.tmp, &g, &mut chans[0]);
+                correlate_rows(level, &g, &mut self.tmp);
+                correlate_cols(&self.tmp, &d, &mut chans[1]);
+            } else {
+                chans[0].clone_from(level);
+            }
+            if with_coeffs {
+                let co = &mut self.coeffs[l];
+                co.resize_with(nch, ImageF32::default);
+                for (c, src) in co.iter_mut().zip(chans.iter()) {
+                    c.clone_from(src);
+                    if p.interp == Interp::BSpline {
+                        bspline_prefilter(c, &mut self.line);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Sigma of the Gaussian derivative that makes the `sobel2` channels: variance 0.5, as the
+/// paper states.
+const SOBEL2_SIGMA: f32 = std::f32::consts::FRAC_1_SQRT_2;
+/// Extra reach of the current region beyond the windows, in level pixels.
+const REACH_LEVEL_PX: i64 = 4;
+/// Basin of attraction assumed per level, level px: how far off a start may be at a level.
+const BASIN_LEVEL_PX: f64 = 2.5;
+/// A target's windows must have at least this mean smallest eigenvalue (grey²/px²) to count as
+/// textured; below it, noise dominates the gradients.
+const MIN_TEXTURE: f32 = 0.5;
+
+fn channel_count(p: &TrackParams) -> usize {
+    if p.gradient == Gradient::SobelSecond {
+        2
+    } else {
+        1
+    }
+}
+
+/// One point's result in one attempt.
+#[derive(Clone, Copy, Debug, Default)]
+struct PointResult {
+    dx: f64,
+    dy: f64,
+    zncc: f32,
+    rms: f32,
+    usable: bool,
+}
+
+/// The combined result of one attempt from one starting point.
+#[derive(Clone, Copy, Debug, Default)]
+struct Attempt {
+    dx: f64,
+    dy: f64,
+    inliers: u32,
+    zncc: f32,
+    rms: f32,
+    spread: f32,
+    levels: u32,
+}
+
+impl Attempt {
+    fn share(&self, points: usize) -> f32 {
+        self.inliers as f32 / points.max(1) as f32
+    }
+    /// Ranking of attempts: more agreeing points and better correlation win.
+    fn merit(&self, points: usize) -> f32 {
+        self.share(points) * self.zncc.max(0.0)
+    }
+}
+
 /// Tracks one region of interest against the reference frame.
 pub struct TargetTracker {
     roi: Roi,
     params: TrackParams,
-    points: Vec<(f64, f64)>,
-    last: (f64, f64),
+    lmax: usize,
+    points: Vec<TrackPoint>,
+    reference: Region,
+    ref_w: usize,
+    ref_h: usize,
+    /// ROI of frame 0 at the search level, and that level.
+    search_tmpl: ImageF32,
+    search_level: usize,
+    /// ROI of frame 0, smoothed, for the cross-check.
+    xcheck_tmpl: ImageF32,
+    min_eig: f32,
+    // Motion state.
+    frame_no: u64,
+    last: Option<(u64, f64, f64)>,
+    prev: Option<(u64, f64, f64)>,
+    innovations: [f64; 4],
+    // Reused buffers.
+    cur: Region,
+    search: Region,
+    map: ScoreMap,
+    scratch: LkScratch,
+    results: Vec<PointResult>,
+    best_results: Vec<PointResult>,
+    sort_buf: Vec<f64>,
+    current_xy: Vec<(f64, f64, bool)>,
 }
 
 impl TargetTracker {
-    /// Chooses the feature points of `roi` in `frame0`.
+    /// Chooses the feature points of `roi` in `frame0` and stores their reference windows.
+    /// Errors when the region does not fit, is too small, or has no usable texture.
     pub fn new(frame0: &Frame, roi: Roi, params: &TrackParams) -> Result<Self, TrackError> {
+        params.validate()?;
         if !roi.fits(frame0.width(), frame0.height()) {
             return Err(TrackError::RoiOutside {
                 roi,
@@ -87,11 +281,249 @@ impl TargetTracker {
                 height: frame0.height(),
             });
         }
+        if roi.w < 7 || roi.h < 7 {
+            return Err(TrackError::RoiTooSmall { roi, min_px: 7 });
+        }
+        let lmax = match params.method {
+            Method::Lk | Method::Warp => 0,
+            _ => params.max_levels as usize,
+        };
+        let scale = 1i64 << lmax;
+        // The window shrinks to fit a small region.
+        let half = params
+            .half_window()
+            .min((roi.w.min(roi.h) as usize - 1) / 2)
+            .max(3);
+
+        // Point selection runs on the smoothed region itself.
+        let mut sel = Region::default();
+        let (sx0, sy0) = (roi.x as i64, roi.y as i64);
+        sel.prepare(frame0, sx0, sy0, roi.w as usize, roi.h as usize, 0, params, false);
+        let roi_img = sel.pyr.level(0).clone();
+        let mut cands: Vec<(f64, f64, f32, usize)> = Vec::new(); // x, y (frame), score, half
+        match params.features {
+            FeatureKind::Centroid => {
+                if let Some(b) = centroid::segment(&roi_img) {
+                    let (x0, y0, x1, y1) = b.bbox;
+                    let obj_half = ((x1 - x0).max(y1 - y0) / 2 + 2).max(half);
+                    let obj_half = obj_half.min((roi.w.min(roi.h) as usize - 1) / 2).max(3);
+                    cands.push((b.x + sx0 as f64, b.y + sy0 as f64, 1.0, obj_half));
+                }
+            }
+            FeatureKind::Grid => {
+                let step = params.min_distance_px.max(4.0) as usize;
+                let mut y = half;
+                while y + half < roi.h as usize {
+                    let mut x = half;
+                    while x + half < roi.w as usize {
+                        cands.push((x as f64 + sx0 as f64, y as f64 + sy0 as f64, 0.0, half));
+                        x += step;
+                    }
+                    y += step;
+                }
+            }
+            kind => {
+                let area = roi.w as f32 * roi.h as f32;
+                // Spread the points over the region: no closer than an even share of its area.
+                let spread = (area / params.max_points as f32).sqrt() * 0.6;
+                let cp = CornerParams {
+                    harris_k: params.harris_k,
+                    min_distance_px: params.min_distance_px.max(spread),
+                    max_corners: (params.max_points as usize * 4).max(16),
+                    border_px: half,
+                    ..CornerParams::default()
+                };
+                for c in corners::detect(&roi_img, kind, &cp) {
+                    cands.push((c.x + sx0 as f64, c.y + sy0 as f64, c.score, half));
+                }
+                if cands.len() < params.max_points as usize {
+                    // Few corners (a smooth or periodic region): fill with grid windows, which
+                    // are kept only if textured enough below.
+                    let step = (2 * half + 1).max(params.min_distance_px as usize);
+                    let mut y = half;
+                    while y + half < roi.h as usize {
+                        let mut x = half;
+                        while x + half < roi.w as usize {
+                            cands.push((x as f64 + sx0 as f64, y as f64 + sy0 as f64, 0.0, half));
+                            x += step;
+                        }
+                        y += step;
+                    }
+                }
+            }
+        }
+
+        // Reference region: the ROI with room for the largest window at the top level.
+        let max_half = cands.iter().map(|c| c.3).max().unwrap_or(half) as i64;
+        let margin = scale * (max_half + 3);
+        let (ox, oy) = (roi.x as i64 - margin, roi.y as i64 - margin);
+        let ref_w = round_up(roi.w as i64 + 2 * margin, scale) as usize;
+        let ref_h = round_up(roi.h as i64 + 2 * margin, scale) as usize;
+        let mut reference = Region::default();
+        reference.prepare(frame0, ox, oy, ref_w, ref_h, lmax, params, false);
+        let nch = channel_count(params);
+        let (mut grads_x, mut grads_y) = (Vec::new(), Vec::new());
+        for l in 0..=lmax {
+            let (mut gx, mut gy) = (Vec::new(), Vec::new());
+            for ch in 0..nch {
+                let (mut a, mut b) = (ImageF32::default(), ImageF32::default());
+                let op = if params.gradient == Gradient::SobelSecond {
+                    Gradient::Sobel
+                } else {
+                    params.gradient
+                };
+                gradient(&reference.channels[l][ch], op, &mut reference.tmp, &mut a, &mut b);
+                gx.push(a);
+                gy.push(b);
+            }
+            grads_x.push(gx);
+            grads_y.push(gy);
+        }
+
+        // Snap each candidate to the level grid, build its windows, score its texture.
+        let mut scored: Vec<(f32, TrackPoint)> = Vec::new();
+        for (x, y, score, chalf) in cands {
+            let (rx, ry) = (x - ox as f64, y - oy as f64);
+            let snap = |v: f64, lo: f64, hi: f64| {
+                let s = scale as f64;
+                let mut q = (v / s).round() * s;
+                if q < lo {
+                    q += s;
+                }
+                if q > hi {
+                    q -= s;
+                }
+                q
+            };
+            let lo_x = (roi.x as i64 - ox) as f64 + chalf as f64;
+            let hi_x = (roi.x as i64 + roi.w as i64 - 1 - ox) as f64 - chalf as f64;
+            let lo_y = (roi.y as i64 - oy) as f64 + chalf as f64;
+            let hi_y = (roi.y as i64 + roi.h as i64 - 1 - oy) as f64 - chalf as f64;
+            let (qx, qy) = (snap(rx, lo_x, hi_x), snap(ry, lo_y, hi_y));
+            if qx < 0.0 || qy < 0.0 {
+                continue;
+            }
+            let (qx, qy) = (qx as usize, qy as usize);
+            let mut levels = Vec::with_capacity(lmax + 1);
+            for l in 0..=lmax {
+                let s = 1usize << l;
+                let lh = if params.features == FeatureKind::Centroid {
+                    chalf.div_ceil(s).max(half.min(chalf))
+                } else {
+                    chalf
+                };
+                levels.push(LevelTemplate::build(
+                    qx / s,
+                    qy / s,
+                    lh,
+                    &reference.channels[l],
+                    &grads_x[l],
+                    &grads_y[l],
+                ));
+            }
+            let Some(t0) = levels[0].as_ref() else {
+                continue;
+            };
+            let texture = t0.min_eig / nch as f32;
+            // The derivative channels of `sobel2` have second-derivative gradients, an order
+            // of magnitude weaker than intensity gradients.
+            let floor = if nch > 1 { MIN_TEXTURE * 0.05 } else { MIN_TEXTURE };
+            if texture < floor {
+                continue;
+            }
+            let rank = if score > 0.0 { score } else { texture };
+            scored.push((
+                rank,
+                TrackPoint {
+                    x: qx as f64 + ox as f64,
+                    y: qy as f64 + oy as f64,
+                    levels,
+                },
+            ));
+        }
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut points: Vec<TrackPoint> = Vec::new();
+        let md = (params.min_distance_px as f64).min(2.0 * half as f64);
+        for (_, p) in scored {
+            if points.len() >= params.max_points as usize {
+                break;
+            }
+            if points
+                .iter()
+                .all(|q| (q.x - p.x).abs().max((q.y - p.y).abs()) >= md.max(scale as f64 * 0.5))
+            {
+                points.push(p);
+            }
+        }
+        if points.is_empty() {
+            return Err(TrackError::NoTexture { roi });
+        }
+        let mut eigs: Vec<f64> = points
+            .iter()
+            .filter_map(|p| p.levels[0].as_ref().map(|t| t.min_eig as f64))
+            .collect();
+        let min_eig = median(&mut eigs) as f32;
+
+        // Templates for the search (coarse) and the cross-check (full resolution).
+        let mut search_level = 0usize;
+        while search_level < lmax.max(2)
+            && (roi.w.min(roi.h) as usize >> (search_level + 1)) >= 12
+        {
+            search_level += 1;
+        }
+        let search_level = search_level.min(lmax.max(2));
+        let mut sref = Region::default();
+        let ss = 1i64 << search_level;
+        let sm = ss * 2;
+        sref.prepare(
+            frame0,
+            roi.x as i64 - sm,
+            roi.y as i64 - sm,
+            round_up(roi.w as i64 + 2 * sm, ss) as usize,
+            round_up(roi.h as i64 + 2 * sm, ss) as usize,
+            search_level,
+            params,
+            false,
+        );
+        let search_tmpl = crop(
+            sref.pyr.level(search_level),
+            2,
+            2,
+            (roi.w as usize >> search_level).max(1),
+            (roi.h as usize >> search_level).max(1),
+        );
+        let xcheck_tmpl = crop(
+            reference.pyr.level(0),
+            (roi.x as i64 - ox) as usize,
+            (roi.y as i64 - oy) as usize,
+            roi.w as usize,
+            roi.h as usize,
+        );
+        let n = points.len();
         Ok(Self {
             roi,
             params: params.clone(),
-            points: vec![roi.centre()],
-            last: (0.0, 0.0),
+            lmax,
+            points,
+            reference,
+            ref_w,
+            ref_h,
+            search_tmpl,
+            search_level,
+            xcheck_tmpl,
+            min_eig,
+            frame_no: 0,
+            last: Some((0, 0.0, 0.0)),
+            prev: None,
+            innovations: [0.0; 4],
+            cur: Region::default(),
+            search: Region::default(),
+            map: ScoreMap::default(),
+            scratch: LkScratch::default(),
+            results: Vec::with_capacity(n),
+            best_results: Vec::with_capacity(n),
+            sort_buf: Vec::with_capacity(n),
+            current_xy: Vec::with_capacity(n),
         })
     }
 
@@ -105,18 +537,562 @@ impl TargetTracker {
         &self.params
     }
 
-    /// Feature points in frame 0 coordinates.
-    pub fn points(&self) -> &[(f64, f64)] {
-        &self.points
+    /// Feature points (window centres) in frame 0 coordinates.
+    pub fn points(&self) -> Vec<(f64, f64)> {
+        self.points.iter().map(|p| (p.x, p.y)).collect()
+    }
+
+    /// Where each point was found in the last frame (frame coordinates) and whether it was an
+    /// inlier; for drawing overlays.
+    pub fn current_points(&self) -> &[(f64, f64, bool)] {
+        &self.current_xy
+    }
+
+    /// Size of the reference region kept per level-0 pixel count (for memory accounting).
+    pub fn reference_size(&self) -> (usize, usize) {
+        (self.ref_w, self.ref_h)
+    }
+
+    /// The displacement predicted for the next frame from the motion so far.
+    fn predict(&self) -> ((f64, f64), bool) {
+        let k = self.frame_no;
+        match (self.last, self.prev) {
+            (Some((k1, x1, y1)), Some((k2, x2, y2))) if k - k1 <= 3 && k1 > k2 => {
+                let gap = (k1 - k2) as f64;
+                let (vx, vy) = ((x1 - x2) / gap, (y1 - y2) / gap);
+                let ahead = (k - k1) as f64;
+                ((x1 + vx * ahead, y1 + vy * ahead), true)
+            }
+            (Some((_, x1, y1)), _) => ((x1, y1), false),
+            _ => ((0.0, 0.0), false),
+        }
     }
 
     /// Tracks one frame (same size as frame 0; [`super::Tracker`] checks that).
-    pub fn track(&mut self, _frame: &Frame) -> Result<Measurement, TrackError> {
+    pub fn track(&mut self, frame: &Frame) -> Result<Measurement, TrackError> {
+        self.frame_no += 1;
+        let (pred, with_velocity) = self.predict();
+        let hold = self.last.map(|(_, x, y)| (x, y)).unwrap_or((0.0, 0.0));
+        let lost_gap = self.last.map(|(k, _, _)| self.frame_no - k > 1).unwrap_or(true);
+        let first = self.frame_no == 1;
+
+        if matches!(self.params.method, Method::Template | Method::TemplateSsd) {
+            return Ok(self.track_template(frame, pred));
+        }
+
+        // Levels needed for the expected error of the prediction.
+        let uncertainty = if lost_gap || first {
+            f64::INFINITY
+        } else {
+            self.innovations.iter().cloned().fold(0.0, f64::max) * 2.0 + 0.5
+        };
+        let mut l_use = 0usize;
+        while l_use < self.lmax && BASIN_LEVEL_PX * (1u64 << l_use) as f64 <= uncertainty {
+            l_use += 1;
+        }
+
+        let npts = self.points.len();
+        let good = |a: &Attempt, p: &TrackParams| {
+            a.share(npts) >= p.min_inlier_share && a.zncc >= p.ok_zncc
+        };
+        let mut best = self.attempt(frame, pred, l_use);
+        std::mem::swap(&mut self.best_results, &mut self.results);
+        let mut reacquired = false;
+        let consider = |this: &mut Self, a: Attempt, best: &mut Attempt| {
+            if a.merit(npts) > best.merit(npts) + 1e-6 {
+                *best = a;
+                std::mem::swap(&mut this.best_results, &mut this.results);
+                true
+            } else {
+                false
+            }
+        };
+        if !good(&best, &self.params) && l_use < self.lmax {
+            let a = self.attempt(frame, pred, self.lmax);
+            consider(self, a, &mut best);
+        }
+        if !good(&best, &self.params) && with_velocity {
+            let a = self.attempt(frame, hold, self.lmax);
+            consider(self, a, &mut best);
+        }
+        if !good(&best, &self.params) && self.params.reacquire && self.params.search_radius_px > 0 {
+            let cands = self.search_candidates(frame, pred);
+            for c in cands {
+                let a = self.attempt(frame, c, self.lmax);
+                if consider(self, a, &mut best) {
+                    reacquired = true;
+                }
+                if good(&best, &self.params) {
+                    break;
+                }
+            }
+        }
+
+        // Status.
+        let share = best.share(npts);
+        // Fewer than a quarter of the points agreeing is no measurement at all.
+        let lost = best.inliers == 0 || share < 0.25 || best.zncc < self.params.min_zncc;
+        let mut quality = Quality {
+            inliers: best.inliers,
+            points: npts as u32,
+            zncc: best.zncc,
+            residual: best.rms,
+            min_eig: self.min_eig,
+            fb_error_px: f32::NAN,
+            crosscheck_px: f32::NAN,
+            spread_px: best.spread,
+            levels: best.levels,
+            reacquired,
+        };
+        self.current_xy.clear();
+        for (p, r) in self.points.iter().zip(&self.best_results) {
+            self.current_xy.push((p.x + r.dx, p.y + r.dy, r.usable));
+        }
+        if lost {
+            return Ok(Measurement {
+                dx_px: pred.0,
+                dy_px: pred.1,
+                status: Status::Lost,
+                quality,
+            });
+        }
+        let mut status = if good(&best, &self.params) {
+            Status::Ok
+        } else {
+            Status::Suspect
+        };
+        if self.params.crosscheck_px > 0.0 {
+            // `None` (the region of the last attempt does not cover the result) is no verdict.
+            if let Some(dist) = self.crosscheck(best.dx, best.dy) {
+                quality.crosscheck_px = dist as f32;
+                if dist > self.params.crosscheck_px as f64 {
+                    status = status.worst(Status::Suspect);
+                }
+            }
+        }
+        // Remember the motion.
+        let innov = ((best.dx - pred.0).powi(2) + (best.dy - pred.1).powi(2)).sqrt();
+        self.innovations.rotate_left(1);
+        self.innovations[3] = if lost_gap { 0.0 } else { innov };
+        if lost_gap {
+            self.innovations = [innov.min(8.0); 4];
+        }
+        self.prev = self.last;
+        self.last = Some((self.frame_no, best.dx, best.dy));
         Ok(Measurement {
-            dx_px: self.last.0,
-            dy_px: self.last.1,
-            status: Status::Lost,
-            quality: Quality::default(),
+            dx_px: best.dx,
+            dy_px: best.dy,
+            status,
+            quality,
         })
+    }
+
+    /// One attempt: every point solved from `start` (frame px) using levels `0..=top`.
+    /// Per-point results land in `self.results`.
+    fn attempt(&mut self, frame: &Frame, start: (f64, f64), top: usize) -> Attempt {
+        let p = &self.params;
+        let top = match p.method {
+            Method::Lk | Method::Warp => 0,
+            _ => top.min(self.lmax),
+        };
+        let s = 1i64 << top;
+        let max_half = self
+            .points
+            .iter()
+            .flat_map(|pt| pt.levels.iter().take(top + 1).enumerate())
+            .filter_map(|(l, t)| t.as_ref().map(|t| (t.half as i64) << l))
+            .max()
+            .unwrap_or(0);
+        let margin = round_up(max_half + s * (3 + REACH_LEVEL_PX), s);
+        let shift_x = (start.0 / s as f64).round() as i64 * s;
+        let shift_y = (start.1 / s as f64).round() as i64 * s;
+        let cx = self.roi.x as i64 + shift_x - margin;
+        let cy = self.roi.y as i64 + shift_y - margin;
+        let w = round_up(self.roi.w as i64 + 2 * margin, s) as usize;
+        let h = round_up(self.roi.h as i64 + 2 * margin, s) as usize;
+        self.cur.prepare(frame, cx, cy, w, h, top, p, true);
+
+        self.results.clear();
+        let (ref_ox, ref_oy) = (self.reference.ox, self.reference.oy);
+        for pt in &self.points {
+            let mut d = start;
+            let mut ok = true;
+            for l in (0..=top).rev() {
+                let Some(tm) = pt.levels[l].as_ref() else {
+                    continue;
+                };
+                let sc = (1i64 << l) as f64;
+                let off = LevelOffset {
+                    x: ((ref_ox - cx) >> l) as f64,
+                    y: ((ref_oy - cy) >> l) as f64,
+                };
+                let mut dl = (d.0 / sc, d.1 / sc);
+                let cur = &self.cur.coeffs[l];
+                let out = match p.method {
+                    Method::Lk | Method::Pyramid => {
+                        lk::solve_once(tm, cur, p.interp, p.gradient, off, &mut dl, &mut self.scratch)
+                    }
+                    _ => {
+                        let tol = if l == 0 {
+                            p.tolerance_px as f64
+                        } else {
+                            0.02f64.max(p.tolerance_px as f64)
+                        };
+                        lk::solve_iterative(
+                            tm,
+                            cur,
+                            p.interp,
+                            off,
+                            &mut dl,
+                            p.max_iterations,
+                            tol,
+                            &mut self.scratch,
+                        )
+                    }
+                };
+                if !out.valid {
+                    ok = false;
+                    break;
+                }
+                d = (dl.0 * sc, dl.1 * sc);
+            }
+            let mut r = PointResult {
+                dx: d.0,
+                dy: d.1,
+                ..Default::default()
+            };
+            if ok {
+                if let Some(tm) = pt.levels[0].as_ref() {
+                    let off = LevelOffset {
+                        x: (ref_ox - cx) as f64,
+                        y: (ref_oy - cy) as f64,
+                    };
+                    if let Some((z, rms)) =
+                        lk::zncc_at(tm, &self.cur.coeffs[0], p.interp, off, d, &mut self.scratch)
+                    {
+                        r.zncc = z;
+                        r.rms = rms;
+                        r.usable = z >= p.min_zncc;
+                    }
+                }
+            }
+            self.results.push(r);
+        }
+        let mut a = combine(&mut self.results, p.inlier_px as f64, &mut self.sort_buf);
+        a.levels = top as u32;
+        a
+    }
+
+    /// Candidate displacements from a ZNCC template search around `centre` (frame px), best
+    /// first.
+    fn search_candidates(&mut self, frame: &Frame, centre: (f64, f64)) -> Vec<(f64, f64)> {
+        let ls = self.search_level;
+        let s = 1i64 << ls;
+        let r = self.params.search_radius_px as i64;
+        let (cx, cy) = (centre.0.round() as i64, centre.1.round() as i64);
+        let ox = self.roi.x as i64 + cx - r;
+        let oy = self.roi.y as i64 + cy - r;
+        let w = round_up(self.roi.w as i64 + 2 * r, s) as usize;
+        let h = round_up(self.roi.h as i64 + 2 * r, s) as usize;
+        self.search.prepare(frame, ox, oy, w, h, ls, &self.params, false);
+        let img = self.search.pyr.level(ls);
+        let stride = if self.search_tmpl.width() * self.search_tmpl.height() > 2500 {
+            2
+        } else {
+            1
+        };
+        score_map(
+            img,
+            &self.search_tmpl,
+            Score::Zncc,
+            0,
+            0,
+            img.width() as i64,
+            img.height() as i64,
+            stride,
+            &mut self.map,
+        );
+        let sep = (self.search_tmpl.width().min(self.search_tmpl.height()) / 3).max(2);
+        self.map
+            .peaks(3, sep)
+            .into_iter()
+            .filter(|m| m.score > 0.3)
+            .map(|m| {
+                (
+                    (ox as f64 + m.x * s as f64) - self.roi.x as f64,
+                    (oy as f64 + m.y * s as f64) - self.roi.y as f64,
+                )
+            })
+            .collect()
+    }
+
+    /// ZNCC template match of the whole region around the LK result; returns the distance
+    /// between the two, px, or `None` when the region left the prepared area.
+    fn crosscheck(&mut self, dx: f64, dy: f64) -> Option<f64> {
+        let img = self.cur.pyr.level(0);
+        let px = (self.roi.x as f64 + dx - self.cur.ox as f64).round() as i64;
+        let py = (self.roi.y as f64 + dy - self.cur.oy as f64).round() as i64;
+        let stride = if self.xcheck_tmpl.width() * self.xcheck_tmpl.height() > 4096 {
+            2
+        } else {
+            1
+        };
+        score_map(
+            img,
+            &self.xcheck_tmpl,
+            Score::Zncc,
+            px - 2,
+            py - 2,
+            px + 2,
+            py + 2,
+            stride,
+            &mut self.map,
+        );
+        let m = self.map.best()?;
+        let tx = m.x + self.cur.ox as f64 - self.roi.x as f64;
+        let ty = m.y + self.cur.oy as f64 - self.roi.y as f64;
+        Some(((tx - dx).powi(2) + (ty - dy).powi(2)).sqrt())
+    }
+
+    /// The `template` method: ZNCC matching of the whole region, no LK.
+    fn track_template(&mut self, frame: &Frame, pred: (f64, f64)) -> Measurement {
+        let r = (self.innovations.iter().cloned().fold(0.0, f64::max) * 2.0 + 4.0)
+            .min(self.params.search_radius_px.max(4) as f64) as i64;
+        let first_or_gap = self
+            .last
+            .map(|(k, _, _)| self.frame_no - k > 1)
+            .unwrap_or(true)
+            || self.frame_no == 1;
+        let r = if first_or_gap {
+            self.params.search_radius_px.max(4) as i64
+        } else {
+            r
+        };
+        let (sx, sy) = (pred.0.round() as i64, pred.1.round() as i64);
+        let ox = self.roi.x as i64 + sx - r - 2;
+        let oy = self.roi.y as i64 + sy - r - 2;
+        let w = (self.roi.w as i64 + 2 * r + 4) as usize;
+        let h = (self.roi.h as i64 + 2 * r + 4) as usize;
+        self.cur.prepare(frame, ox, oy, w, h, 0, &self.params, false);
+        let score = if self.params.method == Method::TemplateSsd {
+            Score::Ssd
+        } else {
+            Score::Zncc
+        };
+        let img = self.cur.pyr.level(0);
+        score_map(img, &self.xcheck_tmpl, score, 0, 0, w as i64, h as i64, 1, &mut self.map);
+        let mut found = self.map.best();
+        if let (Some(m), Score::Ssd) = (found.as_mut(), score) {
+            // Judge an SSD match by its correlation, which is comparable across scenes.
+            let (ix, iy) = (m.x.round() as i64, m.y.round() as i64);
+            let mut one = ScoreMap::default();
+            score_map(img, &self.xcheck_tmpl, Score::Zncc, ix, iy, ix, iy, 1, &mut one);
+            m.score = one.scores.first().copied().unwrap_or(-1.0);
+        }
+        let quality = Quality {
+            points: 1,
+            fb_error_px: f32::NAN,
+            crosscheck_px: f32::NAN,
+            min_eig: self.min_eig,
+            ..Default::default()
+        };
+        match found {
+            Some(m) if m.score >= self.params.min_zncc => {
+                let dx = ox as f64 + m.x - self.roi.x as f64;
+                let dy = oy as f64 + m.y - self.roi.y as f64;
+                let innov = ((dx - pred.0).powi(2) + (dy - pred.1).powi(2)).sqrt();
+                self.innovations.rotate_left(1);
+                self.innovations[3] = innov;
+                self.prev = self.last;
+                self.last = Some((self.frame_no, dx, dy));
+                Measurement {
+                    dx_px: dx,
+                    dy_px: dy,
+                    status: if m.score >= self.params.ok_zncc {
+                        Status::Ok
+                    } else {
+                        Status::Suspect
+                    },
+                    quality: Quality {
+                        inliers: 1,
+                        zncc: m.score,
+                        ..quality
+                    },
+                }
+            }
+            other => Measurement {
+                dx_px: pred.0,
+                dy_px: pred.1,
+                status: Status::Lost,
+                quality: Quality {
+                    zncc: other.map(|m| m.score).unwrap_or(f32::NAN),
+                    ..quality
+                },
+            },
+        }
+    }
+}
+
+/// Robust combination of point results: median consensus, inliers within `inlier_px` or three
+/// robust standard deviations, mean of the inliers. Marks non-inliers unusable.
+fn combine(results: &mut [PointResult], inlier_px: f64, buf: &mut Vec<f64>) -> Attempt {
+    let usable = results.iter().filter(|r| r.usable).count();
+    if usable == 0 {
+        return Attempt::default();
+    }
+    buf.clear();
+    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.dx));
+    let mx = median(buf);
+    buf.clear();
+    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.dy));
+    let my = median(buf);
+    buf.clear();
+    buf.extend(
+        results
+            .iter()
+            .filter(|r| r.usable)
+            .map(|r| ((r.dx - mx).powi(2) + (r.dy - my).powi(2)).sqrt()),
+    );
+    let mad = median(buf);
+    let thresh = inlier_px.max(3.0 * 1.4826 * mad).min(inlier_px * 4.0);
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0u32);
+    for r in results.iter_mut() {
+        if r.usable && ((r.dx - mx).powi(2) + (r.dy - my).powi(2)).sqrt() <= thresh {
+            sx += r.dx;
+            sy += r.dy;
+            n += 1;
+        } else {
+            r.usable = false;
+        }
+    }
+    if n == 0 {
+        return Attempt::default();
+    }
+    let (dx, dy) = (sx / n as f64, sy / n as f64);
+    buf.clear();
+    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.zncc as f64));
+    let zncc = median(buf) as f32;
+    buf.clear();
+    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.rms as f64));
+    let rms = median(buf) as f32;
+    buf.clear();
+    buf.extend(
+        results
+            .iter()
+            .filter(|r| r.usable)
+            .map(|r| ((r.dx - dx).powi(2) + (r.dy - dy).powi(2)).sqrt()),
+    );
+    let spread = (1.4826 * median(buf)) as f32;
+    Attempt {
+        dx,
+        dy,
+        inliers: n,
+        zncc,
+        rms,
+        spread,
+        levels: 0,
+    }
+}
+
+/// Median of `v` (reordered); 0 for an empty slice.
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+fn round_up(v: i64, m: i64) -> i64 {
+    (v + m - 1).div_euclid(m) * m
+}
+
+fn crop(src: &ImageF32, x: usize, y: usize, w: usize, h: usize) -> ImageF32 {
+    let mut out = ImageF32::new(w, h);
+    for r in 0..h {
+        for c in 0..w {
+            let sx = (x + c).min(src.width() - 1);
+            let sy = (y + r).min(src.height() - 1);
+            out.set(c, r, src.get(sx, sy));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::track::testscene::Texture;
+    use crate::track::Tracker;
+
+    /// Tracks `frames` (with the truth per frame) and returns (rms, max error, ok share).
+    pub(crate) fn run(
+        frames: &[(Frame, (f64, f64))],
+        roi: Roi,
+        p: &TrackParams,
+    ) -> (f64, f64, f64, Vec<Measurement>) {
+        let mut t = TargetTracker::new(&frames[0].0, roi, p).unwrap();
+        let (mut se, mut mx, mut ok) = (0.0, 0.0f64, 0usize);
+        let mut ms = Vec::new();
+        for (f, (tx, ty)) in &frames[1..] {
+            let m = t.track(f).unwrap();
+            let e = ((m.dx_px - tx).powi(2) + (m.dy_px - ty).powi(2)).sqrt();
+            se += e * e;
+            mx = mx.max(e);
+            ok += (m.status == Status::Ok) as usize;
+            ms.push(m);
+        }
+        let n = (frames.len() - 1) as f64;
+        ((se / n).sqrt(), mx, ok as f64 / n, ms)
+    }
+
+    fn sine_frames(n: usize, amp: f64, noise: f64, gain_ramp: f64) -> Vec<(Frame, (f64, f64))> {
+        let tex = Texture::new(7, 60, 0.9);
+        (0..n)
+            .map(|k| {
+                let t = k as f64 / 60.0;
+                let d = (0.3 * amp * (std::f64::consts::TAU * 0.5 * t).sin(), amp * (std::f64::consts::TAU * 0.5 * t).sin());
+                let g = 1.0 + gain_ramp * (k as f64 / n as f64);
+                (tex.frame(160, 160, d.0, d.1, g, noise, k as u64), d)
+            })
+            .collect()
+    }
+
+    #[test]
+    #[ignore]
+    fn explore() {
+        let part = std::env::var("PART").unwrap_or_default();
+        let tex = Texture::new(3, 60, 0.9);
+        let roi = Roi { x: 48, y: 48, w: 64, h: 64 };
+        if part.contains('a') {
+            let d = (0.5, 0.5);
+            let frames = vec![
+                (tex.frame(160, 160, 0.0, 0.0, 1.0, 0.0, 0), (0.0, 0.0)),
+                (tex.frame(160, 160, d.0, d.1, 1.0, 0.0, 1), d),
+            ];
+            for sigma in [1.0, 1.5, 2.0, 2.5, 3.0] {
+                for g in [Gradient::Central, Gradient::Central5, Gradient::SobelSecond] {
+                    let p = TrackParams { method: Method::Lk, gradient: g, smooth_sigma_px: sigma, ..Default::default() };
+                    let (rms, _mx, _ok, ms) = run(&frames, roi, &p);
+                    println!("lk0.5 sigma {sigma} {g}: err {rms:.4} {:?}", (ms[0].dx_px, ms[0].dy_px));
+                }
+            }
+        }
+        if part.contains('b') {
+            for (noise, ramp) in [(2.0, 0.0), (0.0, 0.3), (0.0, -0.3)] {
+                let frames = sine_frames(300, 39.37, noise, ramp);
+                let roi = Roi { x: 40, y: 40, w: 80, h: 80 };
+                for sigma in [0.0, 1.0, 1.5] {
+                    let p = TrackParams { smooth_sigma_px: sigma, ..Default::default() };
+                    let (rms, mx, ok, _) = run(&frames, roi, &p);
+                    println!("sine noise {noise} ramp {ramp} sigma {sigma}: rms {rms:.5} max {mx:.5} ok {ok:.3}");
+                }
+            }
+        }
     }
 }
