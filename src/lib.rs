@@ -1,3 +1,4 @@
 //! dispwatch: camera-based structural displacement monitoring.
 pub mod capture;
+pub mod cmd;
 pub mod track;

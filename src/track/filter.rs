@@ -69,15 +69,15 @@ pub fn correlate_rows(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
     for y in 0..h {
         let s = src.row(y);
         let d = dst.row_mut(y);
-        // Interior: no clamping, so the compiler can vectorise the inner loop.
+        // Interior: no clamping, tap by tap over the whole row so the loop vectorises.
         if w > 2 * r {
-            for x in r..w - r {
-                let win = &s[x - r..x + r + 1];
-                let mut acc = 0.0f32;
-                for (kv, sv) in kernel.iter().zip(win) {
-                    acc += kv * sv;
+            let n = w - 2 * r;
+            let out = &mut d[r..r + n];
+            out.fill(0.0);
+            for (i, kv) in kernel.iter().enumerate() {
+                for (o, sv) in out.iter_mut().zip(&s[i..i + n]) {
+                    *o += kv * sv;
                 }
-                d[x] = acc;
             }
         }
         let edge = |x: usize| {

@@ -124,6 +124,39 @@ impl LevelTemplate {
     }
 }
 
+/// Sum of `a[i] * b[i]` with eight independent accumulators, so it vectorises (a plain
+/// sequential float sum cannot be reordered by the compiler).
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    let mut s: f32 = acc.iter().sum();
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+/// Sum of `a[i]`, vectorised like [`dot`].
+#[inline]
+fn sum(a: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let ca = a.chunks_exact(8);
+    let ra = ca.remainder();
+    for x in ca {
+        for i in 0..8 {
+            acc[i] += x[i];
+        }
+    }
+    acc.iter().sum::<f32>() + ra.iter().sum::<f32>()
+}
+
 /// Scratch buffers reused across calls.
 #[derive(Clone, Debug, Default)]
 pub struct LkScratch {
@@ -187,22 +220,19 @@ fn normalise_residual(tmpl: &LevelTemplate, w: &mut [f32]) -> f32 {
     for ch in 0..tmpl.nch {
         let wv = &mut w[ch * n..(ch + 1) * n];
         let t = &tmpl.t[ch * n..(ch + 1) * n];
-        let mean = wv.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
-        let mut ss = 0.0f64;
-        let mut cross = 0.0f64;
-        for (v, &tv) in wv.iter().zip(t) {
-            let z = *v as f64 - mean;
-            ss += z * z;
-            cross += z * tv as f64;
-        }
+        let mean = sum(wv) / n as f32;
+        wv.iter_mut().for_each(|v| *v -= mean);
+        let ss = dot(wv, wv);
+        // The template is zero-mean, so the cross term needs no mean correction.
+        let cross = dot(wv, t);
         let wnorm = ss.sqrt();
-        let tn = tmpl.tnorm[ch] as f64;
+        let tn = tmpl.tnorm[ch];
         let gain = if wnorm > 1e-9 { tn / wnorm } else { 0.0 };
         for (v, &tv) in wv.iter_mut().zip(t) {
-            *v = ((*v as f64 - mean) * gain) as f32 - tv;
+            *v = *v * gain - tv;
         }
         zsum += if wnorm > 1e-9 && tn > 1e-9 {
-            (cross / (wnorm * tn)) as f32
+            cross / (wnorm * tn)
         } else {
             0.0
         };
@@ -231,11 +261,8 @@ pub fn solve_iterative(
             return out;
         }
         normalise_residual(tmpl, &mut s.win);
-        let (mut bx, mut by) = (0.0f64, 0.0f64);
-        for ((e, gx), gy) in s.win.iter().zip(&tmpl.gx).zip(&tmpl.gy) {
-            bx += (gx * e) as f64;
-            by += (gy * e) as f64;
-        }
+        let bx = dot(&s.win, &tmpl.gx) as f64;
+        let by = dot(&s.win, &tmpl.gy) as f64;
         let ux = ha * bx + hb * by;
         let uy = hb * bx + hc * by;
         if !ux.is_finite() || !uy.is_finite() {

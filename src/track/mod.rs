@@ -21,8 +21,7 @@ pub mod params;
 pub mod pyramid;
 pub mod target;
 pub mod template;
-#[cfg(test)]
-pub(crate) mod testscene;
+pub mod testscene;
 mod tracker;
 
 pub use image::{Frame, FramePixels, Image, ImageF32};

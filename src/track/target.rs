@@ -832,11 +832,9 @@ impl TargetTracker {
         let img = self.cur.pyr.level(0);
         let px = (self.roi.x as f64 + dx - self.cur.ox as f64).round() as i64;
         let py = (self.roi.y as f64 + dy - self.cur.oy as f64).round() as i64;
-        let stride = if self.xcheck_tmpl.width() * self.xcheck_tmpl.height() > 4096 {
-            2
-        } else {
-            1
-        };
+        // About a thousand template samples: plenty to check a result to a fraction of a px.
+        let area = self.xcheck_tmpl.width() * self.xcheck_tmpl.height();
+        let stride = ((area as f64 / 1000.0).sqrt().floor() as usize).max(1);
         score_map(
             img,
             &self.xcheck_tmpl,

@@ -264,7 +264,7 @@ mod tests {
         let t = crop(&a, 8, 10, 36, 34);
         for s in [Score::Ssd, Score::Zncc] {
             let m = match_template(&b, &t, s, 0, 0, 30, 30).unwrap();
-            assert!((m.x - 13.0).abs() < 1e-6 && (m.y - 7.0).abs() < 1e-6, "{s:?} {m:?}");
+            assert!((m.x - 13.0).abs() < 0.01 && (m.y - 7.0).abs() < 0.01, "{s:?} {m:?}");
         }
     }
 

@@ -1,4 +1,4 @@
-//! Exactly shiftable test scenes for the numeric core's own tests: a band-limited random texture
+//! Exactly shiftable test scenes for the numeric core's tests and benchmarks: a band-limited random texture
 //! (a sum of sinusoids up to 0.9 rad/px) evaluated analytically at any sub-pixel offset, so the
 //! true motion is known exactly. The `synth` module makes the realistic sequences; this one keeps
 //! `track` testable on its own.
@@ -42,9 +42,35 @@ impl Texture {
         120.0 + 45.0 * v / norm
     }
 
+    /// A frame of size `w` x `h`, flat grey except the rectangles in `patches` (x, y, w, h),
+    /// which show the texture moved by `(dx, dy)`: cheap to make at 4K for benchmarks, since the
+    /// tracker reads only around its targets.
+    pub fn sparse_frame(&self, w: usize, h: usize, patches: &[(usize, usize, usize, usize)], dx: f64, dy: f64) -> Frame {
+        let mut img = ImageF32::new(w, h);
+        img.data_mut().fill(120.0);
+        for &(px, py, pw, ph) in patches {
+            for y in py..(py + ph).min(h) {
+                for x in px..(px + pw).min(w) {
+                    img.set(x, y, self.at(x as f64 - dx, y as f64 - dy) as f32);
+                }
+            }
+        }
+        Frame::from_f32_u8(&img)
+    }
+
     /// A `w` x `h` frame of the texture moved by `(dx, dy)` (content at `x` in frame 0 is at
     /// `x + dx`), brightness times `gain`, plus `noise` from `seed`, quantised to 8 bits.
-    pub fn frame(&self, w: usize, h: usize, dx: f64, dy: f64, gain: f64, noise: f64, seed: u64) -> Frame {
+    #[allow(clippy::too_many_arguments)]
+    pub fn frame(
+        &self,
+        w: usize,
+        h: usize,
+        dx: f64,
+        dy: f64,
+        gain: f64,
+        noise: f64,
+        seed: u64,
+    ) -> Frame {
         let mut img = ImageF32::new(w, h);
         let mut s = seed.wrapping_mul(0x2545_F491_4F6C_DD1D) | 1;
         let mut next = move || {

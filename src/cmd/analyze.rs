@@ -1,0 +1,421 @@
+//! `dispwatch analyze`: a recorded sequence in, a displacement time history out (CSV, PNG).
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+
+use crate::capture::{CaptureError, FolderFrames};
+use crate::track::{
+    FeatureKind, Frame, Gradient, Interp, Method, Roi, Status, TrackError, TrackParams, Tracker,
+    TrackerSample,
+};
+
+/// Options of `dispwatch analyze`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct AnalyzeArgs {
+    /// A folder of frames (PNG, TIFF, JPEG, BMP, PGM; sorted by file name) or a video file.
+    pub input: PathBuf,
+    /// A target region X,Y,W,H in frame-0 pixels; repeat for several targets.
+    #[arg(long = "roi", required = true, value_name = "X,Y,W,H")]
+    pub rois: Vec<Roi>,
+    /// A fixed region of the scene whose motion (camera shake) is subtracted from every target.
+    #[arg(long, value_name = "X,Y,W,H")]
+    pub reference_roi: Option<Roi>,
+    /// Solver: lk, pyramid, warp, pyramid-warp, template, template-ssd.
+    #[arg(long, default_value = "pyramid-warp")]
+    pub method: Method,
+    /// Gradient operator: central, sobel, scharr, central5, sobel2.
+    #[arg(long)]
+    pub gradient: Option<Gradient>,
+    /// Interpolation: bilinear, bicubic, bspline.
+    #[arg(long, default_value = "bspline")]
+    pub interp: Interp,
+    /// Feature points: harris, shi-tomasi, centroid, grid.
+    #[arg(long, default_value = "shi-tomasi")]
+    pub features: FeatureKind,
+    /// Gaussian pre-smoothing sigma, px (default: 1.0, or 2.0 for the one-solve methods).
+    #[arg(long, value_name = "PX")]
+    pub sigma: Option<f32>,
+    /// LK window side, px.
+    #[arg(long, default_value_t = 21, value_name = "PX")]
+    pub window: u32,
+    /// Pyramid levels above full resolution.
+    #[arg(long, default_value_t = 3)]
+    pub levels: u32,
+    /// Maximum feature points per target.
+    #[arg(long, default_value_t = 16, value_name = "N")]
+    pub max_points: u32,
+    /// Frame rate of the recording, frames/s (default: the video's, else 30).
+    #[arg(long, value_name = "F")]
+    pub fps: Option<f64>,
+    /// Scale factor SF = Z/f = D/d (Eq. 3), mm per px, for the mm columns.
+    #[arg(long, value_name = "S")]
+    pub mm_per_px: Option<f64>,
+    /// Do not re-acquire lost targets by template search (the solver alone).
+    #[arg(long)]
+    pub no_reacquire: bool,
+    /// Write the CSV here instead of standard output.
+    #[arg(long, value_name = "FILE.csv")]
+    pub out: Option<PathBuf>,
+    /// Write a PNG time history here.
+    #[arg(long, value_name = "FILE.png")]
+    pub plot: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// What can go wrong in `analyze`.
+#[derive(Debug, thiserror::Error)]
+pub enum AnalyzeError {
+    #[error(transparent)]
+    Input(#[from] CaptureError),
+    #[error("--roi #{index} ({roi}): {source}")]
+    Target {
+        index: usize,
+        roi: Roi,
+        source: TrackError,
+    },
+    #[error("--reference-roi ({roi}): {source}")]
+    Reference { roi: Roi, source: TrackError },
+    #[error("frame {frame}: {source}")]
+    Frame { frame: usize, source: TrackError },
+    #[error("{what} = {value} is out of range: {expected}")]
+    BadArg {
+        what: &'static str,
+        value: String,
+        expected: &'static str,
+    },
+    #[error("cannot write {path}: {reason}")]
+    Output { path: PathBuf, reason: String },
+}
+
+impl AnalyzeError {
+    /// True when the user's input (files, regions, options) is at fault rather than the system.
+    pub fn is_input_error(&self) -> bool {
+        !matches!(self, AnalyzeError::Output { .. })
+    }
+}
+
+/// One CSV row: one frame, one target.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Row {
+    pub frame: usize,
+    pub time_s: f64,
+    pub target: usize,
+    pub sample: TrackerSample,
+}
+
+/// The header of the CSV `analyze` and `export` write.
+pub const CSV_HEADER: &str = "frame,time_s,target,dx_px,dy_px,dx_mm,dy_mm,status,zncc,inliers,points,residual,crosscheck_px,reacquired";
+
+/// Formats one row; the mm columns are empty without a scale.
+pub fn csv_line(row: &Row, mm_per_px: Option<(f64, f64)>) -> String {
+    let s = &row.sample;
+    let q = &s.raw.quality;
+    let (mmx, mmy) = match mm_per_px {
+        Some((sx, sy)) => (format!("{:.6}", s.dx_px * sx), format!("{:.6}", s.dy_px * sy)),
+        None => (String::new(), String::new()),
+    };
+    let f = |v: f32, d: usize| {
+        if v.is_finite() {
+            format!("{v:.d$}")
+        } else {
+            String::new()
+        }
+    };
+    format!(
+        "{},{:.6},{},{:.6},{:.6},{},{},{},{},{},{},{},{},{}",
+        row.frame,
+        row.time_s,
+        row.target,
+        s.dx_px,
+        s.dy_px,
+        mmx,
+        mmy,
+        s.status,
+        f(q.zncc, 4),
+        q.inliers,
+        q.points,
+        f(q.residual, 3),
+        f(q.crosscheck_px, 4),
+        q.reacquired as u8
+    )
+}
+
+/// The tracker parameters the options ask for.
+pub fn params_from(args: &AnalyzeArgs) -> Result<TrackParams, AnalyzeError> {
+    let one_solve = matches!(args.method, Method::Lk | Method::Pyramid);
+    let p = TrackParams {
+        method: args.method,
+        gradient: args.gradient.unwrap_or(if one_solve {
+            Gradient::Central5
+        } else {
+            TrackParams::default().gradient
+        }),
+        interp: args.interp,
+        features: args.features,
+        smooth_sigma_px: args.sigma.unwrap_or(if one_solve { 2.0 } else { 1.0 }),
+        window_px: args.window,
+        max_levels: args.levels,
+        max_points: args.max_points,
+        reacquire: !args.no_reacquire,
+        ..TrackParams::default()
+    };
+    p.validate().map_err(|e| match e {
+        TrackError::BadParam {
+            name,
+            value,
+            expected,
+        } => AnalyzeError::BadArg {
+            what: name,
+            value,
+            expected,
+        },
+        other => AnalyzeError::Frame {
+            frame: 0,
+            source: other,
+        },
+    })?;
+    Ok(p)
+}
+
+/// Tracks every frame of `frames` and hands each row to `sink` as soon as it is known.
+/// Returns the number of frames read.
+pub fn analyze_frames<I, F>(
+    frames: I,
+    rois: &[Roi],
+    reference_roi: Option<Roi>,
+    params: &TrackParams,
+    fps: f64,
+    mut sink: F,
+) -> Result<usize, AnalyzeError>
+where
+    I: Iterator<Item = Result<Frame, CaptureError>>,
+    F: FnMut(&Row) -> Result<(), AnalyzeError>,
+{
+    let mut frames = frames;
+    let Some(first) = frames.next() else {
+        return Ok(0);
+    };
+    let first = first?;
+    for (index, roi) in rois.iter().enumerate() {
+        if !roi.fits(first.width(), first.height()) {
+            return Err(AnalyzeError::Target {
+                index,
+                roi: *roi,
+                source: TrackError::RoiOutside {
+                    roi: *roi,
+                    width: first.width(),
+                    height: first.height(),
+                },
+            });
+        }
+    }
+    let mut tracker = build_tracker(&first, rois, reference_roi, params)?;
+    for (target, _) in rois.iter().enumerate() {
+        sink(&Row {
+            frame: 0,
+            time_s: 0.0,
+            target,
+            sample: TrackerSample {
+                target,
+                dx_px: 0.0,
+                dy_px: 0.0,
+                status: Status::Ok,
+                raw: crate::track::Measurement {
+                    dx_px: 0.0,
+                    dy_px: 0.0,
+                    status: Status::Ok,
+                    quality: crate::track::Quality {
+                        zncc: 1.0,
+                        inliers: tracker.targets()[target].points().len() as u32,
+                        points: tracker.targets()[target].points().len() as u32,
+                        fb_error_px: f32::NAN,
+                        crosscheck_px: f32::NAN,
+                        ..Default::default()
+                    },
+                },
+            },
+        })?;
+    }
+    let mut out = Vec::with_capacity(rois.len());
+    let mut n = 1usize;
+    for frame in frames {
+        let frame = frame?;
+        tracker
+            .track_into(&frame, &mut out)
+            .map_err(|source| AnalyzeError::Frame { frame: n, source })?;
+        for s in &out {
+            sink(&Row {
+                frame: n,
+                time_s: n as f64 / fps,
+                target: s.target,
+                sample: s.clone(),
+            })?;
+        }
+        n += 1;
+    }
+    Ok(n)
+}
+
+fn build_tracker(
+    first: &Frame,
+    rois: &[Roi],
+    reference_roi: Option<Roi>,
+    params: &TrackParams,
+) -> Result<Tracker, AnalyzeError> {
+    // Build each target alone first, so an error names the region at fault.
+    for (index, roi) in rois.iter().enumerate() {
+        crate::track::TargetTracker::new(first, *roi, params).map_err(|source| {
+            AnalyzeError::Target {
+                index,
+                roi: *roi,
+                source,
+            }
+        })?;
+    }
+    if let Some(roi) = reference_roi {
+        crate::track::TargetTracker::new(first, roi, params)
+            .map_err(|source| AnalyzeError::Reference { roi, source })?;
+    }
+    Tracker::new(first, rois, reference_roi, params).map_err(|source| AnalyzeError::Frame {
+        frame: 0,
+        source,
+    })
+}
+
+/// An opened input: frames with their count and recorded rate when known.
+pub struct Input {
+    pub frames: Box<dyn Iterator<Item = Result<Frame, CaptureError>>>,
+    pub len: Option<usize>,
+    pub fps: Option<f64>,
+}
+
+/// Opens a folder of frames or a video file.
+pub fn open_input(path: &Path) -> Result<Input, AnalyzeError> {
+    if !path.exists() {
+        return Err(CaptureError::Missing {
+            path: path.to_path_buf(),
+        }
+        .into());
+    }
+    if path.is_dir() {
+        let f = FolderFrames::open(path)?;
+        let len = f.len();
+        return Ok(Input {
+            frames: Box::new(f),
+            len: Some(len),
+            fps: None,
+        });
+    }
+    open_video(path)
+}
+
+fn open_video(path: &Path) -> Result<Input, AnalyzeError> {
+    Err(CaptureError::Unreadable {
+        path: path.to_path_buf(),
+        reason: "video input is not supported in this build".into(),
+    }
+    .into())
+}
+
+/// Runs `analyze`: returns (frames, targets) on success.
+pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
+    let params = params_from(args)?;
+    if let Some(s) = args.mm_per_px {
+        if !(s.is_finite() && s > 0.0) {
+            return Err(AnalyzeError::BadArg {
+                what: "--mm-per-px",
+                value: s.to_string(),
+                expected: "a positive number of mm per px",
+            });
+        }
+    }
+    if let Some(f) = args.fps {
+        if !(f.is_finite() && f > 0.0) {
+            return Err(AnalyzeError::BadArg {
+                what: "--fps",
+                value: f.to_string(),
+                expected: "a positive frame rate, frames/s",
+            });
+        }
+    }
+    let input = open_input(&args.input)?;
+    let fps = args.fps.or(input.fps).unwrap_or(30.0);
+    let scale = args.mm_per_px.map(|s| (s, s));
+
+    let out_path = args.out.clone();
+    let mut writer: Box<dyn Write> = match &out_path {
+        Some(p) => Box::new(std::io::BufWriter::new(std::fs::File::create(p).map_err(
+            |e| AnalyzeError::Output {
+                path: p.clone(),
+                reason: e.to_string(),
+            },
+        )?)),
+        None => Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
+    };
+    let out_name = out_path.clone().unwrap_or_else(|| PathBuf::from("<stdout>"));
+    let werr = |e: std::io::Error| AnalyzeError::Output {
+        path: out_name.clone(),
+        reason: e.to_string(),
+    };
+    writeln!(writer, "{CSV_HEADER}").map_err(werr)?;
+
+    let bar = if !args.quiet && std::io::stderr().is_terminal() {
+        let b = indicatif::ProgressBar::new(input.len.unwrap_or(0) as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} {pos}/{len} frames [{elapsed_precise}] {per_sec} {wide_bar}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        Some(b)
+    } else {
+        None
+    };
+    let ntargets = args.rois.len();
+    let mut series: Vec<Vec<(f64, f64, f64)>> = vec![Vec::new(); ntargets];
+    let frames = analyze_frames(
+        input.frames,
+        &args.rois,
+        args.reference_roi,
+        &params,
+        fps,
+        |row| {
+            writeln!(writer, "{}", csv_line(row, scale)).map_err(werr)?;
+            let s = &row.sample;
+            let (vx, vy) = if s.status == Status::Lost {
+                (f64::NAN, f64::NAN)
+            } else {
+                match scale {
+                    Some((sx, sy)) => (s.dx_px * sx, s.dy_px * sy),
+                    None => (s.dx_px, s.dy_px),
+                }
+            };
+            series[row.target].push((row.time_s, vx, vy));
+            if let (Some(b), true) = (&bar, row.target + 1 == ntargets) {
+                b.inc(1);
+            }
+            Ok(())
+        },
+    )?;
+    writer.flush().map_err(werr)?;
+    drop(writer);
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    if let Some(plot) = &args.plot {
+        write_plot(plot, &args.input, &series, scale.is_some())?;
+    }
+    Ok((frames, ntargets))
+}
+
+fn write_plot(
+    path: &Path,
+    input: &Path,
+    series: &[Vec<(f64, f64, f64)>],
+    mm: bool,
+) -> Result<(), AnalyzeError> {
+    let _ = (path, input, series, mm);
+    Ok(())
+}

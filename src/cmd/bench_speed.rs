@@ -1,0 +1,166 @@
+//! `dispwatch bench speed`: time per frame of the tracker on frames already in memory.
+//!
+//! The scenes are the analytic textures of [`crate::track::testscene`], drawn only inside
+//! patches around the targets (the rest of the frame is flat): the tracker reads only around
+//! its targets, so this measures its real cost at any frame size, and the frames are cheap to
+//! make at 4K.
+
+use std::time::Instant;
+
+use crate::track::testscene::Texture;
+use crate::track::{Frame, Roi, TrackParams, Tracker, TrackerSample};
+
+/// One speed scenario.
+#[derive(Clone, Debug)]
+pub struct SpeedCase {
+    pub name: String,
+    pub width: usize,
+    pub height: usize,
+    pub rois: Vec<Roi>,
+    pub points_per_target: u32,
+}
+
+/// The scenarios of the README's speed table.
+pub fn cases() -> Vec<SpeedCase> {
+    let mut v = Vec::new();
+    for (w, h) in [(1920usize, 1080usize), (3840, 2160)] {
+        v.push(SpeedCase {
+            name: format!("{w}x{h}, 1 target, 16 points"),
+            width: w,
+            height: h,
+            rois: vec![Roi {
+                x: (w / 2 - 60) as u32,
+                y: (h / 2 - 60) as u32,
+                w: 120,
+                h: 120,
+            }],
+            points_per_target: 16,
+        });
+        v.push(SpeedCase {
+            name: format!("{w}x{h}, 4 targets, 25 points each"),
+            width: w,
+            height: h,
+            rois: (0..4)
+                .map(|i| Roi {
+                    x: (w / 5 * (i + 1) - 70) as u32,
+                    y: (h / 2 - 70) as u32,
+                    w: 140,
+                    h: 140,
+                })
+                .collect(),
+            points_per_target: 25,
+        });
+    }
+    v
+}
+
+/// Result of one scenario.
+#[derive(Clone, Debug)]
+pub struct SpeedResult {
+    pub name: String,
+    pub points: usize,
+    pub median_ms: f64,
+    pub p99_ms: f64,
+    pub frames_per_s: f64,
+    /// Share of samples with status ok.
+    pub ok_share: f64,
+    /// Mean pyramid levels used above full resolution.
+    pub mean_levels: f64,
+}
+
+/// Makes `n` frames of a sine motion (amplitude 20 px, 2 s period at 60 fps) for `case`.
+pub fn frames_for(case: &SpeedCase, n: usize) -> Vec<Frame> {
+    let tex = Texture::new(11, 48, 0.8);
+    let margin = 120;
+    let patches: Vec<_> = case
+        .rois
+        .iter()
+        .map(|r| {
+            (
+                (r.x as usize).saturating_sub(margin),
+                (r.y as usize).saturating_sub(margin),
+                r.w as usize + 2 * margin,
+                r.h as usize + 2 * margin,
+            )
+        })
+        .collect();
+    (0..n)
+        .map(|k| {
+            let t = k as f64 / 60.0;
+            let a = (std::f64::consts::TAU * 0.5 * t).sin();
+            tex.sparse_frame(case.width, case.height, &patches, 7.0 * a, 20.0 * a)
+        })
+        .collect()
+}
+
+/// Times `rounds` passes over `frames` (after one warm-up pass) and returns per-frame figures.
+pub fn run_case(case: &SpeedCase, frames: &[Frame], rounds: usize) -> SpeedResult {
+    let params = TrackParams {
+        max_points: case.points_per_target,
+        ..TrackParams::default()
+    };
+    let mut times = Vec::with_capacity(frames.len() * rounds);
+    let mut points = 0;
+    let (mut ok, mut levels, mut samples) = (0usize, 0usize, 0usize);
+    let mut out: Vec<TrackerSample> = Vec::new();
+    for round in 0..=rounds {
+        // A fresh tracker per round, so every round replays the same motion from frame 0.
+        let Ok(mut tracker) = Tracker::new(&frames[0], &case.rois, None, &params) else {
+            break;
+        };
+        points = tracker.targets().iter().map(|t| t.points().len()).sum();
+        for f in &frames[1..] {
+            let t0 = Instant::now();
+            let r = tracker.track_into(f, &mut out);
+            let dt = t0.elapsed().as_secs_f64() * 1e3;
+            if r.is_ok() && round > 0 {
+                times.push(dt);
+                for smp in &out {
+                    ok += (smp.status == crate::track::Status::Ok) as usize;
+                    levels += smp.raw.quality.levels as usize;
+                    samples += 1;
+                }
+            }
+        }
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    let pick = |q: f64| {
+        times
+            .get(((times.len() as f64 - 1.0) * q).round() as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    let mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
+    SpeedResult {
+        name: case.name.clone(),
+        points,
+        median_ms: pick(0.5),
+        p99_ms: pick(0.99),
+        frames_per_s: 1e3 / mean,
+        ok_share: ok as f64 / samples.max(1) as f64,
+        mean_levels: levels as f64 / samples.max(1) as f64,
+    }
+}
+
+/// Runs every scenario and formats the table.
+pub fn run(quick: bool) -> String {
+    let (n, rounds) = if quick { (30, 1) } else { (120, 5) };
+    let mut s = String::from(
+        "| scenario | points | median ms/frame | p99 ms/frame | frames/s | ok | levels used |\n|---|---|---|---|---|---|---|\n",
+    );
+    for case in cases() {
+        let frames = frames_for(&case, n);
+        let r = run_case(&case, &frames, rounds);
+        s.push_str(&format!(
+            "| {} | {} | {:.3} | {:.3} | {:.0} | {:.1} % | {:.2} |\n",
+            r.name,
+            r.points,
+            r.median_ms,
+            r.p99_ms,
+            r.frames_per_s,
+            100.0 * r.ok_share,
+            r.mean_levels
+        ));
+    }
+    s
+}

@@ -1,0 +1,5 @@
+//! Command implementations behind the CLI: each takes its clap arguments and returns a result;
+//! `main.rs` only maps results to messages and exit codes.
+
+pub mod analyze;
+pub mod bench_speed;
