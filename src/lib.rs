@@ -1,4 +1,5 @@
 //! dispwatch: camera-based structural displacement monitoring.
+#![cfg_attr(test, allow(clippy::unwrap_used))]
 pub mod capture;
 pub mod cmd;
 pub mod track;

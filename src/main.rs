@@ -13,7 +13,11 @@ const EXIT_DATAERR: u8 = 65;
 const EXIT_IOERR: u8 = 74;
 
 #[derive(Parser)]
-#[command(name = "dispwatch", version, about = "Camera-based structural displacement monitoring")]
+#[command(
+    name = "dispwatch",
+    version,
+    about = "Camera-based structural displacement monitoring"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

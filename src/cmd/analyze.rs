@@ -113,7 +113,10 @@ pub fn csv_line(row: &Row, mm_per_px: Option<(f64, f64)>) -> String {
     let s = &row.sample;
     let q = &s.raw.quality;
     let (mmx, mmy) = match mm_per_px {
-        Some((sx, sy)) => (format!("{:.6}", s.dx_px * sx), format!("{:.6}", s.dy_px * sy)),
+        Some((sx, sy)) => (
+            format!("{:.6}", s.dx_px * sx),
+            format!("{:.6}", s.dy_px * sy),
+        ),
         None => (String::new(), String::new()),
     };
     let f = |v: f32, d: usize| {
@@ -278,10 +281,8 @@ fn build_tracker(
         crate::track::TargetTracker::new(first, roi, params)
             .map_err(|source| AnalyzeError::Reference { roi, source })?;
     }
-    Tracker::new(first, rois, reference_roi, params).map_err(|source| AnalyzeError::Frame {
-        frame: 0,
-        source,
-    })
+    Tracker::new(first, rois, reference_roi, params)
+        .map_err(|source| AnalyzeError::Frame { frame: 0, source })
 }
 
 /// An opened input: frames with their count and recorded rate when known.
@@ -354,7 +355,9 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
         )?)),
         None => Box::new(std::io::BufWriter::new(std::io::stdout().lock())),
     };
-    let out_name = out_path.clone().unwrap_or_else(|| PathBuf::from("<stdout>"));
+    let out_name = out_path
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("<stdout>"));
     let werr = |e: std::io::Error| AnalyzeError::Output {
         path: out_name.clone(),
         reason: e.to_string(),

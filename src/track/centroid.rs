@@ -27,7 +27,11 @@ pub fn otsu_threshold(values: &[f32]) -> f32 {
     if total == 0 {
         return 128.0;
     }
-    let sum_all: f64 = hist.iter().enumerate().map(|(i, &c)| i as f64 * c as f64).sum();
+    let sum_all: f64 = hist
+        .iter()
+        .enumerate()
+        .map(|(i, &c)| i as f64 * c as f64)
+        .sum();
     let (mut w0, mut sum0) = (0u64, 0.0f64);
     let (mut best, mut best_t) = (-1.0f64, 128usize);
     for (t, &c) in hist.iter().enumerate() {
@@ -163,7 +167,10 @@ mod tests {
         }
         let b = segment(&im).unwrap();
         assert!(!b.bright);
-        assert!((b.x - 30.0).abs() < 1e-9 && (b.y - 17.0).abs() < 1e-9, "{b:?}");
+        assert!(
+            (b.x - 30.0).abs() < 1e-9 && (b.y - 17.0).abs() < 1e-9,
+            "{b:?}"
+        );
         assert_eq!(b.bbox, (24, 11, 36, 23));
     }
 

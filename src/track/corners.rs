@@ -53,7 +53,11 @@ pub struct Corner {
 /// When `kind` is neither `Harris` nor `ShiTomasi`.
 pub fn response(img: &ImageF32, kind: FeatureKind, p: &CornerParams, out: &mut ImageF32) {
     let (w, h) = (img.width(), img.height());
-    let (mut tmp, mut gx, mut gy) = (ImageF32::default(), ImageF32::default(), ImageF32::default());
+    let (mut tmp, mut gx, mut gy) = (
+        ImageF32::default(),
+        ImageF32::default(),
+        ImageF32::default(),
+    );
     gradient(img, Gradient::Sobel, &mut tmp, &mut gx, &mut gy);
     let mut xx = ImageF32::new(w, h);
     let mut xy = ImageF32::new(w, h);
@@ -65,7 +69,11 @@ pub fn response(img: &ImageF32, kind: FeatureKind, p: &CornerParams, out: &mut I
         yy.data_mut()[i] = b * b;
     }
     let k = gaussian_kernel(p.block_sigma_px);
-    let (mut sxx, mut sxy, mut syy) = (ImageF32::default(), ImageF32::default(), ImageF32::default());
+    let (mut sxx, mut sxy, mut syy) = (
+        ImageF32::default(),
+        ImageF32::default(),
+        ImageF32::default(),
+    );
     separable(&xx, &k, &k, &mut tmp, &mut sxx);
     separable(&xy, &k, &k, &mut tmp, &mut sxy);
     separable(&yy, &k, &k, &mut tmp, &mut syy);
@@ -211,7 +219,11 @@ mod tests {
         let mut im = ImageF32::new(64, 64);
         for y in 0..64 {
             for x in 0..64 {
-                let v = if ((x / 4) + (y / 4)) % 2 == 0 { 0.0 } else { 255.0 };
+                let v = if ((x / 4) + (y / 4)) % 2 == 0 {
+                    0.0
+                } else {
+                    255.0
+                };
                 im.set(x, y, v);
             }
         }

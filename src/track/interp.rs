@@ -20,8 +20,7 @@ const POLE: f32 = -0.267_949_2; // sqrt(3) - 2
 /// Turns `img` into cubic B-spline coefficients in place (mirror boundary), so that
 /// [`sample_window`] with [`Interp::BSpline`] reproduces `img` exactly at integer positions.
 pub fn bspline_prefilter(img: &mut ImageF32, line: &mut Vec<f32>) {
-    let (w, h) = (img.width(), img.height());
-    for y in 0..h {
+    for y in 0..img.height() {
         prefilter_line(img.row_mut(y));
     }
     prefilter_columns(img, line);
@@ -225,7 +224,11 @@ mod tests {
         for &k in Interp::ALL {
             let src = if k == Interp::BSpline { &c } else { &im };
             let v = sample_point(src, k, 7.0, 9.0).unwrap();
-            assert!((v - im.get(7, 9)).abs() < 1e-3, "{k}: {v} vs {}", im.get(7, 9));
+            assert!(
+                (v - im.get(7, 9)).abs() < 1e-3,
+                "{k}: {v} vs {}",
+                im.get(7, 9)
+            );
         }
     }
 
@@ -239,7 +242,9 @@ mod tests {
             let src = if k == Interp::BSpline { &c } else { &im };
             let mut out = vec![0.0; 20 * 20];
             let mut tmp = Vec::new();
-            assert!(sample_window(src, k, 10.3, 10.6, 20, 20, &mut out, &mut tmp));
+            assert!(sample_window(
+                src, k, 10.3, 10.6, 20, 20, &mut out, &mut tmp
+            ));
             let mut e = 0.0f32;
             for r in 0..20 {
                 for q in 0..20 {
@@ -261,9 +266,45 @@ mod tests {
         let im = wave(10, 10, 0.0, 0.0);
         let mut out = vec![0.0; 4];
         let mut tmp = Vec::new();
-        assert!(!sample_window(&im, Interp::Bicubic, 0.5, 2.0, 2, 2, &mut out, &mut tmp));
-        assert!(!sample_window(&im, Interp::Bicubic, 7.5, 2.0, 2, 2, &mut out, &mut tmp));
-        assert!(!sample_window(&im, Interp::Bicubic, f64::NAN, 2.0, 2, 2, &mut out, &mut tmp));
-        assert!(sample_window(&im, Interp::Bicubic, 1.5, 2.0, 2, 2, &mut out, &mut tmp));
+        assert!(!sample_window(
+            &im,
+            Interp::Bicubic,
+            0.5,
+            2.0,
+            2,
+            2,
+            &mut out,
+            &mut tmp
+        ));
+        assert!(!sample_window(
+            &im,
+            Interp::Bicubic,
+            7.5,
+            2.0,
+            2,
+            2,
+            &mut out,
+            &mut tmp
+        ));
+        assert!(!sample_window(
+            &im,
+            Interp::Bicubic,
+            f64::NAN,
+            2.0,
+            2,
+            2,
+            &mut out,
+            &mut tmp
+        ));
+        assert!(sample_window(
+            &im,
+            Interp::Bicubic,
+            1.5,
+            2.0,
+            2,
+            2,
+            &mut out,
+            &mut tmp
+        ));
     }
 }

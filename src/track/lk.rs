@@ -333,21 +333,24 @@ pub fn solve_once(
         }
     }
     // The current window's gradients are scaled by the photometric gain, like its values.
-    let mut gains = Vec::with_capacity(tmpl.nch);
-    for ch in 0..tmpl.nch {
+    // At most two channels (intensity, or the two `sobel2` derivative images).
+    let mut gains = [0.0f64; 2];
+    if tmpl.nch > gains.len() {
+        return out;
+    }
+    for (ch, gain) in gains.iter_mut().enumerate().take(tmpl.nch) {
         let wv = &s.win[ch * n..(ch + 1) * n];
         let mean = wv.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
         let ss: f64 = wv.iter().map(|&v| (v as f64 - mean).powi(2)).sum();
-        gains.push(if ss > 1e-18 {
+        *gain = if ss > 1e-18 {
             tmpl.tnorm[ch] as f64 / ss.sqrt()
         } else {
             0.0
-        });
+        };
     }
     normalise_residual(tmpl, &mut s.win);
     let (mut a, mut b, mut c, mut bx, mut by) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
-    for ch in 0..tmpl.nch {
-        let g = gains[ch];
+    for (ch, &g) in gains.iter().enumerate().take(tmpl.nch) {
         for k in ch * n..(ch + 1) * n {
             let jx = 0.5 * (tmpl.gx[k] as f64 + g * s.wgx[k] as f64);
             let jy = 0.5 * (tmpl.gy[k] as f64 + g * s.wgy[k] as f64);
@@ -360,7 +363,7 @@ pub fn solve_once(
         }
     }
     let det = a * c - b * b;
-    if !(det > 1e-12) {
+    if det.is_nan() || det <= 1e-12 {
         return out;
     }
     // e = N(I(x + d)) - T(x) ≈ J·δ with δ the remaining motion, so d += -(J'J)⁻¹ J'e.
@@ -418,7 +421,13 @@ mod tests {
         im
     }
 
-    fn template_of(img: &ImageF32, op: Gradient, cx: usize, cy: usize, half: usize) -> LevelTemplate {
+    fn template_of(
+        img: &ImageF32,
+        op: Gradient,
+        cx: usize,
+        cy: usize,
+        half: usize,
+    ) -> LevelTemplate {
         let (mut t, mut gx, mut gy) = Default::default();
         gradient(img, op, &mut t, &mut gx, &mut gy);
         LevelTemplate::build(cx, cy, half, std::slice::from_ref(img), &[gx], &[gy]).unwrap()
@@ -435,7 +444,10 @@ mod tests {
         let off = LevelOffset { x: 0.0, y: 0.0 };
         let o = solve_iterative(&tm, &[c], Interp::BSpline, off, &mut d, 30, 1e-4, &mut s);
         assert!(o.valid && o.converged, "{o:?}");
-        assert!((d.0 - 1.3).abs() < 2e-3 && (d.1 + 0.7).abs() < 2e-3, "{d:?}");
+        assert!(
+            (d.0 - 1.3).abs() < 2e-3 && (d.1 + 0.7).abs() < 2e-3,
+            "{d:?}"
+        );
     }
 
     #[test]
@@ -453,9 +465,20 @@ mod tests {
         let mut d = (0.0, 0.0);
         let mut s = LkScratch::default();
         let off = LevelOffset { x: 0.0, y: 0.0 };
-        let o = solve_once(&tm, &[cc], Interp::BSpline, Gradient::Central5, off, &mut d, &mut s);
+        let o = solve_once(
+            &tm,
+            &[cc],
+            Interp::BSpline,
+            Gradient::Central5,
+            off,
+            &mut d,
+            &mut s,
+        );
         assert!(o.valid);
-        assert!((d.0 - 0.5).abs() < 0.01 && (d.1 - 0.5).abs() < 0.01, "{d:?}");
+        assert!(
+            (d.0 - 0.5).abs() < 0.01 && (d.1 - 0.5).abs() < 0.01,
+            "{d:?}"
+        );
     }
 
     #[test]
@@ -463,7 +486,9 @@ mod tests {
         let flat = ImageF32::new(30, 30);
         let (mut t, mut gx, mut gy) = Default::default();
         gradient(&flat, Gradient::Sobel, &mut t, &mut gx, &mut gy);
-        assert!(LevelTemplate::build(15, 15, 5, &[flat.clone()], &[gx], &[gy]).is_none());
+        assert!(
+            LevelTemplate::build(15, 15, 5, std::slice::from_ref(&flat), &[gx], &[gy]).is_none()
+        );
         let r = texture(40, 40, 0.0, 0.0, 1.0);
         let tm = template_of(&r, Gradient::Sobel, 20, 20, 8);
         let mut d = (30.0, 0.0);

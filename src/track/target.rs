@@ -23,8 +23,10 @@
 
 use super::centroid;
 use super::corners::{self, CornerParams};
-use super::filter::{correlate_cols, correlate_rows, gaussian_blur, gaussian_derivative_kernel,
-    gaussian_kernel, gradient};
+use super::filter::{
+    correlate_cols, correlate_rows, gaussian_blur, gaussian_derivative_kernel, gaussian_kernel,
+    gradient,
+};
 use super::image::ImageF32;
 use super::interp::bspline_prefilter;
 use super::lk::{self, LevelOffset, LevelTemplate, LkScratch};
@@ -154,7 +156,12 @@ impl Region {
         self.ox = ox;
         self.oy = oy;
         frame.read_region(ox, oy, w, h, &mut self.raw);
-        gaussian_blur(&self.raw, p.smooth_sigma_px, &mut self.tmp, self.pyr.base_mut());
+        gaussian_blur(
+            &self.raw,
+            p.smooth_sigma_px,
+            &mut self.tmp,
+            self.pyr.base_mut(),
+        );
         self.pyr.build_from_base(top);
         let nch = channel_count(p);
         self.channels.resize_with(top + 1, Vec::new);
@@ -298,7 +305,16 @@ impl TargetTracker {
         // Point selection runs on the smoothed region itself.
         let mut sel = Region::default();
         let (sx0, sy0) = (roi.x as i64, roi.y as i64);
-        sel.prepare(frame0, sx0, sy0, roi.w as usize, roi.h as usize, 0, params, false);
+        sel.prepare(
+            frame0,
+            sx0,
+            sy0,
+            roi.w as usize,
+            roi.h as usize,
+            0,
+            params,
+            false,
+        );
         let roi_img = sel.pyr.level(0).clone();
         let mut cands: Vec<(f64, f64, f32, usize)> = Vec::new(); // x, y (frame), score, half
         match params.features {
@@ -372,7 +388,13 @@ impl TargetTracker {
                 } else {
                     params.gradient
                 };
-                gradient(&reference.channels[l][ch], op, &mut reference.tmp, &mut a, &mut b);
+                gradient(
+                    &reference.channels[l][ch],
+                    op,
+                    &mut reference.tmp,
+                    &mut a,
+                    &mut b,
+                );
                 gx.push(a);
                 gy.push(b);
             }
@@ -404,22 +426,35 @@ impl TargetTracker {
                 continue;
             }
             let (qx, qy) = (qx as usize, qy as usize);
+            // Windows at coarse levels shrink so that they stay on the target: a level-3
+            // window of 21 px would cover 168 px of the frame, mostly background.
+            let dist0 = [
+                qx as f64 - (roi.x as i64 - ox) as f64,
+                (roi.x as i64 + roi.w as i64 - 1 - ox) as f64 - qx as f64,
+                qy as f64 - (roi.y as i64 - oy) as f64,
+                (roi.y as i64 + roi.h as i64 - 1 - oy) as f64 - qy as f64,
+            ]
+            .into_iter()
+            .fold(f64::MAX, f64::min)
+            .max(0.0) as usize;
             let mut levels = Vec::with_capacity(lmax + 1);
             for l in 0..=lmax {
-                let s = 1usize << l;
-                let lh = if params.features == FeatureKind::Centroid {
-                    chalf.div_ceil(s).max(half.min(chalf))
-                } else {
-                    chalf
-                };
-                levels.push(LevelTemplate::build(
-                    qx / s,
-                    qy / s,
+                let lh = (dist0 >> l).clamp(3, chalf.max(3));
+                let t = LevelTemplate::build(
+                    qx >> l,
+                    qy >> l,
                     lh,
                     &reference.channels[l],
                     &grads_x[l],
                     &grads_y[l],
-                ));
+                );
+                // A coarse level whose window has no texture left would only mislead.
+                let floor = if nch > 1 {
+                    MIN_TEXTURE * 0.05
+                } else {
+                    MIN_TEXTURE
+                } * 0.25;
+                levels.push(t.filter(|t| l == 0 || t.min_eig / nch as f32 >= floor));
             }
             let Some(t0) = levels[0].as_ref() else {
                 continue;
@@ -427,7 +462,11 @@ impl TargetTracker {
             let texture = t0.min_eig / nch as f32;
             // The derivative channels of `sobel2` have second-derivative gradients, an order
             // of magnitude weaker than intensity gradients.
-            let floor = if nch > 1 { MIN_TEXTURE * 0.05 } else { MIN_TEXTURE };
+            let floor = if nch > 1 {
+                MIN_TEXTURE * 0.05
+            } else {
+                MIN_TEXTURE
+            };
             if texture < floor {
                 continue;
             }
@@ -466,8 +505,7 @@ impl TargetTracker {
 
         // Templates for the search (coarse) and the cross-check (full resolution).
         let mut search_level = 0usize;
-        while search_level < lmax.max(2)
-            && (roi.w.min(roi.h) as usize >> (search_level + 1)) >= 12
+        while search_level < lmax.max(2) && (roi.w.min(roi.h) as usize >> (search_level + 1)) >= 12
         {
             search_level += 1;
         }
@@ -573,7 +611,10 @@ impl TargetTracker {
         self.frame_no += 1;
         let (pred, with_velocity) = self.predict();
         let hold = self.last.map(|(_, x, y)| (x, y)).unwrap_or((0.0, 0.0));
-        let lost_gap = self.last.map(|(k, _, _)| self.frame_no - k > 1).unwrap_or(true);
+        let lost_gap = self
+            .last
+            .map(|(k, _, _)| self.frame_no - k > 1)
+            .unwrap_or(true);
         let first = self.frame_no == 1;
 
         if matches!(self.params.method, Method::Template | Method::TemplateSsd) {
@@ -729,9 +770,15 @@ impl TargetTracker {
                 let mut dl = (d.0 / sc, d.1 / sc);
                 let cur = &self.cur.coeffs[l];
                 let out = match p.method {
-                    Method::Lk | Method::Pyramid => {
-                        lk::solve_once(tm, cur, p.interp, p.gradient, off, &mut dl, &mut self.scratch)
-                    }
+                    Method::Lk | Method::Pyramid => lk::solve_once(
+                        tm,
+                        cur,
+                        p.interp,
+                        p.gradient,
+                        off,
+                        &mut dl,
+                        &mut self.scratch,
+                    ),
                     _ => {
                         let tol = if l == 0 {
                             p.tolerance_px as f64
@@ -751,8 +798,18 @@ impl TargetTracker {
                     }
                 };
                 if !out.valid {
-                    ok = false;
-                    break;
+                    if l == 0 {
+                        ok = false;
+                        break;
+                    }
+                    // A coarse level that ran off keeps the estimate it started from.
+                    continue;
+                }
+                let moved = ((dl.0 - d.0 / sc).powi(2) + (dl.1 - d.1 / sc).powi(2)).sqrt();
+                if l > 0 && moved > tm.half as f64 {
+                    // Further than its own window: the coarse level locked onto something
+                    // else (background, another period); trust the finer levels instead.
+                    continue;
                 }
                 d = (dl.0 * sc, dl.1 * sc);
             }
@@ -778,6 +835,9 @@ impl TargetTracker {
             }
             self.results.push(r);
         }
+        if std::env::var("DW_DEBUG").is_ok() {
+            eprintln!("attempt start {start:?} top {top}: {:?}", self.results);
+        }
         let mut a = combine(&mut self.results, p.inlier_px as f64, &mut self.sort_buf);
         a.levels = top as u32;
         a
@@ -794,7 +854,8 @@ impl TargetTracker {
         let oy = self.roi.y as i64 + cy - r;
         let w = round_up(self.roi.w as i64 + 2 * r, s) as usize;
         let h = round_up(self.roi.h as i64 + 2 * r, s) as usize;
-        self.search.prepare(frame, ox, oy, w, h, ls, &self.params, false);
+        self.search
+            .prepare(frame, ox, oy, w, h, ls, &self.params, false);
         let img = self.search.pyr.level(ls);
         let stride = if self.search_tmpl.width() * self.search_tmpl.height() > 2500 {
             2
@@ -871,20 +932,41 @@ impl TargetTracker {
         let oy = self.roi.y as i64 + sy - r - 2;
         let w = (self.roi.w as i64 + 2 * r + 4) as usize;
         let h = (self.roi.h as i64 + 2 * r + 4) as usize;
-        self.cur.prepare(frame, ox, oy, w, h, 0, &self.params, false);
+        self.cur
+            .prepare(frame, ox, oy, w, h, 0, &self.params, false);
         let score = if self.params.method == Method::TemplateSsd {
             Score::Ssd
         } else {
             Score::Zncc
         };
         let img = self.cur.pyr.level(0);
-        score_map(img, &self.xcheck_tmpl, score, 0, 0, w as i64, h as i64, 1, &mut self.map);
+        score_map(
+            img,
+            &self.xcheck_tmpl,
+            score,
+            0,
+            0,
+            w as i64,
+            h as i64,
+            1,
+            &mut self.map,
+        );
         let mut found = self.map.best();
         if let (Some(m), Score::Ssd) = (found.as_mut(), score) {
             // Judge an SSD match by its correlation, which is comparable across scenes.
             let (ix, iy) = (m.x.round() as i64, m.y.round() as i64);
             let mut one = ScoreMap::default();
-            score_map(img, &self.xcheck_tmpl, Score::Zncc, ix, iy, ix, iy, 1, &mut one);
+            score_map(
+                img,
+                &self.xcheck_tmpl,
+                Score::Zncc,
+                ix,
+                iy,
+                ix,
+                iy,
+                1,
+                &mut one,
+            );
             m.score = one.scores.first().copied().unwrap_or(-1.0);
         }
         let quality = Quality {
@@ -1054,11 +1136,279 @@ mod tests {
         (0..n)
             .map(|k| {
                 let t = k as f64 / 60.0;
-                let d = (0.3 * amp * (std::f64::consts::TAU * 0.5 * t).sin(), amp * (std::f64::consts::TAU * 0.5 * t).sin());
+                let d = (
+                    0.3 * amp * (std::f64::consts::TAU * 0.5 * t).sin(),
+                    amp * (std::f64::consts::TAU * 0.5 * t).sin(),
+                );
                 let g = 1.0 + gain_ramp * (k as f64 / n as f64);
                 (tex.frame(160, 160, d.0, d.1, g, noise, k as u64), d)
             })
             .collect()
+    }
+
+    fn two(d: (f64, f64), gain: f64) -> Vec<(Frame, (f64, f64))> {
+        let tex = Texture::new(3, 60, 0.9);
+        vec![
+            (tex.frame(160, 160, 0.0, 0.0, 1.0, 0.0, 0), (0.0, 0.0)),
+            (tex.frame(160, 160, d.0, d.1, gain, 0.0, 1), d),
+        ]
+    }
+
+    const ROI: Roi = Roi {
+        x: 48,
+        y: 48,
+        w: 64,
+        h: 64,
+    };
+
+    #[test]
+    fn zero_motion_gives_zero() {
+        let tex = Texture::new(5, 60, 0.9);
+        let f = tex.frame(160, 160, 0.0, 0.0, 1.0, 0.0, 0);
+        let frames: Vec<_> = (0..4).map(|_| (f.clone(), (0.0, 0.0))).collect();
+        for m in [
+            Method::Lk,
+            Method::Pyramid,
+            Method::Warp,
+            Method::PyramidWarp,
+        ] {
+            let p = TrackParams {
+                method: m,
+                ..Default::default()
+            };
+            let (rms, _, ok, _) = run(&frames, ROI, &p);
+            assert!(rms < 1e-4, "{m}: {rms}");
+            assert_eq!(ok, 1.0, "{m}");
+        }
+    }
+
+    #[test]
+    fn half_pixel_shift_comes_back() {
+        let frames = two((0.5, 0.5), 1.0);
+        let p = TrackParams::default();
+        let (rms, _, ok, _) = run(&frames, ROI, &p);
+        assert!(rms < 0.003 && ok == 1.0, "pyramid-warp {rms}");
+        let lk = TrackParams {
+            method: Method::Lk,
+            gradient: Gradient::Central5,
+            smooth_sigma_px: 2.0,
+            ..Default::default()
+        };
+        let (rms, _, _, _) = run(&frames, ROI, &lk);
+        assert!(rms < 0.01, "lk {rms}");
+    }
+
+    #[test]
+    fn twenty_pixels_needs_the_pyramid_and_one_level_lk_says_so() {
+        let frames = two((20.0, 20.0), 1.0);
+        let (rms, _, ok, _) = run(&frames, ROI, &TrackParams::default());
+        assert!(rms < 0.01 && ok == 1.0, "{rms}");
+        let lk = TrackParams {
+            method: Method::Lk,
+            reacquire: false,
+            ..Default::default()
+        };
+        let (rms, _, ok, ms) = run(&frames, ROI, &lk);
+        // Traditional LK cannot reach 20 px; it must not claim it did.
+        assert!(rms > 1.0, "{rms}");
+        assert!(ok == 0.0, "{:?}", ms[0]);
+        // With re-acquisition, even the one-level solver gets there.
+        let lk = TrackParams {
+            method: Method::Lk,
+            ..Default::default()
+        };
+        let (rms, _, _, _) = run(&frames, ROI, &lk);
+        assert!(rms < 0.05, "{rms}");
+    }
+
+    #[test]
+    fn brightness_gain_does_not_break_it() {
+        for g in [0.7, 1.3] {
+            let frames = two((1.7, -2.2), g);
+            let (rms, _, ok, _) = run(&frames, ROI, &TrackParams::default());
+            assert!(rms < 0.005 && ok == 1.0, "gain {g}: {rms}");
+        }
+    }
+
+    #[test]
+    fn every_gradient_and_interpolation_tracks_a_shift() {
+        let frames = two((3.3, -1.6), 1.0);
+        for &g in Gradient::ALL {
+            for &i in Interp::ALL {
+                let p = TrackParams {
+                    gradient: g,
+                    interp: i,
+                    ..Default::default()
+                };
+                let (rms, _, _, _) = run(&frames, ROI, &p);
+                assert!(rms < 0.03, "{g} {i}: {rms}");
+            }
+        }
+        for m in [Method::Template, Method::TemplateSsd] {
+            let p = TrackParams {
+                method: m,
+                ..Default::default()
+            };
+            let (rms, _, _, _) = run(&frames, ROI, &p);
+            assert!(rms < 0.2, "{m}: {rms}");
+        }
+    }
+
+    #[test]
+    fn every_feature_kind_finds_points() {
+        for &k in FeatureKind::ALL {
+            let frames = two((2.0, 1.0), 1.0);
+            let p = TrackParams {
+                features: k,
+                ..Default::default()
+            };
+            let (rms, _, _, _) = run(&frames, ROI, &p);
+            assert!(rms < 0.01, "{k}: {rms}");
+        }
+    }
+
+    #[test]
+    fn low_texture_is_rejected() {
+        let mut img = ImageF32::new(100, 100);
+        img.data_mut().fill(128.0);
+        // A faint ramp and 1-level dither: nothing trackable.
+        for y in 0..100 {
+            for x in 0..100 {
+                img.set(
+                    x,
+                    y,
+                    128.0 + 0.01 * x as f32 + ((x * 7 + y * 13) % 2) as f32,
+                );
+            }
+        }
+        let f = Frame::from_f32_u8(&img);
+        let roi = Roi {
+            x: 30,
+            y: 30,
+            w: 40,
+            h: 40,
+        };
+        let e = TargetTracker::new(&f, roi, &TrackParams::default()).err();
+        assert!(matches!(e, Some(TrackError::NoTexture { .. })), "{e:?}");
+    }
+
+    #[test]
+    fn occluded_target_is_lost_then_found_again() {
+        let tex = Texture::new(9, 60, 0.9);
+        let mut frames = Vec::new();
+        for k in 0..8 {
+            let d = (0.4 * k as f64, -0.25 * k as f64);
+            let mut f = tex.frame(160, 160, d.0, d.1, 1.0, 0.0, k).to_f32();
+            if (3..5).contains(&k) {
+                // A flat board covers the whole target.
+                for y in 30..130 {
+                    for x in 30..130 {
+                        f.set(x, y, 90.0);
+                    }
+                }
+            }
+            frames.push((Frame::from_f32_u8(&f), d));
+        }
+        let mut t = TargetTracker::new(&frames[0].0, ROI, &TrackParams::default()).unwrap();
+        for (k, (f, d)) in frames.iter().enumerate().skip(1) {
+            let m = t.track(f).unwrap();
+            if (3..5).contains(&k) {
+                assert_eq!(m.status, Status::Lost, "frame {k}: {m:?}");
+            } else {
+                assert_eq!(m.status, Status::Ok, "frame {k}: {m:?}");
+                let e = ((m.dx_px - d.0).powi(2) + (m.dy_px - d.1).powi(2)).sqrt();
+                assert!(e < 0.01, "frame {k}: error {e}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_sudden_jump_is_reacquired() {
+        let tex = Texture::new(4, 60, 0.9);
+        let truth = [
+            (0.0, 0.0),
+            (0.5, 0.3),
+            (1.0, 0.6),
+            (41.0, -37.0),
+            (41.5, -37.2),
+        ];
+        let frames: Vec<_> = truth
+            .iter()
+            .enumerate()
+            .map(|(k, &d)| (tex.frame(220, 220, d.0, d.1, 1.0, 0.0, k as u64), d))
+            .collect();
+        let roi = Roi {
+            x: 80,
+            y: 80,
+            w: 60,
+            h: 60,
+        };
+        let (rms, _, ok, ms) = run(&frames, roi, &TrackParams::default());
+        assert!(rms < 0.01 && ok == 1.0, "{rms} {ms:?}");
+    }
+
+    #[test]
+    fn results_are_deterministic() {
+        let frames = two((2.3, 4.1), 1.0);
+        let a = run(&frames, ROI, &TrackParams::default()).3;
+        let b = run(&frames, ROI, &TrackParams::default()).3;
+        assert_eq!(format!("{a:?}"), format!("{b:?}"));
+    }
+
+    #[test]
+    fn reference_region_removes_camera_shake() {
+        // Target and background both move with the camera; the target moves 1.5 px more in x.
+        let tex = Texture::new(6, 60, 0.9);
+        let shake = [(0.0, 0.0), (2.1, -1.3), (-1.7, 2.4)];
+        let mut frames = Vec::new();
+        for (k, s) in shake.iter().enumerate() {
+            let mut img = tex.frame(200, 120, s.0, s.1, 1.0, 0.0, 0).to_f32();
+            let own = if k == 0 { 0.0 } else { 1.5 };
+            let moved = tex.frame(200, 120, s.0 + own, s.1, 1.0, 0.0, 0).to_f32();
+            for y in 20..100 {
+                for x in 110..190 {
+                    img.set(x, y, moved.get(x, y));
+                }
+            }
+            frames.push(Frame::from_f32_u8(&img));
+        }
+        let target = Roi {
+            x: 125,
+            y: 35,
+            w: 50,
+            h: 50,
+        };
+        let reference = Roi {
+            x: 15,
+            y: 30,
+            w: 60,
+            h: 60,
+        };
+        let mut tr = Tracker::new(
+            &frames[0],
+            &[target],
+            Some(reference),
+            &TrackParams::default(),
+        )
+        .unwrap();
+        for f in &frames[1..] {
+            let s = &tr.track(f).unwrap()[0];
+            assert!(
+                (s.dx_px - 1.5).abs() < 0.01 && s.dy_px.abs() < 0.01,
+                "{s:?}"
+            );
+            assert_eq!(s.status, Status::Ok);
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(12))]
+        #[test]
+        fn a_known_shift_comes_back(dx in -6.0f64..6.0, dy in -6.0f64..6.0) {
+            let frames = two((dx, dy), 1.0);
+            let (rms, _, ok, _) = run(&frames, ROI, &TrackParams::default());
+            proptest::prop_assert!(rms < 0.005 && ok == 1.0, "({dx}, {dy}): {rms}");
+        }
     }
 
     #[test]
@@ -1066,7 +1416,12 @@ mod tests {
     fn explore() {
         let part = std::env::var("PART").unwrap_or_default();
         let tex = Texture::new(3, 60, 0.9);
-        let roi = Roi { x: 48, y: 48, w: 64, h: 64 };
+        let roi = Roi {
+            x: 48,
+            y: 48,
+            w: 64,
+            h: 64,
+        };
         if part.contains('a') {
             let d = (0.5, 0.5);
             let frames = vec![
@@ -1075,18 +1430,34 @@ mod tests {
             ];
             for sigma in [1.0, 1.5, 2.0, 2.5, 3.0] {
                 for g in [Gradient::Central, Gradient::Central5, Gradient::SobelSecond] {
-                    let p = TrackParams { method: Method::Lk, gradient: g, smooth_sigma_px: sigma, ..Default::default() };
+                    let p = TrackParams {
+                        method: Method::Lk,
+                        gradient: g,
+                        smooth_sigma_px: sigma,
+                        ..Default::default()
+                    };
                     let (rms, _mx, _ok, ms) = run(&frames, roi, &p);
-                    println!("lk0.5 sigma {sigma} {g}: err {rms:.4} {:?}", (ms[0].dx_px, ms[0].dy_px));
+                    println!(
+                        "lk0.5 sigma {sigma} {g}: err {rms:.4} {:?}",
+                        (ms[0].dx_px, ms[0].dy_px)
+                    );
                 }
             }
         }
         if part.contains('b') {
             for (noise, ramp) in [(2.0, 0.0), (0.0, 0.3), (0.0, -0.3)] {
                 let frames = sine_frames(300, 39.37, noise, ramp);
-                let roi = Roi { x: 40, y: 40, w: 80, h: 80 };
+                let roi = Roi {
+                    x: 40,
+                    y: 40,
+                    w: 80,
+                    h: 80,
+                };
                 for sigma in [0.0, 1.0, 1.5] {
-                    let p = TrackParams { smooth_sigma_px: sigma, ..Default::default() };
+                    let p = TrackParams {
+                        smooth_sigma_px: sigma,
+                        ..Default::default()
+                    };
                     let (rms, mx, ok, _) = run(&frames, roi, &p);
                     println!("sine noise {noise} ramp {ramp} sigma {sigma}: rms {rms:.5} max {mx:.5} ok {ok:.3}");
                 }

@@ -175,7 +175,9 @@ impl ScoreMap {
                 out.push((ix, iy));
             }
         }
-        out.into_iter().map(|(ix, iy)| self.refine(ix, iy)).collect()
+        out.into_iter()
+            .map(|(ix, iy)| self.refine(ix, iy))
+            .collect()
     }
 
     fn refine(&self, ix: usize, iy: usize) -> Match {
@@ -264,7 +266,10 @@ mod tests {
         let t = crop(&a, 8, 10, 36, 34);
         for s in [Score::Ssd, Score::Zncc] {
             let m = match_template(&b, &t, s, 0, 0, 30, 30).unwrap();
-            assert!((m.x - 13.0).abs() < 0.01 && (m.y - 7.0).abs() < 0.01, "{s:?} {m:?}");
+            assert!(
+                (m.x - 13.0).abs() < 0.01 && (m.y - 7.0).abs() < 0.01,
+                "{s:?} {m:?}"
+            );
         }
     }
 
@@ -275,7 +280,10 @@ mod tests {
         b.data_mut().iter_mut().for_each(|v| *v = *v * 0.6 + 20.0);
         let t = crop(&a, 8, 10, 36, 34);
         let m = match_template(&b, &t, Score::Zncc, 0, 0, 20, 20).unwrap();
-        assert!((m.x - 10.4).abs() < 0.15 && (m.y - 11.7).abs() < 0.15, "{m:?}");
+        assert!(
+            (m.x - 10.4).abs() < 0.15 && (m.y - 11.7).abs() < 0.15,
+            "{m:?}"
+        );
         assert!(m.score > 0.99);
     }
 

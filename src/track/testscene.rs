@@ -25,7 +25,12 @@ impl Texture {
             .map(|_| {
                 let f = max_freq * (0.15 + 0.85 * next().sqrt());
                 let a = next() * std::f64::consts::TAU;
-                (f * a.cos(), f * a.sin(), next() * std::f64::consts::TAU, 0.5 + next())
+                (
+                    f * a.cos(),
+                    f * a.sin(),
+                    next() * std::f64::consts::TAU,
+                    0.5 + next(),
+                )
             })
             .collect::<Vec<_>>();
         Self { waves }
@@ -45,7 +50,14 @@ impl Texture {
     /// A frame of size `w` x `h`, flat grey except the rectangles in `patches` (x, y, w, h),
     /// which show the texture moved by `(dx, dy)`: cheap to make at 4K for benchmarks, since the
     /// tracker reads only around its targets.
-    pub fn sparse_frame(&self, w: usize, h: usize, patches: &[(usize, usize, usize, usize)], dx: f64, dy: f64) -> Frame {
+    pub fn sparse_frame(
+        &self,
+        w: usize,
+        h: usize,
+        patches: &[(usize, usize, usize, usize)],
+        dx: f64,
+        dy: f64,
+    ) -> Frame {
         let mut img = ImageF32::new(w, h);
         img.data_mut().fill(120.0);
         for &(px, py, pw, ph) in patches {
