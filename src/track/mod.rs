@@ -17,6 +17,7 @@ pub mod filter;
 pub mod image;
 pub mod interp;
 pub mod lk;
+pub mod motion;
 pub mod params;
 pub mod pyramid;
 pub mod target;

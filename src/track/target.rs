@@ -4,12 +4,13 @@
 //! pyramid level, and tracks each new frame against them, so errors never accumulate (no drift).
 //!
 //! Per frame:
-//! 1. Predict the displacement from the motion so far (constant velocity over the last two
-//!    accepted frames), so that large steps per frame (a free fall past 100 px/frame) start
-//!    within reach of the solver.
+//! 1. Predict the displacement from the motion so far ([`super::motion`]: hold, constant
+//!    velocity or constant acceleration, whichever has predicted best lately), so that large
+//!    steps per frame (a free fall past 100 px/frame) start within reach of the solver.
 //! 2. Choose how many pyramid levels are needed from how wrong recent predictions were: with
 //!    smooth motion the solver works at full resolution only, where a periodic texture (bricks,
-//!    a grid) cannot alias; coarse levels are used only when the motion is erratic.
+//!    a grid) cannot alias; coarse levels are used only when the motion is erratic or the
+//!    full-resolution attempt fails.
 //! 3. Read only the region around the predicted position from the frame, smooth it, build its
 //!    pyramid and spline coefficients (buffers reused: the cost does not grow with the frame),
 //!    and run the chosen LK solver for every point from the prediction.
@@ -30,6 +31,7 @@ use super::filter::{
 use super::image::ImageF32;
 use super::interp::bspline_prefilter;
 use super::lk::{self, LevelOffset, LevelTemplate, LkScratch};
+use super::motion::{MotionModel, Prediction};
 use super::pyramid::Pyramid;
 use super::template::{score_map, Score, ScoreMap};
 use super::{FeatureKind, Frame, Gradient, Interp, Method, Roi, TrackError, TrackParams};
@@ -262,9 +264,7 @@ pub struct TargetTracker {
     min_eig: f32,
     // Motion state.
     frame_no: u64,
-    last: Option<(u64, f64, f64)>,
-    prev: Option<(u64, f64, f64)>,
-    innovations: [f64; 4],
+    motion: MotionModel,
     // Reused buffers.
     cur: Region,
     search: Region,
@@ -551,9 +551,7 @@ impl TargetTracker {
             xcheck_tmpl,
             min_eig,
             frame_no: 0,
-            last: Some((0, 0.0, 0.0)),
-            prev: None,
-            innovations: [0.0; 4],
+            motion: MotionModel::default(),
             cur: Region::default(),
             search: Region::default(),
             map: ScoreMap::default(),
@@ -591,46 +589,29 @@ impl TargetTracker {
         (self.ref_w, self.ref_h)
     }
 
-    /// The displacement predicted for the next frame from the motion so far.
-    fn predict(&self) -> ((f64, f64), bool) {
-        let k = self.frame_no;
-        match (self.last, self.prev) {
-            (Some((k1, x1, y1)), Some((k2, x2, y2))) if k - k1 <= 3 && k1 > k2 => {
-                let gap = (k1 - k2) as f64;
-                let (vx, vy) = ((x1 - x2) / gap, (y1 - y2) / gap);
-                let ahead = (k - k1) as f64;
-                ((x1 + vx * ahead, y1 + vy * ahead), true)
-            }
-            (Some((_, x1, y1)), _) => ((x1, y1), false),
-            _ => ((0.0, 0.0), false),
-        }
-    }
-
     /// Tracks one frame (same size as frame 0; [`super::Tracker`] checks that).
     pub fn track(&mut self, frame: &Frame) -> Result<Measurement, TrackError> {
         self.frame_no += 1;
-        let (pred, with_velocity) = self.predict();
-        let hold = self.last.map(|(_, x, y)| (x, y)).unwrap_or((0.0, 0.0));
-        let lost_gap = self
-            .last
-            .map(|(k, _, _)| self.frame_no - k > 1)
-            .unwrap_or(true);
-        let first = self.frame_no == 1;
+        let pr = self.motion.predict(self.frame_no);
+        let pred = pr.d;
+        let hold = pr.hold;
 
         if matches!(self.params.method, Method::Template | Method::TemplateSsd) {
-            return Ok(self.track_template(frame, pred));
+            return Ok(self.track_template(frame, &pr));
         }
 
-        // Levels needed for the expected error of the prediction.
-        let uncertainty = if lost_gap || first {
-            f64::INFINITY
+        // Start with the fewest pyramid levels the recent motion calls for (after a loss,
+        // none: most structures are where they were), and escalate only if that fails, so a
+        // periodic texture is not exposed to coarse levels where it aliases.
+        let l_use = if pr.gap == 1 {
+            let mut l = 0usize;
+            while l < self.lmax && BASIN_LEVEL_PX * (1u64 << l) as f64 <= pr.uncertainty_px {
+                l += 1;
+            }
+            l
         } else {
-            self.innovations.iter().cloned().fold(0.0, f64::max) * 2.0 + 0.5
+            0
         };
-        let mut l_use = 0usize;
-        while l_use < self.lmax && BASIN_LEVEL_PX * (1u64 << l_use) as f64 <= uncertainty {
-            l_use += 1;
-        }
 
         let npts = self.points.len();
         let good = |a: &Attempt, p: &TrackParams| {
@@ -652,12 +633,15 @@ impl TargetTracker {
             let a = self.attempt(frame, pred, self.lmax);
             consider(self, a, &mut best);
         }
-        if !good(&best, &self.params) && with_velocity {
+        let differs = (hold.0 - pred.0).abs() + (hold.1 - pred.1).abs() > 0.5;
+        if !good(&best, &self.params) && differs {
             let a = self.attempt(frame, hold, self.lmax);
             consider(self, a, &mut best);
         }
         if !good(&best, &self.params) && self.params.reacquire && self.params.search_radius_px > 0 {
-            let cands = self.search_candidates(frame, pred);
+            // The longer a target has been lost, the further it may have gone.
+            let grow = pr.gap.clamp(1, 4) as u32;
+            let cands = self.search_candidates(frame, pred, self.params.search_radius_px * grow);
             for c in cands {
                 let a = self.attempt(frame, c, self.lmax);
                 if consider(self, a, &mut best) {
@@ -711,15 +695,7 @@ impl TargetTracker {
                 }
             }
         }
-        // Remember the motion.
-        let innov = ((best.dx - pred.0).powi(2) + (best.dy - pred.1).powi(2)).sqrt();
-        self.innovations.rotate_left(1);
-        self.innovations[3] = if lost_gap { 0.0 } else { innov };
-        if lost_gap {
-            self.innovations = [innov.min(8.0); 4];
-        }
-        self.prev = self.last;
-        self.last = Some((self.frame_no, best.dx, best.dy));
+        self.motion.accept(self.frame_no, (best.dx, best.dy));
         Ok(Measurement {
             dx_px: best.dx,
             dy_px: best.dy,
@@ -845,10 +821,16 @@ impl TargetTracker {
 
     /// Candidate displacements from a ZNCC template search around `centre` (frame px), best
     /// first.
-    fn search_candidates(&mut self, frame: &Frame, centre: (f64, f64)) -> Vec<(f64, f64)> {
+    fn search_candidates(
+        &mut self,
+        frame: &Frame,
+        centre: (f64, f64),
+        radius_px: u32,
+    ) -> Vec<(f64, f64)> {
         let ls = self.search_level;
         let s = 1i64 << ls;
-        let r = self.params.search_radius_px as i64;
+        // Never wider than the frame itself.
+        let r = (radius_px as i64).min(frame.width().max(frame.height()) as i64);
         let (cx, cy) = (centre.0.round() as i64, centre.1.round() as i64);
         let ox = self.roi.x as i64 + cx - r;
         let oy = self.roi.y as i64 + cy - r;
@@ -914,18 +896,13 @@ impl TargetTracker {
     }
 
     /// The `template` method: ZNCC matching of the whole region, no LK.
-    fn track_template(&mut self, frame: &Frame, pred: (f64, f64)) -> Measurement {
-        let r = (self.innovations.iter().cloned().fold(0.0, f64::max) * 2.0 + 4.0)
-            .min(self.params.search_radius_px.max(4) as f64) as i64;
-        let first_or_gap = self
-            .last
-            .map(|(k, _, _)| self.frame_no - k > 1)
-            .unwrap_or(true)
-            || self.frame_no == 1;
-        let r = if first_or_gap {
-            self.params.search_radius_px.max(4) as i64
+    fn track_template(&mut self, frame: &Frame, pr: &Prediction) -> Measurement {
+        let pred = pr.d;
+        let full = self.params.search_radius_px.max(4) as f64;
+        let r = if pr.gap == 1 {
+            (pr.uncertainty_px * 2.0 + 4.0).min(full) as i64
         } else {
-            r
+            full as i64
         };
         let (sx, sy) = (pred.0.round() as i64, pred.1.round() as i64);
         let ox = self.roi.x as i64 + sx - r - 2;
@@ -980,11 +957,7 @@ impl TargetTracker {
             Some(m) if m.score >= self.params.min_zncc => {
                 let dx = ox as f64 + m.x - self.roi.x as f64;
                 let dy = oy as f64 + m.y - self.roi.y as f64;
-                let innov = ((dx - pred.0).powi(2) + (dy - pred.1).powi(2)).sqrt();
-                self.innovations.rotate_left(1);
-                self.innovations[3] = innov;
-                self.prev = self.last;
-                self.last = Some((self.frame_no, dx, dy));
+                self.motion.accept(self.frame_no, (dx, dy));
                 Measurement {
                     dx_px: dx,
                     dy_px: dy,
