@@ -1,0 +1,1 @@
+//! Time-history plots (placeholder, filled in below).
