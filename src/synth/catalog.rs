@@ -66,8 +66,9 @@ fn fft_len(min_len: usize, multiple: usize) -> usize {
 }
 
 fn max_abs(path: &[(f64, f64)]) -> (f64, f64) {
-    path.iter()
-        .fold((0.0, 0.0), |(a, b), &(x, y)| (a.max(x.abs()), b.max(y.abs())))
+    path.iter().fold((0.0, 0.0), |(a, b), &(x, y)| {
+        (a.max(x.abs()), b.max(y.abs()))
+    })
 }
 
 fn times(n: usize, fps: f64) -> impl Iterator<Item = f64> {
@@ -194,7 +195,9 @@ pub(super) fn check(seq: &Sequence) -> Result<(), SynthError> {
         return Err(bad(format!("a layer path does not have {n} frames")));
     }
     if seq.truth_px.len() != seq.rois.len() || seq.truth_px.iter().any(|t| t.len() != n) {
-        return Err(bad("one truth path of the sequence length per target".into()));
+        return Err(bad(
+            "one truth path of the sequence length per target".into()
+        ));
     }
     let inside = |roi: &Roi, dx: f64, dy: f64| {
         let x0 = roi.x as f64 + dx;
@@ -222,7 +225,9 @@ pub(super) fn check(seq: &Sequence) -> Result<(), SynthError> {
     if let Some(r) = &seq.reference_roi {
         for (k, &(cx, cy)) in seq.camera_px.iter().enumerate() {
             if !inside(r, cx, cy) {
-                return Err(bad(format!("reference region {r} leaves the frame at frame {k}")));
+                return Err(bad(format!(
+                    "reference region {r} leaves the frame at frame {k}"
+                )));
             }
         }
     }
@@ -494,8 +499,14 @@ fn photo_canvas(
     cw: usize,
     ch: usize,
 ) -> Result<ImageF32, SynthError> {
-    let x0 = centre.0.saturating_sub(cw / 2).min(photo.width().saturating_sub(cw));
-    let y0 = centre.1.saturating_sub(ch / 2).min(photo.height().saturating_sub(ch));
+    let x0 = centre
+        .0
+        .saturating_sub(cw / 2)
+        .min(photo.width().saturating_sub(cw));
+    let y0 = centre
+        .1
+        .saturating_sub(ch / 2)
+        .min(photo.height().saturating_sub(ch));
     texture::crop_tapered(photo, x0, y0, cw, ch, 16)
 }
 
@@ -771,40 +782,42 @@ fn occlusion(scale: Scale) -> Result<Sequence, SynthError> {
 // ---------------------------------------------------------------------------------------------
 // fast-jumps
 
+/// Single-frame steps: `(frame, (dx, dy))`, px.
+type Jumps = &'static [(usize, (f64, f64))];
+
 fn fast_jumps(scale: Scale) -> Result<Sequence, SynthError> {
     let name = "fast-jumps";
-    // (w, h, frames, object core, photo centre of the object texture, jumps (frame, step))
-    let (w, h, len, core, face, jumps): (usize, usize, usize, _, _, &[(usize, (f64, f64))]) =
-        match scale {
-            Scale::Small => (
-                128,
-                96,
-                48,
-                (44, 28, 40, 40),
-                (225, 115),
-                &[
-                    (8, (30.25, 0.0)),
-                    (16, (0.0, -20.5)),
-                    (24, (-60.5, 10.25)),
-                    (32, (20.0, 15.0)),
-                    (40, (10.25, -4.75)),
-                ],
-            ),
-            Scale::Full => (
-                320,
-                240,
-                120,
-                (124, 84, 72, 72),
-                (225, 115),
-                &[
-                    (20, (40.25, 0.0)),
-                    (40, (0.0, 55.5)),
-                    (60, (-80.75, -30.25)),
-                    (80, (30.5, -65.25)),
-                    (100, (10.0, 40.0)),
-                ],
-            ),
-        };
+    // (w, h, frames, object core, photo centre of the object texture, jumps)
+    let (w, h, len, core, face, jumps): (usize, usize, usize, _, _, Jumps) = match scale {
+        Scale::Small => (
+            128,
+            96,
+            48,
+            (44, 28, 40, 40),
+            (225, 115),
+            &[
+                (8, (30.25, 0.0)),
+                (16, (0.0, -20.5)),
+                (24, (-60.5, 10.25)),
+                (32, (20.0, 15.0)),
+                (40, (10.25, -4.75)),
+            ],
+        ),
+        Scale::Full => (
+            320,
+            240,
+            120,
+            (124, 84, 72, 72),
+            (225, 115),
+            &[
+                (20, (40.25, 0.0)),
+                (40, (0.0, 55.5)),
+                (60, (-80.75, -30.25)),
+                (80, (30.5, -65.25)),
+                (100, (10.0, 40.0)),
+            ],
+        ),
+    };
     let fps = 30.0;
     let mut truth = Vec::with_capacity(len);
     let mut pos = (0.0, 0.0);
@@ -849,6 +862,7 @@ fn fast_jumps(scale: Scale) -> Result<Sequence, SynthError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may panic on failure.
 mod tests {
     use super::*;
 

@@ -89,6 +89,7 @@ pub fn build(name: &str, scale: Scale) -> Result<Sequence, SynthError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may panic on failure.
 mod tests {
     use super::*;
     use crate::track::FramePixels;
@@ -125,7 +126,12 @@ mod tests {
     #[test]
     fn every_sequence_builds_small_with_sane_rois_and_zero_start() {
         for s in all_small() {
-            assert!(!s.is_empty() && s.len() <= 60, "{}: {} frames", s.name(), s.len());
+            assert!(
+                !s.is_empty() && s.len() <= 60,
+                "{}: {} frames",
+                s.name(),
+                s.len()
+            );
             assert!(s.width() <= 128 && s.height() <= 512, "{}", s.name());
             assert!(s.fps() > 0.0 && !s.description().is_empty());
             assert!(!s.rois().is_empty());
@@ -206,7 +212,14 @@ mod tests {
             (-3i64..=3)
                 .map(|i| {
                     let t = sign * 0.5 - i as f64;
-                    (i, if t.abs() < 3.0 { sinc(t) * sinc(t / 3.0) } else { 0.0 })
+                    (
+                        i,
+                        if t.abs() < 3.0 {
+                            sinc(t) * sinc(t / 3.0)
+                        } else {
+                            0.0
+                        },
+                    )
                 })
                 .collect()
         };
@@ -242,7 +255,10 @@ mod tests {
             let gains: Vec<f64> = (0..s.len()).map(|k| s.gain(k)).collect();
             let hi = gains.iter().copied().fold(f64::MIN, f64::max);
             let lo = gains.iter().copied().fold(f64::MAX, f64::min);
-            assert!((hi - 1.3).abs() < 1e-9 && (lo - 0.7).abs() < 1e-9, "{lo}..{hi}");
+            assert!(
+                (hi - 1.3).abs() < 1e-9 && (lo - 0.7).abs() < 1e-9,
+                "{lo}..{hi}"
+            );
             assert_eq!(gains[0], 1.0);
         }
         // The frame really is brighter, and the speckle does not saturate at +30 %.
@@ -275,7 +291,11 @@ mod tests {
             .map(|(x, y)| ((x - y) as f64).powi(2))
             .sum::<f64>()
             / c.data().len() as f64;
-        assert!((var_noise.sqrt() - 2.0).abs() < 0.1, "sigma {}", var_noise.sqrt());
+        assert!(
+            (var_noise.sqrt() - 2.0).abs() < 0.1,
+            "sigma {}",
+            var_noise.sqrt()
+        );
     }
 
     #[test]
@@ -294,7 +314,7 @@ mod tests {
         // While covered the region shows the flat bar.
         let f = s.frame(full[full.len() / 2]);
         let roi = s.rois()[0];
-        let (tx, ty) = s.truth(full[full.len() / 2], 0);
+        let (_, ty) = s.truth(full[full.len() / 2], 0);
         let y = (roi.y as f64 + ty).round() as usize + 5;
         let x = roi.x as usize + 5;
         assert!((f.get(x, y) - 60.0).abs() < 1.0);
@@ -308,7 +328,9 @@ mod tests {
         let s = build("shake", Scale::Small).unwrap();
         let r = s.reference_roi().unwrap();
         assert!(r.fits(s.width(), s.height()));
-        let moving = (0..s.len()).filter(|&k| s.camera_px(k) != (0.0, 0.0)).count();
+        let moving = (0..s.len())
+            .filter(|&k| s.camera_px(k) != (0.0, 0.0))
+            .count();
         assert!(moving > s.len() / 2);
     }
 
@@ -321,6 +343,7 @@ mod tests {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may panic on failure.
 mod timing {
     use super::*;
 
@@ -350,5 +373,29 @@ mod timing {
                 );
             }
         }
+    }
+
+    /// Writes frames 0, middle and last of every Full sequence as PNG to
+    /// `$TMPDIR/dispwatch-synth-preview/` for a look by eye. Ignored by default.
+    #[test]
+    #[ignore]
+    fn write_preview_frames() {
+        let dir = std::env::temp_dir().join("dispwatch-synth-preview");
+        std::fs::create_dir_all(&dir).unwrap();
+        for name in names() {
+            let s = build(name, Scale::Full).unwrap();
+            for k in [0, s.len() / 2, s.len() - 1] {
+                let img = s.frame_f32(k);
+                let data: Vec<u8> = img
+                    .data()
+                    .iter()
+                    .map(|&v| v.round().clamp(0.0, 255.0) as u8)
+                    .collect();
+                let out =
+                    image::GrayImage::from_raw(s.width() as u32, s.height() as u32, data).unwrap();
+                out.save(dir.join(format!("{name}-{k:03}.png"))).unwrap();
+            }
+        }
+        println!("wrote {}", dir.display());
     }
 }

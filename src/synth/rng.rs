@@ -53,6 +53,7 @@ impl SplitMix64 {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may panic on failure.
 mod tests {
     use super::*;
 

@@ -177,6 +177,7 @@ impl Spectrum {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may panic on failure.
 mod tests {
     use super::*;
     use crate::synth::rng::SplitMix64;

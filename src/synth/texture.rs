@@ -139,7 +139,11 @@ pub fn bricks(width: usize, height: usize, seed: u64, style: &BrickStyle) -> Ima
                 let fy = y as f64 - 0.5 + (sy as f64 + 0.5) / SS as f64;
                 let row = (fy / bh).floor() as i64;
                 let v = fy - row as f64 * bh;
-                let off = if row.rem_euclid(2) == 1 { 0.5 * bw } else { 0.0 };
+                let off = if row.rem_euclid(2) == 1 {
+                    0.5 * bw
+                } else {
+                    0.0
+                };
                 for sx in 0..SS {
                     let fx = x as f64 - 0.5 + (sx as f64 + 0.5) / SS as f64 + off;
                     let col = (fx / bw).floor() as i64;
@@ -239,6 +243,7 @@ pub fn crop_tapered(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may panic on failure.
 mod tests {
     use super::*;
 
@@ -251,7 +256,12 @@ mod tests {
     fn std_dev(img: &ImageF32) -> f64 {
         let n = img.data().len() as f64;
         let m = img.data().iter().map(|&v| v as f64).sum::<f64>() / n;
-        (img.data().iter().map(|&v| (v as f64 - m).powi(2)).sum::<f64>() / n).sqrt()
+        (img.data()
+            .iter()
+            .map(|&v| (v as f64 - m).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt()
     }
 
     #[test]
@@ -290,7 +300,10 @@ mod tests {
             }
         }
         let (lo, hi) = range(&b);
-        assert!((lo - 70.0).abs() < 1.0 && (hi - 150.0).abs() < 1.0, "{lo}..{hi}");
+        assert!(
+            (lo - 70.0).abs() < 1.0 && (hi - 150.0).abs() < 1.0,
+            "{lo}..{hi}"
+        );
         // Shading makes bricks differ.
         let shaded = bricks(64, 64, 1, &BrickStyle::default());
         assert_ne!(shaded.get(8, 8), shaded.get(40, 8));
