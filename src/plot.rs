@@ -285,7 +285,7 @@ mod tests {
         let px: Vec<[u8; 3]> = img.pixels().map(|p| p.0).collect();
         let white = px.iter().filter(|p| **p == [255, 255, 255]).count();
         let dark = px.iter().filter(|p| p.iter().all(|&c| c < 80)).count();
-        let has = |c: RGBColor| px.iter().any(|p| *p == [c.0, c.1, c.2]);
+        let has = |c: RGBColor| px.contains(&[c.0, c.1, c.2]);
         assert!(white > px.len() / 2, "background not white");
         assert!(dark > 500, "no text or axes ({dark} dark pixels)");
         assert!(has(PALETTE[0]) && has(PALETTE[1]), "series colours missing");
