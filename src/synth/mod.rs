@@ -248,6 +248,91 @@ mod tests {
         assert!(right < 0.05 * wrong, "{right} vs wrong direction {wrong}");
     }
 
+    /// Mean absolute difference, over the inner part of target `t`'s region in frame `k`,
+    /// between frame `k` and frame 0 resampled (Lanczos-3) at the point moved back by
+    /// `(dx, dy)`.
+    fn resampled_mismatch(s: &Sequence, k: usize, t: usize, dx: f64, dy: f64) -> f64 {
+        let (f0, fk) = (s.frame_f32(0), s.frame_f32(k));
+        let lanczos = |x: f64| {
+            if x.abs() < 1e-12 {
+                1.0
+            } else if x.abs() >= 3.0 {
+                0.0
+            } else {
+                let p = std::f64::consts::PI * x;
+                3.0 * p.sin() * (p / 3.0).sin() / (p * p)
+            }
+        };
+        let sample = |x: f64, y: f64| {
+            let (ix, iy) = (x.floor() as i64, y.floor() as i64);
+            let (mut v, mut wsum) = (0.0, 0.0);
+            for j in iy - 2..=iy + 3 {
+                let wy = lanczos(y - j as f64);
+                for i in ix - 2..=ix + 3 {
+                    let w = wy * lanczos(x - i as f64);
+                    v += w * f0.get(i as usize, j as usize) as f64;
+                    wsum += w;
+                }
+            }
+            v / wsum
+        };
+        let roi = s.rois()[t];
+        let (x0, y0) = (
+            (roi.x as f64 + dx).round() as i64,
+            (roi.y as f64 + dy).round() as i64,
+        );
+        let inset = 4;
+        let (mut sum, mut n) = (0.0, 0);
+        for y in y0 + inset..y0 + roi.h as i64 - inset {
+            for x in x0 + inset..x0 + roi.w as i64 - inset {
+                let want = sample(x as f64 - dx, y as f64 - dy);
+                sum += (fk.get(x as usize, y as usize) as f64 - want).abs();
+                n += 1;
+            }
+        }
+        sum / n as f64
+    }
+
+    #[test]
+    fn targets_move_by_truth_plus_camera_to_a_fraction_of_a_pixel() {
+        // For several sequences and frames, the apparent motion of the target in the frame is
+        // truth + camera: moving the comparison by a quarter pixel either way is clearly worse.
+        for (name, k) in [
+            ("photo-sine", 7),
+            ("shake", 23),
+            ("free-fall", 7),
+            ("fast-jumps", 30),
+            ("mts-sine", 17),
+        ] {
+            let s = build(name, Scale::Small).unwrap();
+            let (tx, ty) = s.truth(k, 0);
+            let (cx, cy) = s.camera_px(k);
+            let (dx, dy) = (tx + cx, ty + cy);
+            let at = resampled_mismatch(&s, k, 0, dx, dy);
+            for (ex, ey) in [(0.25, 0.0), (0.0, 0.25)] {
+                let plus = resampled_mismatch(&s, k, 0, dx + ex, dy + ey);
+                let minus = resampled_mismatch(&s, k, 0, dx - ex, dy - ey);
+                let worse = plus.min(minus);
+                assert!(
+                    at < 0.65 * worse,
+                    "{name} frame {k}: {at:.3} at truth vs {worse:.3} a quarter px off"
+                );
+                // Symmetric around the truth: a bias of even 0.05 px would tilt it.
+                assert!(
+                    (plus - minus).abs() < 0.25 * (worse - at),
+                    "{name} frame {k}: asymmetric {minus:.3} / {plus:.3} around ({ex}, {ey})"
+                );
+            }
+            assert!(at < 1.5, "{name} frame {k}: mismatch {at:.3} at truth");
+        }
+    }
+
+    #[test]
+    fn sequences_can_be_shared_across_threads() {
+        fn assert_send_sync<T: Send + Sync>() {}
+        assert_send_sync::<Sequence>();
+    }
+
     #[test]
     fn brightness_ramp_reaches_plus_and_minus_30_percent() {
         for scale in [Scale::Small, Scale::Full] {
