@@ -34,6 +34,18 @@ pub enum Scale {
     Full,
 }
 
+impl std::str::FromStr for Scale {
+    type Err = String;
+    /// Parses `small` or `full` (any case).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "small" => Ok(Scale::Small),
+            "full" => Ok(Scale::Full),
+            _ => Err(format!("scale '{s}' must be 'small' or 'full'")),
+        }
+    }
+}
+
 /// What can go wrong building a synthetic sequence.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum SynthError {
@@ -325,6 +337,17 @@ mod tests {
             }
             assert!(at < 1.5, "{name} frame {k}: mismatch {at:.3} at truth");
         }
+    }
+
+    #[test]
+    fn scale_parses_and_frames_iterates() {
+        assert_eq!("Small".parse::<Scale>(), Ok(Scale::Small));
+        assert_eq!("full".parse::<Scale>(), Ok(Scale::Full));
+        assert!("huge".parse::<Scale>().unwrap_err().contains("small"));
+        let s = build("patch-20", Scale::Small).unwrap();
+        let frames: Vec<_> = s.frames().collect();
+        assert_eq!(frames.len(), 2);
+        assert_eq!(frames[1], s.frame(1));
     }
 
     #[test]

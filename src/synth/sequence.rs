@@ -229,6 +229,11 @@ impl Sequence {
         img
     }
 
+    /// All frames in order, generated one at a time.
+    pub fn frames(&self) -> impl Iterator<Item = Frame> + '_ {
+        (0..self.len).map(|k| self.frame(k))
+    }
+
     /// Frame `k`, quantised to [`Sequence::bit_depth`].
     ///
     /// # Panics

@@ -45,6 +45,13 @@ impl SpeckleStyle {
     };
 }
 
+impl Default for SpeckleStyle {
+    /// [`SpeckleStyle::FINE`].
+    fn default() -> Self {
+        Self::FINE
+    }
+}
+
 /// A `width` x `height` speckle pattern, periodic on the canvas, fully determined by `seed`.
 ///
 /// Blobs have a flat top and a smooth edge (`exp(-(r/R)^4)`), random radius and random sign
