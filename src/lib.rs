@@ -3,3 +3,7 @@
 pub mod capture;
 pub mod cmd;
 pub mod track;
+
+// Synthetic test sequences with known motion, and time-history plots.
+pub mod plot;
+pub mod synth;
