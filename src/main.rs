@@ -27,6 +27,8 @@ struct Cli {
 enum Command {
     /// Track targets through a recorded sequence (frame folder or video) and write a CSV.
     Analyze(cmd::analyze::AnalyzeArgs),
+    /// Write a test sequence with exactly known motion as a frame folder with truth.csv.
+    Generate(cmd::generate::GenerateArgs),
     /// Measure accuracy or speed (tables for the README).
     Bench {
         #[command(subcommand)]
@@ -36,6 +38,15 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BenchWhat {
+    /// Every generated sequence, every method, against the exact truth.
+    Accuracy {
+        /// full (the README's table) or small.
+        #[arg(long, default_value = "full")]
+        scale: dispwatch::synth::Scale,
+        /// Only sequences whose name contains this.
+        #[arg(long)]
+        only: Option<String>,
+    },
     /// Time per frame of the tracker, frames in memory, one thread.
     Speed {
         /// Fewer frames and rounds (a smoke run).
@@ -47,7 +58,29 @@ enum BenchWhat {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Generate(args) => match cmd::generate::run(&args) {
+            Ok(text) => {
+                print!("{text}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("dispwatch generate: {e}");
+                ExitCode::from(EXIT_DATAERR)
+            }
+        },
         Command::Bench { what } => match what {
+            BenchWhat::Accuracy { scale, only } => {
+                match cmd::bench_accuracy::run(scale, only.as_deref()) {
+                    Ok(table) => {
+                        print!("{table}");
+                        ExitCode::SUCCESS
+                    }
+                    Err(e) => {
+                        eprintln!("dispwatch bench accuracy: {e}");
+                        ExitCode::from(EXIT_DATAERR)
+                    }
+                }
+            }
             BenchWhat::Speed { quick } => {
                 print!("{}", cmd::bench_speed::run(quick));
                 ExitCode::SUCCESS

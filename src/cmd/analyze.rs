@@ -419,6 +419,23 @@ fn write_plot(
     series: &[Vec<(f64, f64, f64)>],
     mm: bool,
 ) -> Result<(), AnalyzeError> {
-    let _ = (path, input, series, mm);
-    Ok(())
+    use crate::plot::{write_time_history_png, PlotSeries};
+    let mut lines = Vec::new();
+    for (i, s) in series.iter().enumerate() {
+        lines.push(PlotSeries {
+            label: format!("target {i} dx"),
+            points: s.iter().map(|p| (p.0, p.1)).collect(),
+        });
+        lines.push(PlotSeries {
+            label: format!("target {i} dy"),
+            points: s.iter().map(|p| (p.0, p.2)).collect(),
+        });
+    }
+    let title = format!("dispwatch: {}", input.display());
+    write_time_history_png(path, &title, if mm { "mm" } else { "px" }, &lines).map_err(|e| {
+        AnalyzeError::Output {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        }
+    })
 }

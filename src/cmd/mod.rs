@@ -3,3 +3,5 @@
 
 pub mod analyze;
 pub mod bench_speed;
+pub mod bench_accuracy;
+pub mod generate;
