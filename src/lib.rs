@@ -1,5 +1,5 @@
 //! dispwatch: camera-based structural displacement monitoring.
-pub mod capture;
-pub mod track;
 pub mod calib;
+pub mod capture;
 pub mod cmd;
+pub mod track;

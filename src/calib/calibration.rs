@@ -75,10 +75,7 @@ impl Calibration {
     pub fn to_toml_string(&self) -> String {
         let mut s = String::from("# written by dispwatch calibrate\n[scale]\n");
         let (px_x, px_y) = self.scale.px_per_mm();
-        s += &format!(
-            "# {:.4} px/mm along x, {:.4} px/mm along y\n",
-            px_x, px_y
-        );
+        s += &format!("# {:.4} px/mm along x, {:.4} px/mm along y\n", px_x, px_y);
         s += &format!("mm_per_px_x = {:?}\n", self.scale.mm_per_px_x);
         s += &format!("mm_per_px_y = {:?}\n", self.scale.mm_per_px_y);
         if let Some(d) = &self.distortion {
@@ -116,6 +113,7 @@ impl Calibration {
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)] // tests may panic on failure
     use super::*;
 
     fn with_distortion() -> Calibration {
@@ -135,10 +133,16 @@ mod tests {
     fn toml_round_trip_is_exact() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("calib.toml");
-        for c in [with_distortion(), Calibration::new(Scale::uniform(1.0).unwrap())] {
+        for c in [
+            with_distortion(),
+            Calibration::new(Scale::uniform(1.0).unwrap()),
+        ] {
             c.save_toml(&p).unwrap();
             let text = std::fs::read_to_string(&p).unwrap();
-            assert!(text.starts_with("# written by dispwatch calibrate\n[scale]\n"), "{text}");
+            assert!(
+                text.starts_with("# written by dispwatch calibrate\n[scale]\n"),
+                "{text}"
+            );
             assert_eq!(Calibration::load_toml(&p).unwrap(), c, "{text}");
         }
     }
@@ -150,7 +154,10 @@ mod tests {
             Path::new("c.toml"),
         )
         .unwrap();
-        assert_eq!(c.displacement_mm((10.0, 10.0), (2.0, 4.0)).unwrap(), (1.0, 1.0));
+        assert_eq!(
+            c.displacement_mm((10.0, 10.0), (2.0, 4.0)).unwrap(),
+            (1.0, 1.0)
+        );
     }
 
     #[test]

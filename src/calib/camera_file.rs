@@ -104,7 +104,12 @@ fn yaml_entries<'a>(text: &'a str, path: &Path) -> Result<Vec<YamlEntry<'a>>, Ca
         let indent = body.len() - trimmed.len();
         if indent == 0 {
             let (key, inline) = split_key(trimmed).ok_or_else(|| {
-                file_error(path, line, trimmed, "expected a top-level 'key: value' line")
+                file_error(
+                    path,
+                    line,
+                    trimmed,
+                    "expected a top-level 'key: value' line",
+                )
             })?;
             entries.push(YamlEntry {
                 key,
@@ -150,11 +155,16 @@ fn parse_number_list(s: &str, path: &Path, line: usize, key: &str) -> Result<Vec
         if item.is_empty() {
             continue;
         }
-        let v: f64 = item.parse().map_err(|_| {
-            file_error(path, line, key, format!("'{item}' is not a number"))
-        })?;
+        let v: f64 = item
+            .parse()
+            .map_err(|_| file_error(path, line, key, format!("'{item}' is not a number")))?;
         if !v.is_finite() {
-            return Err(file_error(path, line, key, format!("'{item}' is not finite")));
+            return Err(file_error(
+                path,
+                line,
+                key,
+                format!("'{item}' is not finite"),
+            ));
         }
         out.push(v);
     }
@@ -195,7 +205,12 @@ fn yaml_matrix(e: &YamlEntry<'_>, path: &Path) -> Result<MatrixValue, CalibError
                     last.2.push_str(text);
                 }
                 None => {
-                    return Err(file_error(path, line, e.key, format!("unexpected '{text}'")))
+                    return Err(file_error(
+                        path,
+                        line,
+                        e.key,
+                        format!("unexpected '{text}'"),
+                    ))
                 }
             },
         }
@@ -204,9 +219,8 @@ fn yaml_matrix(e: &YamlEntry<'_>, path: &Path) -> Result<MatrixValue, CalibError
     for (line, k, v) in &items {
         let full = format!("{}.{}", e.key, k);
         let count = |v: &str| -> Result<usize, CalibError> {
-            v.parse::<usize>().map_err(|_| {
-                file_error(path, *line, &full, format!("'{v}' is not a whole number"))
-            })
+            v.parse::<usize>()
+                .map_err(|_| file_error(path, *line, &full, format!("'{v}' is not a whole number")))
         };
         match *k {
             "rows" => m.rows = Some(count(v)?),
@@ -215,21 +229,24 @@ fn yaml_matrix(e: &YamlEntry<'_>, path: &Path) -> Result<MatrixValue, CalibError
                 m.data = parse_number_list(v, path, *line, &full)?;
                 have_data = true;
             }
-            "dt" => {
-                if !matches!(v.trim_matches('"'), "d" | "f") {
-                    return Err(file_error(
-                        path,
-                        *line,
-                        &full,
-                        format!("element type '{v}' is not supported (expected d or f)"),
-                    ));
-                }
+            "dt" if !matches!(v.trim_matches('"'), "d" | "f") => {
+                return Err(file_error(
+                    path,
+                    *line,
+                    &full,
+                    format!("element type '{v}' is not supported (expected d or f)"),
+                ));
             }
             _ => {}
         }
     }
     if !have_data {
-        return Err(file_error(path, e.line, e.key, "the matrix has no 'data: [...]' list"));
+        return Err(file_error(
+            path,
+            e.line,
+            e.key,
+            "the matrix has no 'data: [...]' list",
+        ));
     }
     Ok(m)
 }
@@ -275,7 +292,10 @@ fn build(k: MatrixValue, d: MatrixValue, path: &Path) -> Result<Distortion, Cali
             path,
             k.line,
             &k.key,
-            format!("expected a 3x3 matrix (9 values), found {} values", k.data.len()),
+            format!(
+                "expected a 3x3 matrix (9 values), found {} values",
+                k.data.len()
+            ),
         ));
     }
     let v = &k.data;
@@ -369,6 +389,7 @@ pub fn parse_camera_json(text: &str, path: &Path) -> Result<Distortion, CalibErr
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)] // tests may panic on failure
     use super::*;
 
     const OPENCV_YAML: &str = "%YAML:1.0
@@ -453,14 +474,20 @@ dist_coeffs:
         );
         let bad = OPENCV_YAML.replace("distortion_coefficients", "other");
         let e = parse_camera_yaml(&bad, p).unwrap_err().to_string();
-        assert!(e.contains("'distortion_coefficients' / 'dist_coeffs'"), "{e}");
+        assert!(
+            e.contains("'distortion_coefficients' / 'dist_coeffs'"),
+            "{e}"
+        );
         assert!(e.contains("not found"), "{e}");
         let bad = OPENCV_YAML.replace(
             "rows: 5\n   cols: 1\n   dt: d\n   data: [ -2.8e-01, 9.0e-02, 8.0e-04, -5.0e-04, -1.2e-02 ]",
             "rows: 3\n   cols: 1\n   dt: d\n   data: [ -2.8e-01, 9.0e-02, 8.0e-04 ]",
         );
         let e = parse_camera_yaml(&bad, p).unwrap_err().to_string();
-        assert!(e.contains("line 13") && e.contains("3 distortion coefficients"), "{e}");
+        assert!(
+            e.contains("line 13") && e.contains("3 distortion coefficients"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -490,7 +517,10 @@ dist_coeffs:
         let e = parse_camera_json("{\"camera_matrix\": [1, 2,\n", p)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("cam.json: line 2") && e.contains("invalid JSON"), "{e}");
+        assert!(
+            e.contains("cam.json: line 2") && e.contains("invalid JSON"),
+            "{e}"
+        );
         let e = parse_camera_json(
             "{\n\"camera_matrix\": [[900, 0], [0, 905]],\n\"dist_coeffs\": [0, 0, 0, 0]}",
             p,

@@ -214,14 +214,14 @@ impl Distortion {
     pub fn distort_point(&self, p_px: (f64, f64)) -> (f64, f64) {
         let (x, y) = self.normalise(p_px);
         let (xd, yd) = self.distort_normalised(x, y);
-        self.to_px(xd, yd)
+        self.pixel_of(xd, yd)
     }
 
     fn normalise(&self, p_px: (f64, f64)) -> (f64, f64) {
         ((p_px.0 - self.cx) / self.fx, (p_px.1 - self.cy) / self.fy)
     }
 
-    fn to_px(&self, x: f64, y: f64) -> (f64, f64) {
+    fn pixel_of(&self, x: f64, y: f64) -> (f64, f64) {
         (x * self.fx + self.cx, y * self.fy + self.cy)
     }
 
@@ -290,12 +290,13 @@ impl Distortion {
                 residual_px: residual,
             });
         }
-        Ok(self.to_px(x, y))
+        Ok(self.pixel_of(x, y))
     }
 }
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)] // tests may panic on failure
     use super::*;
 
     /// A wide-angle action camera at 1920x1080 (barrel distortion, some tangential).
@@ -332,7 +333,10 @@ mod tests {
         assert!(d.is_rational());
         for &p in &[(0.0, 0.0), (1280.0, 720.0), (100.0, 650.0), (640.0, 360.0)] {
             let back = d.undistort_point(d.distort_point(p)).unwrap();
-            assert!((back.0 - p.0).hypot(back.1 - p.1) < 1e-6, "{p:?} -> {back:?}");
+            assert!(
+                (back.0 - p.0).hypot(back.1 - p.1) < 1e-6,
+                "{p:?} -> {back:?}"
+            );
         }
     }
 
@@ -362,8 +366,13 @@ mod tests {
     #[test]
     fn bad_matrices_and_counts_are_named() {
         let k = [[900.0, 0.0, 955.0], [0.0, 905.0, 545.0], [0.0, 0.0, 1.0]];
-        let e = Distortion::new(k, &[0.1, 0.2, 0.3]).unwrap_err().to_string();
-        assert!(e.contains("3 distortion coefficients") && e.contains("4, 5 or 8"), "{e}");
+        let e = Distortion::new(k, &[0.1, 0.2, 0.3])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("3 distortion coefficients") && e.contains("4, 5 or 8"),
+            "{e}"
+        );
         let mut skew = k;
         skew[0][1] = 2.0;
         let e = Distortion::new(skew, &[0.0; 5]).unwrap_err().to_string();

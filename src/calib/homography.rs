@@ -12,26 +12,29 @@ fn normalising_transform(pts: &[(f64, f64)]) -> Result<Matrix3<f64>, CalibError>
     let (mx, my) = pts
         .iter()
         .fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
-    let mean_dist = pts
-        .iter()
-        .map(|p| (p.0 - mx).hypot(p.1 - my))
-        .sum::<f64>()
-        / n;
+    let mean_dist = pts.iter().map(|p| (p.0 - mx).hypot(p.1 - my)).sum::<f64>() / n;
     if !(mean_dist.is_finite() && mean_dist > 1e-12) {
         return Err(CalibError::Degenerate {
             reason: "all points coincide".to_string(),
         });
     }
     let s = std::f64::consts::SQRT_2 / mean_dist;
-    Ok(Matrix3::new(s, 0.0, -s * mx, 0.0, s, -s * my, 0.0, 0.0, 1.0))
+    Ok(Matrix3::new(
+        s,
+        0.0,
+        -s * mx,
+        0.0,
+        s,
+        -s * my,
+        0.0,
+        0.0,
+        1.0,
+    ))
 }
 
 /// The homography `H` (normalised to `H[(2,2)] = 1`) with `dst ~ H src`, least squares in the
 /// algebraic sense after normalisation. Needs at least 4 point pairs, not all collinear.
-pub fn fit_homography(
-    src: &[(f64, f64)],
-    dst: &[(f64, f64)],
-) -> Result<Matrix3<f64>, CalibError> {
+pub fn fit_homography(src: &[(f64, f64)], dst: &[(f64, f64)]) -> Result<Matrix3<f64>, CalibError> {
     if src.len() != dst.len() || src.len() < 4 {
         return Err(CalibError::Degenerate {
             reason: format!(
@@ -117,6 +120,7 @@ pub fn jacobian(h: &Matrix3<f64>, p: (f64, f64)) -> Matrix2<f64> {
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)] // tests may panic on failure
     use super::*;
 
     fn truth() -> Matrix3<f64> {

@@ -110,6 +110,7 @@ impl Scale {
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)] // tests may panic on failure
     use super::*;
 
     #[test]

@@ -45,7 +45,13 @@ pub struct BoardRender {
 
 impl BoardRender {
     /// A clean 4x4-supersampled render of `size` with `square_mm` squares through `h`.
-    pub fn new(width: usize, height: usize, size: BoardSize, square_mm: f64, h: Matrix3<f64>) -> Self {
+    pub fn new(
+        width: usize,
+        height: usize,
+        size: BoardSize,
+        square_mm: f64,
+        h: Matrix3<f64>,
+    ) -> Self {
         Self {
             width,
             height,
@@ -105,11 +111,8 @@ impl BoardRender {
                     let sy = y as f64 - 0.5 + ((k / n) as f64 + 0.5) / n as f64;
                     let q = inv * Vector3::new(sx, sy, 1.0);
                     let (bx, by) = (q.x / q.z, q.y / q.z);
-                    let in_squares = q.z > 0.0
-                        && bx >= -sq
-                        && by >= -sq
-                        && bx < cols * sq
-                        && by < rows * sq;
+                    let in_squares =
+                        q.z > 0.0 && bx >= -sq && by >= -sq && bx < cols * sq && by < rows * sq;
                     let on_paper = q.z > 0.0
                         && bx >= -sq - m
                         && by >= -sq - m

@@ -128,7 +128,11 @@ fn load_image(image: &Option<PathBuf>, method: &str) -> Result<(PathBuf, Frame),
 pub fn run(args: &CalibrateArgs) -> Result<String, CalibError> {
     let geometry =
         args.distance_mm.is_some() || args.focal_mm.is_some() || args.pixel_pitch_um.is_some();
-    let chosen = [args.checkerboard.is_some(), args.known_length.is_some(), geometry];
+    let chosen = [
+        args.checkerboard.is_some(),
+        args.known_length.is_some(),
+        geometry,
+    ];
     let n = chosen.iter().filter(|&&c| c).count();
     if n != 1 {
         return Err(CalibError::Usage {
@@ -158,13 +162,15 @@ pub fn run(args: &CalibrateArgs) -> Result<String, CalibError> {
         geometry_scale(args, distortion.as_ref(), &mut report, &mut note)?
     };
     match (&args.distortion, &distortion) {
-        (Some(p), Some(d)) => report += &format!(
+        (Some(p), Some(d)) => {
+            report += &format!(
             "lens distortion: {} (fx {:.1} px, fy {:.1} px, k1 {:+.4}), applied before the scale\n",
             p.display(),
             d.fx,
             d.fy,
             d.k1
-        ),
+        )
+        }
         _ => report += "lens distortion: none given (pixels taken as undistorted)\n",
     }
     let (px_x, px_y) = scale.px_per_mm();

@@ -52,7 +52,12 @@ impl Candidates {
         let mut best: Option<(f64, usize)> = None;
         for cx in c0..=d0 {
             for cy in c1..=d1 {
-                for &i in self.buckets.get(&(cx, cy)).map(Vec::as_slice).unwrap_or(&[]) {
+                for &i in self
+                    .buckets
+                    .get(&(cx, cy))
+                    .map(Vec::as_slice)
+                    .unwrap_or(&[])
+                {
                     let q = self.pts[i];
                     let d = (q[0] - p[0]).hypot(q[1] - p[1]);
                     if d <= radius_px && best.is_none_or(|b| d < b.0) {
@@ -280,6 +285,7 @@ pub(crate) fn order(grid: &GrownGrid, cols: usize, rows: usize) -> Option<Vec<[f
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)] // tests may panic on failure
     use super::*;
 
     fn lattice(cols: i32, rows: i32, angle_deg: f64) -> Vec<[f64; 2]> {
@@ -288,7 +294,10 @@ mod tests {
         for j in 0..rows {
             for i in 0..cols {
                 let (x, y) = (i as f64 * 20.0, j as f64 * 20.0);
-                v.push([200.0 + x * a.cos() - y * a.sin(), 150.0 + x * a.sin() + y * a.cos()]);
+                v.push([
+                    200.0 + x * a.cos() - y * a.sin(),
+                    150.0 + x * a.sin() + y * a.cos(),
+                ]);
             }
         }
         v

@@ -64,10 +64,7 @@ impl std::str::FromStr for BoardSize {
             what: "checkerboard size",
             expected: "COLSxROWS inner corners, each 3..1000 (a 10x7-square board has 9x6)",
         };
-        let (c, r) = s
-            .trim()
-            .split_once(['x', 'X', '*'])
-            .ok_or_else(bad)?;
+        let (c, r) = s.trim().split_once(['x', 'X', '*']).ok_or_else(bad)?;
         let c = c.trim().parse().map_err(|_| bad())?;
         let r = r.trim().parse().map_err(|_| bad())?;
         Self::new(c, r).map_err(|_| bad())
@@ -190,8 +187,12 @@ pub fn detect_checkerboard(
         let n_seeds = cands.pts.len().min(params.max_seeds);
         let mut tried = vec![false; cands.pts.len()];
         let margin = border as f64;
-        let inside =
-            |p: [f64; 2]| p[0] >= margin && p[1] >= margin && p[0] < (w as f64 - margin) && p[1] < (h as f64 - margin);
+        let inside = |p: [f64; 2]| {
+            p[0] >= margin
+                && p[1] >= margin
+                && p[0] < (w as f64 - margin)
+                && p[1] < (h as f64 - margin)
+        };
         for seed in 0..n_seeds {
             if tried[seed] {
                 continue;

@@ -86,8 +86,7 @@ pub(crate) fn saddle_response(smooth: &ImageF32) -> ImageF32 {
             let ixx = smooth.get(x + 1, y) - 2.0 * c + smooth.get(x - 1, y);
             let iyy = smooth.get(x, y + 1) - 2.0 * c + smooth.get(x, y - 1);
             let ixy = 0.25
-                * (smooth.get(x + 1, y + 1) - smooth.get(x + 1, y - 1)
-                    - smooth.get(x - 1, y + 1)
+                * (smooth.get(x + 1, y + 1) - smooth.get(x + 1, y - 1) - smooth.get(x - 1, y + 1)
                     + smooth.get(x - 1, y - 1));
             r.set(x, y, ixy * ixy - ixx * iyy);
         }
@@ -162,16 +161,25 @@ const CIRCLE_SAMPLES: usize = 48;
 /// `radius_px`: at least `min_contrast` grey levels between dark and bright, exactly four
 /// dark/bright transitions around the circle, and point symmetry (the samples at θ and θ + π
 /// agree, as they do for any two lines crossing at `p`, under any perspective).
-pub(crate) fn is_x_junction(smooth: &ImageF32, p: [f64; 2], radius_px: f64, min_contrast: f64) -> bool {
+pub(crate) fn is_x_junction(
+    smooth: &ImageF32,
+    p: [f64; 2],
+    radius_px: f64,
+    min_contrast: f64,
+) -> bool {
     let mut v = [0.0f64; CIRCLE_SAMPLES];
     for (k, s) in v.iter_mut().enumerate() {
         let a = k as f64 * std::f64::consts::TAU / CIRCLE_SAMPLES as f64;
-        *s = sample(smooth, p[0] + radius_px * a.cos(), p[1] + radius_px * a.sin());
+        *s = sample(
+            smooth,
+            p[0] + radius_px * a.cos(),
+            p[1] + radius_px * a.sin(),
+        );
     }
     let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let range = hi - lo;
-    if !(range >= min_contrast) {
+    if range.is_nan() || range < min_contrast {
         return false;
     }
     let half = CIRCLE_SAMPLES / 2;
@@ -209,6 +217,7 @@ pub(crate) fn is_x_junction(smooth: &ImageF32, p: [f64; 2], radius_px: f64, min_
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)] // tests may panic on failure
     use super::*;
 
     fn quadrants(size: usize, centre: f64) -> ImageF32 {
@@ -239,7 +248,10 @@ mod tests {
         let peaks = response_peaks(&r, 0.1, 2, 3, 10);
         assert_eq!(peaks.len(), 1, "{peaks:?}");
         let p = peaks[0].0;
-        assert!((p[0] - 20.5).abs() < 0.3 && (p[1] - 20.5).abs() < 0.3, "{p:?}");
+        assert!(
+            (p[0] - 20.5).abs() < 0.3 && (p[1] - 20.5).abs() < 0.3,
+            "{p:?}"
+        );
         assert!(is_x_junction(&img, p, 4.0, 10.0));
     }
 
@@ -252,6 +264,11 @@ mod tests {
             }
         }
         assert!(!is_x_junction(&edge, [14.5, 15.0], 4.0, 10.0));
-        assert!(!is_x_junction(&ImageF32::new(30, 30), [15.0, 15.0], 4.0, 10.0));
+        assert!(!is_x_junction(
+            &ImageF32::new(30, 30),
+            [15.0, 15.0],
+            4.0,
+            10.0
+        ));
     }
 }

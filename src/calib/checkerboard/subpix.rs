@@ -74,6 +74,7 @@ pub(crate) fn refine_corner(
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)] // tests may panic on failure
     use super::super::response::{gaussian_blur, gradients};
     use super::*;
 

@@ -1,5 +1,7 @@
 //! Detection on synthetic renders of known geometry.
 
+#![allow(clippy::unwrap_used)] // tests may panic on failure
+
 use super::*;
 use crate::calib::board_scale::measure_board;
 use crate::calib::synthetic::{board_homography, noise_image, BoardRender};
@@ -81,7 +83,10 @@ fn run_rms(case: &Case) -> (f64, f64, crate::calib::BoardScale, f64) {
 
 fn run(case: &Case) -> (f64, f64, crate::calib::BoardScale) {
     let (worst, err, m, rms) = run_rms(case);
-    println!("  corner RMS {rms:.4} px, worst {worst:.4} px, scale error {:.4} %", err * 100.0);
+    println!(
+        "  corner RMS {rms:.4} px, worst {worst:.4} px, scale error {:.4} %",
+        err * 100.0
+    );
     (worst, err, m)
 }
 
@@ -101,8 +106,14 @@ fn square_on_boards_at_three_rotations_and_scales() {
             scale_err * 100.0,
             m.along_rows.relative_spread * 100.0
         );
-        assert!(corner_err < 0.1, "{size:?} {angle}°: corner error {corner_err} px");
-        assert!(scale_err < 1e-3, "{size:?} {angle}°: scale error {scale_err}");
+        assert!(
+            corner_err < 0.1,
+            "{size:?} {angle}°: corner error {corner_err} px"
+        );
+        assert!(
+            scale_err < 1e-3,
+            "{size:?} {angle}°: scale error {scale_err}"
+        );
         let spacing = m.spacing_scale().unwrap();
         let truth = SQUARE_MM / pps;
         assert!((spacing.mm_per_px_x / truth - 1.0).abs() < 1e-3);
@@ -154,11 +165,21 @@ fn blank_and_noise_images_are_a_clear_error() {
     let size = BoardSize::new(9, 6).unwrap();
     let p = CheckerboardParams::default();
     let blank = ImageF32::from_vec(320, 240, vec![128.0; 320 * 240]).unwrap();
-    let e = detect_checkerboard(&blank, size, &p).unwrap_err().to_string();
-    assert!(e.starts_with("no checkerboard of 9x6 inner corners found"), "{e}");
+    let e = detect_checkerboard(&blank, size, &p)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("no checkerboard of 9x6 inner corners found"),
+        "{e}"
+    );
     let noise = noise_image(320, 240, 40.0, 7);
-    let e = detect_checkerboard(&noise, size, &p).unwrap_err().to_string();
-    assert!(e.starts_with("no checkerboard of 9x6 inner corners found"), "{e}");
+    let e = detect_checkerboard(&noise, size, &p)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("no checkerboard of 9x6 inner corners found"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -180,7 +201,10 @@ fn a_different_board_size_is_named() {
 
 #[test]
 fn board_size_parses() {
-    assert_eq!("9x6".parse::<BoardSize>().unwrap(), BoardSize::new(9, 6).unwrap());
+    assert_eq!(
+        "9x6".parse::<BoardSize>().unwrap(),
+        BoardSize::new(9, 6).unwrap()
+    );
     assert_eq!(" 7X5 ".parse::<BoardSize>().unwrap().to_string(), "7x5");
     let e = "9x2".parse::<BoardSize>().unwrap_err().to_string();
     assert!(e.contains("'9x2'") && e.contains("COLSxROWS"), "{e}");
