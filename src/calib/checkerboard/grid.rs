@@ -3,6 +3,11 @@
 //! the two previous steps, so mild perspective is followed) and taken when a candidate lies
 //! within 30 % of a step of the prediction. Where no candidate is found, a caller-supplied
 //! rescue (sub-pixel refinement plus the X-junction test at the prediction) may supply one.
+//!
+//! Every link between neighbours must also look like a board edge: the grey levels either side
+//! of the segment's midpoint differ by at least 30 % of the seed's edge contrast, with the sign
+//! alternating as the squares do. That keeps the growth on the board: texture or noise next to
+//! it rarely passes a chain of such tests.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
@@ -164,12 +169,72 @@ impl GrownGrid {
     }
 }
 
+/// Fraction of the seed's edge contrast every link must reach.
+const EDGE_FRACTION: f64 = 0.3;
+
+/// The expected sign pattern and strength of board edges, learnt at the seed.
+struct EdgeModel {
+    sign_h: f64,
+    sign_v: f64,
+    threshold: f64,
+}
+
+impl EdgeModel {
+    /// True when the link from node `lo` to node `lo + (1, 0)` (or `+ (0, 1)`) with corners
+    /// `a` and `b` looks like a board edge.
+    fn accepts(
+        &self,
+        edge: EdgeFn<'_>,
+        lo: (i32, i32),
+        horizontal: bool,
+        a: [f64; 2],
+        b: [f64; 2],
+    ) -> bool {
+        let parity = if (lo.0 + lo.1).rem_euclid(2) == 0 {
+            1.0
+        } else {
+            -1.0
+        };
+        let sign = if horizontal { self.sign_h } else { self.sign_v };
+        edge(a, b) * sign * parity >= self.threshold
+    }
+
+    /// True when every link between `target` (at `q`) and its present neighbours passes.
+    fn links_ok(
+        &self,
+        edge: EdgeFn<'_>,
+        grid: &GrownGrid,
+        target: (i32, i32),
+        q: [f64; 2],
+    ) -> bool {
+        DIRS.iter().all(|&(di, dj)| {
+            let nb = (target.0 + di, target.1 + dj);
+            let Some(&p) = grid.nodes.get(&nb) else {
+                return true;
+            };
+            let horizontal = dj == 0;
+            if di + dj > 0 {
+                self.accepts(edge, target, horizontal, q, p)
+            } else {
+                self.accepts(edge, nb, horizontal, p, q)
+            }
+        })
+    }
+}
+
+/// Signed grey-level difference across the segment `a -> b` at its midpoint: the level a
+/// quarter of the segment length to its right (image coordinates) minus the level to its left.
+pub(crate) type EdgeFn<'a> = &'a dyn Fn([f64; 2], [f64; 2]) -> f64;
+
 /// Grows a grid from candidate `seed`. `rescue(predicted, step_px)` may return a corner where
-/// no candidate was found. Stops at `max_nodes`.
+/// no candidate was found; `edge` measures links; `min_edge_contrast` is the least edge
+/// contrast at the seed, grey levels. Stops at `max_nodes`.
 pub(crate) fn grow(
     cands: &mut Candidates,
     seed: usize,
     rescue: &mut dyn FnMut([f64; 2], f64) -> Option<[f64; 2]>,
+    edge: EdgeFn<'_>,
+    min_edge_contrast: f64,
     max_nodes: usize,
 ) -> Option<(GrownGrid, Vec<usize>)> {
     let (n1, n2) = cands.seed_basis(seed)?;
@@ -179,6 +244,17 @@ pub(crate) fn grow(
         grid.nodes.insert(key, cands.pts[idx]);
         owner.insert(idx, key);
     }
+    let (p0, p1, p2) = (cands.pts[seed], cands.pts[n1], cands.pts[n2]);
+    let (eh, ev) = (edge(p0, p1), edge(p0, p2));
+    let strength = 0.5 * (eh.abs() + ev.abs());
+    if !(strength.is_finite() && eh.abs().min(ev.abs()) >= min_edge_contrast) {
+        return None;
+    }
+    let model = EdgeModel {
+        sign_h: eh.signum(),
+        sign_v: ev.signum(),
+        threshold: (EDGE_FRACTION * strength).max(min_edge_contrast),
+    };
     let mut rescued_at: BTreeSet<(i32, i32)> = BTreeSet::new();
     let mut changed = true;
     while changed && grid.nodes.len() < max_nodes {
@@ -215,9 +291,15 @@ pub(crate) fn grow(
                                 continue;
                             }
                         }
+                        if !model.links_ok(edge, &grid, target, q) {
+                            continue;
+                        }
                         cands.push(q)
                     }
                 };
+                if !model.links_ok(edge, &grid, target, cands.pts[idx]) {
+                    continue;
+                }
                 grid.nodes.insert(target, cands.pts[idx]);
                 owner.insert(idx, target);
                 changed = true;
@@ -288,6 +370,29 @@ mod tests {
     #![allow(clippy::unwrap_used)] // tests may panic on failure
     use super::*;
 
+    /// The grey level of the checkerboard behind `lattice(.., angle_deg)`.
+    fn board_level(p: [f64; 2], angle_deg: f64) -> f64 {
+        let a = angle_deg.to_radians();
+        let (dx, dy) = (p[0] - 200.0, p[1] - 150.0);
+        let u = (dx * a.cos() + dy * a.sin()) / 20.0;
+        let v = (-dx * a.sin() + dy * a.cos()) / 20.0;
+        if (u.floor() as i64 + v.floor() as i64).rem_euclid(2) == 0 {
+            40.0
+        } else {
+            200.0
+        }
+    }
+
+    fn edge_of(angle_deg: f64) -> impl Fn([f64; 2], [f64; 2]) -> f64 {
+        move |a, b| {
+            let d = sub(b, a);
+            let m = [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1])];
+            let n = [-0.25 * d[1], 0.25 * d[0]];
+            board_level([m[0] + n[0], m[1] + n[1]], angle_deg)
+                - board_level([m[0] - n[0], m[1] - n[1]], angle_deg)
+        }
+    }
+
     fn lattice(cols: i32, rows: i32, angle_deg: f64) -> Vec<[f64; 2]> {
         let a = angle_deg.to_radians();
         let mut v = Vec::new();
@@ -312,7 +417,8 @@ mod tests {
         c.push([20.0, 20.0]);
         c.push([211.0, 161.0]); // between two corners: never matched
         let seed = 20;
-        let (grid, _) = grow(&mut c, seed, &mut |_, _| None, 500).unwrap();
+        let edge = edge_of(40.0);
+        let (grid, _) = grow(&mut c, seed, &mut |_, _| None, &edge, 4.0, 500).unwrap();
         assert_eq!(grid.dims(), (9, 6));
         assert!(grid.is_complete());
         let pts = order(&grid, 9, 6).unwrap();
@@ -335,8 +441,28 @@ mod tests {
         }
         let hole = truth[10];
         let mut rescue = |p: [f64; 2], _| (norm(sub(p, hole)) < 3.0).then_some(hole);
-        let (grid, _) = grow(&mut c, 0, &mut rescue, 500).unwrap();
+        let edge = edge_of(17.0);
+        let (grid, _) = grow(&mut c, 0, &mut rescue, &edge, 4.0, 500).unwrap();
         assert_eq!(grid.dims(), (7, 5));
         assert!(grid.is_complete());
+    }
+
+    #[test]
+    fn links_that_are_not_board_edges_stop_the_growth() {
+        let mut c = Candidates::new(16.0);
+        for p in lattice(9, 6, 0.0) {
+            c.push(p);
+        }
+        // A flat image: no link is an edge, so not even the seed cell is accepted.
+        assert!(grow(&mut c, 20, &mut |_, _| None, &|_, _| 0.0, 4.0, 500).is_none());
+        // A plain half-plane edge passes the seed's two links only when both cross it.
+        let half = |a: [f64; 2], b: [f64; 2]| {
+            let lvl = |p: [f64; 2]| if p[0] < 250.0 { 40.0 } else { 200.0 };
+            let d = sub(b, a);
+            let m = [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1])];
+            lvl([m[0] - 0.25 * d[1], m[1] + 0.25 * d[0]])
+                - lvl([m[0] + 0.25 * d[1], m[1] - 0.25 * d[0]])
+        };
+        assert!(grow(&mut c, 20, &mut |_, _| None, &half, 4.0, 500).is_none());
     }
 }

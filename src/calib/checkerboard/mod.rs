@@ -6,7 +6,8 @@
 //!    test (four dark/bright sectors, point symmetric, enough contrast): this is what rejects
 //!    noise, edges, blobs and the board's outer border.
 //! 3. Grow a grid from the strongest candidates ([`grid`]), rescuing corners the response
-//!    missed, until a complete grid of the requested size is found.
+//!    missed and accepting only links that look like board edges (alternating dark/light
+//!    either side), until a complete grid of the requested size is found.
 //! 4. Refine every corner to sub-pixel precision with the gradient-orthogonality iteration
 //!    ([`subpix`]), its window scaled to the local grid spacing.
 //!
@@ -159,6 +160,7 @@ pub fn detect_checkerboard(
     let refine_base = gaussian_blur(img, params.refine_sigma_px);
     let (gx, gy) = response::gradients(&refine_base);
     let mut largest: (usize, usize, usize) = (0, 0, 0);
+    let mut complete: (usize, usize) = (0, 0);
     let mut candidates_seen = 0usize;
     for &sigma in &params.sigmas_px {
         let smooth = gaussian_blur(img, sigma);
@@ -206,8 +208,15 @@ pub fn detect_checkerboard(
                 (inside(q) && passes(q)).then_some(q)
             };
             let max_nodes = 4 * cols * rows + 64;
-            let Some((found, members)) = grid::grow(&mut cands, seed, &mut rescue, max_nodes)
-            else {
+            let edge = |a: [f64; 2], b: [f64; 2]| response::edge_contrast(&smooth, a, b);
+            let Some((found, members)) = grid::grow(
+                &mut cands,
+                seed,
+                &mut rescue,
+                &edge,
+                0.5 * params.min_contrast,
+                max_nodes,
+            ) else {
                 continue;
             };
             for m in members {
@@ -218,6 +227,9 @@ pub fn detect_checkerboard(
             let (gw, gh) = found.dims();
             if found.nodes.len() > largest.2 {
                 largest = (gw, gh, found.nodes.len());
+            }
+            if found.is_complete() && gw * gh > complete.0 * complete.1 {
+                complete = (gw, gh);
             }
             let Some(ordered) = grid::order(&found, cols, rows) else {
                 continue;
@@ -230,7 +242,12 @@ pub fn detect_checkerboard(
             });
         }
     }
-    let detail = if largest.2 >= 4 {
+    let detail = if complete.0 * complete.1 >= 9 {
+        format!(
+            " (a complete grid of {}x{} inner corners was found instead)",
+            complete.0, complete.1
+        )
+    } else if largest.2 >= 9 {
         format!(
             " (the largest corner grid found spans {}x{} with {} corners)",
             largest.0, largest.1, largest.2

@@ -154,6 +154,14 @@ pub(crate) fn response_peaks(
     out
 }
 
+/// Signed grey-level difference across the segment `a -> b`, see [`super::grid::EdgeFn`].
+pub(crate) fn edge_contrast(smooth: &ImageF32, a: [f64; 2], b: [f64; 2]) -> f64 {
+    let d = [b[0] - a[0], b[1] - a[1]];
+    let m = [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1])];
+    let n = [-0.25 * d[1], 0.25 * d[0]];
+    sample(smooth, m[0] + n[0], m[1] + n[1]) - sample(smooth, m[0] - n[0], m[1] - n[1])
+}
+
 /// Number of samples on the test circle.
 const CIRCLE_SAMPLES: usize = 48;
 

@@ -191,7 +191,8 @@ fn a_different_board_size_is_named() {
         .unwrap_err()
         .to_string();
     assert!(
-        e.starts_with("no checkerboard of 7x5 inner corners found") && e.contains("9x6"),
+        e.starts_with("no checkerboard of 7x5 inner corners found")
+            && e.contains("complete grid of 9x6"),
         "{e}"
     );
     // Asking for 6x9 finds the same board, read the other way round.
@@ -209,4 +210,34 @@ fn board_size_parses() {
     let e = "9x2".parse::<BoardSize>().unwrap_err().to_string();
     assert!(e.contains("'9x2'") && e.contains("COLSxROWS"), "{e}");
     assert!("nine".parse::<BoardSize>().is_err());
+}
+
+#[test]
+fn a_second_smaller_board_does_not_confuse_the_detector() {
+    let big = BoardSize::new(9, 6).unwrap();
+    let small = BoardSize::new(4, 3).unwrap();
+    let (w, h) = (560, 360);
+    let hb = board_homography(big, SQUARE_MM, 0.8, 12.0, (190.0, 180.0), (0.0, 0.0));
+    let hs = board_homography(small, 10.0, 1.6, -30.0, (460.0, 170.0), (0.0, 0.0));
+    let a = BoardRender::new(w, h, big, SQUARE_MM, hb);
+    let img_a = a.render();
+    let img_b = BoardRender::new(w, h, small, 10.0, hs).render();
+    let mut img = img_a.clone();
+    for (o, &v) in img.data_mut().iter_mut().zip(img_b.data()) {
+        if v != 110.0 {
+            *o = v;
+        }
+    }
+    let board = detect_checkerboard(&img, big, &CheckerboardParams::default()).unwrap();
+    let truth = a.true_corners_px();
+    for (p, t) in board.corners_px.iter().zip(&truth) {
+        assert!((p.0 - t.0).hypot(p.1 - t.1) < 0.1, "{p:?} vs {t:?}");
+    }
+    let e = detect_checkerboard(&img_b, big, &CheckerboardParams::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("complete grid of 4x3") || e.contains("complete grid of 3x4"),
+        "{e}"
+    );
 }
