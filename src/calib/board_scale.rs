@@ -19,7 +19,7 @@ use super::{positive, CalibError, Distortion, Scale};
 /// Relative spread of corner spacing above which the board is reported as tilted.
 pub const TILT_SPREAD_LIMIT: f64 = 0.01;
 /// Reprojection RMS above which the corners are reported as not lying on a plane, px.
-pub const REPROJECTION_LIMIT_PX: f64 = 0.5;
+pub const REPROJECTION_LIMIT_PX: f64 = 0.3;
 
 /// Corner spacing along one board direction.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -27,7 +27,9 @@ use std::path::PathBuf;
 
 pub use board_scale::{measure_board, BoardScale, BoardWarning, Spacing};
 pub use calibration::Calibration;
-pub use checkerboard::{detect_checkerboard, BoardSize, Checkerboard, CheckerboardParams};
+pub use checkerboard::{
+    detect_checkerboard, detect_checkerboard_frame, BoardSize, Checkerboard, CheckerboardParams,
+};
 pub use distortion::Distortion;
 pub use scale::Scale;
 

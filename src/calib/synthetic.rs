@@ -8,6 +8,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::checkerboard::{gaussian_blur, BoardSize};
 use super::homography::map_point;
+use super::Distortion;
 use crate::track::ImageF32;
 
 /// Everything that defines a render.
@@ -41,6 +42,9 @@ pub struct BoardRender {
     pub noise_std: f64,
     /// Seed of the noise generator.
     pub noise_seed: u64,
+    /// Lens distortion the image is seen through (`board_to_image` then gives ideal,
+    /// undistorted pixels); `None` for a distortion-free camera.
+    pub lens: Option<Distortion>,
 }
 
 impl BoardRender {
@@ -67,18 +71,23 @@ impl BoardRender {
             gain_left_right: (1.0, 1.0),
             noise_std: 0.0,
             noise_seed: 1,
+            lens: None,
         }
     }
 
-    /// The inner corners' true image positions, row-major.
+    /// The inner corners' true image positions (as observed, through the lens), row-major.
     pub fn true_corners_px(&self) -> Vec<(f64, f64)> {
         let mut v = Vec::with_capacity(self.size.cols * self.size.rows);
         for r in 0..self.size.rows {
             for c in 0..self.size.cols {
-                v.push(map_point(
+                let ideal = map_point(
                     &self.board_to_image,
                     (c as f64 * self.square_mm, r as f64 * self.square_mm),
-                ));
+                );
+                v.push(match &self.lens {
+                    Some(d) => d.distort_point(ideal),
+                    None => ideal,
+                });
             }
         }
         v
@@ -107,8 +116,12 @@ impl BoardRender {
             for x in 0..self.width {
                 let mut acc = 0.0;
                 for k in 0..n * n {
-                    let sx = x as f64 - 0.5 + ((k % n) as f64 + 0.5) / n as f64;
-                    let sy = y as f64 - 0.5 + ((k / n) as f64 + 0.5) / n as f64;
+                    let mut sx = x as f64 - 0.5 + ((k % n) as f64 + 0.5) / n as f64;
+                    let mut sy = y as f64 - 0.5 + ((k / n) as f64 + 0.5) / n as f64;
+                    if let Some(d) = &self.lens {
+                        // Where the model has no inverse nothing is imaged: background.
+                        (sx, sy) = d.undistort_point((sx, sy)).unwrap_or((f64::NAN, f64::NAN));
+                    }
                     let q = inv * Vector3::new(sx, sy, 1.0);
                     let (bx, by) = (q.x / q.z, q.y / q.z);
                     let in_squares =

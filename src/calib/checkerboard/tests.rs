@@ -241,3 +241,48 @@ fn a_second_smaller_board_does_not_confuse_the_detector() {
         "{e}"
     );
 }
+
+#[test]
+fn wide_angle_lens_off_centre_needs_the_distortion_model() {
+    use crate::calib::Distortion;
+    let size = BoardSize::new(7, 5).unwrap();
+    let lens = Distortion::new(
+        [[520.0, 0.0, 322.0], [0.0, 522.0, 238.0], [0.0, 0.0, 1.0]],
+        &[-0.30, 0.10, 0.0005, -0.0004, -0.015],
+    )
+    .unwrap();
+    // Ideal-pixel scale 0.8 px/mm, board centre well off the optical axis.
+    let px_per_mm = 0.8;
+    let hm = board_homography(size, SQUARE_MM, px_per_mm, 8.0, (455.0, 330.0), (0.0, 0.0));
+    let mut r = BoardRender::new(640, 480, size, SQUARE_MM, hm);
+    r.samples_per_axis = 3;
+    r.lens = Some(lens);
+    r.blur_sigma_px = 0.7;
+    let img = r.render();
+    let board = detect_checkerboard(&img, size, &CheckerboardParams::default()).unwrap();
+    let truth = r.true_corners_px();
+    let worst = board
+        .corners_px
+        .iter()
+        .zip(&truth)
+        .map(|(p, t)| (p.0 - t.0).hypot(p.1 - t.1))
+        .fold(0.0, f64::max);
+    let with = measure_board(&board, SQUARE_MM, Some(&lens)).unwrap();
+    let without = measure_board(&board, SQUARE_MM, None).unwrap();
+    let err = |m: &crate::calib::BoardScale| {
+        (m.centre_mm_per_px_x * px_per_mm - 1.0)
+            .abs()
+            .max((m.centre_mm_per_px_y * px_per_mm - 1.0).abs())
+    };
+    println!(
+        "wide angle: corners worst {worst:.4} px; scale error with the lens model {:.4} %, without {:.2} % (fit {:.3} / {:.3} px RMS)",
+        err(&with) * 100.0,
+        err(&without) * 100.0,
+        with.reprojection_rms_px,
+        without.reprojection_rms_px
+    );
+    assert!(worst < 0.1, "corner error {worst} px");
+    assert!(err(&with) < 1e-3, "{}", err(&with));
+    assert!(err(&without) > 1e-2, "{}", err(&without));
+    assert!(with.warnings.is_empty(), "{:?}", with.warnings);
+}
