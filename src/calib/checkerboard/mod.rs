@@ -8,8 +8,8 @@
 //! 3. Grow a grid from the strongest candidates ([`grid`]), rescuing corners the response
 //!    missed and accepting only links that look like board edges (alternating dark/light
 //!    either side), until a complete grid of the requested size is found.
-//! 4. Refine every corner to sub-pixel precision with the gradient-orthogonality iteration
-//!    ([`subpix`]), its window scaled to the local grid spacing.
+//! 4. Refine every corner to sub-pixel precision ([`subpix`]): a saddle-point fit, with the
+//!    gradient-orthogonality iteration as the fallback (and for rescued corners).
 //!
 //! Several smoothing scales are tried in turn, so fine boards and noisy, blurred images are
 //! both handled. Corners are returned row-major in the orientation documented on
@@ -87,9 +87,12 @@ pub struct CheckerboardParams {
     pub max_seeds: usize,
     /// Smoothing of the image whose gradients drive the sub-pixel refinement, px.
     pub refine_sigma_px: f64,
-    /// Largest radius of the sub-pixel refinement window, px (it is also kept below half the
-    /// local corner spacing).
+    /// Largest radius of the gradient-orthogonality refinement window, px (it is also kept
+    /// below half the local corner spacing).
     pub max_refine_radius_px: f64,
+    /// Largest radius of the final saddle-point fit window, px (also kept below 0.3 times the
+    /// local corner spacing).
+    pub saddle_radius_px: f64,
 }
 
 impl Default for CheckerboardParams {
@@ -102,6 +105,7 @@ impl Default for CheckerboardParams {
             max_seeds: 40,
             refine_sigma_px: 1.0,
             max_refine_radius_px: 12.0,
+            saddle_radius_px: 3.0,
         }
     }
 }
@@ -234,7 +238,7 @@ pub fn detect_checkerboard(
             let Some(ordered) = grid::order(&found, cols, rows) else {
                 continue;
             };
-            let corners = refine_all(&gx, &gy, &ordered, cols, rows, params.max_refine_radius_px);
+            let corners = refine_all(&refine_base, &gx, &gy, &ordered, size, params);
             return Ok(Checkerboard {
                 size,
                 corners_px: corners.into_iter().map(|p| (p[0], p[1])).collect(),
@@ -260,17 +264,20 @@ pub fn detect_checkerboard(
     Err(CalibError::NoBoard { cols, rows, detail })
 }
 
-/// Final sub-pixel refinement of every corner, the window radius kept below half the distance
-/// to the nearest grid neighbour so no parallel grid line enters it. A corner whose refinement
-/// fails keeps its grid estimate.
+/// Final sub-pixel refinement of every corner: the saddle-point fit on a small window (precise
+/// also where edges are blurred and squares small, where the gradient method is noisy); when
+/// it fails, the gradient-orthogonality iteration with a window up to half the distance to the
+/// nearest grid neighbour, then the saddle fit again from there. No result may move the
+/// corner by a quarter of the spacing or more (it would be another feature).
 fn refine_all(
+    base: &ImageF32,
     gx: &ImageF32,
     gy: &ImageF32,
     pts: &[[f64; 2]],
-    cols: usize,
-    rows: usize,
-    max_radius_px: f64,
+    size: BoardSize,
+    params: &CheckerboardParams,
 ) -> Vec<[f64; 2]> {
+    let (cols, rows) = (size.cols, size.rows);
     let mut out = pts.to_vec();
     for r in 0..rows {
         for c in 0..cols {
@@ -285,12 +292,20 @@ fn refine_all(
             for q in nbrs.into_iter().flatten() {
                 spacing = spacing.min((q[0] - p[0]).hypot(q[1] - p[1]));
             }
-            let radius = (0.5 * spacing).clamp(2.0, max_radius_px);
-            if let Some(q) = subpix::refine_corner(gx, gy, p, radius) {
-                if (q[0] - p[0]).hypot(q[1] - p[1]) < 0.25 * spacing {
-                    out[r * cols + c] = q;
-                }
-            }
+            let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+            let saddle_radius = (0.3 * spacing).clamp(2.0, params.saddle_radius_px);
+            let trusted = |q: [f64; 2]| dist(q, p) < 0.25 * spacing;
+            let saddle = subpix::refine_saddle(base, p, saddle_radius).filter(|&q| trusted(q));
+            let best = saddle.unwrap_or_else(|| {
+                let radius = (0.5 * spacing).clamp(2.0, params.max_refine_radius_px);
+                let g = subpix::refine_corner(gx, gy, p, radius)
+                    .filter(|&q| trusted(q))
+                    .unwrap_or(p);
+                subpix::refine_saddle(base, g, saddle_radius)
+                    .filter(|&q| trusted(q))
+                    .unwrap_or(g)
+            });
+            out[r * cols + c] = best;
         }
     }
     out

@@ -1,4 +1,9 @@
-//! Sub-pixel corner refinement by gradient orthogonality (the classic `cornerSubPix`): at the
+//! Sub-pixel corner refinement, two ways.
+//!
+//! [`refine_saddle`] fits a quadratic surface to the smoothed grey levels and takes its saddle
+//! point; it is the precise one (a few hundredths of a pixel also on small, blurred squares).
+//!
+//! [`refine_corner`] is gradient orthogonality (the classic `cornerSubPix`): at the
 //! true corner `c`, every gradient `g(q)` in the window is orthogonal to `q - c` (flat areas
 //! have `g = 0`, edge pixels have `g` across an edge that passes through `c`), so `c` solves
 //! `Σ w g gᵀ c = Σ w g gᵀ q`.
@@ -72,17 +77,77 @@ pub(crate) fn refine_corner(
     Some(p)
 }
 
+/// Refines `start` to the saddle point of a quadratic surface fitted (weighted least squares,
+/// biweight window of `radius_px` centred on the current estimate) to the smoothed image.
+///
+/// The grey levels around a checkerboard corner are point symmetric about it (two lines
+/// crossing, under any perspective and blur), so a window centred on the corner sees no odd
+/// part: the fitted linear terms vanish and the saddle is the window centre. The corner is
+/// therefore a fixed point of this iteration whatever the fit's model error, and a smoothed
+/// image (well sampled) keeps the pixel grid from biasing it.
+pub(crate) fn refine_saddle(
+    smooth: &ImageF32,
+    start: [f64; 2],
+    radius_px: f64,
+) -> Option<[f64; 2]> {
+    let r = radius_px.max(1.5);
+    let (w, h) = (smooth.width() as i64, smooth.height() as i64);
+    let mut p = start;
+    for _ in 0..MAX_ITERATIONS {
+        let (x0, x1) = ((p[0] - r).ceil() as i64, (p[0] + r).floor() as i64);
+        let (y0, y1) = ((p[1] - r).ceil() as i64, (p[1] + r).floor() as i64);
+        if x0 < 0 || y0 < 0 || x1 >= w || y1 >= h {
+            return None;
+        }
+        // Normal equations of I ≈ a x² + b xy + c y² + d x + e y + f, coordinates relative
+        // to the pixel nearest to p (small numbers keep the 6x6 system well conditioned).
+        let (ox, oy) = (p[0].round(), p[1].round());
+        let mut ata = nalgebra::Matrix6::<f64>::zeros();
+        let mut atb = nalgebra::Vector6::<f64>::zeros();
+        for qy in y0..=y1 {
+            for qx in x0..=x1 {
+                let (dx, dy) = (qx as f64 - p[0], qy as f64 - p[1]);
+                let t = (dx * dx + dy * dy) / (r * r);
+                if t >= 1.0 {
+                    continue;
+                }
+                let wgt = (1.0 - t) * (1.0 - t);
+                let (u, v) = (qx as f64 - ox, qy as f64 - oy);
+                let basis = nalgebra::Vector6::new(u * u, u * v, v * v, u, v, 1.0);
+                ata += wgt * basis * basis.transpose();
+                atb += wgt * smooth.get(qx as usize, qy as usize) as f64 * basis;
+            }
+        }
+        let k = ata.cholesky()?.solve(&atb);
+        let (a, b, c, d, e) = (k[0], k[1], k[2], k[3], k[4]);
+        // Saddle: gradient zero, Hessian [2a b; b 2c] indefinite.
+        let det = 4.0 * a * c - b * b;
+        if !(det.is_finite() && det < 0.0) {
+            return None;
+        }
+        let u = (-2.0 * c * d + b * e) / det;
+        let v = (b * d - 2.0 * a * e) / det;
+        let next = [ox + u, oy + v];
+        let step = (next[0] - p[0]).hypot(next[1] - p[1]);
+        p = next;
+        if (p[0] - start[0]).hypot(p[1] - start[1]) > r {
+            return None;
+        }
+        if step < STEP_TOL_PX {
+            break;
+        }
+    }
+    Some(p)
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)] // tests may panic on failure
     use super::super::response::{gaussian_blur, gradients};
     use super::*;
 
-    #[test]
-    fn converges_to_a_rotated_junction() {
-        // Two lines through (20.3, 19.6) at 25° and 115°, rendered with 8x8 supersampling.
-        let (cx, cy) = (20.3, 19.6);
-        let a = 25f64.to_radians();
+    fn junction(cx: f64, cy: f64, angle_deg: f64) -> ImageF32 {
+        let a = angle_deg.to_radians();
         let (c, s) = (a.cos(), a.sin());
         let mut img = ImageF32::new(41, 41);
         for y in 0..41 {
@@ -97,6 +162,24 @@ mod tests {
                 img.set(x, y, acc as f32 / 64.0);
             }
         }
+        img
+    }
+
+    #[test]
+    fn saddle_fit_finds_a_blurred_rotated_junction() {
+        let img = gaussian_blur(&junction(20.3, 19.6, 25.0), 1.5);
+        let smooth = gaussian_blur(&img, 1.0);
+        let p = refine_saddle(&smooth, [20.9, 19.1], 3.0).unwrap();
+        assert!((p[0] - 20.3).hypot(p[1] - 19.6) < 0.02, "{p:?}");
+        // A flat image has no saddle.
+        assert!(refine_saddle(&ImageF32::new(41, 41), [20.0, 20.0], 3.0).is_none());
+    }
+
+    #[test]
+    fn converges_to_a_rotated_junction() {
+        // Two lines through (20.3, 19.6) at 25° and 115°, rendered with 8x8 supersampling.
+        let (cx, cy) = (20.3, 19.6);
+        let img = junction(cx, cy, 25.0);
         let (gx, gy) = gradients(&gaussian_blur(&img, 1.0));
         let p = refine_corner(&gx, &gy, [21.0, 19.0], 6.0).unwrap();
         assert!((p[0] - cx).hypot(p[1] - cy) < 0.03, "{p:?}");

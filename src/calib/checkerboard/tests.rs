@@ -14,6 +14,7 @@ struct Case {
     blur_px: f64,
     noise: f64,
     gain: (f64, f64),
+    samples_per_axis: usize,
 }
 
 impl Case {
@@ -26,6 +27,9 @@ impl Case {
             blur_px: 0.0,
             noise: 0.0,
             gain: (1.0, 1.0),
+            // 8x8: with 4x4 an axis-aligned edge is quantised to 1/4 px, a bias of the render
+            // itself of up to 0.125 px.
+            samples_per_axis: 8,
         }
     }
 }
@@ -48,9 +52,7 @@ fn run_rms(case: &Case) -> (f64, f64, crate::calib::BoardScale, f64) {
         case.tilt_per_mm,
     );
     let mut r = BoardRender::new(w, h, size, SQUARE_MM, hm);
-    // 8x8 samples: with 4x4 an axis-aligned edge is quantised to 1/4 px, a bias of the
-    // render itself of up to 0.125 px.
-    r.samples_per_axis = 8;
+    r.samples_per_axis = case.samples_per_axis;
     r.blur_sigma_px = case.blur_px;
     r.noise_std = case.noise;
     r.gain_left_right = case.gain;
@@ -285,4 +287,38 @@ fn wide_angle_lens_off_centre_needs_the_distortion_model() {
     assert!(err(&with) < 1e-3, "{}", err(&with));
     assert!(err(&without) > 1e-2, "{}", err(&without));
     assert!(with.warnings.is_empty(), "{:?}", with.warnings);
+}
+
+/// 85 boards: every 5° from -40° to 40°, 10 to 38 px per square, five board sizes, with blur,
+/// noise, uneven lighting and perspective mixed in.
+#[test]
+fn sweep_of_rotations_scales_blur_noise_and_perspective() {
+    let mut worst_corner: f64 = 0.0;
+    let mut worst_scale: f64 = 0.0;
+    for (k, angle) in (-40..=40).step_by(5).enumerate() {
+        for (m, pps) in [10.0, 13.0, 19.0, 27.0, 38.0].into_iter().enumerate() {
+            let sizes = [(9, 6), (7, 5), (5, 4), (11, 8), (6, 6)];
+            let mut case = Case::new(sizes[(k + m) % sizes.len()], pps, angle as f64);
+            case.blur_px = [0.0, 0.8, 1.5][(k + 2 * m) % 3];
+            case.noise = [0.0, 2.0, 5.0][(2 * k + m) % 3];
+            case.gain = [(1.0, 1.0), (0.5, 1.1), (1.2, 0.6)][(k + m) % 3];
+            // About 10 % scale change across a 10-square board.
+            let t = 0.0004 * SQUARE_MM / pps;
+            case.tilt_per_mm = [(0.0, 0.0), (t, 0.0), (-t, t)][(k * 7 + m) % 3];
+            // Fewer samples keep the sweep fast; off-axis edges are not quantised much.
+            case.samples_per_axis = if angle % 90 == 0 { 8 } else { 4 };
+            let (corner, scale, _, _) = run_rms(&case);
+            assert!(
+                corner < 0.2 && scale < 1e-3,
+                "{:?} {pps} px/sq {angle}°: corner {corner} px, scale {scale}",
+                case.size
+            );
+            worst_corner = worst_corner.max(corner);
+            worst_scale = worst_scale.max(scale);
+        }
+    }
+    println!(
+        "sweep: worst corner {worst_corner:.4} px, worst scale error {:.4} %",
+        worst_scale * 100.0
+    );
 }
