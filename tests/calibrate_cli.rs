@@ -49,6 +49,7 @@ fn checkerboard_writes_a_toml_that_loads() {
         out.to_str().unwrap(),
     ]);
     let report = run(&args).unwrap();
+    println!("{report}");
     assert!(report.contains("corners found: 54"), "{report}");
     assert!(report.contains("scale x: 1.2"), "{report}");
     assert!(report.contains("wrote"), "{report}");

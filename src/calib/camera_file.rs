@@ -62,11 +62,9 @@ fn file_error(path: &Path, line: usize, key: &str, reason: impl Into<String>) ->
 }
 
 fn missing(path: &Path, keys: &[&str]) -> CalibError {
-    CalibError::CameraFile {
+    CalibError::CameraFileMissing {
         path: path.to_path_buf(),
-        line: 0,
-        key: keys.join("' / '"),
-        reason: "not found in the file".to_string(),
+        keys: keys.join("' / '"),
     }
 }
 
@@ -300,16 +298,18 @@ fn build(k: MatrixValue, d: MatrixValue, path: &Path) -> Result<Distortion, Cali
     }
     let v = &k.data;
     let matrix = [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]];
-    let line_of = |e: &CalibError| match e {
-        CalibError::Usage { reason } if reason.contains("coefficients") => {
-            (d.line, d.key.clone(), reason.clone())
-        }
-        other => (k.line, k.key.clone(), other.to_string()),
-    };
-    Distortion::new(matrix, &d.data).map_err(|e| {
-        let (line, key, reason) = line_of(&e);
-        file_error(path, line, &key, reason)
-    })
+    if !matches!(d.data.len(), 4 | 5 | 8) {
+        return Err(file_error(
+            path,
+            d.line,
+            &d.key,
+            format!(
+                "{} distortion coefficients given; expected 4, 5 or 8 (k1 k2 p1 p2 [k3 [k4 k5 k6]])",
+                d.data.len()
+            ),
+        ));
+    }
+    Distortion::new(matrix, &d.data).map_err(|e| file_error(path, k.line, &k.key, e.to_string()))
 }
 
 /// Line (1-based) where `"key"` first appears in JSON text, 0 when it does not.
@@ -478,7 +478,7 @@ dist_coeffs:
             e.contains("'distortion_coefficients' / 'dist_coeffs'"),
             "{e}"
         );
-        assert!(e.contains("not found"), "{e}");
+        assert!(e.starts_with("cam.yml: no key"), "{e}");
         let bad = OPENCV_YAML.replace(
             "rows: 5\n   cols: 1\n   dt: d\n   data: [ -2.8e-01, 9.0e-02, 8.0e-04, -5.0e-04, -1.2e-02 ]",
             "rows: 3\n   cols: 1\n   dt: d\n   data: [ -2.8e-01, 9.0e-02, 8.0e-04 ]",

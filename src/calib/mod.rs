@@ -72,6 +72,10 @@ pub enum CalibError {
         key: String,
         reason: String,
     },
+    #[error(
+        "{path}: no key '{keys}' found (needed: the camera matrix and the distortion coefficients)"
+    )]
+    CameraFileMissing { path: PathBuf, keys: String },
     #[error("cannot read {path}: {reason}")]
     Read { path: PathBuf, reason: String },
     #[error("cannot write {path}: {reason}")]

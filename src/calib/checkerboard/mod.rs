@@ -223,9 +223,13 @@ pub fn detect_checkerboard(
             ) else {
                 continue;
             };
-            for m in members {
-                if m < tried.len() {
-                    tried[m] = true;
+            // Seeding again inside a complete grid would grow the same grid; inside a partial
+            // one a better seed may still get further, so those stay eligible.
+            if found.is_complete() {
+                for m in members {
+                    if m < tried.len() {
+                        tried[m] = true;
+                    }
                 }
             }
             let (gw, gh) = found.dims();
