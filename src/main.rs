@@ -27,6 +27,8 @@ struct Cli {
 enum Command {
     /// Track targets through a recorded sequence (frame folder or video) and write a CSV.
     Analyze(cmd::analyze::AnalyzeArgs),
+    /// Measure the pixel-to-millimetre scale: checkerboard, known length or camera geometry.
+    Calibrate(cmd::calibrate::CalibrateArgs),
     /// Write a test sequence with exactly known motion as a frame folder with truth.csv.
     Generate(cmd::generate::GenerateArgs),
     /// Measure accuracy or speed (tables for the README).
@@ -58,6 +60,16 @@ enum BenchWhat {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Calibrate(args) => match cmd::calibrate::run(&args) {
+            Ok(text) => {
+                print!("{text}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("dispwatch calibrate: {e}");
+                ExitCode::from(EXIT_DATAERR)
+            }
+        },
         Command::Generate(args) => match cmd::generate::run(&args) {
             Ok(text) => {
                 print!("{text}");

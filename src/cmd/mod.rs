@@ -2,6 +2,7 @@
 //! `main.rs` only maps results to messages and exit codes.
 
 pub mod analyze;
-pub mod bench_speed;
 pub mod bench_accuracy;
+pub mod bench_speed;
+pub mod calibrate;
 pub mod generate;
