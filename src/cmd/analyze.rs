@@ -23,7 +23,8 @@ pub struct AnalyzeArgs {
     /// Solver: lk, pyramid, warp, pyramid-warp, template, template-ssd.
     #[arg(long, default_value = "pyramid-warp")]
     pub method: Method,
-    /// Gradient operator: central, sobel, scharr, central5, sobel2.
+    /// Gradient operator: central, sobel, scharr, central5, spline, sobel2 (default: scharr,
+    /// or spline for the one-solve methods).
     #[arg(long)]
     pub gradient: Option<Gradient>,
     /// Interpolation: bilinear, bicubic, bspline.
@@ -32,12 +33,12 @@ pub struct AnalyzeArgs {
     /// Feature points: harris, shi-tomasi, centroid, grid.
     #[arg(long, default_value = "shi-tomasi")]
     pub features: FeatureKind,
-    /// Gaussian pre-smoothing sigma, px (default: 1.0, or 2.0 for the one-solve methods).
+    /// Gaussian pre-smoothing sigma, px (default: 1.0, or 2.5 for the one-solve methods).
     #[arg(long, value_name = "PX")]
     pub sigma: Option<f32>,
-    /// LK window side, px.
-    #[arg(long, default_value_t = 21, value_name = "PX")]
-    pub window: u32,
+    /// LK window side, px (default: 21, or 31 for the one-solve methods).
+    #[arg(long, value_name = "PX")]
+    pub window: Option<u32>,
     /// Pyramid levels above full resolution.
     #[arg(long, default_value_t = 3)]
     pub levels: u32,
@@ -147,22 +148,17 @@ pub fn csv_line(row: &Row, mm_per_px: Option<(f64, f64)>) -> String {
 
 /// The tracker parameters the options ask for.
 pub fn params_from(args: &AnalyzeArgs) -> Result<TrackParams, AnalyzeError> {
-    let one_solve = matches!(args.method, Method::Lk | Method::Pyramid);
+    let base = TrackParams::for_method(args.method);
     let p = TrackParams {
-        method: args.method,
-        gradient: args.gradient.unwrap_or(if one_solve {
-            Gradient::Central5
-        } else {
-            TrackParams::default().gradient
-        }),
+        gradient: args.gradient.unwrap_or(base.gradient),
         interp: args.interp,
         features: args.features,
-        smooth_sigma_px: args.sigma.unwrap_or(if one_solve { 2.0 } else { 1.0 }),
-        window_px: args.window,
+        smooth_sigma_px: args.sigma.unwrap_or(base.smooth_sigma_px),
+        window_px: args.window.unwrap_or(base.window_px),
         max_levels: args.levels,
         max_points: args.max_points,
         reacquire: !args.no_reacquire,
-        ..TrackParams::default()
+        ..base
     };
     p.validate().map_err(|e| match e {
         TrackError::BadParam {

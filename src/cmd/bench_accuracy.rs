@@ -20,21 +20,15 @@ pub fn configs() -> Vec<Config> {
         Config {
             label: "lk",
             params: TrackParams {
-                method: Method::Lk,
-                gradient: Gradient::Central5,
-                smooth_sigma_px: 2.0,
                 reacquire: false,
-                ..d.clone()
+                ..TrackParams::for_method(Method::Lk)
             },
         },
         Config {
             label: "pyramid",
             params: TrackParams {
-                method: Method::Pyramid,
-                gradient: Gradient::Central5,
-                smooth_sigma_px: 2.0,
                 reacquire: false,
-                ..d.clone()
+                ..TrackParams::for_method(Method::Pyramid)
             },
         },
         Config {
@@ -78,17 +72,22 @@ pub const FLOORS: &[(&str, &str, f64)] = &[
     ("sine-brightness", "pyramid-warp (default)", 0.02),
 ];
 
-/// Figures of one (sequence, method) run.
+/// Figures of one (sequence, method) run. Samples of fully occluded targets are scored only
+/// on whether they were flagged; every other sample counts.
 #[derive(Clone, Debug, Default)]
 pub struct Score {
-    /// RMS error over the samples that are not fully occluded, px.
+    /// RMS error of the samples that claim a value (status ok or suspect), px.
     pub rms_px: f64,
-    /// Largest error over those samples, px.
+    /// Largest error among them, px.
     pub max_px: f64,
-    /// RMS error over the samples reported ok, px.
-    pub rms_ok_px: f64,
-    /// Share of samples (frames 1.., every target) reported ok.
+    /// Share of the samples reported ok.
     pub ok_share: f64,
+    /// Share reported suspect.
+    pub suspect_share: f64,
+    /// Share reported lost.
+    pub lost_share: f64,
+    /// Largest error among samples reported ok, px (what a user trusting "ok" risks).
+    pub max_ok_px: f64,
     /// Share of the fully occluded samples reported lost or suspect (NaN without occlusion).
     pub occluded_flagged: f64,
     /// Samples scored.
@@ -96,51 +95,73 @@ pub struct Score {
 }
 
 /// Tracks `seq` (frames already rendered) with `params`, scoring against the truth.
-pub fn score(seq: &Sequence, frames: &[crate::track::Frame], params: &TrackParams) -> Option<Score> {
+pub fn score(
+    seq: &Sequence,
+    frames: &[crate::track::Frame],
+    params: &TrackParams,
+) -> Option<Score> {
     let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), params).ok()?;
     let mut out: Vec<TrackerSample> = Vec::new();
-    let (mut se, mut max, mut n) = (0.0f64, 0.0f64, 0usize);
-    let (mut se_ok, mut n_ok) = (0.0f64, 0usize);
+    let mut r = Score::default();
+    let (mut se, mut n_claim, mut n) = (0.0f64, 0usize, 0usize);
+    let (mut ok, mut suspect, mut lost) = (0usize, 0usize, 0usize);
     let (mut occ, mut occ_flag) = (0usize, 0usize);
     for (k, f) in frames.iter().enumerate().skip(1) {
         tr.track_into(f, &mut out).ok()?;
         for s in &out {
-            let (tx, ty) = seq.truth(k, s.target);
-            let e = ((s.dx_px - tx).powi(2) + (s.dy_px - ty).powi(2)).sqrt();
             if seq.occluded(k, s.target) {
                 occ += 1;
                 occ_flag += (s.status != Status::Ok) as usize;
                 continue;
             }
-            se += e * e;
-            max = max.max(e);
             n += 1;
-            if s.status == Status::Ok {
-                se_ok += e * e;
-                n_ok += 1;
+            let (tx, ty) = seq.truth(k, s.target);
+            let e = ((s.dx_px - tx).powi(2) + (s.dy_px - ty).powi(2)).sqrt();
+            match s.status {
+                Status::Ok => {
+                    ok += 1;
+                    r.max_ok_px = r.max_ok_px.max(e);
+                }
+                Status::Suspect => suspect += 1,
+                Status::Lost => lost += 1,
+            }
+            if s.status != Status::Lost {
+                se += e * e;
+                n_claim += 1;
+                r.max_px = r.max_px.max(e);
             }
         }
     }
-    let total = n + occ;
-    Some(Score {
-        rms_px: (se / n.max(1) as f64).sqrt(),
-        max_px: max,
-        rms_ok_px: (se_ok / n_ok.max(1) as f64).sqrt(),
-        ok_share: n_ok as f64 / total.max(1) as f64,
-        occluded_flagged: if occ > 0 {
-            occ_flag as f64 / occ as f64
-        } else {
-            f64::NAN
-        },
-        samples: total,
-    })
+    r.rms_px = if n_claim > 0 {
+        (se / n_claim as f64).sqrt()
+    } else {
+        f64::NAN
+    };
+    let nn = n.max(1) as f64;
+    r.ok_share = ok as f64 / nn;
+    r.suspect_share = suspect as f64 / nn;
+    r.lost_share = lost as f64 / nn;
+    r.occluded_flagged = if occ > 0 {
+        occ_flag as f64 / occ as f64
+    } else {
+        f64::NAN
+    };
+    r.samples = n + occ;
+    Some(r)
 }
 
 /// Runs the whole table. `only` restricts to sequences whose name contains it.
 pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError> {
     let mut s = String::from(
-        "| sequence | method | RMS px | max px | RMS of ok px | ok | occluded flagged | floor |\n|---|---|---|---|---|---|---|---|\n",
+        "| sequence | method | RMS px | max px | max px when ok | ok | suspect | lost | occluded flagged | floor |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
+    let pct = |v: f64| {
+        if v.is_nan() {
+            String::from("-")
+        } else {
+            format!("{:.1} %", 100.0 * v)
+        }
+    };
     for name in synth::names() {
         if only.is_some_and(|o| !name.contains(o)) {
             continue;
@@ -155,28 +176,72 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
             let row = match score(&seq, &frames, &c.params) {
                 Some(r) => {
                     let verdict = match floor {
-                        Some(fl) if r.rms_px <= fl => format!("≤ {fl} pass"),
+                        Some(fl) if r.rms_px <= fl && r.lost_share == 0.0 => {
+                            format!("≤ {fl} pass")
+                        }
                         Some(fl) => format!("≤ {fl} FAIL"),
                         None => String::new(),
                     };
-                    let occ = if r.occluded_flagged.is_nan() {
-                        String::from("-")
-                    } else {
-                        format!("{:.0} %", 100.0 * r.occluded_flagged)
+                    let num = |v: f64| {
+                        if v.is_nan() {
+                            String::from("-")
+                        } else {
+                            format!("{v:.4}")
+                        }
                     };
                     format!(
-                        "| {name} | {} | {:.4} | {:.4} | {:.4} | {:.1} % | {occ} | {verdict} |\n",
+                        "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {verdict} |\n",
                         c.label,
-                        r.rms_px,
-                        r.max_px,
-                        r.rms_ok_px,
-                        100.0 * r.ok_share
+                        num(r.rms_px),
+                        num(r.max_px),
+                        num(r.max_ok_px),
+                        pct(r.ok_share),
+                        pct(r.suspect_share),
+                        pct(r.lost_share),
+                        pct(r.occluded_flagged),
                     )
                 }
-                None => format!("| {name} | {} | no usable feature points | | | | | |\n", c.label),
+                None => format!(
+                    "| {name} | {} | no usable feature points | | | | | | | |\n",
+                    c.label
+                ),
             };
             s.push_str(&row);
         }
     }
     Ok(s)
+}
+
+#[cfg(test)]
+mod explore {
+    use super::*;
+    use crate::track::Interp;
+
+    #[test]
+    #[ignore]
+    fn lk_half_pixel_variants() {
+        for name in ["patch-0.5", "patch-0.5-u16"] {
+            let seq = synth::build(name, Scale::Full).unwrap();
+            let frames: Vec<_> = seq.frames().collect();
+            println!("{name} rois {:?}", seq.rois());
+            for sigma in [1.0f32, 1.5, 2.0, 2.5, 3.0] {
+                for g in [Gradient::Central5, Gradient::Spline] {
+                    for w in [21u32, 31] {
+                        let p = TrackParams {
+                            method: Method::Lk,
+                            gradient: g,
+                            smooth_sigma_px: sigma,
+                            window_px: w,
+                            interp: Interp::BSpline,
+                            reacquire: false,
+                            ..TrackParams::default()
+                        };
+                        if let Some(r) = score(&seq, &frames, &p) {
+                            println!("  sigma {sigma} {g} w{w}: {:.4}", r.rms_px);
+                        }
+                    }
+                }
+            }
+        }
+    }
 }

@@ -11,6 +11,9 @@
 //!   angular frequency w is `(8 sin w - sin 2w) / 6w`, within 0.3 % of 1 up to w = 0.6 rad/px,
 //!   where the 3-tap difference already loses 6 %. The single-solve `lk` method turns any gain
 //!   error of the gradient straight into a scale error of the displacement, so this matters.
+//! - `spline`: the exact derivative of the cubic B-spline interpolant, i.e. the central
+//!   difference of the spline coefficients. Its gain is `3 sin w / (w (2 + cos w))`: 0.14 % low
+//!   at 0.7 rad/px, five times better than `central5`.
 //! - `sobel2`, the paper's "second-derivative Sobel" variant (Sections 2.4, 2.6 and 3.3). We
 //!   read it as follows: the frame is first differentiated with a Gaussian of variance 0.5
 //!   (sigma = 0.707 px), giving the images Gx and Gy; Lucas–Kanade is then run on those two
@@ -137,7 +140,7 @@ pub fn gradient_kernels(op: super::Gradient) -> (&'static [f32], &'static [f32])
     const SOBEL: [f32; 3] = [0.25, 0.5, 0.25];
     const SCHARR: [f32; 3] = [3.0 / 16.0, 10.0 / 16.0, 3.0 / 16.0];
     match op {
-        Central => (&D3, &ID),
+        Central | Spline => (&D3, &ID),
         Central5 => (&D5, &ID),
         Sobel | SobelSecond => (&D3, &SOBEL),
         Scharr => (&D3, &SCHARR),
@@ -153,6 +156,14 @@ pub fn gradient(
     gy: &mut ImageF32,
 ) {
     let (d, s) = gradient_kernels(op);
+    if op == super::Gradient::Spline {
+        // Central difference of the spline coefficients = the interpolant's exact derivative.
+        let mut coeffs = src.clone();
+        super::interp::bspline_prefilter(&mut coeffs, &mut Vec::new());
+        separable(&coeffs, d, s, tmp, gx);
+        separable(&coeffs, s, d, tmp, gy);
+        return;
+    }
     separable(src, d, s, tmp, gx);
     separable(src, s, d, tmp, gy);
 }

@@ -22,7 +22,7 @@
 
 use super::filter::gradient_kernels;
 use super::image::ImageF32;
-use super::interp::sample_window;
+use super::interp::{sample_window, sample_window_derivative};
 use super::{Gradient, Interp};
 
 /// The reference window of one point at one level, with everything the solvers precompute.
@@ -332,48 +332,69 @@ pub fn solve_once(
             }
         }
     }
-    // The current window's gradients are scaled by the photometric gain, like its values.
-    // At most two channels (intensity, or the two `sobel2` derivative images).
-    let mut gains = [0.0f64; 2];
-    if tmpl.nch > gains.len() {
-        return out;
-    }
-    for (ch, gain) in gains.iter_mut().enumerate().take(tmpl.nch) {
-        let wv = &s.win[ch * n..(ch + 1) * n];
-        let mean = wv.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
-        let ss: f64 = wv.iter().map(|&v| (v as f64 - mean).powi(2)).sum();
-        *gain = if ss > 1e-18 {
-            tmpl.tnorm[ch] as f64 / ss.sqrt()
-        } else {
-            0.0
-        };
-    }
-    normalise_residual(tmpl, &mut s.win);
-    let (mut a, mut b, mut c, mut bx, mut by) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
-    for (ch, &g) in gains.iter().enumerate().take(tmpl.nch) {
-        for k in ch * n..(ch + 1) * n {
-            let jx = 0.5 * (tmpl.gx[k] as f64 + g * s.wgx[k] as f64);
-            let jy = 0.5 * (tmpl.gy[k] as f64 + g * s.wgy[k] as f64);
-            let e = s.win[k] as f64;
-            a += jx * jx;
-            b += jx * jy;
-            c += jy * jy;
-            bx += jx * e;
-            by += jy * e;
+    if op == Gradient::Spline && interp == Interp::BSpline {
+        // The warped window's gradient straight from the spline, consistent with the
+        // template's (the same interpolant's derivative at integer positions).
+        let x0 = tmpl.cx as f64 - tmpl.half as f64 + off.x + d.0;
+        let y0 = tmpl.cy as f64 - tmpl.half as f64 + off.y + d.1;
+        for ch in 0..tmpl.nch {
+            let gx = &mut s.wgx[ch * n..(ch + 1) * n];
+            if !sample_window_derivative(&cur[ch], true, x0, y0, side, side, gx, &mut s.tmp) {
+                return out;
+            }
+            let gy = &mut s.wgy[ch * n..(ch + 1) * n];
+            if !sample_window_derivative(&cur[ch], false, x0, y0, side, side, gy, &mut s.tmp) {
+                return out;
+            }
         }
     }
-    let det = a * c - b * b;
-    if det.is_nan() || det <= 1e-12 {
-        return out;
+    // One linear least-squares solve for the motion and a gain and offset per channel:
+    // W - T ≈ -J·u + a (T - mean T) + b, with J the mean of the template's gradient (scaled by
+    // the current contrast ratio) and the warped window's gradient. Estimating the photometric
+    // terms jointly with the motion, instead of normalising first, keeps them from leaking into
+    // the displacement (the window's statistics change with the motion itself).
+    let mut ata = nalgebra::SMatrix::<f64, 6, 6>::zeros();
+    let mut atr = nalgebra::SVector::<f64, 6>::zeros();
+    for ch in 0..tmpl.nch {
+        let wv = &s.win[ch * n..(ch + 1) * n];
+        let t = &tmpl.t[ch * n..(ch + 1) * n];
+        let wmean = sum(wv) / n as f32;
+        let wss: f32 = wv.iter().map(|&v| (v - wmean) * (v - wmean)).sum();
+        let tn = tmpl.tnorm[ch];
+        let g = if tn > 1e-9 { (wss.sqrt() / tn) as f64 } else { 1.0 };
+        let tmean = tmpl.tmean[ch] as f64;
+        let (ia, ib) = (2 + 2 * ch, 3 + 2 * ch);
+        for k in 0..n {
+            let kk = ch * n + k;
+            let jx = 0.5 * (g * tmpl.gx[kk] as f64 + s.wgx[kk] as f64);
+            let jy = 0.5 * (g * tmpl.gy[kk] as f64 + s.wgy[kk] as f64);
+            let tz = t[k] as f64;
+            let r = wv[k] as f64 - (tz + tmean);
+            let row = [-jx, -jy, tz, 1.0];
+            let idx = [0, 1, ia, ib];
+            for (i, &ri) in row.iter().enumerate() {
+                atr[idx[i]] += ri * r;
+                for (j, &rj) in row.iter().enumerate() {
+                    ata[(idx[i], idx[j])] += ri * rj;
+                }
+            }
+        }
     }
-    // e = N(I(x + d)) - T(x) ≈ J·δ with δ the remaining motion, so d += -(J'J)⁻¹ J'e.
-    let ux = (c * bx - b * by) / det;
-    let uy = (-b * bx + a * by) / det;
+    // Unused channel slots become independent unit unknowns.
+    for ch in tmpl.nch..2 {
+        ata[(2 + 2 * ch, 2 + 2 * ch)] = 1.0;
+        ata[(3 + 2 * ch, 3 + 2 * ch)] = 1.0;
+    }
+    let Some(theta) = ata.lu().solve(&atr) else {
+        return out;
+    };
+    let (ux, uy) = (theta[0], theta[1]);
     if !ux.is_finite() || !uy.is_finite() {
         return out;
     }
-    d.0 -= ux;
-    d.1 -= uy;
+    // u is the motion left after d: the content sits at d + u.
+    d.0 += ux;
+    d.1 += uy;
     out.valid = true;
     out.converged = true;
     out

@@ -57,6 +57,9 @@ named_enum! {
         Scharr => "scharr",
         /// Five-tap fourth-order central difference: nearly unbiased up to high frequencies.
         Central5 => "central5",
+        /// The derivative of the cubic B-spline interpolant: central difference of the spline
+        /// coefficients. The most accurate here (0.14 % gain error at 0.7 rad/px).
+        Spline => "spline",
         /// The paper's second-derivative Sobel variant: LK on the Gaussian-derivative images,
         /// whose gradients come from Sobel (so the system is built from second derivatives).
         SobelSecond => "sobel2",
@@ -165,6 +168,27 @@ impl Default for TrackParams {
 }
 
 impl TrackParams {
+    /// The defaults for `method`. The one-solve methods (`lk`, `pyramid`) linearise the image
+    /// once, which is accurate only where the image is smooth on the scale of the motion, so
+    /// they smooth more (sigma 2.5 px), use a larger window (31 px) and the spline gradient,
+    /// whose gain error would otherwise pass straight into the displacement. The iterative
+    /// methods converge to the same answer whatever the gradient and need little smoothing.
+    pub fn for_method(method: Method) -> Self {
+        let base = Self {
+            method,
+            ..Self::default()
+        };
+        match method {
+            Method::Lk | Method::Pyramid => Self {
+                gradient: Gradient::Spline,
+                smooth_sigma_px: 2.5,
+                window_px: 31,
+                ..base
+            },
+            _ => base,
+        }
+    }
+
     /// Checks every field against its range; the error names the field and the range.
     pub fn validate(&self) -> Result<(), TrackError> {
         fn bad(name: &'static str, value: impl ToString, expected: &'static str) -> TrackError {

@@ -902,49 +902,22 @@ impl TargetTracker {
         let r = if pr.gap == 1 {
             (pr.uncertainty_px * 2.0 + 4.0).min(full) as i64
         } else {
-            full as i64
+            full.min(16.0) as i64
         };
-        let (sx, sy) = (pred.0.round() as i64, pred.1.round() as i64);
-        let ox = self.roi.x as i64 + sx - r - 2;
-        let oy = self.roi.y as i64 + sy - r - 2;
-        let w = (self.roi.w as i64 + 2 * r + 4) as usize;
-        let h = (self.roi.h as i64 + 2 * r + 4) as usize;
-        self.cur
-            .prepare(frame, ox, oy, w, h, 0, &self.params, false);
-        let score = if self.params.method == Method::TemplateSsd {
-            Score::Ssd
-        } else {
-            Score::Zncc
-        };
-        let img = self.cur.pyr.level(0);
-        score_map(
-            img,
-            &self.xcheck_tmpl,
-            score,
-            0,
-            0,
-            w as i64,
-            h as i64,
-            1,
-            &mut self.map,
-        );
-        let mut found = self.map.best();
-        if let (Some(m), Score::Ssd) = (found.as_mut(), score) {
-            // Judge an SSD match by its correlation, which is comparable across scenes.
-            let (ix, iy) = (m.x.round() as i64, m.y.round() as i64);
-            let mut one = ScoreMap::default();
-            score_map(
-                img,
-                &self.xcheck_tmpl,
-                Score::Zncc,
-                ix,
-                iy,
-                ix,
-                iy,
-                1,
-                &mut one,
-            );
-            m.score = one.scores.first().copied().unwrap_or(-1.0);
+        let mut found = self.template_match(frame, pred, r);
+        let mut reacquired = false;
+        if found.is_none_or(|m| m.2 < self.params.ok_zncc) && self.params.reacquire {
+            let grow = pr.gap.clamp(1, 4) as u32;
+            let radius = self.params.search_radius_px * grow;
+            for c in self.search_candidates(frame, pred, radius) {
+                let m = self.template_match(frame, c, 4);
+                if let Some(m) = m {
+                    if found.is_none_or(|f| m.2 > f.2) {
+                        found = Some(m);
+                        reacquired = true;
+                    }
+                }
+            }
         }
         let quality = Quality {
             points: 1,
@@ -954,21 +927,20 @@ impl TargetTracker {
             ..Default::default()
         };
         match found {
-            Some(m) if m.score >= self.params.min_zncc => {
-                let dx = ox as f64 + m.x - self.roi.x as f64;
-                let dy = oy as f64 + m.y - self.roi.y as f64;
+            Some((dx, dy, score)) if score >= self.params.min_zncc => {
                 self.motion.accept(self.frame_no, (dx, dy));
                 Measurement {
                     dx_px: dx,
                     dy_px: dy,
-                    status: if m.score >= self.params.ok_zncc {
+                    status: if score >= self.params.ok_zncc {
                         Status::Ok
                     } else {
                         Status::Suspect
                     },
                     quality: Quality {
                         inliers: 1,
-                        zncc: m.score,
+                        zncc: score,
+                        reacquired,
                         ..quality
                     },
                 }
@@ -978,11 +950,42 @@ impl TargetTracker {
                 dy_px: pred.1,
                 status: Status::Lost,
                 quality: Quality {
-                    zncc: other.map(|m| m.score).unwrap_or(f32::NAN),
+                    zncc: other.map(|m| m.2).unwrap_or(f32::NAN),
                     ..quality
                 },
             },
         }
+    }
+    /// Sub-pixel template match (ZNCC, or SSD for `template-ssd`) of the whole region within
+    /// `r` px of `centre`: (dx, dy, ZNCC at the match).
+    fn template_match(&mut self, frame: &Frame, centre: (f64, f64), r: i64) -> Option<(f64, f64, f32)> {
+        let (sx, sy) = (centre.0.round() as i64, centre.1.round() as i64);
+        let ox = self.roi.x as i64 + sx - r - 2;
+        let oy = self.roi.y as i64 + sy - r - 2;
+        let w = (self.roi.w as i64 + 2 * r + 4) as usize;
+        let h = (self.roi.h as i64 + 2 * r + 4) as usize;
+        self.cur.prepare(frame, ox, oy, w, h, 0, &self.params, false);
+        let score = if self.params.method == Method::TemplateSsd {
+            Score::Ssd
+        } else {
+            Score::Zncc
+        };
+        let img = self.cur.pyr.level(0);
+        score_map(img, &self.xcheck_tmpl, score, 0, 0, w as i64, h as i64, 1, &mut self.map);
+        let m = self.map.best()?;
+        let mut z = m.score;
+        if score == Score::Ssd {
+            // Judge an SSD match by its correlation, which is comparable across scenes.
+            let (ix, iy) = (m.x.round() as i64, m.y.round() as i64);
+            let mut one = ScoreMap::default();
+            score_map(img, &self.xcheck_tmpl, Score::Zncc, ix, iy, ix, iy, 1, &mut one);
+            z = one.scores.first().copied().unwrap_or(-1.0);
+        }
+        Some((
+            ox as f64 + m.x - self.roi.x as f64,
+            oy as f64 + m.y - self.roi.y as f64,
+            z,
+        ))
     }
 }
 
