@@ -113,7 +113,8 @@ pub fn write_sequence(seq: &Sequence, dir: &Path) -> Result<(), GenerateError> {
         }
     }
     let truth = dir.join("truth.csv");
-    let mut t = std::io::BufWriter::new(std::fs::File::create(&truth).map_err(|e| werr(&truth, &e))?);
+    let mut t =
+        std::io::BufWriter::new(std::fs::File::create(&truth).map_err(|e| werr(&truth, &e))?);
     let mut body = String::from("frame,time_s,target,dx_px,dy_px,occluded\n");
     for k in 0..seq.len() {
         for i in 0..seq.rois().len() {

@@ -361,7 +361,11 @@ pub fn solve_once(
         let wmean = sum(wv) / n as f32;
         let wss: f32 = wv.iter().map(|&v| (v - wmean) * (v - wmean)).sum();
         let tn = tmpl.tnorm[ch];
-        let g = if tn > 1e-9 { (wss.sqrt() / tn) as f64 } else { 1.0 };
+        let g = if tn > 1e-9 {
+            (wss.sqrt() / tn) as f64
+        } else {
+            1.0
+        };
         let tmean = tmpl.tmean[ch] as f64;
         let (ia, ib) = (2 + 2 * ch, 3 + 2 * ch);
         for k in 0..n {

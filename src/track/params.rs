@@ -123,7 +123,9 @@ pub struct TrackParams {
     pub min_zncc: f32,
     /// Below this ZNCC (but above `min_zncc`) a target is reported suspect.
     pub ok_zncc: f32,
-    /// Points further than this from the target's consensus displacement are outliers, px.
+    /// Points further than this from the target's consensus displacement are outliers
+    /// whatever the spread, px; closer ones must also lie within three robust standard
+    /// deviations of the points (at least 0.05 px).
     pub inlier_px: f32,
     /// Share of the points that must agree for the sample to be ok (0..1).
     pub min_inlier_share: f32,
@@ -157,7 +159,7 @@ impl Default for TrackParams {
             max_iterations: 20,
             min_zncc: 0.7,
             ok_zncc: 0.9,
-            inlier_px: 0.5,
+            inlier_px: 1.0,
             min_inlier_share: 0.5,
             fb_max_px: 0.0,
             search_radius_px: 200,

@@ -958,27 +958,53 @@ impl TargetTracker {
     }
     /// Sub-pixel template match (ZNCC, or SSD for `template-ssd`) of the whole region within
     /// `r` px of `centre`: (dx, dy, ZNCC at the match).
-    fn template_match(&mut self, frame: &Frame, centre: (f64, f64), r: i64) -> Option<(f64, f64, f32)> {
+    fn template_match(
+        &mut self,
+        frame: &Frame,
+        centre: (f64, f64),
+        r: i64,
+    ) -> Option<(f64, f64, f32)> {
         let (sx, sy) = (centre.0.round() as i64, centre.1.round() as i64);
         let ox = self.roi.x as i64 + sx - r - 2;
         let oy = self.roi.y as i64 + sy - r - 2;
         let w = (self.roi.w as i64 + 2 * r + 4) as usize;
         let h = (self.roi.h as i64 + 2 * r + 4) as usize;
-        self.cur.prepare(frame, ox, oy, w, h, 0, &self.params, false);
+        self.cur
+            .prepare(frame, ox, oy, w, h, 0, &self.params, false);
         let score = if self.params.method == Method::TemplateSsd {
             Score::Ssd
         } else {
             Score::Zncc
         };
         let img = self.cur.pyr.level(0);
-        score_map(img, &self.xcheck_tmpl, score, 0, 0, w as i64, h as i64, 1, &mut self.map);
+        score_map(
+            img,
+            &self.xcheck_tmpl,
+            score,
+            0,
+            0,
+            w as i64,
+            h as i64,
+            1,
+            &mut self.map,
+        );
         let m = self.map.best()?;
         let mut z = m.score;
         if score == Score::Ssd {
             // Judge an SSD match by its correlation, which is comparable across scenes.
             let (ix, iy) = (m.x.round() as i64, m.y.round() as i64);
             let mut one = ScoreMap::default();
-            score_map(img, &self.xcheck_tmpl, Score::Zncc, ix, iy, ix, iy, 1, &mut one);
+            score_map(
+                img,
+                &self.xcheck_tmpl,
+                Score::Zncc,
+                ix,
+                iy,
+                ix,
+                iy,
+                1,
+                &mut one,
+            );
             z = one.scores.first().copied().unwrap_or(-1.0);
         }
         Some((
@@ -989,12 +1015,25 @@ impl TargetTracker {
     }
 }
 
-/// Robust combination of point results: median consensus, inliers within `inlier_px` or three
-/// robust standard deviations, mean of the inliers. Marks non-inliers unusable.
+/// Robust combination of point results: windows with an outstanding residual are dropped, then
+/// median consensus, inliers within three robust standard deviations (at least 0.05 px, at most
+/// `inlier_px`), mean of the inliers. Marks non-inliers unusable.
 fn combine(results: &mut [PointResult], inlier_px: f64, buf: &mut Vec<f64>) -> Attempt {
     let usable = results.iter().filter(|r| r.usable).count();
     if usable == 0 {
         return Attempt::default();
+    }
+    // A window whose photometric residual stands out (an occluder's edge, a reflection) is
+    // biased even when it still correlates: drop it before the consensus.
+    buf.clear();
+    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.rms as f64));
+    let rms_med = median(buf);
+    if usable >= 3 {
+        for r in results.iter_mut() {
+            if r.usable && r.rms as f64 > 3.0 * rms_med + 0.5 {
+                r.usable = false;
+            }
+        }
     }
     buf.clear();
     buf.extend(results.iter().filter(|r| r.usable).map(|r| r.dx));
@@ -1009,8 +1048,9 @@ fn combine(results: &mut [PointResult], inlier_px: f64, buf: &mut Vec<f64>) -> A
             .filter(|r| r.usable)
             .map(|r| ((r.dx - mx).powi(2) + (r.dy - my).powi(2)).sqrt()),
     );
-    let mad = median(buf);
-    let thresh = inlier_px.max(3.0 * 1.4826 * mad).min(inlier_px * 4.0);
+    // For a 2-D Gaussian spread the median distance is 1.18 sigma: 2.5 times it is 3 sigma.
+    let med_dist = median(buf);
+    let thresh = (2.5 * med_dist).clamp(0.05, inlier_px);
     let (mut sx, mut sy, mut n) = (0.0, 0.0, 0u32);
     for r in results.iter_mut() {
         if r.usable && ((r.dx - mx).powi(2) + (r.dy - my).powi(2)).sqrt() <= thresh {

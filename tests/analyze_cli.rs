@@ -1,0 +1,191 @@
+//! `dispwatch generate` and `dispwatch analyze` end to end, through the real binary.
+#![allow(clippy::unwrap_used)]
+
+use std::path::Path;
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_dispwatch"))
+}
+
+fn generate(name: &str, dir: &Path) -> String {
+    let out = bin()
+        .args(["generate", name])
+        .arg(dir)
+        .args(["--scale", "small"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let info = std::fs::read_to_string(dir.join("sequence.txt")).unwrap();
+    info.lines()
+        .find_map(|l| l.strip_prefix("analyze options:"))
+        .unwrap()
+        .to_string()
+}
+
+fn truth(dir: &Path) -> Vec<(usize, usize, f64, f64)> {
+    std::fs::read_to_string(dir.join("truth.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[0].parse().unwrap(),
+                f[2].parse().unwrap(),
+                f[3].parse().unwrap(),
+                f[4].parse().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn generated_sequence_is_tracked_to_a_hundredth_of_a_pixel() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("seq");
+    let opts = generate("mts-sine", &dir);
+    let csv = tmp.path().join("out.csv");
+    let plot = tmp.path().join("out.png");
+    let out = bin()
+        .arg("analyze")
+        .arg(&dir)
+        .args(opts.split_whitespace())
+        .args(["--mm-per-px", "0.5", "--out"])
+        .arg(&csv)
+        .arg("--plot")
+        .arg(&plot)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    assert!(header.starts_with("frame,time_s,target,dx_px,dy_px,dx_mm,dy_mm,status"));
+    let truth = truth(&dir);
+    let rows: Vec<Vec<String>> = lines
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    assert_eq!(rows.len(), truth.len(), "one row per frame and target");
+    let mut worst = 0.0f64;
+    for (row, t) in rows.iter().zip(&truth) {
+        assert_eq!(row[0].parse::<usize>().unwrap(), t.0);
+        assert_eq!(row[2].parse::<usize>().unwrap(), t.1);
+        assert_eq!(row[7], "ok", "frame {}", t.0);
+        let (dx, dy): (f64, f64) = (row[3].parse().unwrap(), row[4].parse().unwrap());
+        worst = worst.max((dx - t.2).hypot(dy - t.3));
+        let dy_mm: f64 = row[6].parse().unwrap();
+        assert!((dy_mm - 0.5 * dy).abs() < 1e-5);
+    }
+    assert!(worst < 0.01, "worst error {worst} px");
+    let png = image::open(&plot).unwrap();
+    assert!(png.width() >= 600 && png.height() >= 300);
+}
+
+#[test]
+fn csv_goes_to_stdout_without_out() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("seq");
+    let opts = generate("patch-0.5", &dir);
+    let out = bin()
+        .arg("analyze")
+        .arg(&dir)
+        .args(opts.split_whitespace())
+        .arg("--quiet")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(text.lines().count(), 3, "{text}");
+}
+
+fn analyze_err(args: &[&str]) -> (i32, String) {
+    let out = bin().arg("analyze").args(args).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!err.contains("panicked"), "{err}");
+    (out.status.code().unwrap_or(-1), err)
+}
+
+#[test]
+fn bad_input_is_one_clear_line_and_a_nonzero_exit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let missing = tmp.path().join("nope");
+    let (_, e) = analyze_err(&[missing.to_str().unwrap(), "--roi", "0,0,10,10"]);
+    assert!(e.contains("nope") && e.contains("no such"), "{e}");
+
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let (_, e) = analyze_err(&[empty.to_str().unwrap(), "--roi", "0,0,10,10"]);
+    assert!(e.contains("holds no frame"), "{e}");
+
+    let dir = tmp.path().join("seq");
+    generate("patch-0.5", &dir);
+    let (_, e) = analyze_err(&[dir.to_str().unwrap(), "--roi", "100,100,500,20"]);
+    assert!(e.contains("--roi #0") && e.contains("does not fit"), "{e}");
+
+    let (_, e) = analyze_err(&[dir.to_str().unwrap(), "--roi", "1,2,3"]);
+    assert!(e.contains("X,Y,W,H"), "{e}");
+
+    // A frame of another size in the folder.
+    image::GrayImage::new(10, 10)
+        .save(dir.join("frame_99999.png"))
+        .unwrap();
+    let (_, e) = analyze_err(&[dir.to_str().unwrap(), "--roi", "40,40,40,40"]);
+    assert!(e.contains("frame_99999.png") && e.contains("10x10"), "{e}");
+    std::fs::remove_file(dir.join("frame_99999.png")).unwrap();
+
+    // An unreadable file.
+    std::fs::write(dir.join("frame_99998.png"), b"not an image").unwrap();
+    let (_, e) = analyze_err(&[dir.to_str().unwrap(), "--roi", "40,40,40,40"]);
+    assert!(e.contains("frame_99998.png"), "{e}");
+    std::fs::remove_file(dir.join("frame_99998.png")).unwrap();
+
+    let (_, e) = analyze_err(&[
+        dir.to_str().unwrap(),
+        "--roi",
+        "40,40,40,40",
+        "--window",
+        "2",
+    ]);
+    assert!(e.contains("window_px"), "{e}");
+
+    // A flat region has nothing to track.
+    let flat = tmp.path().join("flat");
+    std::fs::create_dir(&flat).unwrap();
+    for k in 0..2 {
+        image::GrayImage::from_pixel(64, 64, image::Luma([100]))
+            .save(flat.join(format!("{k}.png")))
+            .unwrap();
+    }
+    let (_, e) = analyze_err(&[flat.to_str().unwrap(), "--roi", "10,10,40,40"]);
+    assert!(e.contains("too little texture"), "{e}");
+}
+
+#[test]
+fn generate_refuses_a_full_folder_and_an_unknown_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(tmp.path().join("x"), "x").unwrap();
+    let out = bin()
+        .args(["generate", "mts-sine"])
+        .arg(tmp.path())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not empty"));
+    let out = bin()
+        .args(["generate", "no-such-seq"])
+        .arg(tmp.path().join("y"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("mts-sine"));
+}
