@@ -1,7 +1,9 @@
 //! Criterion benchmarks of the tracker: time per frame with frames already in memory, one
 //! thread, at 1080p and 4K with 16 and 100 points (the same scenes as `dispwatch bench speed`).
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+#![allow(clippy::unwrap_used)]
+
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
 use dispwatch::cmd::bench_speed::{cases, frames_for};
 use dispwatch::track::{TrackParams, Tracker};
 
@@ -17,15 +19,16 @@ fn track(c: &mut Criterion) {
         group.throughput(Throughput::Elements(frames.len() as u64 - 1));
         group.bench_function(&case.name, |b| {
             let mut out = Vec::new();
-            b.iter(|| {
-                // A fresh tracker replays the same motion each iteration.
-                let Ok(mut t) = Tracker::new(&frames[0], &case.rois, None, &params) else {
-                    return;
-                };
-                for f in &frames[1..] {
-                    let _ = t.track_into(f, &mut out);
-                }
-            })
+            // A fresh tracker (built outside the timing) replays the same motion each time.
+            b.iter_batched(
+                || Tracker::new(&frames[0], &case.rois, None, &params).unwrap(),
+                |mut t| {
+                    for f in &frames[1..] {
+                        t.track_into(f, &mut out).unwrap();
+                    }
+                },
+                BatchSize::LargeInput,
+            )
         });
     }
     group.finish();

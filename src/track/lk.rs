@@ -337,13 +337,13 @@ pub fn solve_once(
         // template's (the same interpolant's derivative at integer positions).
         let x0 = tmpl.cx as f64 - tmpl.half as f64 + off.x + d.0;
         let y0 = tmpl.cy as f64 - tmpl.half as f64 + off.y + d.1;
-        for ch in 0..tmpl.nch {
+        for (ch, coeffs) in cur.iter().enumerate().take(tmpl.nch) {
             let gx = &mut s.wgx[ch * n..(ch + 1) * n];
-            if !sample_window_derivative(&cur[ch], true, x0, y0, side, side, gx, &mut s.tmp) {
+            if !sample_window_derivative(coeffs, true, x0, y0, side, side, gx, &mut s.tmp) {
                 return out;
             }
             let gy = &mut s.wgy[ch * n..(ch + 1) * n];
-            if !sample_window_derivative(&cur[ch], false, x0, y0, side, side, gy, &mut s.tmp) {
+            if !sample_window_derivative(coeffs, false, x0, y0, side, side, gy, &mut s.tmp) {
                 return out;
             }
         }

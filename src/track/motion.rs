@@ -83,8 +83,8 @@ impl MotionModel {
     pub fn predict(&self, k: u64) -> Prediction {
         let c = self.candidates(k);
         let mut best = 0;
-        for i in 1..3 {
-            if c[i].is_some() && self.err[i] < self.err[best] {
+        for (i, cand) in c.iter().enumerate().skip(1) {
+            if cand.is_some() && self.err[i] < self.err[best] {
                 best = i;
             }
         }
