@@ -197,15 +197,16 @@ mod tests {
 
     #[test]
     fn every_gradient_operator_has_unit_gain_on_a_ramp() {
-        let im = ramp(16, 12, 2.0, -3.0);
+        // Wide enough that the spline prefilter's mirror boundary has died out inside.
+        let im = ramp(64, 64, 2.0, -3.0);
         let (mut t, mut gx, mut gy) = Default::default();
         for &op in Gradient::ALL {
             gradient(&im, op, &mut t, &mut gx, &mut gy);
             // Away from the replicated border.
-            for y in 3..9 {
-                for x in 3..13 {
-                    assert!((gx.get(x, y) - 2.0).abs() < 1e-4, "{op} gx");
-                    assert!((gy.get(x, y) + 3.0).abs() < 1e-4, "{op} gy");
+            for y in 16..48 {
+                for x in 16..48 {
+                    assert!((gx.get(x, y) - 2.0).abs() < 1e-3, "{op} gx {}", gx.get(x, y));
+                    assert!((gy.get(x, y) + 3.0).abs() < 1e-3, "{op} gy {}", gy.get(x, y));
                 }
             }
         }

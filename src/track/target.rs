@@ -1204,14 +1204,9 @@ mod tests {
         let p = TrackParams::default();
         let (rms, _, ok, _) = run(&frames, ROI, &p);
         assert!(rms < 0.003 && ok == 1.0, "pyramid-warp {rms}");
-        let lk = TrackParams {
-            method: Method::Lk,
-            gradient: Gradient::Central5,
-            smooth_sigma_px: 2.0,
-            ..Default::default()
-        };
+        let lk = TrackParams::for_method(Method::Lk);
         let (rms, _, _, _) = run(&frames, ROI, &lk);
-        assert!(rms < 0.01, "lk {rms}");
+        assert!(rms < 0.003, "lk {rms}");
     }
 
     #[test]

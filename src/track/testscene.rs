@@ -47,6 +47,56 @@ impl Texture {
         120.0 + 45.0 * v / norm
     }
 
+    /// Renders the texture moved by `(dx, dy)` over the rectangle `(x0, y0, w, h)` into `img`
+    /// (frame coordinates), times `gain`. Uses sin(a + b) = sin a cos b + cos a sin b so that
+    /// each pixel costs two multiplications per wave instead of a sine.
+    #[allow(clippy::too_many_arguments)]
+    fn render(
+        &self,
+        img: &mut ImageF32,
+        x0: usize,
+        y0: usize,
+        w: usize,
+        h: usize,
+        dx: f64,
+        dy: f64,
+        gain: f64,
+    ) {
+        let norm: f64 = self.waves.iter().map(|w| w.3 * w.3).sum::<f64>().sqrt();
+        let nw = self.waves.len();
+        // Per wave: sin and cos of the x part (with phase) and of the y part.
+        let mut sx = vec![0.0f64; nw * w];
+        let mut cx = vec![0.0f64; nw * w];
+        let mut sy = vec![0.0f64; nw * h];
+        let mut cy = vec![0.0f64; nw * h];
+        for (i, &(kx, ky, p, a)) in self.waves.iter().enumerate() {
+            for c in 0..w {
+                let u = kx * ((x0 + c) as f64 - dx) + p;
+                sx[i * w + c] = a * u.sin();
+                cx[i * w + c] = a * u.cos();
+            }
+            for r in 0..h {
+                let v = ky * ((y0 + r) as f64 - dy);
+                sy[i * h + r] = v.sin();
+                cy[i * h + r] = v.cos();
+            }
+        }
+        let mut row = vec![0.0f64; w];
+        for r in 0..h {
+            row.fill(0.0);
+            for i in 0..nw {
+                let (s_y, c_y) = (sy[i * h + r], cy[i * h + r]);
+                let (sxr, cxr) = (&sx[i * w..(i + 1) * w], &cx[i * w..(i + 1) * w]);
+                for ((o, a), b) in row.iter_mut().zip(sxr).zip(cxr) {
+                    *o += a * c_y + b * s_y;
+                }
+            }
+            for (c, v) in row.iter().enumerate() {
+                img.set(x0 + c, y0 + r, ((120.0 + 45.0 * v / norm) * gain) as f32);
+            }
+        }
+    }
+
     /// A frame of size `w` x `h`, flat grey except the rectangles in `patches` (x, y, w, h),
     /// which show the texture moved by `(dx, dy)`: cheap to make at 4K for benchmarks, since the
     /// tracker reads only around its targets.
@@ -61,11 +111,8 @@ impl Texture {
         let mut img = ImageF32::new(w, h);
         img.data_mut().fill(120.0);
         for &(px, py, pw, ph) in patches {
-            for y in py..(py + ph).min(h) {
-                for x in px..(px + pw).min(w) {
-                    img.set(x, y, self.at(x as f64 - dx, y as f64 - dy) as f32);
-                }
-            }
+            let (pw, ph) = (pw.min(w.saturating_sub(px)), ph.min(h.saturating_sub(py)));
+            self.render(&mut img, px, py, pw, ph, dx, dy, 1.0);
         }
         Frame::from_f32_u8(&img)
     }
@@ -91,14 +138,11 @@ impl Texture {
             s ^= s << 17;
             (s >> 11) as f64 / (1u64 << 53) as f64
         };
-        for y in 0..h {
-            for x in 0..w {
-                let mut v = self.at(x as f64 - dx, y as f64 - dy) * gain;
-                if noise > 0.0 {
-                    let (u1, u2) = (next().max(1e-12), next());
-                    v += noise * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-                }
-                img.set(x, y, v as f32);
+        self.render(&mut img, 0, 0, w, h, dx, dy, gain);
+        if noise > 0.0 {
+            for v in img.data_mut() {
+                let (u1, u2) = (next().max(1e-12), next());
+                *v += (noise * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32;
             }
         }
         Frame::from_f32_u8(&img)
