@@ -205,8 +205,16 @@ mod tests {
             // Away from the replicated border.
             for y in 16..48 {
                 for x in 16..48 {
-                    assert!((gx.get(x, y) - 2.0).abs() < 1e-3, "{op} gx {}", gx.get(x, y));
-                    assert!((gy.get(x, y) + 3.0).abs() < 1e-3, "{op} gy {}", gy.get(x, y));
+                    assert!(
+                        (gx.get(x, y) - 2.0).abs() < 1e-3,
+                        "{op} gx {}",
+                        gx.get(x, y)
+                    );
+                    assert!(
+                        (gy.get(x, y) + 3.0).abs() < 1e-3,
+                        "{op} gy {}",
+                        gy.get(x, y)
+                    );
                 }
             }
         }

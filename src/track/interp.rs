@@ -20,10 +20,54 @@ const POLE: f32 = -0.267_949_2; // sqrt(3) - 2
 /// Turns `img` into cubic B-spline coefficients in place (mirror boundary), so that
 /// [`sample_window`] with [`Interp::BSpline`] reproduces `img` exactly at integer positions.
 pub fn bspline_prefilter(img: &mut ImageF32, line: &mut Vec<f32>) {
-    for y in 0..img.height() {
-        prefilter_line(img.row_mut(y));
-    }
+    prefilter_rows(img, line);
     prefilter_columns(img, line);
+}
+
+/// The row pass, run column by column across all rows: the recursion along x is a chain of
+/// dependent operations within a row, so stepping through the rows in the inner loop keeps
+/// independent work in flight instead of waiting on each step.
+fn prefilter_rows(img: &mut ImageF32, init: &mut Vec<f32>) {
+    let (w, h) = (img.width(), img.height());
+    if w < 2 {
+        return;
+    }
+    let z = POLE;
+    let lambda = (1.0 - z) * (1.0 - 1.0 / z);
+    let data = img.data_mut();
+    data.iter_mut().for_each(|v| *v *= lambda);
+    let horizon = w.min(30);
+    init.clear();
+    for r in 0..h {
+        let row = &data[r * w..r * w + horizon];
+        let mut zk = 1.0f32;
+        let mut acc = 0.0f32;
+        for v in row {
+            acc += zk * v;
+            zk *= z;
+        }
+        init.push(acc);
+    }
+    for (r, v) in init.iter().enumerate() {
+        data[r * w] = *v;
+    }
+    for x in 1..w {
+        for r in 0..h {
+            let i = r * w + x;
+            data[i] += z * data[i - 1];
+        }
+    }
+    let k = z / (z * z - 1.0);
+    for r in 0..h {
+        let i = r * w + w - 1;
+        data[i] = k * (z * data[i - 1] + data[i]);
+    }
+    for x in (0..w - 1).rev() {
+        for r in 0..h {
+            let i = r * w + x;
+            data[i] = z * (data[i + 1] - data[i]);
+        }
+    }
 }
 
 /// The column pass of the prefilter, run on whole rows at a time so that it vectorises across
@@ -67,32 +111,6 @@ fn prefilter_columns(img: &mut ImageF32, acc: &mut Vec<f32>) {
         for (c, n) in cur.iter_mut().zip(next.iter()) {
             *c = z * (*n - *c);
         }
-    }
-}
-
-fn prefilter_line(c: &mut [f32]) {
-    let n = c.len();
-    if n < 2 {
-        return;
-    }
-    let z = POLE;
-    let lambda = (1.0 - z) * (1.0 - 1.0 / z); // gain 6
-    c.iter_mut().for_each(|v| *v *= lambda);
-    // Causal initialisation (mirror boundary), truncated where z^k is negligible.
-    let horizon = n.min(30);
-    let mut zk = z;
-    let mut sum = c[0];
-    for v in c.iter().take(horizon).skip(1) {
-        sum += zk * v;
-        zk *= z;
-    }
-    c[0] = sum;
-    for k in 1..n {
-        c[k] += z * c[k - 1];
-    }
-    c[n - 1] = (z / (z * z - 1.0)) * (z * c[n - 2] + c[n - 1]);
-    for k in (0..n - 1).rev() {
-        c[k] = z * (c[k + 1] - c[k]);
     }
 }
 

@@ -71,37 +71,36 @@ pub fn score_map(
     map.y0 = y0;
     map.nx = (x1 - x0 + 1) as usize;
     map.ny = (y1 - y0 + 1) as usize;
-    // Template statistics over the sampled pixels.
-    let mut tv: Vec<(usize, usize, f32)> = Vec::new();
+    // Template statistics over the sampled pixels, kept as (offset into a placement, value).
+    let iw = img.width();
+    let mut offs: Vec<usize> = Vec::new();
+    let mut tz: Vec<f32> = Vec::new();
     for r in (0..th as usize).step_by(step) {
         for c in (0..tw as usize).step_by(step) {
-            tv.push((c, r, tmpl.get(c, r)));
+            offs.push(r * iw + c);
+            tz.push(tmpl.get(c, r));
         }
     }
-    let n = tv.len() as f64;
-    let tmean = tv.iter().map(|v| v.2 as f64).sum::<f64>() / n;
-    let tnorm = tv
-        .iter()
-        .map(|v| (v.2 as f64 - tmean).powi(2))
-        .sum::<f64>()
-        .sqrt();
+    let n = tz.len() as f64;
+    let tmean = (tz.iter().map(|&v| v as f64).sum::<f64>() / n) as f32;
+    tz.iter_mut().for_each(|v| *v -= tmean);
+    let tnorm = tz.iter().map(|&v| (v as f64).powi(2)).sum::<f64>().sqrt();
+    let data = img.data();
     for y in y0..=y1 {
         for x in x0..=x1 {
-            let (mut s1, mut s2, mut st) = (0.0f64, 0.0f64, 0.0f64);
-            let mut ssd = 0.0f64;
-            for &(c, r, t) in &tv {
-                let v = img.get(x as usize + c, y as usize + r) as f64;
-                match score {
-                    Score::Zncc => {
-                        s1 += v;
-                        s2 += v * v;
-                        st += (t as f64 - tmean) * v;
-                    }
-                    Score::Ssd => ssd += (t as f64 - v).powi(2),
-                }
-            }
+            let base = y as usize * iw + x as usize;
             let s = match score {
                 Score::Zncc => {
+                    // Values are grey levels: f32 sums over a few thousand samples are exact
+                    // to far better than the score's use needs.
+                    let (mut s1, mut s2, mut st) = (0.0f32, 0.0f32, 0.0f32);
+                    for (&o, &t) in offs.iter().zip(&tz) {
+                        let v = data[base + o];
+                        s1 += v;
+                        s2 += v * v;
+                        st += t * v;
+                    }
+                    let (s1, s2, st) = (s1 as f64, s2 as f64, st as f64);
                     let var = (s2 - s1 * s1 / n).max(0.0);
                     let den = var.sqrt() * tnorm;
                     if den < 1e-9 {
@@ -110,7 +109,14 @@ pub fn score_map(
                         (st / den) as f32
                     }
                 }
-                Score::Ssd => -(ssd / n) as f32,
+                Score::Ssd => {
+                    let mut ssd = 0.0f32;
+                    for (&o, &t) in offs.iter().zip(&tz) {
+                        let d = t + tmean - data[base + o];
+                        ssd += d * d;
+                    }
+                    -(ssd as f64 / n) as f32
+                }
             };
             map.scores.push(s);
         }
