@@ -51,6 +51,10 @@ pub struct AnalyzeArgs {
     /// Scale factor SF = Z/f = D/d (Eq. 3), mm per px, for the mm columns.
     #[arg(long, value_name = "S")]
     pub mm_per_px: Option<f64>,
+    /// Forward-backward check: reject points whose backward track misses by more than this, px
+    /// (0 = off).
+    #[arg(long, value_name = "PX")]
+    pub fb_max: Option<f32>,
     /// Do not re-acquire lost targets by template search (the solver alone).
     #[arg(long)]
     pub no_reacquire: bool,
@@ -107,7 +111,7 @@ pub struct Row {
 }
 
 /// The header of the CSV `analyze` and `export` write.
-pub const CSV_HEADER: &str = "frame,time_s,target,dx_px,dy_px,dx_mm,dy_mm,status,zncc,inliers,points,residual,crosscheck_px,reacquired";
+pub const CSV_HEADER: &str = "frame,time_s,target,dx_px,dy_px,dx_mm,dy_mm,status,zncc,inliers,points,residual,crosscheck_px,fb_px,reacquired";
 
 /// Formats one row; the mm columns are empty without a scale.
 pub fn csv_line(row: &Row, mm_per_px: Option<(f64, f64)>) -> String {
@@ -128,7 +132,7 @@ pub fn csv_line(row: &Row, mm_per_px: Option<(f64, f64)>) -> String {
         }
     };
     format!(
-        "{},{:.6},{},{:.6},{:.6},{},{},{},{},{},{},{},{},{}",
+        "{},{:.6},{},{:.6},{:.6},{},{},{},{},{},{},{},{},{},{}",
         row.frame,
         row.time_s,
         row.target,
@@ -142,6 +146,7 @@ pub fn csv_line(row: &Row, mm_per_px: Option<(f64, f64)>) -> String {
         q.points,
         f(q.residual, 3),
         f(q.crosscheck_px, 4),
+        f(q.fb_error_px, 4),
         q.reacquired as u8
     )
 }
@@ -158,6 +163,7 @@ pub fn params_from(args: &AnalyzeArgs) -> Result<TrackParams, AnalyzeError> {
         max_levels: args.levels,
         max_points: args.max_points,
         reacquire: !args.no_reacquire,
+        fb_max_px: args.fb_max.unwrap_or(base.fb_max_px),
         ..base
     };
     p.validate().map_err(|e| match e {

@@ -165,6 +165,7 @@ pub struct LkScratch {
     big: Vec<f32>,
     wgx: Vec<f32>,
     wgy: Vec<f32>,
+    back: LevelTemplate,
 }
 
 /// Where the current level's images sit relative to the reference level's: a point at `p` in
@@ -402,6 +403,155 @@ pub fn solve_once(
     out.valid = true;
     out.converged = true;
     out
+}
+
+/// Forward-backward check (Kalal et al.): the current frame's window at `d` becomes a
+/// template and is tracked back into the reference coefficients `reference` (same level,
+/// same coordinates as the template's source), starting from `-start`. Returns the distance
+/// between where it lands and where the point started, px, or `None` when the window left
+/// either image. A point that locked onto the wrong place forward rarely comes back.
+#[allow(clippy::too_many_arguments)]
+pub fn forward_backward(
+    tmpl: &LevelTemplate,
+    cur: &[ImageF32],
+    reference: &[ImageF32],
+    interp: Interp,
+    off: LevelOffset,
+    d: (f64, f64),
+    start: (f64, f64),
+    max_iter: u32,
+    tol: f64,
+    s: &mut LkScratch,
+) -> Option<f64> {
+    let n = tmpl.side() * tmpl.side();
+    let nch = tmpl.nch;
+    // The backward template lives in the scratch so the check allocates nothing per frame.
+    let mut back = std::mem::take(&mut s.back);
+    back.cx = tmpl.half;
+    back.cy = tmpl.half;
+    back.half = tmpl.half;
+    back.nch = nch;
+    back.t.resize(nch * n, 0.0);
+    back.gx.resize(nch * n, 0.0);
+    back.gy.resize(nch * n, 0.0);
+    back.tmean.resize(nch, 0.0);
+    back.tnorm.resize(nch, 0.0);
+    // Where the forward result put the window, in current coordinates.
+    let x0 = tmpl.cx as f64 - tmpl.half as f64 + off.x + d.0;
+    let y0 = tmpl.cy as f64 - tmpl.half as f64 + off.y + d.1;
+    let result = backward_solve(
+        &mut back,
+        cur,
+        reference,
+        interp,
+        (x0 - off.x, y0 - off.y),
+        (x0, y0),
+        d,
+        start,
+        max_iter,
+        tol,
+        s,
+    );
+    s.back = back;
+    result
+}
+
+#[allow(clippy::too_many_arguments)]
+fn backward_solve(
+    back: &mut LevelTemplate,
+    cur: &[ImageF32],
+    reference: &[ImageF32],
+    interp: Interp,
+    in_reference: (f64, f64),
+    (x0, y0): (f64, f64),
+    d: (f64, f64),
+    start: (f64, f64),
+    max_iter: u32,
+    tol: f64,
+    s: &mut LkScratch,
+) -> Option<f64> {
+    let side = back.side();
+    let n = side * side;
+    let nch = back.nch;
+    for (ch, cur_ch) in cur.iter().enumerate().take(nch) {
+        let r = ch * n..(ch + 1) * n;
+        if !sample_window(
+            cur_ch,
+            interp,
+            x0,
+            y0,
+            side,
+            side,
+            &mut back.t[r.clone()],
+            &mut s.tmp,
+        ) {
+            return None;
+        }
+        if interp == Interp::BSpline {
+            let ok_x = sample_window_derivative(
+                cur_ch,
+                true,
+                x0,
+                y0,
+                side,
+                side,
+                &mut back.gx[r.clone()],
+                &mut s.tmp,
+            );
+            let ok_y = sample_window_derivative(
+                cur_ch,
+                false,
+                x0,
+                y0,
+                side,
+                side,
+                &mut back.gy[r.clone()],
+                &mut s.tmp,
+            );
+            if !ok_x || !ok_y {
+                return None;
+            }
+        } else {
+            // Central differences inside the window, one-sided at its edge.
+            let t = &back.t[r.clone()];
+            for y in 0..side {
+                for x in 0..side {
+                    let (xa, xb) = (x.saturating_sub(1), (x + 1).min(side - 1));
+                    let (ya, yb) = (y.saturating_sub(1), (y + 1).min(side - 1));
+                    let k = ch * n + y * side + x;
+                    back.gx[k] = (t[y * side + xb] - t[y * side + xa]) / (xb - xa) as f32;
+                    back.gy[k] = (t[yb * side + x] - t[ya * side + x]) / (yb - ya) as f32;
+                }
+            }
+        }
+        let t = &mut back.t[r.clone()];
+        let mean = sum(t) / n as f32;
+        t.iter_mut().for_each(|v| *v -= mean);
+        back.tmean[ch] = mean;
+        back.tnorm[ch] = dot(t, t).sqrt();
+    }
+    let (a, b, c) = (
+        dot(&back.gx, &back.gx) as f64,
+        dot(&back.gx, &back.gy) as f64,
+        dot(&back.gy, &back.gy) as f64,
+    );
+    let det = a * c - b * b;
+    if det.is_nan() || det <= 1e-12 {
+        return None;
+    }
+    back.hinv = [c / det, -b / det, a / det];
+    // The window's top-left in reference coordinates is `in_reference` + b; with cx = half
+    // the solver samples at off_b + b.
+    let off_b = LevelOffset {
+        x: in_reference.0,
+        y: in_reference.1,
+    };
+    let mut bd = (-start.0, -start.1);
+    let out = solve_iterative(back, reference, interp, off_b, &mut bd, max_iter, tol, s);
+    if !out.valid {
+        return None;
+    }
+    Some(((d.0 + bd.0).powi(2) + (d.1 + bd.1).powi(2)).sqrt())
 }
 
 /// ZNCC (mean over channels) of the template with the current window at `d`, or `None` when

@@ -161,7 +161,7 @@ impl Default for TrackParams {
             ok_zncc: 0.9,
             inlier_px: 1.0,
             min_inlier_share: 0.5,
-            fb_max_px: 0.0,
+            fb_max_px: 0.3,
             search_radius_px: 200,
             reacquire: true,
             crosscheck_px: 1.0,

@@ -222,6 +222,8 @@ struct PointResult {
     dy: f64,
     zncc: f32,
     rms: f32,
+    /// Forward-backward error, px (NaN when the check is off).
+    fb: f32,
     usable: bool,
 }
 
@@ -233,6 +235,7 @@ struct Attempt {
     inliers: u32,
     zncc: f32,
     rms: f32,
+    fb: f32,
     spread: f32,
     levels: u32,
 }
@@ -376,7 +379,8 @@ impl TargetTracker {
         let ref_w = round_up(roi.w as i64 + 2 * margin, scale) as usize;
         let ref_h = round_up(roi.h as i64 + 2 * margin, scale) as usize;
         let mut reference = Region::default();
-        reference.prepare(frame0, ox, oy, ref_w, ref_h, lmax, params, false);
+        // Coefficients kept for the forward-backward check, which tracks back into frame 0.
+        reference.prepare(frame0, ox, oy, ref_w, ref_h, lmax, params, true);
         let nch = channel_count(params);
         let (mut grads_x, mut grads_y) = (Vec::new(), Vec::new());
         for l in 0..=lmax {
@@ -663,7 +667,7 @@ impl TargetTracker {
             zncc: best.zncc,
             residual: best.rms,
             min_eig: self.min_eig,
-            fb_error_px: f32::NAN,
+            fb_error_px: if best.inliers == 0 { f32::NAN } else { best.fb },
             crosscheck_px: f32::NAN,
             spread_px: best.spread,
             levels: best.levels,
@@ -806,6 +810,24 @@ impl TargetTracker {
                         r.zncc = z;
                         r.rms = rms;
                         r.usable = z >= p.min_zncc;
+                    }
+                    r.fb = f32::NAN;
+                    if r.usable && p.fb_max_px > 0.0 {
+                        let fb = lk::forward_backward(
+                            tm,
+                            &self.cur.coeffs[0],
+                            &self.reference.coeffs[0],
+                            p.interp,
+                            off,
+                            d,
+                            start,
+                            // A check against a 0.3 px limit needs no finer answer.
+                            p.max_iterations.min(10),
+                            0.01,
+                            &mut self.scratch,
+                        );
+                        r.fb = fb.map_or(f32::INFINITY, |v| v as f32);
+                        r.usable = r.fb <= p.fb_max_px;
                     }
                 }
             }
@@ -1079,12 +1101,20 @@ fn combine(results: &mut [PointResult], inlier_px: f64, buf: &mut Vec<f64>) -> A
             .map(|r| ((r.dx - dx).powi(2) + (r.dy - dy).powi(2)).sqrt()),
     );
     let spread = (1.4826 * median(buf)) as f32;
+    buf.clear();
+    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.fb as f64));
+    let fb = if buf.iter().any(|v| v.is_nan()) {
+        f32::NAN
+    } else {
+        median(buf) as f32
+    };
     Attempt {
         dx,
         dy,
         inliers: n,
         zncc,
         rms,
+        fb,
         spread,
         levels: 0,
     }
