@@ -1,7 +1,18 @@
 //! Frame sources: files (folders of frames, video through ffmpeg), cameras, generated scenes.
 //!
-//! Owns devices and files; knows nothing of tracking or HTTP.
+//! Owns devices and files; knows nothing of tracking or HTTP. Every source the daemon runs
+//! implements [`FrameSource`]; the pipeline's capture thread drives it, paces it, and reopens
+//! it with [`backoff::Backoff`] when it fails.
 
+pub mod backoff;
 pub mod files;
+pub mod pixel_format;
+pub mod replay;
+pub mod source;
+pub mod synthetic;
+pub mod v4l2;
+pub mod video;
 
 pub use files::{CaptureError, FolderFrames};
+pub use source::{open_source, CapturedFrame, FrameSource, SourceError, SourceInfo};
+pub use video::VideoFrames;

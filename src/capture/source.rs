@@ -1,0 +1,75 @@
+//! The one trait every frame source implements, and building a source from the config.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::config::{Config, Pace, SourceConfig};
+use crate::track::Frame;
+
+/// Why a source is down. Every variant is retried by the pipeline; none ends the daemon.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SourceError {
+    #[error("cannot open {what}: {reason}")]
+    Open { what: String, reason: String },
+    #[error("reading {what} failed: {reason}")]
+    Read { what: String, reason: String },
+    #[error("{what} delivered no frame for {seconds:.1} s")]
+    Stalled { what: String, seconds: f64 },
+    #[error("{what} is not available in this build: {reason}")]
+    Unsupported { what: String, reason: String },
+}
+
+/// What an opened source delivers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SourceInfo {
+    /// Frame width, px (0 when only the first frame will tell).
+    pub width: usize,
+    /// Frame height, px (0 when only the first frame will tell).
+    pub height: usize,
+    /// Nominal frame rate, frames/s, when known.
+    pub fps: Option<f64>,
+    /// `Realtime`: the capture thread waits until each frame's `source_time_s` (replays,
+    /// synthetic); `Fast`: no waiting. Live cameras are paced by the device and say `Fast`.
+    pub pace: Pace,
+}
+
+/// One frame as a source delivers it.
+#[derive(Clone, Debug)]
+pub struct CapturedFrame {
+    /// Shared so an in-memory replay does not copy, and the ring never copies.
+    pub frame: Arc<Frame>,
+    /// Source clock, s: driver timestamp for cameras, `index / fps` for replays and the
+    /// synthetic scene. Monotonic within one open; replays continue it across loops.
+    pub source_time_s: f64,
+}
+
+/// A source of grey frames, driven from one dedicated thread (blocking calls are fine).
+pub trait FrameSource: Send {
+    /// A short human description (`v4l2 /dev/video0`, `replay /data/run3`).
+    fn describe(&self) -> String;
+
+    /// Opens (or reopens after a failure) the source.
+    fn open(&mut self) -> Result<SourceInfo, SourceError>;
+
+    /// Blocks for the next frame, at most about `timeout`; `Ok(None)` is the end of the input
+    /// (a non-looping replay). A source that cannot honour the timeout returns
+    /// [`SourceError::Stalled`] when it is exceeded.
+    fn next_frame(&mut self, timeout: Duration) -> Result<Option<CapturedFrame>, SourceError>;
+
+    /// Releases the device or file; the next call is `open`.
+    fn close(&mut self);
+}
+
+/// Builds the source the config names (not opened yet).
+pub fn open_source(cfg: &Config) -> Box<dyn FrameSource> {
+    match &cfg.source {
+        SourceConfig::Synthetic(s) => Box::new(super::synthetic::SyntheticSource::new(
+            s,
+            &cfg.targets.iter().map(|t| t.roi()).collect::<Vec<_>>(),
+            cfg.reference(),
+            cfg.scale.factors(),
+        )),
+        SourceConfig::Replay(r) => Box::new(super::replay::ReplaySource::new(r.clone())),
+        SourceConfig::V4l2(v) => super::v4l2::source(v.clone()),
+    }
+}

@@ -1,0 +1,155 @@
+//! `dispwatch run`, `dispwatch demo` and `dispwatch check-config`.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use tokio::sync::mpsc;
+
+use crate::config::{Config, ConfigError};
+use crate::pipeline::notify::{watchdog_from_env, Notifier};
+use crate::pipeline::service::{self, Control, ServiceOptions};
+use crate::pipeline::PipelineError;
+
+/// Log output format.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable lines.
+    #[default]
+    Human,
+    /// One JSON object per line (journald, log shippers).
+    Json,
+}
+
+/// `dispwatch run`: the monitoring service.
+#[derive(Clone, Debug, clap::Args)]
+pub struct RunArgs {
+    /// The config file (TOML; see config/ for examples).
+    #[arg(long, short)]
+    pub config: PathBuf,
+    /// Print one line a second per target to standard output.
+    #[arg(long)]
+    pub print: bool,
+    /// Log format (levels by RUST_LOG, default info).
+    #[arg(long, value_enum, default_value_t = LogFormat::Human)]
+    pub log_format: LogFormat,
+}
+
+/// `dispwatch demo`: the service on the synthetic scene with the embedded demo config.
+#[derive(Clone, Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Address of the HTTP API (overrides the demo config's 127.0.0.1:8080).
+    #[arg(long)]
+    pub listen: Option<SocketAddr>,
+    /// Do not print the once-a-second lines.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Log format (levels by RUST_LOG, default info).
+    #[arg(long, value_enum, default_value_t = LogFormat::Human)]
+    pub log_format: LogFormat,
+}
+
+/// `dispwatch check-config FILE`: validates a config and prints what it describes.
+#[derive(Clone, Debug, clap::Args)]
+pub struct CheckConfigArgs {
+    /// The config file.
+    pub file: PathBuf,
+}
+
+/// What stops the daemon commands. `main` exits with [`DaemonError::exit_code`].
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Pipeline(#[from] PipelineError),
+    #[error("cannot install the {signal} handler: {reason}")]
+    Signal { signal: &'static str, reason: String },
+}
+
+impl DaemonError {
+    /// 78 (EX_CONFIG) for a bad config, so systemd's RestartPreventExitStatus=78 does not
+    /// loop on it; 1 otherwise.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            DaemonError::Config(_) => 78,
+            _ => 1,
+        }
+    }
+}
+
+/// Validates the file; prints a summary on success.
+pub fn check_config(args: &CheckConfigArgs) -> Result<(), ConfigError> {
+    let cfg = Config::load(&args.file)?;
+    println!(
+        "{}: ok: {} source, {} target(s){}, ring {} ({}), listen {}",
+        args.file.display(),
+        cfg.source.kind(),
+        cfg.targets.len(),
+        if cfg.reference_roi.is_some() {
+            " + reference"
+        } else {
+            ""
+        },
+        cfg.pipeline.ring_capacity,
+        cfg.pipeline.drop_policy.name(),
+        cfg.server.listen
+    );
+    Ok(())
+}
+
+/// SIGINT and SIGTERM become `Shutdown`, SIGHUP becomes `Reload`.
+fn signals() -> Result<mpsc::Receiver<Control>, DaemonError> {
+    use tokio::signal::unix::{signal, SignalKind};
+    let install = |kind: SignalKind, name: &'static str| {
+        signal(kind).map_err(|e| DaemonError::Signal {
+            signal: name,
+            reason: e.to_string(),
+        })
+    };
+    let mut int = install(SignalKind::interrupt(), "SIGINT")?;
+    let mut term = install(SignalKind::terminate(), "SIGTERM")?;
+    let mut hup = install(SignalKind::hangup(), "SIGHUP")?;
+    let (tx, rx) = mpsc::channel(8);
+    tokio::spawn(async move {
+        loop {
+            let c = tokio::select! {
+                _ = int.recv() => { tracing::info!("SIGINT"); Control::Shutdown }
+                _ = term.recv() => { tracing::info!("SIGTERM"); Control::Shutdown }
+                _ = hup.recv() => { tracing::info!("SIGHUP: reloading the config"); Control::Reload }
+            };
+            if tx.send(c).await.is_err() {
+                break;
+            }
+        }
+    });
+    Ok(rx)
+}
+
+async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result<(), DaemonError> {
+    let control = signals()?;
+    tracing::info!(listen = %cfg.server.listen, "HTTP API address (served once the API module lands)");
+    let opts = ServiceOptions {
+        config_path,
+        notifier: Notifier::from_env(),
+        watchdog: watchdog_from_env(),
+        print_status: print,
+        ..Default::default()
+    };
+    service::run(cfg, opts, control).await?;
+    Ok(())
+}
+
+/// `dispwatch run --config FILE`.
+pub async fn run(args: RunArgs) -> Result<(), DaemonError> {
+    let cfg = Config::load(&args.config)?;
+    serve(cfg, Some(args.config.clone()), args.print).await
+}
+
+/// `dispwatch demo`.
+pub async fn demo(args: DemoArgs) -> Result<(), DaemonError> {
+    let mut cfg = Config::demo()?;
+    if let Some(addr) = args.listen {
+        cfg.server.listen = addr;
+    }
+    serve(cfg, None, !args.quiet).await
+}

@@ -1,0 +1,3 @@
+//! Subcommands: argument structs (clap) and their run functions. `main.rs` only dispatches.
+
+pub mod daemon;

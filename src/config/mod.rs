@@ -1,0 +1,579 @@
+//! The daemon's TOML config: source, targets, tracker parameters, scale, pipeline, server,
+//! storage and (reserved) alarm rules.
+//!
+//! Unknown keys are errors. Every error names the file, the key, the line and what was
+//! expected ([`ConfigError`]); `main` turns it into exit code 78. The demo config is embedded
+//! ([`Config::demo`]) so `dispwatch demo` needs no file.
+
+mod error;
+mod source;
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+pub use error::{ConfigError, KeyPath, Seg};
+pub use source::{Pace, ReplayConfig, SourceConfig, SyntheticConfig, V4l2Config};
+
+use crate::track::{Roi, TrackError, TrackParams};
+
+/// The text of `config/demo.toml`, compiled in.
+pub const DEMO_TOML: &str = include_str!("../../config/demo.toml");
+
+/// A whole config file, checked.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Region whose motion is the camera's (shake compensation), `[x, y, w, h]` px.
+    #[serde(default)]
+    pub reference_roi: Option<[u32; 4]>,
+    pub source: SourceConfig,
+    #[serde(default)]
+    pub tracker: TrackerSection,
+    #[serde(default)]
+    pub scale: ScaleSection,
+    /// `[[target]]` entries, in order (the sample's `target` index).
+    #[serde(default, rename = "target")]
+    pub targets: Vec<TargetConfig>,
+    #[serde(default)]
+    pub pipeline: PipelineSection,
+    #[serde(default)]
+    pub server: ServerSection,
+    #[serde(default)]
+    pub storage: StorageSection,
+    /// Alarm rules: reserved for the alarm issue, kept as raw TOML until then.
+    #[serde(default)]
+    pub alarms: toml::Table,
+}
+
+/// One `[[target]]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetConfig {
+    /// Unique, non-empty name (used in samples, logs and the API).
+    pub name: String,
+    /// Region of interest `[x, y, w, h]`, px in the frame.
+    pub roi: [u32; 4],
+}
+
+impl TargetConfig {
+    /// The region as the tracker's type.
+    pub fn roi(&self) -> Roi {
+        roi_of(self.roi)
+    }
+}
+
+fn roi_of(r: [u32; 4]) -> Roi {
+    Roi {
+        x: r[0],
+        y: r[1],
+        w: r[2],
+        h: r[3],
+    }
+}
+
+/// `[tracker]`: every key maps onto the [`TrackParams`] field of the same name; missing keys
+/// keep the default.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackerSection {
+    pub method: Option<String>,
+    pub gradient: Option<String>,
+    pub interp: Option<String>,
+    pub features: Option<String>,
+    pub smooth_sigma_px: Option<f32>,
+    pub window_px: Option<u32>,
+    pub max_levels: Option<u32>,
+    pub max_points: Option<u32>,
+    pub min_distance_px: Option<f32>,
+    pub harris_k: Option<f32>,
+    pub tolerance_px: Option<f32>,
+    pub max_iterations: Option<u32>,
+    pub min_zncc: Option<f32>,
+    pub ok_zncc: Option<f32>,
+    pub inlier_px: Option<f32>,
+    pub min_inlier_share: Option<f32>,
+    pub fb_max_px: Option<f32>,
+    pub search_radius_px: Option<u32>,
+    pub crosscheck_px: Option<f32>,
+}
+
+impl TrackerSection {
+    /// The parameters, or the key that is wrong and why.
+    pub fn params(&self) -> Result<TrackParams, (String, String)> {
+        fn named<T: std::str::FromStr<Err = String>>(
+            v: &Option<String>,
+            key: &str,
+            slot: &mut T,
+        ) -> Result<(), (String, String)> {
+            if let Some(s) = v {
+                *slot = s
+                    .parse()
+                    .map_err(|e: String| (format!("tracker.{key}"), e))?;
+            }
+            Ok(())
+        }
+        let mut p = TrackParams::default();
+        named(&self.method, "method", &mut p.method)?;
+        named(&self.gradient, "gradient", &mut p.gradient)?;
+        named(&self.interp, "interp", &mut p.interp)?;
+        named(&self.features, "features", &mut p.features)?;
+        macro_rules! copy {
+            ($($f:ident),+) => { $(if let Some(v) = self.$f { p.$f = v; })+ };
+        }
+        copy!(
+            smooth_sigma_px,
+            window_px,
+            max_levels,
+            max_points,
+            min_distance_px,
+            harris_k,
+            tolerance_px,
+            max_iterations,
+            min_zncc,
+            ok_zncc,
+            inlier_px,
+            min_inlier_share,
+            fb_max_px,
+            search_radius_px,
+            crosscheck_px
+        );
+        p.validate().map_err(|e| match e {
+            TrackError::BadParam {
+                name,
+                value,
+                expected,
+            } => (
+                format!("tracker.{name}"),
+                format!("{value} is out of range, expected {expected}"),
+            ),
+            other => ("tracker".to_string(), other.to_string()),
+        })?;
+        Ok(p)
+    }
+}
+
+/// `[scale]`: pixel to millimetre factors (SF = Z/f = D/d, from the calibration).
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScaleSection {
+    /// Both axes, mm/px (when the per-axis keys are not given).
+    pub mm_per_px: Option<f64>,
+    /// Horizontal, mm/px.
+    pub mm_per_px_x: Option<f64>,
+    /// Vertical, mm/px.
+    pub mm_per_px_y: Option<f64>,
+}
+
+impl ScaleSection {
+    /// `(x, y)` mm/px, or `None` when no scale is configured (samples then carry px only).
+    pub fn factors(&self) -> Option<(f64, f64)> {
+        let x = self.mm_per_px_x.or(self.mm_per_px)?;
+        let y = self.mm_per_px_y.or(self.mm_per_px)?;
+        Some((x, y))
+    }
+}
+
+/// What the ring buffer does when the tracker falls behind.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DropPolicy {
+    /// Evict the oldest waiting frame (a live camera: stay current, count the drop).
+    #[default]
+    DropOldest,
+    /// Make the source wait (replays that must track every frame).
+    Block,
+}
+
+impl DropPolicy {
+    /// The config spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            DropPolicy::DropOldest => "drop-oldest",
+            DropPolicy::Block => "block",
+        }
+    }
+}
+
+/// `[pipeline]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineSection {
+    /// Frames the ring buffer holds between capture and tracker (1 to 1024).
+    pub ring_capacity: usize,
+    /// `drop-oldest` or `block`.
+    pub drop_policy: DropPolicy,
+    /// Sample batches the broadcast keeps for slow subscribers (1 to 65536).
+    pub broadcast_capacity: usize,
+    /// A source that delivers no frame for this long is marked down and reopened, s.
+    pub stall_timeout_s: f64,
+    /// First retry delay after a source failure, s (doubles each failure).
+    pub retry_initial_s: f64,
+    /// Cap of the retry delay, s.
+    pub retry_max_s: f64,
+    /// Choose feature points again when a target has been lost this many frames in a row
+    /// (0 = never). The displacement carries on from the target's last good value.
+    pub reselect_after_lost_frames: u32,
+    /// How long shutdown waits for the threads, s, before the process exits anyway.
+    pub shutdown_deadline_s: f64,
+}
+
+impl Default for PipelineSection {
+    fn default() -> Self {
+        Self {
+            ring_capacity: 8,
+            drop_policy: DropPolicy::DropOldest,
+            broadcast_capacity: 1024,
+            stall_timeout_s: 5.0,
+            retry_initial_s: 0.5,
+            retry_max_s: 30.0,
+            reselect_after_lost_frames: 0,
+            shutdown_deadline_s: 5.0,
+        }
+    }
+}
+
+/// `[server]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerSection {
+    /// Address of the HTTP API.
+    pub listen: SocketAddr,
+}
+
+impl Default for ServerSection {
+    fn default() -> Self {
+        Self {
+            listen: SocketAddr::from(([127, 0, 0, 1], 8080)),
+        }
+    }
+}
+
+/// `[storage]`.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StorageSection {
+    /// Folder for history and state (the systemd unit's StateDirectory).
+    pub path: Option<PathBuf>,
+}
+
+impl Config {
+    /// Reads and checks a config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Unreadable {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// The embedded demo config (synthetic source).
+    pub fn demo() -> Result<Self, ConfigError> {
+        Self::parse(DEMO_TOML, "<embedded demo config>")
+    }
+
+    /// Parses and checks config text; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| from_toml(text, origin, &e))?;
+        cfg.check().map_err(|(key, message)| {
+            let path = KeyPath::parse(&key);
+            let line = error::locate(text, &path).map(|s| error::line_of(text, s.start));
+            ConfigError::Invalid {
+                origin: origin.to_string(),
+                key,
+                line,
+                message,
+            }
+        })?;
+        Ok(cfg)
+    }
+
+    /// The tracker parameters (checked by [`Config::parse`]).
+    pub fn track_params(&self) -> TrackParams {
+        self.tracker.params().unwrap_or_default()
+    }
+
+    /// The reference region, if any.
+    pub fn reference(&self) -> Option<Roi> {
+        self.reference_roi.map(roi_of)
+    }
+
+    /// Every range and cross-field rule; the error is `(key path, message)`.
+    fn check(&self) -> Result<(), (String, String)> {
+        fn range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), (String, String)> {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err((
+                    key.to_string(),
+                    format!("{v} is out of range, expected {lo} to {hi}{unit}"),
+                ))
+            }
+        }
+        self.tracker.params()?;
+        for (key, v) in [
+            ("scale.mm_per_px", self.scale.mm_per_px),
+            ("scale.mm_per_px_x", self.scale.mm_per_px_x),
+            ("scale.mm_per_px_y", self.scale.mm_per_px_y),
+        ] {
+            if let Some(v) = v {
+                if !(v.is_finite() && v > 0.0 && v <= 1e6) {
+                    return Err((
+                        key.into(),
+                        format!("{v} is out of range, expected a positive mm/px factor"),
+                    ));
+                }
+            }
+        }
+        if self.targets.is_empty() {
+            return Err((
+                "target".into(),
+                "no [[target]] given, expected at least one (name = \"...\", roi = [x, y, w, h])"
+                    .into(),
+            ));
+        }
+        if self.targets.len() > 256 {
+            return Err(("target".into(), "more than 256 targets".into()));
+        }
+        let size = self.source.frame_size();
+        let check_roi = |key: String, r: [u32; 4]| -> Result<(), (String, String)> {
+            if r[2] < 8 || r[3] < 8 {
+                return Err((
+                    key,
+                    format!(
+                        "region {:?} is too small, expected width and height of at least 8 px",
+                        r
+                    ),
+                ));
+            }
+            if let Some((w, h)) = size {
+                if !roi_of(r).fits(w as usize, h as usize) {
+                    return Err((
+                        key,
+                        format!("region {r:?} does not fit in the {w}x{h} frame of [source]"),
+                    ));
+                }
+            }
+            Ok(())
+        };
+        for (i, t) in self.targets.iter().enumerate() {
+            if t.name.trim().is_empty() {
+                return Err((format!("target[{i}].name"), "expected a non-empty name".into()));
+            }
+            if self.targets[..i].iter().any(|o| o.name == t.name) {
+                return Err((
+                    format!("target[{i}].name"),
+                    format!("name '{}' is used twice, expected unique names", t.name),
+                ));
+            }
+            check_roi(format!("target[{i}].roi"), t.roi)?;
+        }
+        if let Some(r) = self.reference_roi {
+            check_roi("reference_roi".into(), r)?;
+        }
+        let p = &self.pipeline;
+        range(
+            "pipeline.ring_capacity",
+            p.ring_capacity as f64,
+            1.0,
+            1024.0,
+            " frames",
+        )?;
+        range(
+            "pipeline.broadcast_capacity",
+            p.broadcast_capacity as f64,
+            1.0,
+            65536.0,
+            " batches",
+        )?;
+        range("pipeline.stall_timeout_s", p.stall_timeout_s, 0.01, 3600.0, " s")?;
+        range("pipeline.retry_initial_s", p.retry_initial_s, 0.001, 3600.0, " s")?;
+        range("pipeline.retry_max_s", p.retry_max_s, p.retry_initial_s, 3600.0, " s")?;
+        range(
+            "pipeline.shutdown_deadline_s",
+            p.shutdown_deadline_s,
+            0.1,
+            300.0,
+            " s",
+        )?;
+        match &self.source {
+            SourceConfig::Synthetic(s) => {
+                range("source.width_px", s.width_px as f64, 16.0, 8192.0, " px")?;
+                range("source.height_px", s.height_px as f64, 16.0, 8192.0, " px")?;
+                range("source.fps", s.fps, 0.1, 10000.0, " frames/s")?;
+                range("source.amplitude_px", s.amplitude_px, 0.0, 100.0, " px")?;
+                if let Some(a) = s.amplitude_mm {
+                    let Some((sx, sy)) = self.scale.factors() else {
+                        return Err((
+                            "source.amplitude_mm".into(),
+                            "needs [scale] mm_per_px (or _x and _y), or use amplitude_px".into(),
+                        ));
+                    };
+                    range("source.amplitude_mm", a / sx.min(sy), 0.0, 100.0, " px after scaling")?;
+                }
+                range("source.frequency_hz", s.frequency_hz, 0.0, s.fps / 2.0, " Hz (0 to fps/2)")?;
+                range("source.direction_deg", s.direction_deg, -360.0, 360.0, " degrees")?;
+                range("source.phase_step_deg", s.phase_step_deg, -360.0, 360.0, " degrees")?;
+                range("source.shake_px", s.shake_px, 0.0, 50.0, " px")?;
+                range("source.noise_sigma", s.noise_sigma, 0.0, 64.0, " grey levels")?;
+            }
+            SourceConfig::Replay(r) => {
+                if r.path.as_os_str().is_empty() {
+                    return Err(("source.path".into(), "expected a folder or video file".into()));
+                }
+                if let Some(f) = r.fps {
+                    range("source.fps", f, 0.1, 10000.0, " frames/s")?;
+                }
+            }
+            SourceConfig::V4l2(v) => {
+                range("source.width_px", v.width_px as f64, 16.0, 8192.0, " px")?;
+                range("source.height_px", v.height_px as f64, 16.0, 8192.0, " px")?;
+                range("source.fps", v.fps, 0.1, 1000.0, " frames/s")?;
+                range("source.buffers", v.buffers as f64, 2.0, 32.0, "")?;
+                crate::capture::pixel_format::FormatChoice::parse(&v.pixel_format)
+                    .map_err(|e| ("source.pixel_format".to_string(), e))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Turns a toml/serde error into one that names the key and the line.
+fn from_toml(text: &str, origin: &str, e: &toml::de::Error) -> ConfigError {
+    let message = e.message().trim().to_string();
+    let (mut key, mut line) = match e.span() {
+        Some(span) => (
+            error::key_at(text, span.clone()).to_string(),
+            Some(error::line_of(text, span.start)),
+        ),
+        None => (String::new(), None),
+    };
+    // serde names unknown and missing fields but toml may only give the enclosing table's
+    // span (internally tagged `[source]`): point at the field itself when it exists.
+    for marker in ["unknown field `", "missing field `"] {
+        if let Some(rest) = message.split(marker).nth(1) {
+            if let Some(field) = rest.split('`').next() {
+                let full = if key.is_empty() {
+                    field.to_string()
+                } else if key.ends_with(field) {
+                    key.clone()
+                } else {
+                    format!("{key}.{field}")
+                };
+                if let Some(s) = error::locate(text, &KeyPath::parse(&full)) {
+                    if KeyPath::parse(&full).0.len() > 0 {
+                        line = Some(error::line_of(text, s.start));
+                    }
+                }
+                key = full;
+            }
+        }
+    }
+    ConfigError::Invalid {
+        origin: origin.to_string(),
+        key,
+        line,
+        message,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const BASE: &str = r#"
+[source]
+kind = "synthetic"
+width_px = 640
+height_px = 480
+
+[[target]]
+name = "a"
+roi = [100, 100, 64, 64]
+"#;
+
+    fn err(text: &str) -> ConfigError {
+        Config::parse(text, "t.toml").unwrap_err()
+    }
+
+    #[test]
+    fn minimal_config_takes_defaults() {
+        let c = Config::parse(BASE, "t.toml").unwrap();
+        assert_eq!(c.targets.len(), 1);
+        assert_eq!(c.track_params(), TrackParams::default());
+        assert_eq!(c.pipeline.ring_capacity, 8);
+        assert!(c.scale.factors().is_none());
+    }
+
+    #[test]
+    fn tracker_keys_map_onto_params() {
+        let c = Config::parse(
+            &format!("{BASE}\n[tracker]\nmethod = \"warp\"\nwindow_px = 31\ninterp = \"bicubic\"\n"),
+            "t",
+        )
+        .unwrap();
+        let p = c.track_params();
+        assert_eq!(p.method, crate::track::Method::Warp);
+        assert_eq!(p.window_px, 31);
+        assert_eq!(p.interp, crate::track::Interp::Bicubic);
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_line() {
+        let e = err(&format!("{BASE}\n[pipeline]\nring_capacity = 4\nring_size = 3\n"));
+        assert_eq!(e.key(), Some("pipeline.ring_size"), "{e}");
+        assert_eq!(e.line(), Some(13), "{e}");
+        assert!(e.to_string().contains("unknown field"), "{e}");
+    }
+
+    #[test]
+    fn unknown_source_key_is_named_with_line() {
+        let e = err(&BASE.replace("height_px = 480", "height_px = 480\nexposure = 3"));
+        assert_eq!(e.key(), Some("source.exposure"), "{e}");
+        assert_eq!(e.line(), Some(6), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_names_key_line_and_range() {
+        let e = err(&format!("{BASE}\n[tracker]\nwindow_px = 3\n"));
+        assert_eq!(e.key(), Some("tracker.window_px"));
+        assert_eq!(e.line(), Some(12));
+        assert!(e.to_string().contains("5 to 101"), "{e}");
+        let e = err(&BASE.replace("[100, 100, 64, 64]", "[600, 100, 64, 64]"));
+        assert_eq!(e.key(), Some("target[0].roi"));
+        assert_eq!(e.line(), Some(9));
+        assert!(e.to_string().contains("640x480"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_and_bad_names_are_explained() {
+        let e = err(&format!("{BASE}\n[pipeline]\nring_capacity = \"big\"\n"));
+        assert_eq!(e.key(), Some("pipeline.ring_capacity"), "{e}");
+        assert_eq!(e.line(), Some(12));
+        let e = err(&format!("{BASE}\n[tracker]\nmethod = \"fast\"\n"));
+        assert_eq!(e.key(), Some("tracker.method"));
+        assert!(e.to_string().contains("pyramid-warp"), "{e}");
+        let e = err(&BASE.replace("synthetic", "webcam"));
+        assert!(e.to_string().contains("v4l2"), "{e}");
+        assert_eq!(e.line(), Some(3), "{e}");
+        let e = err(&format!("{BASE}\n[pipeline]\ndrop_policy = \"newest\"\n"));
+        assert!(e.to_string().contains("drop-oldest"), "{e}");
+    }
+
+    #[test]
+    fn targets_are_required_and_unique() {
+        let e = err("[source]\nkind = \"synthetic\"\n");
+        assert_eq!(e.key(), Some("target"));
+        let e = err(&format!("{BASE}\n[[target]]\nname = \"a\"\nroi = [0, 0, 16, 16]\n"));
+        assert_eq!(e.key(), Some("target[1].name"));
+        assert_eq!(e.line(), Some(12));
+    }
+
+    #[test]
+    fn demo_config_is_valid() {
+        let c = Config::demo().unwrap();
+        assert_eq!(c.source.kind(), "synthetic");
+        assert!(c.targets.len() >= 2);
+    }
+}

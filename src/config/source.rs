@@ -1,0 +1,147 @@
+//! The `[source]` section: which frames the daemon watches.
+
+use std::path::PathBuf;
+
+use serde::Deserialize;
+
+/// How fast a replayed or generated source delivers frames.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Pace {
+    /// At the recorded (or configured) frame rate, as a camera would.
+    #[default]
+    Realtime,
+    /// As fast as the pipeline takes them (benchmarks, batch replays).
+    Fast,
+}
+
+/// `[source] kind = "..."` and that kind's keys.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum SourceConfig {
+    /// A generated scene: the demo source.
+    Synthetic(SyntheticConfig),
+    /// A folder of frames or a video file.
+    Replay(ReplayConfig),
+    /// A V4L2 camera (needs the `v4l2` cargo feature).
+    V4l2(V4l2Config),
+}
+
+impl SourceConfig {
+    /// `synthetic`, `replay` or `v4l2`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            SourceConfig::Synthetic(_) => "synthetic",
+            SourceConfig::Replay(_) => "replay",
+            SourceConfig::V4l2(_) => "v4l2",
+        }
+    }
+
+    /// Frame size when it is known before the first frame.
+    pub fn frame_size(&self) -> Option<(u32, u32)> {
+        match self {
+            SourceConfig::Synthetic(s) => Some((s.width_px, s.height_px)),
+            SourceConfig::V4l2(v) => Some((v.width_px, v.height_px)),
+            SourceConfig::Replay(_) => None,
+        }
+    }
+}
+
+/// The synthetic scene: textured targets at the configured regions move with a sine; the
+/// reference region (if any) is fixed to the scene; the whole frame may shake.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SyntheticConfig {
+    /// Frame width, px (16 to 8192).
+    pub width_px: u32,
+    /// Frame height, px (16 to 8192).
+    pub height_px: u32,
+    /// Frame rate, frames/s (0.1 to 10000); also sets the source clock.
+    pub fps: f64,
+    /// `realtime` or `fast`.
+    pub pace: Pace,
+    /// Sine amplitude of the targets, px (ignored when `amplitude_mm` is given).
+    pub amplitude_px: f64,
+    /// Sine amplitude in mm, converted with `[scale]`.
+    pub amplitude_mm: Option<f64>,
+    /// Sine frequency, Hz.
+    pub frequency_hz: f64,
+    /// Direction of the motion, degrees from +x towards +y (90 = straight down).
+    pub direction_deg: f64,
+    /// Phase added per target, degrees (target i moves with phase i * phase_step_deg).
+    pub phase_step_deg: f64,
+    /// Whole-frame jitter amplitude, px (0 = none): the camera shakes, the reference removes it.
+    pub shake_px: f64,
+    /// Additive noise standard deviation, grey levels (0 = none).
+    pub noise_sigma: f64,
+    /// Seed of the texture and noise, so runs are repeatable.
+    pub seed: u64,
+}
+
+impl Default for SyntheticConfig {
+    fn default() -> Self {
+        Self {
+            width_px: 1280,
+            height_px: 720,
+            fps: 30.0,
+            pace: Pace::Realtime,
+            amplitude_px: 2.0,
+            amplitude_mm: None,
+            frequency_hz: 0.5,
+            direction_deg: 90.0,
+            phase_step_deg: 45.0,
+            shake_px: 0.0,
+            noise_sigma: 0.0,
+            seed: 1,
+        }
+    }
+}
+
+/// Replay of recorded frames.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// A folder of frame images (sorted by name) or a video file (read through ffmpeg).
+    pub path: PathBuf,
+    /// Frame rate, frames/s: required pacing for folders (default 30); overrides a video's own.
+    #[serde(default)]
+    pub fps: Option<f64>,
+    /// `realtime` (at the frame rate) or `fast`.
+    #[serde(default)]
+    pub pace: Pace,
+    /// Start again at the first frame after the last one.
+    #[serde(default, rename = "loop")]
+    pub looping: bool,
+}
+
+/// A V4L2 camera.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct V4l2Config {
+    /// Device node, e.g. `/dev/video0`.
+    pub device: PathBuf,
+    /// Requested width, px (the driver may pick the nearest it supports; the log says so).
+    pub width_px: u32,
+    /// Requested height, px.
+    pub height_px: u32,
+    /// Requested frame rate, frames/s.
+    pub fps: f64,
+    /// `auto`, `GREY`, `Y16`, `YUYV` or `MJPG` (`auto` prefers the first the camera offers
+    /// in that order: grey formats avoid a conversion, MJPEG costs a decode).
+    pub pixel_format: String,
+    /// Memory-mapped buffers queued with the driver (2 to 32).
+    pub buffers: u32,
+}
+
+impl Default for V4l2Config {
+    fn default() -> Self {
+        Self {
+            device: PathBuf::from("/dev/video0"),
+            width_px: 1920,
+            height_px: 1080,
+            fps: 30.0,
+            pixel_format: "auto".to_string(),
+            buffers: 4,
+        }
+    }
+}

@@ -1,0 +1,256 @@
+//! The capture thread: opens the source, paces it, pushes frames into the ring, and when the
+//! source fails reports it down with the reason and reopens it with capped exponential
+//! backoff. It never ends because of the source; only the stop signal ends it.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use serde::Serialize;
+use tokio::sync::watch;
+
+use super::ring::{Pushed, Ring};
+use super::stop::StopSignal;
+use crate::capture::backoff::Backoff;
+use crate::capture::{CapturedFrame, FrameSource, SourceError};
+use crate::config::Pace;
+use crate::track::Frame;
+
+/// Whether frames are coming.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceState {
+    /// Not opened yet.
+    Starting,
+    /// Delivering frames.
+    Up,
+    /// Failed; being retried (see `reason`).
+    Down,
+    /// A replay reached its end (no loop): no more frames will come.
+    Ended,
+}
+
+/// The source as subscribers see it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SourceStatus {
+    pub state: SourceState,
+    /// `synthetic 1280x720 @ 30 fps`, `v4l2 /dev/video0`, ...
+    pub description: String,
+    /// Why it is down (the last error), `None` when up.
+    pub reason: Option<String>,
+    /// When the state last changed, ms since the Unix epoch.
+    pub since_ms: i64,
+    /// Frames per second measured over the last second.
+    pub fps: f64,
+    /// Times the source was reopened after a failure.
+    pub restarts: u64,
+    /// Frame size, px (0 until known).
+    pub width: usize,
+    pub height: usize,
+}
+
+impl SourceStatus {
+    pub(crate) fn starting(description: String) -> Self {
+        Self {
+            state: SourceState::Starting,
+            description,
+            reason: None,
+            since_ms: unix_ms(SystemTime::now()),
+            fps: 0.0,
+            restarts: 0,
+            width: 0,
+            height: 0,
+        }
+    }
+}
+
+/// A frame in the ring.
+#[derive(Clone, Debug)]
+pub(crate) struct RingFrame {
+    pub frame: Arc<Frame>,
+    pub frame_index: u64,
+    pub source_time_s: f64,
+    pub wall_time_ms: i64,
+    pub arrived: Instant,
+}
+
+pub(crate) fn unix_ms(t: SystemTime) -> i64 {
+    t.duration_since(UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+/// Capture-thread settings.
+#[derive(Clone, Debug)]
+pub(crate) struct CaptureOptions {
+    pub stall_timeout: Duration,
+    pub retry_initial: Duration,
+    pub retry_max: Duration,
+}
+
+pub(crate) struct Capture {
+    pub source: Box<dyn FrameSource>,
+    pub ring: Arc<Ring<RingFrame>>,
+    pub status: Arc<watch::Sender<SourceStatus>>,
+    pub stop: StopSignal,
+    pub opts: CaptureOptions,
+    /// Shared so frame indices continue when the source is replaced on reload.
+    pub next_index: Arc<AtomicU64>,
+}
+
+fn guarded<T>(what: &str, f: impl FnOnce() -> Result<T, SourceError>) -> Result<T, SourceError> {
+    catch_unwind(AssertUnwindSafe(f)).unwrap_or_else(|p| {
+        let msg = p
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown panic".into());
+        Err(SourceError::Read {
+            what: what.to_string(),
+            reason: format!("the source panicked: {msg}"),
+        })
+    })
+}
+
+impl Capture {
+    fn set(&self, f: impl FnOnce(&mut SourceStatus)) {
+        self.status.send_modify(f);
+    }
+
+    fn down(&self, e: &SourceError, restarts: u64) {
+        tracing::warn!(source = %self.source.describe(), error = %e, "source down");
+        let reason = e.to_string();
+        self.set(|s| {
+            if s.state != SourceState::Down || s.reason.as_deref() != Some(&reason) {
+                s.since_ms = unix_ms(SystemTime::now());
+            }
+            s.state = SourceState::Down;
+            s.reason = Some(reason);
+            s.fps = 0.0;
+            s.restarts = restarts;
+        });
+    }
+
+    /// Runs until the stop signal.
+    pub(crate) fn run(mut self) {
+        let what = self.source.describe();
+        let mut backoff = Backoff::new(self.opts.retry_initial, self.opts.retry_max);
+        let mut restarts = 0u64;
+        let mut opened_once = false;
+        'outer: while !self.stop.is_stopped() {
+            let info = match guarded(&what, || self.source.open()) {
+                Ok(info) => info,
+                Err(e) => {
+                    self.down(&e, restarts);
+                    if self.stop.wait(backoff.failure()) {
+                        break;
+                    }
+                    restarts += 1;
+                    continue;
+                }
+            };
+            if opened_once {
+                tracing::info!(source = %what, "source back up");
+            }
+            opened_once = true;
+            self.set(|s| {
+                s.state = SourceState::Up;
+                s.reason = None;
+                s.since_ms = unix_ms(SystemTime::now());
+                s.width = info.width;
+                s.height = info.height;
+                s.restarts = restarts;
+            });
+            let mut pace_base: Option<(Instant, f64)> = None;
+            let mut last_frame = Instant::now();
+            // Short polls keep the thread responsive to the stop signal; the stall verdict
+            // comes from the time since the last frame.
+            let poll = self.opts.stall_timeout.min(Duration::from_millis(250));
+            let mut window = (Instant::now(), 0u32);
+            loop {
+                if self.stop.is_stopped() {
+                    break 'outer;
+                }
+                let got: Result<Option<CapturedFrame>, SourceError> =
+                    guarded(&what, || self.source.next_frame(poll));
+                let f = match got {
+                    Ok(Some(f)) => f,
+                    Ok(None) => {
+                        tracing::info!(source = %what, "end of input");
+                        self.source.close();
+                        self.set(|s| {
+                            s.state = SourceState::Ended;
+                            s.reason = Some("end of input".into());
+                            s.since_ms = unix_ms(SystemTime::now());
+                            s.fps = 0.0;
+                        });
+                        // Nothing more will come; wait for the stop.
+                        while !self.stop.wait(Duration::from_secs(3600)) {}
+                        break 'outer;
+                    }
+                    Err(SourceError::Stalled { .. })
+                        if last_frame.elapsed() < self.opts.stall_timeout =>
+                    {
+                        continue;
+                    }
+                    Err(e) => {
+                        let e = match e {
+                            SourceError::Stalled { what, .. } => SourceError::Stalled {
+                                what,
+                                seconds: last_frame.elapsed().as_secs_f64(),
+                            },
+                            e => e,
+                        };
+                        self.source.close();
+                        self.down(&e, restarts);
+                        if self.stop.wait(backoff.failure()) {
+                            break 'outer;
+                        }
+                        restarts += 1;
+                        continue 'outer;
+                    }
+                };
+                backoff.success();
+                last_frame = Instant::now();
+                if info.pace == Pace::Realtime {
+                    match pace_base {
+                        None => pace_base = Some((Instant::now(), f.source_time_s)),
+                        Some((t0, s0)) => {
+                            let ahead = f.source_time_s - s0;
+                            let due = t0 + Duration::from_secs_f64(ahead.max(0.0));
+                            let now = Instant::now();
+                            if due > now {
+                                if self.stop.wait_until(due) {
+                                    break 'outer;
+                                }
+                            } else if now - due > Duration::from_secs(1) {
+                                // Far behind (the ring blocked, the machine stalled): restart
+                                // the pacing clock instead of bursting to catch up.
+                                pace_base = Some((now, f.source_time_s));
+                            }
+                        }
+                    }
+                }
+                let item = RingFrame {
+                    frame: f.frame,
+                    frame_index: self.next_index.fetch_add(1, Ordering::Relaxed),
+                    source_time_s: f.source_time_s,
+                    wall_time_ms: unix_ms(SystemTime::now()),
+                    arrived: Instant::now(),
+                };
+                if self.ring.push(item) == Pushed::Closed {
+                    break 'outer;
+                }
+                window.1 += 1;
+                let el = window.0.elapsed();
+                if el >= Duration::from_secs(1) {
+                    let fps = window.1 as f64 / el.as_secs_f64();
+                    self.set(|s| s.fps = fps);
+                    window = (Instant::now(), 0);
+                }
+            }
+        }
+        self.source.close();
+    }
+}

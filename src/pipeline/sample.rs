@@ -1,0 +1,117 @@
+//! What the pipeline publishes: one sample per target per frame, grouped in batches.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use serde::{Serialize, Serializer};
+
+use crate::track::{Quality, Status};
+
+/// One frame's result for one target.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Sample {
+    /// Index of the frame since the daemon started (continues across source restarts).
+    pub frame_index: u64,
+    /// Source clock, s (driver timestamp for cameras, `index / fps` for replays).
+    pub source_time_s: f64,
+    /// Wall clock when the frame arrived, ms since the Unix epoch.
+    pub wall_time_ms: i64,
+    /// Index of the target in the config's `[[target]]` list.
+    pub target: usize,
+    /// The target's name.
+    #[serde(serialize_with = "ser_str")]
+    pub name: Arc<str>,
+    /// Displacement from the first frame, reference motion removed, px (+x right).
+    pub dx_px: f64,
+    /// Same, px (+y down).
+    pub dy_px: f64,
+    /// `dx_px` times `[scale] mm_per_px_x`, mm; `None` without a scale.
+    pub dx_mm: Option<f64>,
+    /// `dy_px` times `[scale] mm_per_px_y`, mm; `None` without a scale.
+    pub dy_mm: Option<f64>,
+    /// `ok`, `suspect` or `lost`.
+    #[serde(serialize_with = "ser_status")]
+    pub status: Status,
+    pub quality: SampleQuality,
+}
+
+/// The tracker's quality figures (see [`crate::track::Quality`]); NaN serialises as null.
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize)]
+pub struct SampleQuality {
+    pub inliers: u32,
+    pub points: u32,
+    pub zncc: f32,
+    pub residual: f32,
+    pub min_eig: f32,
+    pub fb_error_px: f32,
+    pub crosscheck_px: f32,
+    pub spread_px: f32,
+    pub reacquired: bool,
+}
+
+impl From<Quality> for SampleQuality {
+    fn from(q: Quality) -> Self {
+        Self {
+            inliers: q.inliers,
+            points: q.points,
+            zncc: q.zncc,
+            residual: q.residual,
+            min_eig: q.min_eig,
+            fb_error_px: q.fb_error_px,
+            crosscheck_px: q.crosscheck_px,
+            spread_px: q.spread_px,
+            reacquired: q.reacquired,
+        }
+    }
+}
+
+/// Every target's sample of one frame.
+#[derive(Clone, Debug, Serialize)]
+pub struct SampleBatch {
+    pub frame_index: u64,
+    pub source_time_s: f64,
+    pub wall_time_ms: i64,
+    /// When the frame left the source (for latency figures; not serialised).
+    #[serde(skip)]
+    pub arrived: Instant,
+    /// One per target, in target order.
+    pub samples: Vec<Sample>,
+}
+
+fn ser_str<S: Serializer>(v: &Arc<str>, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(v)
+}
+
+fn ser_status<S: Serializer>(v: &Status, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(v.name())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_serialises_with_names_and_nulls() {
+        let s = Sample {
+            frame_index: 3,
+            source_time_s: 0.1,
+            wall_time_ms: 1_700_000_000_000,
+            target: 0,
+            name: "north".into(),
+            dx_px: 1.5,
+            dy_px: -0.5,
+            dx_mm: None,
+            dy_mm: Some(-0.25),
+            status: Status::Suspect,
+            quality: SampleQuality {
+                fb_error_px: f32::NAN,
+                ..Default::default()
+            },
+        };
+        let j = serde_json::to_value(&s).unwrap();
+        assert_eq!(j["name"], "north");
+        assert_eq!(j["status"], "suspect");
+        assert!(j["dx_mm"].is_null());
+        assert!(j["quality"]["fb_error_px"].is_null());
+    }
+}
