@@ -57,7 +57,9 @@ impl Fanout {
         {
             let slots = self.slots.read().unwrap_or_else(|p| p.into_inner());
             for s in &batch.samples {
-                if let Some(slot) = slots.get(s.target) {
+                // By index, confirmed by name: a batch tracked just before a reload must not
+                // land in the slot of a renamed target.
+                if let Some(slot) = slots.get(s.target).filter(|slot| slot.name == s.name) {
                     slot.tx.send_replace(Some(s.clone()));
                 }
             }

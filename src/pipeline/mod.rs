@@ -300,7 +300,8 @@ impl Handle {
     /// Applies a new config: targets, tracker parameters, scale and reselection take effect
     /// on the next frame (feature points are chosen again; unchanged targets carry on from
     /// their last displacement); the source is reopened only when `[source]` changed.
-    /// Ring, stream and server settings are reported in `needs_restart`.
+    /// Ring, stream and server settings are reported in `needs_restart`. A restarted source
+    /// is the one the new config names (also for a pipeline started on a custom source).
     pub fn reload(&self, new: Config) -> Result<ReloadReport, PipelineError> {
         let old = self.config();
         let mut report = ReloadReport::default();
@@ -322,6 +323,7 @@ impl Handle {
         }
         let setup = TrackSetup::from_config(&new);
         if setup != TrackSetup::from_config(&old) {
+            self.inner.fanout.set_targets(&setup.names);
             // The worker only ends at shutdown; a send error then is harmless.
             let _ = lock(&self.inner.commands).send(WorkerCommand::Setup(setup));
         }
