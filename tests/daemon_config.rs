@@ -1,0 +1,35 @@
+//! Every file in config/ parses and validates; the demo config is the embedded one.
+
+use dispwatch::config::Config;
+
+#[test]
+fn every_example_config_loads() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().and_then(|e| e.to_str()) == Some("toml") {
+            let cfg = Config::load(&p).unwrap_or_else(|e| panic!("{e}"));
+            assert!(!cfg.targets.is_empty(), "{}", p.display());
+            n += 1;
+        }
+    }
+    assert!(n >= 3, "expected the v4l2, replay and demo examples, found {n}");
+    let kinds: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| Config::load(&e.unwrap().path()).ok())
+        .map(|c| c.source.kind().to_string())
+        .collect();
+    for k in ["v4l2", "replay", "synthetic"] {
+        assert!(kinds.iter().any(|x| x == k), "no {k} example");
+    }
+}
+
+#[test]
+fn embedded_demo_is_config_demo_toml() {
+    let file = Config::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/demo.toml"),
+    )
+    .unwrap();
+    assert_eq!(file, Config::demo().unwrap());
+}
