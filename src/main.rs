@@ -5,7 +5,11 @@ use clap::{Parser, Subcommand};
 use dispwatch::cmd::daemon::{self, LogFormat};
 
 #[derive(Parser)]
-#[command(name = "dispwatch", version, about = "Camera-based structural displacement monitoring")]
+#[command(
+    name = "dispwatch",
+    version,
+    about = "Camera-based structural displacement monitoring"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

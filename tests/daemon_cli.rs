@@ -1,6 +1,8 @@
 //! The `dispwatch` binary: check-config, exit code 78, and `demo`/`run` as systemd would see
 //! them (NOTIFY_SOCKET, WATCHDOG_USEC, SIGTERM, SIGHUP).
 
+#![allow(clippy::unwrap_used)]
+
 use std::io::{BufRead, BufReader};
 use std::os::unix::net::UnixDatagram;
 use std::process::{Command, Stdio};
@@ -43,9 +45,19 @@ fn recv_until(sock: &UnixDatagram, want: &str) {
 #[test]
 fn check_config_accepts_the_examples() {
     for f in ["demo.toml", "replay.toml", "v4l2-camera.toml"] {
-        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config").join(f);
-        let out = Command::new(BIN).arg("check-config").arg(&p).output().unwrap();
-        assert!(out.status.success(), "{f}: {}", String::from_utf8_lossy(&out.stderr));
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config")
+            .join(f);
+        let out = Command::new(BIN)
+            .arg("check-config")
+            .arg(&p)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{f}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         assert!(String::from_utf8_lossy(&out.stdout).contains("ok"));
     }
 }
@@ -64,7 +76,9 @@ fn a_bad_config_exits_78_naming_key_line_and_expectation() {
         assert_eq!(out.status.code(), Some(78), "{cmd:?}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
-            err.contains("pipeline.ring_capacity") && err.contains("line 9") && err.contains("1 to 1024"),
+            err.contains("pipeline.ring_capacity")
+                && err.contains("line 9")
+                && err.contains("1 to 1024"),
             "{err}"
         );
     }
@@ -119,7 +133,9 @@ fn run_reloads_on_sighup_and_logs_json() {
         }
     });
     let wait_for = |needle: &str| loop {
-        let line = rx.recv_timeout(PATIENCE).unwrap_or_else(|_| panic!("no '{needle}' logged"));
+        let line = rx
+            .recv_timeout(PATIENCE)
+            .unwrap_or_else(|_| panic!("no '{needle}' logged"));
         let v: serde_json::Value = serde_json::from_str(&line).expect("JSON log lines");
         if line.contains(needle) {
             return v;

@@ -1,5 +1,7 @@
 //! Every file in config/ parses and validates; the demo config is the embedded one.
 
+#![allow(clippy::unwrap_used)]
+
 use dispwatch::config::Config;
 
 #[test]
@@ -14,7 +16,10 @@ fn every_example_config_loads() {
             n += 1;
         }
     }
-    assert!(n >= 3, "expected the v4l2, replay and demo examples, found {n}");
+    assert!(
+        n >= 3,
+        "expected the v4l2, replay and demo examples, found {n}"
+    );
     let kinds: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .filter_map(|e| Config::load(&e.unwrap().path()).ok())
@@ -27,9 +32,40 @@ fn every_example_config_loads() {
 
 #[test]
 fn embedded_demo_is_config_demo_toml() {
-    let file = Config::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/demo.toml"),
+    let file =
+        Config::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/demo.toml"))
+            .unwrap();
+    assert_eq!(file, Config::demo().unwrap());
+}
+
+/// The unit file keeps the promises the daemon relies on.
+#[test]
+fn systemd_unit_has_notify_watchdog_restart_policy_and_hardening() {
+    let unit = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("systemd/dispwatch.service"),
     )
     .unwrap();
-    assert_eq!(file, Config::demo().unwrap());
+    let has = |line: &str| unit.lines().any(|l| l.trim() == line);
+    for line in [
+        "Type=notify",
+        "Restart=always",
+        "RestartPreventExitStatus=78",
+        "SupplementaryGroups=video",
+        "StateDirectory=dispwatch",
+        "NoNewPrivileges=yes",
+        "ProtectSystem=strict",
+        "ProtectHome=yes",
+        "DeviceAllow=char-video4linux rw",
+        "ExecReload=/bin/kill -HUP $MAINPID",
+    ] {
+        assert!(has(line), "missing `{line}`");
+    }
+    assert!(unit.lines().any(|l| l.starts_with("WatchdogSec=")));
+    assert!(unit.lines().any(|l| l.starts_with("User=")));
+    assert!(
+        !unit
+            .lines()
+            .any(|l| l.trim_start().starts_with("PrivateDevices=yes")),
+        "PrivateDevices hides the cameras"
+    );
 }

@@ -2,6 +2,8 @@
 //! slow tracker, the ring's bound, the stream's lag, failures that come back, reload, and
 //! equality with the tracker driven directly.
 
+#![allow(clippy::unwrap_used)]
+
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -91,7 +93,10 @@ fn slow_tracker_drops_oldest_and_the_books_balance() {
     assert!(snapshots > 10);
     assert_eq!(c.produced, 400);
     assert_eq!(c.produced, c.tracked + c.dropped);
-    assert!(c.dropped > 0, "a 2 ms tracker behind a free-running source must drop: {c:?}");
+    assert!(
+        c.dropped > 0,
+        "a 2 ms tracker behind a free-running source must drop: {c:?}"
+    );
     assert!(c.ring_high_water <= 4 && c.ring_high_water >= 1, "{c:?}");
     assert!(h.shutdown_blocking(PATIENCE).clean);
 }
@@ -395,9 +400,8 @@ async fn a_replayed_folder_that_vanishes_is_down_and_returns() {
         }
     };
     write(&folder);
-    let mut cfg = config(
-        "[pipeline]\nretry_initial_s = 0.005\nretry_max_s = 0.01\nstall_timeout_s = 0.5\n",
-    );
+    let mut cfg =
+        config("[pipeline]\nretry_initial_s = 0.005\nretry_max_s = 0.01\nstall_timeout_s = 0.5\n");
     cfg.source = dispwatch::config::SourceConfig::Replay(dispwatch::config::ReplayConfig {
         path: folder.clone(),
         fps: Some(500.0),
@@ -479,4 +483,41 @@ async fn reload_of_tracking_keys_only_keeps_a_replay_source() {
     assert!(r.needs_restart.is_empty());
     assert_eq!(h.source_status().state, SourceState::Up);
     h.shutdown(PATIENCE).await;
+}
+
+/// The synthetic scene's known motion comes back through the daemon. Needs the tracker
+/// internals (the core currently returns Lost placeholders): run with `--ignored`.
+#[test]
+#[ignore = "needs the tracking core's LK implementation"]
+fn synthetic_motion_comes_back_through_the_daemon() {
+    let cfg = Config::parse(
+        &dispwatch::config::DEMO_TOML
+            .replace("pace = \"realtime\"", "pace = \"fast\"")
+            .replace("drop_policy = \"drop-oldest\"", "drop_policy = \"block\""),
+        "demo",
+    )
+    .unwrap();
+    let dispwatch::config::SourceConfig::Synthetic(s) = &cfg.source else {
+        unreachable!()
+    };
+    let rois: Vec<Roi> = cfg.targets.iter().map(|t| t.roi()).collect();
+    let scene = SyntheticScene::new(s, &rois, cfg.reference(), cfg.scale.factors());
+    let h = pipeline::start(&cfg).unwrap();
+    let mut sub = h.subscribe();
+    let mut n = 0;
+    while n < 90 {
+        let Some(StreamItem::Batch(b)) = sub.blocking_recv() else {
+            panic!("stream ended")
+        };
+        for smp in &b.samples {
+            let (tx, ty) = scene.motion_px(smp.target, b.source_time_s);
+            assert_eq!(smp.status, dispwatch::track::Status::Ok, "{smp:?}");
+            assert!(
+                (smp.dx_px - tx).abs() < 0.05 && (smp.dy_px - ty).abs() < 0.05,
+                "{smp:?} vs ({tx}, {ty})"
+            );
+        }
+        n += 1;
+    }
+    h.shutdown_blocking(PATIENCE);
 }

@@ -2,6 +2,8 @@
 //! the notifier, watchdog fed by the tracker loop (also with the camera down), reload from
 //! the config file, shutdown.
 
+#![allow(clippy::unwrap_used)]
+
 use std::os::unix::net::UnixDatagram;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -15,8 +17,7 @@ use tokio::sync::mpsc;
 const PATIENCE: Duration = Duration::from_secs(20);
 
 fn demo_fast() -> String {
-    dispwatch::config::DEMO_TOML
-        .replace("pace = \"realtime\"", "pace = \"fast\"")
+    dispwatch::config::DEMO_TOML.replace("pace = \"realtime\"", "pace = \"fast\"")
 }
 
 /// Receives datagrams until one contains `want`; returns everything received.
@@ -66,7 +67,11 @@ async fn ready_watchdog_and_stopping_are_notified() {
     .await
     .unwrap();
     tx.send(Control::Shutdown).await.unwrap();
-    let report = tokio::time::timeout(PATIENCE, task).await.unwrap().unwrap().unwrap();
+    let report = tokio::time::timeout(PATIENCE, task)
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
     assert!(report.clean);
     assert!(report.counters.produced > 0);
     tokio::task::spawn_blocking(move || recv_until(&sock, "STOPPING=1"))
@@ -110,7 +115,14 @@ retry_max_s = 0.05
     .await
     .unwrap();
     tx.send(Control::Shutdown).await.unwrap();
-    assert!(tokio::time::timeout(PATIENCE, task).await.unwrap().unwrap().unwrap().clean);
+    assert!(
+        tokio::time::timeout(PATIENCE, task)
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap()
+            .clean
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -139,13 +151,24 @@ async fn reload_reads_the_file_again_and_a_bad_file_keeps_the_running_config() {
     tx.send(Control::Reload).await.unwrap();
     let t0 = std::time::Instant::now();
     while h.targets() != ["span-1", "span-2", "pier"] {
-        assert!(t0.elapsed() < PATIENCE, "reload not applied: {:?}", h.targets());
+        assert!(
+            t0.elapsed() < PATIENCE,
+            "reload not applied: {:?}",
+            h.targets()
+        );
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
     std::fs::write(&path, "[source]\nkind = 3\n").unwrap();
     tx.send(Control::Reload).await.unwrap();
     tx.send(Control::Shutdown).await.unwrap();
-    assert!(tokio::time::timeout(PATIENCE, task).await.unwrap().unwrap().unwrap().clean);
+    assert!(
+        tokio::time::timeout(PATIENCE, task)
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap()
+            .clean
+    );
     assert_eq!(h.targets(), ["span-1", "span-2", "pier"]);
 }
 

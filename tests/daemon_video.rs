@@ -1,5 +1,7 @@
 //! Video replay through ffmpeg. Skipped, with a message, where ffmpeg is not installed.
 
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
@@ -9,7 +11,12 @@ use dispwatch::config::Config;
 use dispwatch::pipeline::{self, StreamItem};
 
 fn have_ffmpeg() -> bool {
-    let ok = |p: &str| Command::new(p).arg("-version").output().is_ok_and(|o| o.status.success());
+    let ok = |p: &str| {
+        Command::new(p)
+            .arg("-version")
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
     if ok("ffmpeg") && ok("ffprobe") {
         true
     } else {
@@ -70,7 +77,10 @@ fn a_killed_decoder_and_a_broken_file_are_errors_naming_ffmpeg() {
     v.next().unwrap().unwrap();
     v.killer().kill();
     let rest: Vec<_> = v.collect();
-    let e = rest.iter().find_map(|r| r.as_ref().err()).map(|e| e.to_string());
+    let e = rest
+        .iter()
+        .find_map(|r| r.as_ref().err())
+        .map(|e| e.to_string());
     assert!(e.as_deref().is_some_and(|e| e.contains("ffmpeg")), "{e:?}");
     let broken = dir.path().join("broken.mp4");
     std::fs::write(&broken, b"this is not a video").unwrap();

@@ -53,7 +53,10 @@ mod tests {
         let ms = Duration::from_millis;
         let mut b = Backoff::new(ms(100), ms(1000));
         let got: Vec<_> = (0..6).map(|_| b.failure()).collect();
-        assert_eq!(got, [ms(100), ms(200), ms(400), ms(800), ms(1000), ms(1000)]);
+        assert_eq!(
+            got,
+            [ms(100), ms(200), ms(400), ms(800), ms(1000), ms(1000)]
+        );
         assert_eq!(b.failures(), 6);
         b.success();
         assert_eq!(b.failure(), ms(100));

@@ -161,10 +161,7 @@ pub fn to_frame(
         PixelFormat::Y16 => {
             let mut v = Vec::with_capacity(width * height);
             rows.for_each(|r| {
-                v.extend(
-                    r.chunks_exact(2)
-                        .map(|b| u16::from_le_bytes([b[0], b[1]])),
-                )
+                v.extend(r.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])))
             });
             Frame::from_u16(width, height, v)
         }

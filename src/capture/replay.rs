@@ -237,7 +237,10 @@ mod tests {
                 (f.frame.get(0, 0), f.source_time_s)
             })
             .collect();
-        assert_eq!(got.iter().map(|g| g.0).collect::<Vec<_>>(), [1.0, 2.0, 1.0, 2.0, 1.0]);
+        assert_eq!(
+            got.iter().map(|g| g.0).collect::<Vec<_>>(),
+            [1.0, 2.0, 1.0, 2.0, 1.0]
+        );
         assert!((got[4].1 - 0.4).abs() < 1e-12);
     }
 

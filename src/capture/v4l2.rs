@@ -77,6 +77,9 @@ mod tests {
     fn without_the_feature_the_camera_is_down_with_the_reason() {
         let mut s = source(V4l2Config::default());
         let e = s.open().unwrap_err().to_string();
-        assert!(e.contains("--features v4l2") && e.contains("/dev/video0"), "{e}");
+        assert!(
+            e.contains("--features v4l2") && e.contains("/dev/video0"),
+            "{e}"
+        );
     }
 }

@@ -25,7 +25,9 @@ pub struct VideoInfo {
 /// True for file endings read as video (everything that is not a frame image is tried as
 /// video, so this is only a hint for listings).
 pub fn is_video_file(p: &Path) -> bool {
-    const EXT: &[&str] = &["mp4", "mkv", "avi", "mov", "webm", "mjpeg", "mpg", "ts", "m4v"];
+    const EXT: &[&str] = &[
+        "mp4", "mkv", "avi", "mov", "webm", "mjpeg", "mpg", "ts", "m4v",
+    ];
     p.extension()
         .and_then(|e| e.to_str())
         .is_some_and(|e| EXT.iter().any(|x| x.eq_ignore_ascii_case(e)))
@@ -226,7 +228,11 @@ impl VideoFrames {
         }
         match status {
             Some(s) if !s.success() => {
-                let tail = self.stderr.lock().map(|s| s.trim().to_string()).unwrap_or_default();
+                let tail = self
+                    .stderr
+                    .lock()
+                    .map(|s| s.trim().to_string())
+                    .unwrap_or_default();
                 Some(unreadable(
                     &self.path,
                     format!("ffmpeg stopped with {s}: {tail}"),
@@ -252,7 +258,10 @@ impl Iterator for VideoFrames {
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                 Err(e) => {
                     self.done = true;
-                    return Some(Err(unreadable(&self.path, format!("reading ffmpeg output: {e}"))));
+                    return Some(Err(unreadable(
+                        &self.path,
+                        format!("reading ffmpeg output: {e}"),
+                    )));
                 }
             }
         }
@@ -264,7 +273,10 @@ impl Iterator for VideoFrames {
             return Some(Err(failed.unwrap_or_else(|| {
                 unreadable(
                     &self.path,
-                    format!("ffmpeg ended inside a frame ({got} of {} bytes)", self.buf.len()),
+                    format!(
+                        "ffmpeg ended inside a frame ({got} of {} bytes)",
+                        self.buf.len()
+                    ),
                 )
             })));
         }
@@ -312,6 +324,9 @@ mod tests {
             .err()
             .unwrap()
             .to_string();
-        assert!(e.contains("ffprobe-missing-x") && e.contains("apt-get install ffmpeg"), "{e}");
+        assert!(
+            e.contains("ffprobe-missing-x") && e.contains("apt-get install ffmpeg"),
+            "{e}"
+        );
     }
 }

@@ -63,7 +63,10 @@ pub enum DaemonError {
     #[error(transparent)]
     Pipeline(#[from] PipelineError),
     #[error("cannot install the {signal} handler: {reason}")]
-    Signal { signal: &'static str, reason: String },
+    Signal {
+        signal: &'static str,
+        reason: String,
+    },
 }
 
 impl DaemonError {

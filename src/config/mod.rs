@@ -359,7 +359,10 @@ impl Config {
         };
         for (i, t) in self.targets.iter().enumerate() {
             if t.name.trim().is_empty() {
-                return Err((format!("target[{i}].name"), "expected a non-empty name".into()));
+                return Err((
+                    format!("target[{i}].name"),
+                    "expected a non-empty name".into(),
+                ));
             }
             if self.targets[..i].iter().any(|o| o.name == t.name) {
                 return Err((
@@ -387,9 +390,27 @@ impl Config {
             65536.0,
             " batches",
         )?;
-        range("pipeline.stall_timeout_s", p.stall_timeout_s, 0.01, 3600.0, " s")?;
-        range("pipeline.retry_initial_s", p.retry_initial_s, 0.001, 3600.0, " s")?;
-        range("pipeline.retry_max_s", p.retry_max_s, p.retry_initial_s, 3600.0, " s")?;
+        range(
+            "pipeline.stall_timeout_s",
+            p.stall_timeout_s,
+            0.01,
+            3600.0,
+            " s",
+        )?;
+        range(
+            "pipeline.retry_initial_s",
+            p.retry_initial_s,
+            0.001,
+            3600.0,
+            " s",
+        )?;
+        range(
+            "pipeline.retry_max_s",
+            p.retry_max_s,
+            p.retry_initial_s,
+            3600.0,
+            " s",
+        )?;
         range(
             "pipeline.shutdown_deadline_s",
             p.shutdown_deadline_s,
@@ -410,17 +431,50 @@ impl Config {
                             "needs [scale] mm_per_px (or _x and _y), or use amplitude_px".into(),
                         ));
                     };
-                    range("source.amplitude_mm", a / sx.min(sy), 0.0, 100.0, " px after scaling")?;
+                    range(
+                        "source.amplitude_mm",
+                        a / sx.min(sy),
+                        0.0,
+                        100.0,
+                        " px after scaling",
+                    )?;
                 }
-                range("source.frequency_hz", s.frequency_hz, 0.0, s.fps / 2.0, " Hz (0 to fps/2)")?;
-                range("source.direction_deg", s.direction_deg, -360.0, 360.0, " degrees")?;
-                range("source.phase_step_deg", s.phase_step_deg, -360.0, 360.0, " degrees")?;
+                range(
+                    "source.frequency_hz",
+                    s.frequency_hz,
+                    0.0,
+                    s.fps / 2.0,
+                    " Hz (0 to fps/2)",
+                )?;
+                range(
+                    "source.direction_deg",
+                    s.direction_deg,
+                    -360.0,
+                    360.0,
+                    " degrees",
+                )?;
+                range(
+                    "source.phase_step_deg",
+                    s.phase_step_deg,
+                    -360.0,
+                    360.0,
+                    " degrees",
+                )?;
                 range("source.shake_px", s.shake_px, 0.0, 50.0, " px")?;
-                range("source.noise_sigma", s.noise_sigma, 0.0, 64.0, " grey levels")?;
+                range(
+                    "source.noise_sigma",
+                    s.noise_sigma,
+                    0.0,
+                    64.0,
+                    " grey levels",
+                )?;
             }
             SourceConfig::Replay(r) => {
                 if r.path.as_os_str().is_empty() {
-                    return Err(("source.path".into(), "expected a folder or video file".into()));
+                    return Err((
+                        "source.path".into(),
+                        "expected a folder or video file".into(),
+                    ));
                 }
                 if let Some(f) = r.fps {
                     range("source.fps", f, 0.1, 10000.0, " frames/s")?;
@@ -462,7 +516,7 @@ fn from_toml(text: &str, origin: &str, e: &toml::de::Error) -> ConfigError {
                     format!("{key}.{field}")
                 };
                 if let Some(s) = error::locate(text, &KeyPath::parse(&full)) {
-                    if KeyPath::parse(&full).0.len() > 0 {
+                    if !KeyPath::parse(&full).0.is_empty() {
                         line = Some(error::line_of(text, s.start));
                     }
                 }
@@ -509,7 +563,9 @@ roi = [100, 100, 64, 64]
     #[test]
     fn tracker_keys_map_onto_params() {
         let c = Config::parse(
-            &format!("{BASE}\n[tracker]\nmethod = \"warp\"\nwindow_px = 31\ninterp = \"bicubic\"\n"),
+            &format!(
+                "{BASE}\n[tracker]\nmethod = \"warp\"\nwindow_px = 31\ninterp = \"bicubic\"\n"
+            ),
             "t",
         )
         .unwrap();
@@ -521,7 +577,9 @@ roi = [100, 100, 64, 64]
 
     #[test]
     fn unknown_key_is_named_with_line() {
-        let e = err(&format!("{BASE}\n[pipeline]\nring_capacity = 4\nring_size = 3\n"));
+        let e = err(&format!(
+            "{BASE}\n[pipeline]\nring_capacity = 4\nring_size = 3\n"
+        ));
         assert_eq!(e.key(), Some("pipeline.ring_size"), "{e}");
         assert_eq!(e.line(), Some(13), "{e}");
         assert!(e.to_string().contains("unknown field"), "{e}");
@@ -565,7 +623,9 @@ roi = [100, 100, 64, 64]
     fn targets_are_required_and_unique() {
         let e = err("[source]\nkind = \"synthetic\"\n");
         assert_eq!(e.key(), Some("target"));
-        let e = err(&format!("{BASE}\n[[target]]\nname = \"a\"\nroi = [0, 0, 16, 16]\n"));
+        let e = err(&format!(
+            "{BASE}\n[[target]]\nname = \"a\"\nroi = [0, 0, 16, 16]\n"
+        ));
         assert_eq!(e.key(), Some("target[1].name"));
         assert_eq!(e.line(), Some(12));
     }

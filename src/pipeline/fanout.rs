@@ -65,7 +65,12 @@ impl Fanout {
             }
         }
         self.latest.send_replace(Some(batch.clone()));
-        if let Some(tx) = self.stream.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
+        if let Some(tx) = self
+            .stream
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_ref()
+        {
             // No receiver is fine: nobody listens yet.
             let _ = tx.send(batch);
         }
@@ -94,7 +99,12 @@ impl Fanout {
     }
 
     pub(crate) fn subscribe(&self) -> Subscriber {
-        let rx = match self.stream.lock().unwrap_or_else(|p| p.into_inner()).as_ref() {
+        let rx = match self
+            .stream
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_ref()
+        {
             Some(tx) => tx.subscribe(),
             // Closed already: a receiver whose sender is gone ends at once.
             None => broadcast::channel(1).1,

@@ -44,7 +44,10 @@ use worker::{Heartbeat, TrackSetup, Worker, WorkerCommand, WorkerStats};
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
     #[error("cannot start the {thread} thread: {reason}")]
-    Thread { thread: &'static str, reason: String },
+    Thread {
+        thread: &'static str,
+        reason: String,
+    },
 }
 
 /// Extra knobs that are not config keys.
@@ -145,7 +148,10 @@ pub fn start_with(
     opts: PipelineOptions,
 ) -> Result<Handle, PipelineError> {
     let setup = TrackSetup::from_config(cfg);
-    let ring = Arc::new(Ring::new(cfg.pipeline.ring_capacity, cfg.pipeline.drop_policy));
+    let ring = Arc::new(Ring::new(
+        cfg.pipeline.ring_capacity,
+        cfg.pipeline.drop_policy,
+    ));
     let fanout = Arc::new(Fanout::new(&setup.names, cfg.pipeline.broadcast_capacity));
     let status = Arc::new(watch::channel(SourceStatus::starting(source.describe())).0);
     let heartbeat = Arc::new(Heartbeat::new());
@@ -403,8 +409,7 @@ impl Handle {
     pub fn wait_drained_blocking(&self, limit: Duration) -> bool {
         let t0 = std::time::Instant::now();
         while t0.elapsed() < limit {
-            if self.source_status().state == SourceState::Ended && self.counters().in_flight == 0
-            {
+            if self.source_status().state == SourceState::Ended && self.counters().in_flight == 0 {
                 return true;
             }
             std::thread::sleep(Duration::from_millis(2));

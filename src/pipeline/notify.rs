@@ -44,7 +44,9 @@ impl Notifier {
 
     /// Sends one message (newline-separated assignments).
     pub fn send(&self, msg: &str) -> io::Result<()> {
-        self.socket.send_to_addr(msg.as_bytes(), &self.addr).map(|_| ())
+        self.socket
+            .send_to_addr(msg.as_bytes(), &self.addr)
+            .map(|_| ())
     }
 
     fn send_logged(&self, msg: &str) {

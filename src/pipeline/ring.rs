@@ -256,7 +256,10 @@ mod tests {
         producer.join().unwrap();
         assert_eq!(got, (0..1000).collect::<Vec<_>>());
         let c = r.counters();
-        assert_eq!((c.produced, c.tracked, c.dropped, c.in_flight), (1000, 1000, 0, 0));
+        assert_eq!(
+            (c.produced, c.tracked, c.dropped, c.in_flight),
+            (1000, 1000, 0, 0)
+        );
     }
 
     proptest::proptest! {

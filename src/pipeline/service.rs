@@ -71,7 +71,9 @@ pub fn target_lines(h: &Handle) -> Vec<String> {
             let s = batch.as_ref().and_then(|b| b.samples.get(i));
             let disp = match s {
                 Some(s) => match (s.dx_mm, s.dy_mm) {
-                    (Some(x), Some(y)) => format!("dx {x:+9.4} mm  dy {y:+9.4} mm  {:<7}", s.status.name()),
+                    (Some(x), Some(y)) => {
+                        format!("dx {x:+9.4} mm  dy {y:+9.4} mm  {:<7}", s.status.name())
+                    }
                     _ => format!(
                         "dx {:+9.3} px  dy {:+9.3} px  {:<7}",
                         s.dx_px,
@@ -144,8 +146,10 @@ pub async fn run(
                     n.watchdog();
                     last = Some(beats);
                 } else {
-                    tracing::error!(age_s = h.heartbeat_age().as_secs_f64(),
-                        "tracker loop has not turned since the last watchdog check");
+                    tracing::error!(
+                        age_s = h.heartbeat_age().as_secs_f64(),
+                        "tracker loop has not turned since the last watchdog check"
+                    );
                 }
             }
         }));
@@ -185,7 +189,18 @@ pub async fn run(
                             n.status(&format!("reload refused: {e}"));
                         }
                     }
-                    Ok(new) => match handle.reload(new) {
+                    // Reopening a source joins its thread: keep that off the async workers.
+                    Ok(new) => match tokio::task::spawn_blocking({
+                        let h = handle.clone();
+                        move || h.reload(new)
+                    })
+                    .await
+                    .unwrap_or_else(|e| {
+                        Err(PipelineError::Thread {
+                            thread: "reload",
+                            reason: e.to_string(),
+                        })
+                    }) {
                         Ok(r) => {
                             tracing::info!(source_restarted = r.source_restarted,
                                 needs_restart = ?r.needs_restart, "config reloaded");
@@ -206,8 +221,14 @@ pub async fn run(
         t.abort();
     }
     let c = report.counters;
-    tracing::info!(clean = report.clean, produced = c.produced, tracked = c.tracked,
-        dropped = c.dropped, lagged = c.lagged, "stopped");
+    tracing::info!(
+        clean = report.clean,
+        produced = c.produced,
+        tracked = c.tracked,
+        dropped = c.dropped,
+        lagged = c.lagged,
+        "stopped"
+    );
     if !report.clean {
         tracing::warn!("threads did not stop within the deadline; exiting anyway");
     }

@@ -34,7 +34,11 @@ pub(crate) struct TrackSetup {
 impl TrackSetup {
     pub(crate) fn from_config(cfg: &Config) -> Self {
         Self {
-            names: cfg.targets.iter().map(|t| Arc::from(t.name.as_str())).collect(),
+            names: cfg
+                .targets
+                .iter()
+                .map(|t| Arc::from(t.name.as_str()))
+                .collect(),
             rois: cfg.targets.iter().map(|t| t.roi()).collect(),
             reference: cfg.reference(),
             params: cfg.track_params(),
@@ -126,7 +130,12 @@ impl TargetState {
 impl Worker {
     pub(crate) fn run(mut self) {
         let mut tracker: Option<Tracker> = None;
-        let mut targets: Vec<TargetState> = self.setup.names.iter().map(|_| TargetState::zero()).collect();
+        let mut targets: Vec<TargetState> = self
+            .setup
+            .names
+            .iter()
+            .map(|_| TargetState::zero())
+            .collect();
         let mut out: Vec<TrackerSample> = Vec::with_capacity(self.setup.names.len());
         loop {
             self.heartbeat.beat();
@@ -182,7 +191,11 @@ impl Worker {
 
     fn error(&self, e: String) {
         self.stats.tracker_errors.fetch_add(1, Ordering::Relaxed);
-        let mut last = self.stats.last_error.lock().unwrap_or_else(|p| p.into_inner());
+        let mut last = self
+            .stats
+            .last_error
+            .lock()
+            .unwrap_or_else(|p| p.into_inner());
         if last.as_deref() != Some(&e) {
             tracing::warn!(error = %e, "tracker cannot use this frame");
             *last = Some(e);
@@ -198,7 +211,12 @@ impl Worker {
     ) {
         let frame = &*item.frame;
         if tracker.is_none() {
-            match Tracker::new(frame, &self.setup.rois, self.setup.reference, &self.setup.params) {
+            match Tracker::new(
+                frame,
+                &self.setup.rois,
+                self.setup.reference,
+                &self.setup.params,
+            ) {
                 Ok(t) => *tracker = Some(t),
                 Err(e) => return self.error(e.to_string()),
             }
@@ -261,7 +279,11 @@ impl Worker {
             // Choose points again on the next frame; each target carries on from its last
             // trustworthy displacement (lost ones) or its current one.
             for st in targets.iter_mut() {
-                st.offset = if st.lost_run > 0 { st.last_good } else { st.last };
+                st.offset = if st.lost_run > 0 {
+                    st.last_good
+                } else {
+                    st.last
+                };
                 st.lost_run = 0;
             }
             *tracker = None;
