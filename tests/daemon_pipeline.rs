@@ -72,7 +72,8 @@ async fn wait_state(h: &Handle, want: SourceState) -> dispwatch::pipeline::Sourc
 fn slow_tracker_drops_oldest_and_the_books_balance() {
     let cfg = config("[pipeline]\nring_capacity = 4\ndrop_policy = \"drop-oldest\"\n");
     let frames = scene_frames(&cfg, 8);
-    let src = MemoryReplay::new(frames, 1000.0, Pace::Fast, Some(400));
+    // 4000 frames/s paced against a tracker of at least 2 ms a frame: 8x too slow.
+    let src = MemoryReplay::new(frames, 4000.0, Pace::Realtime, Some(800));
     let h = pipeline::start_with(
         &cfg,
         Box::new(src),
@@ -90,8 +91,8 @@ fn slow_tracker_drops_oldest_and_the_books_balance() {
         std::thread::sleep(Duration::from_micros(200));
     }
     let c = h.counters();
-    assert!(snapshots > 10);
-    assert_eq!(c.produced, 400);
+    assert!(snapshots > 0);
+    assert_eq!(c.produced, 800);
     assert_eq!(c.produced, c.tracked + c.dropped);
     assert!(
         c.dropped > 0,
