@@ -73,6 +73,13 @@ mod tests {
     use super::*;
 
     #[test]
+    fn device_listing_only_names_video_nodes() {
+        assert!(video_devices()
+            .iter()
+            .all(|p| p.to_string_lossy().starts_with("/dev/video")));
+    }
+
+    #[test]
     #[cfg(not(feature = "v4l2"))]
     fn without_the_feature_the_camera_is_down_with_the_reason() {
         let mut s = source(V4l2Config::default());
