@@ -25,7 +25,7 @@ use dispwatch::track::{Frame, Roi};
 fn config(w: u32, h: u32, policy: &str) -> Config {
     let t = |x: u32, y: u32| format!("[[target]]\nname = \"t{x}_{y}\"\nroi = [{x}, {y}, 96, 96]\n");
     let text = format!(
-        "[source]\nkind = \"replay\"\npath = \"mem\"\n{}{}{}{}[pipeline]\nring_capacity = 8\ndrop_policy = \"{policy}\"\nbroadcast_capacity = 4096\n",
+        "[source]\nkind = \"replay\"\npath = \"mem\"\n{}{}{}{}[pipeline]\nring_capacity = 32\ndrop_policy = \"{policy}\"\nbroadcast_capacity = 4096\n",
         t(w / 5, h / 5),
         t(3 * w / 5, h / 5),
         t(w / 5, 3 * h / 5),
@@ -52,8 +52,9 @@ fn frames(cfg: &Config, w: u32, h: u32, n: u64) -> Vec<Frame> {
 fn run_frames(cfg: &Config, fr: &[Frame], n: u64, fps: f64, pace: Pace) -> (Duration, Vec<f64>) {
     let src = MemoryReplay::new(fr.to_vec(), fps, pace, Some(n));
     let t0 = Instant::now();
-    let h = pipeline::start_with(cfg, Box::new(src), PipelineOptions::default()).expect("start");
-    let mut sub = h.subscribe();
+    let p = pipeline::prepare(cfg, Box::new(src), PipelineOptions::default()).expect("prepare");
+    let mut sub = p.handle().subscribe();
+    let h = p.start().expect("start");
     let mut lat_us = Vec::with_capacity(n as usize);
     let mut got = 0;
     while got < n {
@@ -91,6 +92,30 @@ fn throughput(c: &mut Criterion) {
     g.finish();
 }
 
+/// Cost of the demo source: one synthetic 1080p frame with 4 targets, shake and noise.
+fn synthetic_render(c: &mut Criterion) {
+    let cfg = config(1920, 1080, "block");
+    let rois: Vec<Roi> = cfg.targets.iter().map(|t| t.roi()).collect();
+    let sc = SyntheticConfig {
+        width_px: 1920,
+        height_px: 1080,
+        shake_px: 1.0,
+        noise_sigma: 2.0,
+        ..Default::default()
+    };
+    let mut scene = SyntheticScene::new(&sc, &rois, Some(rois[0]), None);
+    let mut i = 0;
+    let mut g = c.benchmark_group("synthetic/render");
+    g.throughput(Throughput::Elements(1));
+    g.bench_function("1080p", |b| {
+        b.iter(|| {
+            i += 1;
+            scene.render(i)
+        })
+    });
+    g.finish();
+}
+
 fn percentile(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[((v.len() - 1) as f64 * p).round() as usize]
@@ -113,9 +138,10 @@ fn latency_and_overload() {
         let fr = frames(&cfg, w, h, 8);
         let n = (fps * 3.0) as u64;
         let src = MemoryReplay::new(fr.to_vec(), fps, Pace::Realtime, Some(n));
-        let hd =
-            pipeline::start_with(&cfg, Box::new(src), PipelineOptions::default()).expect("start");
-        let mut sub = hd.subscribe();
+        let p =
+            pipeline::prepare(&cfg, Box::new(src), PipelineOptions::default()).expect("prepare");
+        let mut sub = p.handle().subscribe();
+        let hd = p.start().expect("start");
         let mut lat = Vec::new();
         while let Some(item) = sub.blocking_recv() {
             if let StreamItem::Batch(b) = item {
@@ -176,7 +202,7 @@ fn latency_and_overload() {
     assert_eq!(c.produced, c.tracked + c.dropped + c.in_flight);
 }
 
-criterion_group!(benches, throughput);
+criterion_group!(benches, throughput, synthetic_render);
 
 fn main() {
     benches();

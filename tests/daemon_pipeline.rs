@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use dispwatch::capture::replay::MemoryReplay;
 use dispwatch::capture::synthetic::SyntheticScene;
-use dispwatch::capture::{CapturedFrame, FrameSource, SourceError, SourceInfo};
+use dispwatch::capture::{open_source, CapturedFrame, FrameSource, SourceError, SourceInfo};
 use dispwatch::config::{Config, Pace};
 use dispwatch::pipeline::{self, Handle, PipelineOptions, SourceState, StreamItem};
 use dispwatch::track::{Frame, Roi, Tracker};
@@ -107,7 +107,7 @@ fn block_policy_tracks_every_frame() {
     let cfg = config("[pipeline]\nring_capacity = 2\ndrop_policy = \"block\"\n");
     let frames = scene_frames(&cfg, 4);
     let src = MemoryReplay::new(frames, 1000.0, Pace::Fast, Some(200));
-    let h = pipeline::start_with(
+    let p = pipeline::prepare(
         &cfg,
         Box::new(src),
         PipelineOptions {
@@ -115,7 +115,8 @@ fn block_policy_tracks_every_frame() {
         },
     )
     .unwrap();
-    let mut sub = h.subscribe();
+    let mut sub = p.handle().subscribe();
+    let h = p.start().unwrap();
     let mut seen = Vec::new();
     while seen.len() < 200 {
         match sub.blocking_recv() {
@@ -172,8 +173,9 @@ drop_policy = "block"
         dir.path().display()
     );
     let cfg = Config::parse(&text, "test").unwrap();
-    let h = pipeline::start(&cfg).unwrap();
-    let mut sub = h.subscribe();
+    let p = pipeline::prepare(&cfg, open_source(&cfg), PipelineOptions::default()).unwrap();
+    let mut sub = p.handle().subscribe();
+    let h = p.start().unwrap();
     let mut got = Vec::new();
     while got.len() < 24 {
         match sub.blocking_recv() {
@@ -214,13 +216,14 @@ drop_policy = "block"
 fn a_subscriber_that_falls_behind_is_told_and_counted() {
     let cfg = config("[pipeline]\nbroadcast_capacity = 4\ndrop_policy = \"block\"\n");
     let frames = scene_frames(&cfg, 2);
-    let h = pipeline::start_with(
+    let p = pipeline::prepare(
         &cfg,
         Box::new(MemoryReplay::new(frames, 1000.0, Pace::Fast, Some(50))),
         PipelineOptions::default(),
     )
     .unwrap();
-    let mut sub = h.subscribe();
+    let mut sub = p.handle().subscribe();
+    let h = p.start().unwrap();
     assert!(h.wait_drained_blocking(PATIENCE));
     let mut lagged = 0;
     let mut batches = 0;
@@ -503,8 +506,9 @@ fn synthetic_motion_comes_back_through_the_daemon() {
     };
     let rois: Vec<Roi> = cfg.targets.iter().map(|t| t.roi()).collect();
     let scene = SyntheticScene::new(s, &rois, cfg.reference(), cfg.scale.factors());
-    let h = pipeline::start(&cfg).unwrap();
-    let mut sub = h.subscribe();
+    let p = pipeline::prepare(&cfg, open_source(&cfg), PipelineOptions::default()).unwrap();
+    let mut sub = p.handle().subscribe();
+    let h = p.start().unwrap();
     let mut n = 0;
     while n < 90 {
         let Some(StreamItem::Batch(b)) = sub.blocking_recv() else {
@@ -520,5 +524,51 @@ fn synthetic_motion_comes_back_through_the_daemon() {
         }
         n += 1;
     }
+    h.shutdown_blocking(PATIENCE);
+}
+
+/// Feature points are chosen again after `reselect_after_lost_frames` lost frames in a row;
+/// the count follows the rule exactly for whatever statuses the tracker gives.
+#[test]
+fn lost_targets_trigger_reselection_by_the_rule() {
+    let cfg = config("[pipeline]\ndrop_policy = \"block\"\nreselect_after_lost_frames = 5\n");
+    // Half of the frames are blank: nothing can be tracked there.
+    let mut frames = scene_frames(&cfg, 10);
+    for f in frames.iter_mut().skip(5) {
+        *f = Frame::from_u8(320, 240, vec![128; 320 * 240]).unwrap();
+    }
+    let p = pipeline::prepare(
+        &cfg,
+        Box::new(MemoryReplay::new(frames, 1000.0, Pace::Fast, Some(60))),
+        PipelineOptions::default(),
+    )
+    .unwrap();
+    let mut sub = p.handle().subscribe();
+    let h = p.start().unwrap();
+    assert!(h.wait_drained_blocking(PATIENCE));
+    let mut runs = [0u32; 4];
+    let mut want = 0;
+    while let Ok(Some(item)) = sub.try_recv() {
+        let StreamItem::Batch(b) = item else {
+            panic!("lagged with a 1024 stream")
+        };
+        let mut again = false;
+        for s in &b.samples {
+            let r = &mut runs[s.target];
+            *r = if s.status == dispwatch::track::Status::Lost {
+                *r + 1
+            } else {
+                0
+            };
+            again |= *r >= 5;
+        }
+        if again {
+            want += 1;
+            runs = [0; 4];
+        }
+    }
+    let c = h.counters();
+    assert_eq!(c.reselections, want, "{c:?}");
+    assert_eq!(c.produced, 60);
     h.shutdown_blocking(PATIENCE);
 }

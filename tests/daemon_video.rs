@@ -100,8 +100,14 @@ fn the_daemon_replays_a_video_at_its_rate_clock() {
         video.display()
     );
     let cfg = Config::parse(&text, "video").unwrap();
-    let h = pipeline::start(&cfg).unwrap();
-    let mut sub = h.subscribe();
+    let p = pipeline::prepare(
+        &cfg,
+        dispwatch::capture::open_source(&cfg),
+        Default::default(),
+    )
+    .unwrap();
+    let mut sub = p.handle().subscribe();
+    let h = p.start().unwrap();
     let mut times = Vec::new();
     while times.len() < 15 {
         match sub.blocking_recv() {

@@ -147,6 +147,36 @@ pub fn start_with(
     source: Box<dyn FrameSource>,
     opts: PipelineOptions,
 ) -> Result<Handle, PipelineError> {
+    prepare(cfg, source, opts)?.start()
+}
+
+/// A pipeline whose tracker is running but whose source is not opened yet: subscribe
+/// through [`Prepared::handle`] first to see every frame from the first one.
+pub struct Prepared {
+    handle: Handle,
+    source: Box<dyn FrameSource>,
+    capture: CaptureOptions,
+}
+
+impl Prepared {
+    /// The handle (subscribe, watch) before any frame flows.
+    pub fn handle(&self) -> &Handle {
+        &self.handle
+    }
+
+    /// Opens the source on its capture thread.
+    pub fn start(self) -> Result<Handle, PipelineError> {
+        self.handle.spawn_capture(self.source, self.capture)?;
+        Ok(self.handle)
+    }
+}
+
+/// Builds the pipeline and starts the tracker thread; [`Prepared::start`] starts capture.
+pub fn prepare(
+    cfg: &Config,
+    source: Box<dyn FrameSource>,
+    opts: PipelineOptions,
+) -> Result<Prepared, PipelineError> {
     let setup = TrackSetup::from_config(cfg);
     let ring = Arc::new(Ring::new(
         cfg.pipeline.ring_capacity,
@@ -190,8 +220,11 @@ pub fn start_with(
             next_index: Arc::new(AtomicU64::new(0)),
         }),
     };
-    handle.spawn_capture(source, capture_options(cfg))?;
-    Ok(handle)
+    Ok(Prepared {
+        handle,
+        source,
+        capture: capture_options(cfg),
+    })
 }
 
 impl Handle {
