@@ -188,7 +188,7 @@ fn latency_and_overload() {
     let rss3 = rss_kib();
     let c = hd.shutdown_blocking(Duration::from_secs(10)).counters;
     println!(
-        "overload 1080p, source 2000 frames/s, tracker +1 ms/frame, ring 8: produced {} = tracked {} + dropped {} + in flight {}; ring max {} (high water {}), RSS {} MiB at 1 s, {} MiB at 3 s",
+        "overload 1080p, source 2000 frames/s, tracker +1 ms/frame, ring 32: produced {} = tracked {} + dropped {} + in flight {}; ring max {} (high water {}), RSS {} MiB at 1 s, {} MiB at 3 s",
         c.produced,
         c.tracked,
         c.dropped,
