@@ -7,6 +7,9 @@
 //! - [`config`]: the daemon's TOML config, checked with errors that name key and line.
 //! - [`pipeline`]: capture thread -> bounded ring -> tracker thread -> fan-out; the service.
 //! - [`cmd`]: subcommand arguments and run functions.
+//!
+//! Arrows point one way: `track` <- `capture` <- `config` <- `pipeline` <- `cmd` (a module
+//! uses only those to its left).
 pub mod capture;
 pub mod cmd;
 pub mod config;

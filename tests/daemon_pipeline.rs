@@ -10,8 +10,9 @@ use std::time::Duration;
 
 use dispwatch::capture::replay::MemoryReplay;
 use dispwatch::capture::synthetic::SyntheticScene;
-use dispwatch::capture::{open_source, CapturedFrame, FrameSource, SourceError, SourceInfo};
+use dispwatch::capture::{CapturedFrame, FrameSource, SourceError, SourceInfo};
 use dispwatch::config::{Config, Pace};
+use dispwatch::pipeline::open_source;
 use dispwatch::pipeline::{self, Handle, PipelineOptions, SourceState, StreamItem};
 use dispwatch::track::{Frame, Roi, Tracker};
 

@@ -102,7 +102,7 @@ fn the_daemon_replays_a_video_at_its_rate_clock() {
     let cfg = Config::parse(&text, "video").unwrap();
     let p = pipeline::prepare(
         &cfg,
-        dispwatch::capture::open_source(&cfg),
+        dispwatch::pipeline::open_source(&cfg),
         Default::default(),
     )
     .unwrap();

@@ -8,11 +8,13 @@ pub mod backoff;
 pub mod files;
 pub mod pixel_format;
 pub mod replay;
+pub mod settings;
 pub mod source;
 pub mod synthetic;
 pub mod v4l2;
 pub mod video;
 
 pub use files::{CaptureError, FolderFrames};
+pub use settings::{Pace, ReplayConfig, SourceConfig, SyntheticConfig, V4l2Config};
 pub use source::{open_source, CapturedFrame, FrameSource, SourceError, SourceInfo};
 pub use video::VideoFrames;

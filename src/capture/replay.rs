@@ -6,9 +6,9 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use super::files::{CaptureError, FolderFrames};
+use super::settings::{Pace, ReplayConfig};
 use super::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
 use super::video::{VideoFrames, VideoKiller};
-use crate::config::{Pace, ReplayConfig};
 use crate::track::Frame;
 
 /// Frame rate of a folder replay when the config gives none, frames/s.

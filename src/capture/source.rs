@@ -3,8 +3,8 @@
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::config::{Config, Pace, SourceConfig};
-use crate::track::Frame;
+use super::settings::{Pace, SourceConfig};
+use crate::track::{Frame, Roi};
 
 /// Why a source is down. Every variant is retried by the pipeline; none ends the daemon.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -60,14 +60,18 @@ pub trait FrameSource: Send {
     fn close(&mut self);
 }
 
-/// Builds the source the config names (not opened yet).
-pub fn open_source(cfg: &Config) -> Box<dyn FrameSource> {
-    match &cfg.source {
+/// Builds the source `cfg` describes (not opened yet). The synthetic scene draws its targets
+/// at `targets` and its fixed reference at `reference`; `scale` (mm/px) converts its
+/// `amplitude_mm`.
+pub fn open_source(
+    cfg: &SourceConfig,
+    targets: &[Roi],
+    reference: Option<Roi>,
+    scale: Option<(f64, f64)>,
+) -> Box<dyn FrameSource> {
+    match cfg {
         SourceConfig::Synthetic(s) => Box::new(super::synthetic::SyntheticSource::new(
-            s,
-            &cfg.targets.iter().map(|t| t.roi()).collect::<Vec<_>>(),
-            cfg.reference(),
-            cfg.scale.factors(),
+            s, targets, reference, scale,
         )),
         SourceConfig::Replay(r) => Box::new(super::replay::ReplaySource::new(r.clone())),
         SourceConfig::V4l2(v) => super::v4l2::source(v.clone()),

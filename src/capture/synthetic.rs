@@ -14,8 +14,8 @@ use std::f64::consts::TAU;
 use std::sync::Arc;
 use std::time::Duration;
 
+use super::settings::SyntheticConfig;
 use super::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
-use crate::config::SyntheticConfig;
 use crate::track::{Frame, Roi};
 
 /// Length of the noise table (prime, so its period does not line up with rows).

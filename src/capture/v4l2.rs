@@ -5,8 +5,8 @@
 
 use std::time::Duration;
 
+use super::settings::V4l2Config;
 use super::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
-use crate::config::V4l2Config;
 
 #[cfg(feature = "v4l2")]
 mod device;

@@ -6,15 +6,14 @@
 //! ([`Config::demo`]) so `dispwatch demo` needs no file.
 
 mod error;
-mod source;
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+pub use crate::capture::settings::{Pace, ReplayConfig, SourceConfig, SyntheticConfig, V4l2Config};
 pub use error::{ConfigError, KeyPath, Seg};
-pub use source::{Pace, ReplayConfig, SourceConfig, SyntheticConfig, V4l2Config};
 
 use crate::track::{Roi, TrackError, TrackParams};
 

@@ -33,7 +33,7 @@ pub use fanout::{StreamItem, Subscriber};
 pub use ring::{Popped, Pushed, Ring, RingCounters};
 pub use sample::{Sample, SampleBatch, SampleQuality};
 
-use crate::capture::{open_source, FrameSource};
+use crate::capture::FrameSource;
 use crate::config::Config;
 use capture::{Capture, CaptureOptions, RingFrame};
 use fanout::Fanout;
@@ -134,6 +134,12 @@ fn capture_options(cfg: &Config) -> CaptureOptions {
         retry_initial: Duration::from_secs_f64(cfg.pipeline.retry_initial_s),
         retry_max: Duration::from_secs_f64(cfg.pipeline.retry_max_s),
     }
+}
+
+/// The source the config names (not opened yet).
+pub fn open_source(cfg: &Config) -> Box<dyn FrameSource> {
+    let rois: Vec<_> = cfg.targets.iter().map(|t| t.roi()).collect();
+    crate::capture::open_source(&cfg.source, &rois, cfg.reference(), cfg.scale.factors())
 }
 
 /// Starts the pipeline on the source the config names.

@@ -9,8 +9,10 @@ use std::time::Duration;
 use tokio::sync::mpsc;
 
 use super::notify::Notifier;
-use super::{start_with, Handle, PipelineError, PipelineOptions, ShutdownReport, SourceState};
-use crate::capture::{open_source, FrameSource};
+use super::{
+    open_source, start_with, Handle, PipelineError, PipelineOptions, ShutdownReport, SourceState,
+};
+use crate::capture::FrameSource;
 use crate::config::Config;
 
 /// What the service is told to do.

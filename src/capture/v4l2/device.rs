@@ -13,8 +13,8 @@ use v4l::video::Capture;
 use v4l::{Device, FourCC};
 
 use crate::capture::pixel_format::{to_frame, FormatChoice, PixelFormat};
+use crate::capture::settings::{Pace, V4l2Config};
 use crate::capture::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
-use crate::config::{Pace, V4l2Config};
 
 /// Frames in a row that may fail to convert (a corrupt MJPEG frame now and then is normal)
 /// before the camera is reported down.

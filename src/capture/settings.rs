@@ -1,4 +1,6 @@
-//! The `[source]` section: which frames the daemon watches.
+//! What a source is asked to do: the `[source]` section of the config (parsed by
+//! [`crate::config`], which re-exports these types). Kept here so the arrows point one way:
+//! config uses capture, capture never uses config.
 
 use std::path::PathBuf;
 
