@@ -2,19 +2,23 @@
 //!
 //! # Layout
 //!
-//! One folder a concern; a module uses only those above it in this list, never the reverse.
+//! One folder a concern; arrows point one way (a module uses only those above it here).
 //!
 //! - [`track`]: the pure numeric core (filters, interpolation, pyramids, corners, centroid,
 //!   Lucas–Kanade solvers, template matching, targets). No clock, no files, no logging.
 //! - [`synth`]: test sequences with exactly known motion (pure, deterministic).
 //! - [`calib`]: pixels to millimetres (scale factor, checkerboard, lens distortion).
-//! - [`capture`]: frame sources (files, video, cameras, generated scenes).
+//! - [`capture`]: frame sources behind one trait (V4L2, replays, synthetic scene, files).
+//! - [`config`]: the daemon's TOML config, checked with errors that name key and line.
+//! - [`pipeline`]: capture thread -> bounded ring -> tracker thread -> fan-out; the service.
 //! - [`plot`]: time-history PNGs.
 //! - [`cmd`]: the command implementations behind `main.rs`.
 #![cfg_attr(test, allow(clippy::unwrap_used))]
 pub mod calib;
 pub mod capture;
 pub mod cmd;
+pub mod config;
+pub mod pipeline;
 pub mod plot;
 pub mod synth;
 pub mod track;

@@ -315,11 +315,13 @@ pub fn open_input(path: &Path) -> Result<Input, AnalyzeError> {
 }
 
 fn open_video(path: &Path) -> Result<Input, AnalyzeError> {
-    Err(CaptureError::Unreadable {
-        path: path.to_path_buf(),
-        reason: "video input is not supported in this build".into(),
-    }
-    .into())
+    let v = crate::capture::video::VideoFrames::open(path)?;
+    let fps = v.fps();
+    Ok(Input {
+        frames: Box::new(v),
+        len: None,
+        fps,
+    })
 }
 
 /// Runs `analyze`: returns (frames, targets) on success.

@@ -5,4 +5,5 @@ pub mod analyze;
 pub mod bench_accuracy;
 pub mod bench_speed;
 pub mod calibrate;
+pub mod daemon;
 pub mod generate;
