@@ -490,10 +490,11 @@ async fn reload_of_tracking_keys_only_keeps_a_replay_source() {
     h.shutdown(PATIENCE).await;
 }
 
-/// The synthetic scene's known motion comes back through the daemon. Needs the tracker
-/// internals (the core currently returns Lost placeholders): run with `--ignored`.
+/// The synthetic scene's known motion comes back through the daemon. The demo scene shifts its
+/// patches with Keys cubic interpolation, which blurs a little differently at each sub-pixel
+/// phase, so the tolerance is that of the scene; the tracker's own accuracy is measured on
+/// exact Fourier shifts (`dispwatch bench accuracy`).
 #[test]
-#[ignore = "needs the tracking core's LK implementation"]
 fn synthetic_motion_comes_back_through_the_daemon() {
     let cfg = Config::parse(
         &dispwatch::config::DEMO_TOML
@@ -511,6 +512,7 @@ fn synthetic_motion_comes_back_through_the_daemon() {
     let mut sub = p.handle().subscribe();
     let h = p.start().unwrap();
     let mut n = 0;
+    let mut worst = 0.0f64;
     while n < 90 {
         let Some(StreamItem::Batch(b)) = sub.blocking_recv() else {
             panic!("stream ended")
@@ -518,13 +520,15 @@ fn synthetic_motion_comes_back_through_the_daemon() {
         for smp in &b.samples {
             let (tx, ty) = scene.motion_px(smp.target, b.source_time_s);
             assert_eq!(smp.status, dispwatch::track::Status::Ok, "{smp:?}");
+            worst = worst.max((smp.dx_px - tx).abs().max((smp.dy_px - ty).abs()));
             assert!(
-                (smp.dx_px - tx).abs() < 0.05 && (smp.dy_px - ty).abs() < 0.05,
+                (smp.dx_px - tx).abs() < 0.03 && (smp.dy_px - ty).abs() < 0.03,
                 "{smp:?} vs ({tx}, {ty})"
             );
         }
         n += 1;
     }
+    eprintln!("worst error through the daemon: {worst:.4} px");
     h.shutdown_blocking(PATIENCE);
 }
 

@@ -74,7 +74,8 @@ impl SyntheticScene {
             .into_iter()
             .map(|v| (70.0 + 100.0 * v) as u8)
             .collect();
-        let motion_margin = (amplitude_px.abs() + cfg.shake_px.abs()).ceil() as usize + 3;
+        // A target moves by A (sin(wt + phase) - sin(phase)), up to 2A, plus the shake.
+        let motion_margin = (2.0 * amplitude_px.abs() + cfg.shake_px.abs()).ceil() as usize + 3;
         let clip = |r: Roi| Roi {
             x: r.x.min(width as u32 - 1),
             y: r.y.min(height as u32 - 1),

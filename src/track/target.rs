@@ -304,6 +304,15 @@ impl TargetTracker {
             .half_window()
             .min((roi.w.min(roi.h) as usize - 1) / 2)
             .max(3);
+        // Windows keep clear of the region's edge by the smoothing kernel's reach when there is
+        // room, so that the background around a target does not bleed into them.
+        let edge = (3.0 * params.smooth_sigma_px).ceil() as usize + 1;
+        let edge = if (roi.w.min(roi.h) as usize) > 2 * (half + edge) + 8 {
+            edge
+        } else {
+            0
+        };
+        let inset = half + edge;
 
         // Point selection runs on the smoothed region itself.
         let mut sel = Region::default();
@@ -331,10 +340,10 @@ impl TargetTracker {
             }
             FeatureKind::Grid => {
                 let step = params.min_distance_px.max(4.0) as usize;
-                let mut y = half;
-                while y + half < roi.h as usize {
-                    let mut x = half;
-                    while x + half < roi.w as usize {
+                let mut y = inset;
+                while y + inset < roi.h as usize {
+                    let mut x = inset;
+                    while x + inset < roi.w as usize {
                         cands.push((x as f64 + sx0 as f64, y as f64 + sy0 as f64, 0.0, half));
                         x += step;
                     }
@@ -349,7 +358,7 @@ impl TargetTracker {
                     harris_k: params.harris_k,
                     min_distance_px: params.min_distance_px.max(spread),
                     max_corners: (params.max_points as usize * 4).max(16),
-                    border_px: half,
+                    border_px: inset,
                     ..CornerParams::default()
                 };
                 for c in corners::detect(&roi_img, kind, &cp) {
@@ -359,10 +368,10 @@ impl TargetTracker {
                     // Few corners (a smooth or periodic region): fill with grid windows, which
                     // are kept only if textured enough below.
                     let step = (2 * half + 1).max(params.min_distance_px as usize);
-                    let mut y = half;
-                    while y + half < roi.h as usize {
-                        let mut x = half;
-                        while x + half < roi.w as usize {
+                    let mut y = inset;
+                    while y + inset < roi.h as usize {
+                        let mut x = inset;
+                        while x + inset < roi.w as usize {
                             cands.push((x as f64 + sx0 as f64, y as f64 + sy0 as f64, 0.0, half));
                             x += step;
                         }
@@ -421,10 +430,15 @@ impl TargetTracker {
                 }
                 q
             };
-            let lo_x = (roi.x as i64 - ox) as f64 + chalf as f64;
-            let hi_x = (roi.x as i64 + roi.w as i64 - 1 - ox) as f64 - chalf as f64;
-            let lo_y = (roi.y as i64 - oy) as f64 + chalf as f64;
-            let hi_y = (roi.y as i64 + roi.h as i64 - 1 - oy) as f64 - chalf as f64;
+            let keep = if params.features == FeatureKind::Centroid {
+                chalf
+            } else {
+                chalf + edge
+            } as f64;
+            let lo_x = (roi.x as i64 - ox) as f64 + keep;
+            let hi_x = (roi.x as i64 + roi.w as i64 - 1 - ox) as f64 - keep;
+            let lo_y = (roi.y as i64 - oy) as f64 + keep;
+            let hi_y = (roi.y as i64 + roi.h as i64 - 1 - oy) as f64 - keep;
             let (qx, qy) = (snap(rx, lo_x, hi_x), snap(ry, lo_y, hi_y));
             if qx < 0.0 || qy < 0.0 {
                 continue;
