@@ -6,7 +6,9 @@
 //! - [`capture`]: frame sources behind one trait (V4L2, replays, synthetic scene).
 //! - [`config`]: the daemon's TOML config, checked with errors that name key and line.
 //! - [`pipeline`]: capture thread -> bounded ring -> tracker thread -> fan-out; the service.
+//! - [`api`]: the HTTP API (REST, WebSocket stream, metrics, dashboard) over the pipeline.
 //! - [`cmd`]: subcommand arguments and run functions.
+pub mod api;
 pub mod capture;
 pub mod cmd;
 pub mod config;

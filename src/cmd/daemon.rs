@@ -2,9 +2,12 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use tokio::sync::mpsc;
 
+use crate::api::{self, ApiState};
 use crate::config::{Config, ConfigError};
 use crate::pipeline::notify::{watchdog_from_env, Notifier};
 use crate::pipeline::service::{self, Control, ServiceOptions};
@@ -62,6 +65,8 @@ pub enum DaemonError {
     Config(#[from] ConfigError),
     #[error(transparent)]
     Pipeline(#[from] PipelineError),
+    #[error("cannot listen on {addr}: {reason}")]
+    Listen { addr: SocketAddr, reason: String },
     #[error("cannot install the {signal} handler: {reason}")]
     Signal {
         signal: &'static str,
@@ -128,17 +133,57 @@ fn signals() -> Result<mpsc::Receiver<Control>, DaemonError> {
     Ok(rx)
 }
 
+/// How long the HTTP server may take to close its connections after the pipeline stopped.
+const HTTP_SHUTDOWN_DEADLINE: Duration = Duration::from_secs(2);
+
 async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result<(), DaemonError> {
     let control = signals()?;
-    tracing::info!(listen = %cfg.server.listen, "HTTP API address (served once the API module lands)");
+    // Token and address are checked before the pipeline starts: a bad one is a config error.
+    let token = cfg.server.load_token()?;
+    let addr = cfg.server.listen;
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(|e| DaemonError::Listen {
+            addr,
+            reason: e.to_string(),
+        })?;
+    let local = listener.local_addr().unwrap_or(addr);
+    tracing::info!(listen = %local, auth = token.is_some(), "HTTP API and dashboard at http://{local}/");
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let server_task = Arc::new(Mutex::new(None));
+    let on_start = {
+        let server = cfg.server.clone();
+        let slot = server_task.clone();
+        move |handle| {
+            let state = ApiState::new(handle, &server, token);
+            let task = tokio::spawn(async move {
+                let stop = async move {
+                    let _ = stop_rx.await;
+                };
+                if let Err(e) = api::serve(listener, state, stop).await {
+                    tracing::error!(error = %e, "HTTP server failed");
+                }
+            });
+            *slot.lock().unwrap_or_else(|p| p.into_inner()) = Some(task);
+        }
+    };
     let opts = ServiceOptions {
         config_path,
         notifier: Notifier::from_env(),
         watchdog: watchdog_from_env(),
         print_status: print,
+        on_start: Some(Box::new(on_start)),
         ..Default::default()
     };
-    service::run(cfg, opts, control).await?;
+    let result = service::run(cfg, opts, control).await;
+    let _ = stop_tx.send(());
+    let task = server_task.lock().unwrap_or_else(|p| p.into_inner()).take();
+    if let Some(task) = task {
+        if tokio::time::timeout(HTTP_SHUTDOWN_DEADLINE, task).await.is_err() {
+            tracing::warn!("HTTP connections did not close within the deadline; exiting anyway");
+        }
+    }
+    result?;
     Ok(())
 }
 

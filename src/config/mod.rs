@@ -234,19 +234,89 @@ impl Default for PipelineSection {
     }
 }
 
-/// `[server]`.
+/// A secret from the config (the API token). Its `Debug` never shows the value, so logging
+/// a config does not leak it.
+#[derive(Clone, PartialEq, Eq, Deserialize)]
+#[serde(transparent)]
+pub struct Secret(String);
+
+impl Secret {
+    /// Wraps a value (tests, and tokens read from a file).
+    pub fn new(value: impl Into<String>) -> Self {
+        Self(value.into())
+    }
+
+    /// The value itself; compare it in constant time and never log it.
+    pub fn expose(&self) -> &str {
+        &self.0
+    }
+}
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Secret(***)")
+    }
+}
+
+/// `[server]`: the HTTP API.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ServerSection {
-    /// Address of the HTTP API.
+    /// Address of the HTTP API (127.0.0.1 by default; binding elsewhere is a choice).
     pub listen: SocketAddr,
+    /// Bearer token every endpoint but health requires; none = no authentication.
+    pub token: Option<Secret>,
+    /// File holding the token (first line, trimmed), e.g. a systemd credential
+    /// (`$CREDENTIALS_DIRECTORY/dispwatch-token`). Not together with `token`.
+    pub token_file: Option<PathBuf>,
+    /// Open HTTP connections at most (1 to 65536); more wait to be accepted.
+    pub max_connections: usize,
+    /// WebSocket stream clients at most (1 to 4096); more get 503.
+    pub max_ws_clients: usize,
+    /// Time a request may take before it gets 503, s (WebSocket streams are not bound by it).
+    pub request_timeout_s: f64,
+    /// A stream client behind (lagging) longer than this is closed, s.
+    pub ws_max_behind_s: f64,
+    /// Origins allowed by CORS (`https://host:port`, or `*`); empty = CORS off.
+    pub cors_origins: Vec<String>,
 }
 
 impl Default for ServerSection {
     fn default() -> Self {
         Self {
             listen: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            token: None,
+            token_file: None,
+            max_connections: 256,
+            max_ws_clients: 32,
+            request_timeout_s: 10.0,
+            ws_max_behind_s: 5.0,
+            cors_origins: Vec::new(),
         }
+    }
+}
+
+impl ServerSection {
+    /// The token in effect: `token`, or the first line of `token_file`; `None` without either.
+    pub fn load_token(&self) -> Result<Option<Secret>, ConfigError> {
+        if let Some(t) = &self.token {
+            return Ok(Some(t.clone()));
+        }
+        let Some(path) = &self.token_file else {
+            return Ok(None);
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Unreadable {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
+        let token = text.lines().next().unwrap_or("").trim();
+        if token.is_empty() {
+            return Err(ConfigError::Unreadable {
+                path: path.clone(),
+                reason: "the token file is empty".into(),
+            });
+        }
+        Ok(Some(Secret::new(token)))
     }
 }
 
@@ -416,6 +486,44 @@ impl Config {
             p.shutdown_deadline_s,
             0.1,
             300.0,
+            " s",
+        )?;
+        let srv = &self.server;
+        if srv.token.is_some() && srv.token_file.is_some() {
+            return Err((
+                "server.token_file".into(),
+                "give either token or token_file, not both".into(),
+            ));
+        }
+        if srv.token.as_ref().is_some_and(|t| t.expose().trim().is_empty()) {
+            return Err(("server.token".into(), "expected a non-empty token".into()));
+        }
+        range(
+            "server.max_connections",
+            srv.max_connections as f64,
+            1.0,
+            65536.0,
+            " connections",
+        )?;
+        range(
+            "server.max_ws_clients",
+            srv.max_ws_clients as f64,
+            1.0,
+            4096.0,
+            " clients",
+        )?;
+        range(
+            "server.request_timeout_s",
+            srv.request_timeout_s,
+            0.1,
+            3600.0,
+            " s",
+        )?;
+        range(
+            "server.ws_max_behind_s",
+            srv.ws_max_behind_s,
+            0.1,
+            3600.0,
             " s",
         )?;
         match &self.source {
@@ -635,5 +743,32 @@ roi = [100, 100, 64, 64]
         let c = Config::demo().unwrap();
         assert_eq!(c.source.kind(), "synthetic");
         assert!(c.targets.len() >= 2);
+    }
+
+    #[test]
+    fn server_keys_token_and_limits() {
+        let c = Config::parse(
+            &format!("{BASE}\n[server]\ntoken = \"s3cret\"\nmax_ws_clients = 4\ncors_origins = [\"http://a\"]\n"),
+            "t",
+        )
+        .unwrap();
+        assert_eq!(c.server.max_ws_clients, 4);
+        assert_eq!(c.server.load_token().unwrap().unwrap().expose(), "s3cret");
+        assert!(!format!("{c:?}").contains("s3cret"), "Debug must hide the token");
+        let e = err(&format!(
+            "{BASE}\n[server]\ntoken = \"a\"\ntoken_file = \"/x\"\n"
+        ));
+        assert_eq!(e.key(), Some("server.token_file"), "{e}");
+        let e = err(&format!("{BASE}\n[server]\nmax_connections = 0\n"));
+        assert_eq!(e.key(), Some("server.max_connections"), "{e}");
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("tok");
+        std::fs::write(&f, "  from-file  \nignored\n").unwrap();
+        let s = ServerSection {
+            token_file: Some(f),
+            ..Default::default()
+        };
+        assert_eq!(s.load_token().unwrap().unwrap().expose(), "from-file");
+        assert!(ServerSection::default().load_token().unwrap().is_none());
     }
 }

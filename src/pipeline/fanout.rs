@@ -8,6 +8,14 @@ use std::sync::{Arc, Mutex, RwLock};
 use tokio::sync::{broadcast, watch};
 
 use super::sample::{Sample, SampleBatch};
+use crate::track::Frame;
+
+/// The last frame the tracker finished, for snapshots (an `Arc` clone per frame, no copy).
+#[derive(Clone, Debug)]
+pub struct LatestFrame {
+    pub frame_index: u64,
+    pub frame: Arc<Frame>,
+}
 
 struct Slot {
     name: Arc<str>,
@@ -18,6 +26,7 @@ struct Slot {
 pub(crate) struct Fanout {
     slots: RwLock<Vec<Slot>>,
     latest: watch::Sender<Option<Arc<SampleBatch>>>,
+    frame: watch::Sender<Option<LatestFrame>>,
     stream: Mutex<Option<broadcast::Sender<Arc<SampleBatch>>>>,
     capacity: usize,
     lagged: Arc<AtomicU64>,
@@ -29,6 +38,7 @@ impl Fanout {
         let f = Self {
             slots: RwLock::new(Vec::new()),
             latest: watch::channel(None).0,
+            frame: watch::channel(None).0,
             stream: Mutex::new(Some(stream)),
             capacity: capacity.max(1),
             lagged: Arc::new(AtomicU64::new(0)),
@@ -74,6 +84,14 @@ impl Fanout {
             // No receiver is fine: nobody listens yet.
             let _ = tx.send(batch);
         }
+    }
+
+    pub(crate) fn publish_frame(&self, frame: LatestFrame) {
+        self.frame.send_replace(Some(frame));
+    }
+
+    pub(crate) fn latest_frame(&self) -> watch::Receiver<Option<LatestFrame>> {
+        self.frame.subscribe()
     }
 
     /// Ends every stream (subscribers see the end after the batches already sent).

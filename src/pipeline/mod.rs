@@ -29,7 +29,7 @@ use serde::Serialize;
 use tokio::sync::watch;
 
 pub use capture::{SourceState, SourceStatus};
-pub use fanout::{StreamItem, Subscriber};
+pub use fanout::{LatestFrame, StreamItem, Subscriber};
 pub use ring::{Popped, Pushed, Ring, RingCounters};
 pub use sample::{Sample, SampleBatch, SampleQuality};
 
@@ -244,6 +244,11 @@ impl Handle {
     /// As [`Handle::watch_target`], by index in the `[[target]]` list.
     pub fn watch_target_index(&self, index: usize) -> Option<watch::Receiver<Option<Sample>>> {
         self.inner.fanout.watch_index(index)
+    }
+
+    /// The last frame the tracker finished (published just before its batch).
+    pub fn latest_frame(&self) -> watch::Receiver<Option<LatestFrame>> {
+        self.inner.fanout.latest_frame()
     }
 
     /// Target names, in order.

@@ -268,6 +268,10 @@ impl Worker {
                 quality: s.raw.quality.into(),
             });
         }
+        self.fanout.publish_frame(super::fanout::LatestFrame {
+            frame_index: item.frame_index,
+            frame: item.frame.clone(),
+        });
         self.fanout.publish(Arc::new(SampleBatch {
             frame_index: item.frame_index,
             source_time_s: item.source_time_s,

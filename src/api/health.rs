@@ -1,0 +1,114 @@
+//! `GET /api/v1/health`: 200 when ok, 503 when degraded or down, so probes use it as is.
+//!
+//! - down: the source is down or ended, or the tracker loop has not turned for 5 s;
+//! - degraded: the source is starting, or a target is lost or has no sample yet;
+//! - ok otherwise (a `suspect` target is reported but does not degrade).
+
+use std::time::Duration;
+
+use axum::extract::State;
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde_json::{json, Value};
+
+use super::ApiState;
+use crate::pipeline::SourceState;
+use crate::track::Status;
+
+/// A tracker loop that has not turned for this long is hung.
+const HEARTBEAT_STALE: Duration = Duration::from_secs(5);
+
+fn unix_ms_now() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+/// The health document and whether it is ok.
+pub(crate) fn report(state: &ApiState) -> (bool, Value) {
+    let h = state.handle();
+    let src = h.source_status();
+    let batch = h.latest().borrow().clone();
+    let names = h.targets();
+    let now_ms = unix_ms_now();
+    let mut any_bad_target = false;
+    let targets: Vec<Value> = names
+        .iter()
+        .enumerate()
+        .map(|(i, name)| {
+            let s = batch
+                .as_ref()
+                .and_then(|b| b.samples.get(i))
+                .filter(|s| &*s.name == name.as_str());
+            match s {
+                Some(s) => {
+                    any_bad_target |= s.status == Status::Lost;
+                    json!({"name": name, "status": s.status.name(),
+                        "frame_index": s.frame_index,
+                        "age_s": (now_ms - s.wall_time_ms) as f64 / 1000.0})
+                }
+                None => {
+                    any_bad_target = true;
+                    json!({"name": name, "status": "no-data", "frame_index": null, "age_s": null})
+                }
+            }
+        })
+        .collect();
+    let hb = h.heartbeat_age();
+    let overall = if matches!(src.state, SourceState::Down | SourceState::Ended)
+        || hb > HEARTBEAT_STALE
+    {
+        "down"
+    } else if src.state == SourceState::Starting || any_bad_target {
+        "degraded"
+    } else {
+        "ok"
+    };
+    let cfg = h.config();
+    let stats = state.stream_stats();
+    let doc = json!({
+        "status": overall,
+        "version": env!("CARGO_PKG_VERSION"),
+        "uptime_s": state.uptime().as_secs_f64(),
+        "sources": [{
+            "description": src.description,
+            "state": src.state,
+            "up": src.state == SourceState::Up,
+            "reason": src.reason,
+            "fps": src.fps,
+            "since_ms": src.since_ms,
+            "last_frame_ms": batch.as_ref().map(|b| b.wall_time_ms),
+            "reconnects": src.restarts,
+            "width_px": src.width,
+            "height_px": src.height,
+        }],
+        "tracker": {
+            "heartbeat_age_s": hb.as_secs_f64(),
+            "last_error": h.tracker_error(),
+        },
+        "targets": targets,
+        "ring": h.counters(),
+        "storage": {
+            "state": "memory",
+            "path": cfg.storage.path,
+            "history_samples_per_target": state.history().capacity(),
+        },
+        "stream": {
+            "clients": stats.clients.load(std::sync::atomic::Ordering::Relaxed),
+            "max_clients": state.server().max_ws_clients,
+        },
+    });
+    (overall == "ok", doc)
+}
+
+pub(crate) async fn health(State(state): State<ApiState>) -> Response {
+    let (ok, doc) = report(&state);
+    let code = if ok {
+        StatusCode::OK
+    } else {
+        StatusCode::SERVICE_UNAVAILABLE
+    };
+    (code, Json(doc)).into_response()
+}

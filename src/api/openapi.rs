@@ -1,0 +1,78 @@
+//! `GET /api/v1/openapi.json`: the API described by hand (OpenAPI 3.1).
+
+use axum::Json;
+use serde_json::{json, Value};
+
+fn err(desc: &str) -> Value {
+    json!({"description": desc, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}})
+}
+
+fn ok_json(desc: &str) -> Value {
+    json!({"description": desc, "content": {"application/json": {"schema": {"type": "object"}}}})
+}
+
+fn id_param() -> Value {
+    json!({"name": "id", "in": "path", "required": true, "description": "Target name as configured.", "schema": {"type": "string"}})
+}
+
+/// The document.
+pub fn document() -> Value {
+    json!({
+        "openapi": "3.1.0",
+        "info": {
+            "title": "dispwatch API",
+            "version": env!("CARGO_PKG_VERSION"),
+            "description": "Camera-based structural displacement monitoring. When a token is configured, every endpoint but /api/v1/health needs `Authorization: Bearer <token>` (or `?token=` for browsers); a missing or wrong token gets 401."
+        },
+        "components": {
+            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
+            "schemas": {
+                "Error": {"type": "object", "required": ["error"], "properties": {"error": {"type": "string"}}},
+                "Sample": {"type": "object", "properties": {
+                    "frame_index": {"type": "integer"}, "source_time_s": {"type": "number"},
+                    "wall_time_ms": {"type": "integer"}, "target": {"type": "integer"},
+                    "name": {"type": "string"}, "dx_px": {"type": "number"}, "dy_px": {"type": "number"},
+                    "dx_mm": {"type": ["number", "null"]}, "dy_mm": {"type": ["number", "null"]},
+                    "status": {"enum": ["ok", "suspect", "lost"]}, "quality": {"type": "object"}}}
+            }
+        },
+        "security": [{"bearer": []}],
+        "paths": {
+            "/": {"get": {"summary": "Live dashboard page (HTML).", "responses": {
+                "200": {"description": "The page.", "content": {"text/html": {}}}, "401": err("Missing or wrong token.")}}},
+            "/api/v1/health": {"get": {"summary": "Overall, per-source and per-target health.", "security": [],
+                "responses": {"200": ok_json("ok"), "503": ok_json("degraded or down (same body)")}}},
+            "/api/v1/targets": {"get": {"summary": "Configured targets (id, name, roi, scale, units) with their latest sample.",
+                "responses": {"200": ok_json("Targets."), "401": err("Missing or wrong token.")}}},
+            "/api/v1/targets/{id}/latest": {"get": {"summary": "Latest sample of one target.", "parameters": [id_param()],
+                "responses": {"200": {"description": "The sample.", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Sample"}}}},
+                    "404": err("Unknown target, or no sample yet."), "401": err("Missing or wrong token.")}}},
+            "/api/v1/targets/{id}/history": {"get": {"summary": "Samples in a time range, downsampled keeping each bucket's min and max.",
+                "parameters": [id_param(),
+                    {"name": "from", "in": "query", "description": "Start, ms since the Unix epoch (included).", "schema": {"type": "integer"}},
+                    {"name": "to", "in": "query", "description": "End, ms since the Unix epoch (included).", "schema": {"type": "integer"}},
+                    {"name": "max_points", "in": "query", "description": "At most this many points (4 to 100000, default 1000).", "schema": {"type": "integer", "minimum": 4, "maximum": 100000}}],
+                "responses": {"200": ok_json("`points`: [{t_ms, frame_index, dx_px, dy_px, dx_mm, dy_mm, status}]"),
+                    "400": err("Bad parameter."), "404": err("Unknown target."), "401": err("Missing or wrong token.")}}},
+            "/api/v1/alarms": {"get": {"summary": "Current alarm states and recent transitions (empty until alarm rules exist).",
+                "responses": {"200": ok_json("Alarms."), "401": err("Missing or wrong token.")}}},
+            "/api/v1/snapshot.png": {"get": {"summary": "Latest frame with targets drawn in their status colour (PNG).",
+                "responses": {"200": {"description": "PNG image.", "content": {"image/png": {}}}, "404": err("No frame yet."), "401": err("Missing or wrong token.")}}},
+            "/api/v1/snapshot.jpg": {"get": {"summary": "As snapshot.png, JPEG.",
+                "responses": {"200": {"description": "JPEG image.", "content": {"image/jpeg": {}}}, "404": err("No frame yet."), "401": err("Missing or wrong token.")}}},
+            "/api/v1/stream": {"get": {"summary": "WebSocket: {type:hello}, then {type:sample,...Sample} per sample, {type:lag,skipped:N} when behind; closed with 1008 when behind too long.",
+                "parameters": [
+                    {"name": "targets", "in": "query", "description": "Comma-separated target names (default all).", "schema": {"type": "string"}},
+                    {"name": "hz", "in": "query", "description": "At most this many samples per second per target (0 < hz <= 1000).", "schema": {"type": "number"}}],
+                "responses": {"101": {"description": "Switching to WebSocket."}, "400": err("Bad parameter."),
+                    "503": err("Too many stream clients."), "401": err("Missing or wrong token.")}}},
+            "/api/v1/openapi.json": {"get": {"summary": "This document.", "responses": {"200": ok_json("OpenAPI 3.1.")}}},
+            "/metrics": {"get": {"summary": "Prometheus metrics (text format 0.0.4), names prefixed dispwatch_.",
+                "responses": {"200": {"description": "Metrics.", "content": {"text/plain": {}}}, "401": err("Missing or wrong token.")}}}
+        }
+    })
+}
+
+pub(crate) async fn serve() -> Json<Value> {
+    Json(document())
+}

@@ -1,0 +1,190 @@
+//! `GET /api/v1/stream` (WebSocket): one JSON message per sample, optionally decimated
+//! (`?hz=`) and filtered (`?targets=a,b`).
+//!
+//! Messages: `{"type":"hello",...}` first, then `{"type":"sample",...sample fields}`, and
+//! `{"type":"lag","skipped":N}` when this client fell `N` batches behind. Each client has its
+//! own task reading the broadcast, so a slow client never slows the tracker or the others.
+//! A client behind for longer than `[server] ws_max_behind_s` (lagging without catching
+//! up, or a send that does not complete) is closed with code 1008.
+
+use std::sync::atomic::Ordering::Relaxed;
+use std::time::Duration;
+
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Query, State};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use tokio::sync::OwnedSemaphorePermit;
+use tokio::time::Instant;
+
+use super::error::ApiError;
+use super::{ApiState, StreamStats};
+use crate::pipeline::{Sample, StreamItem};
+
+/// Close code for a client that stayed behind (policy violation).
+pub const CLOSE_TOO_SLOW: u16 = 1008;
+/// Close code when the server stops.
+pub const CLOSE_GOING_AWAY: u16 = 1001;
+
+#[derive(Debug, Default, Deserialize)]
+pub(crate) struct StreamQuery {
+    /// Comma-separated target names; all targets when absent.
+    targets: Option<String>,
+    /// Most messages per second per target (0 < hz <= 1000); every sample when absent.
+    hz: Option<f64>,
+}
+
+#[derive(Serialize)]
+struct SampleMsg<'a> {
+    #[serde(rename = "type")]
+    kind: &'static str,
+    #[serde(flatten)]
+    sample: &'a Sample,
+}
+
+pub(crate) async fn stream(
+    State(state): State<ApiState>,
+    q: Result<Query<StreamQuery>, axum::extract::rejection::QueryRejection>,
+    ws: WebSocketUpgrade,
+) -> Response {
+    let Query(q) = match q {
+        Ok(q) => q,
+        Err(e) => return ApiError::bad_request(format!("bad query: {}", e.body_text())).into_response(),
+    };
+    let names = state.handle().targets();
+    let filter: Option<Vec<String>> = match q.targets.as_deref().map(str::trim) {
+        None | Some("") => None,
+        Some(list) => {
+            let wanted: Vec<String> = list.split(',').map(|s| s.trim().to_string()).collect();
+            if let Some(bad) = wanted.iter().find(|w| !names.contains(w)) {
+                return ApiError::bad_request(format!(
+                    "unknown target '{bad}' in targets, expected some of {names:?}"
+                ))
+                .into_response();
+            }
+            Some(wanted)
+        }
+    };
+    let period = match q.hz {
+        None => None,
+        Some(hz) if hz.is_finite() && hz > 0.0 && hz <= 1000.0 => Some(Duration::from_secs_f64(1.0 / hz)),
+        Some(hz) => {
+            return ApiError::bad_request(format!("hz {hz} is out of range, expected 0 < hz <= 1000"))
+                .into_response()
+        }
+    };
+    let Ok(slot) = state.ws_slots().clone().try_acquire_owned() else {
+        return ApiError::unavailable("too many stream clients, try again later").into_response();
+    };
+    ws.max_message_size(64 * 1024)
+        .on_upgrade(move |socket| client(socket, state, filter, period, q.hz, slot))
+}
+
+async fn client(
+    mut socket: WebSocket,
+    state: ApiState,
+    filter: Option<Vec<String>>,
+    period: Option<Duration>,
+    hz: Option<f64>,
+    _slot: OwnedSemaphorePermit,
+) {
+    let stats = state.stream_stats();
+    stats.clients.fetch_add(1, Relaxed);
+    let max_behind = Duration::from_secs_f64(state.server().ws_max_behind_s);
+    let mut sub = state.handle().subscribe();
+    let mut stop = state.stopping();
+    let hello = serde_json::json!({
+        "type": "hello",
+        "targets": filter.clone().unwrap_or_else(|| state.handle().targets()),
+        "hz": hz,
+        "max_behind_s": max_behind.as_secs_f64(),
+    });
+    let mut ok = send(&mut socket, hello.to_string(), max_behind, stats).await;
+    let mut behind_since: Option<Instant> = None;
+    let mut last_sent: Vec<(String, Instant)> = Vec::new();
+    let mut close = None;
+    while ok {
+        let item = match sub.try_recv() {
+            Ok(Some(item)) => item,
+            Err(()) => break,
+            // Nothing waiting: this client has caught up.
+            Ok(None) => {
+                behind_since = None;
+                tokio::select! {
+                    item = sub.recv() => match item {
+                        Some(i) => i,
+                        None => break,
+                    },
+                    msg = socket.recv() => match msg {
+                        Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break,
+                        Some(Ok(_)) => continue,
+                    },
+                    _ = stop.wait_for(|s| *s) => {
+                        close = Some((CLOSE_GOING_AWAY, "server stopping"));
+                        break;
+                    }
+                }
+            }
+        };
+        match item {
+            StreamItem::Lagged(n) => {
+                stats.lag_notices.fetch_add(1, Relaxed);
+                stats.skipped.fetch_add(n, Relaxed);
+                let since = *behind_since.get_or_insert_with(Instant::now);
+                if since.elapsed() > max_behind {
+                    close = Some((CLOSE_TOO_SLOW, "too slow: behind for too long"));
+                    stats.closed_slow.fetch_add(1, Relaxed);
+                    break;
+                }
+                let msg = serde_json::json!({"type": "lag", "skipped": n});
+                ok = send(&mut socket, msg.to_string(), max_behind, stats).await;
+            }
+            StreamItem::Batch(b) => {
+                let now = Instant::now();
+                for s in &b.samples {
+                    if let Some(f) = &filter {
+                        if !f.iter().any(|n| **n == *s.name) {
+                            continue;
+                        }
+                    }
+                    if let Some(p) = period {
+                        match last_sent.iter_mut().find(|(n, _)| **n == *s.name) {
+                            Some((_, t)) if now.duration_since(*t) < p => continue,
+                            Some((_, t)) => *t = now,
+                            None => last_sent.push((s.name.to_string(), now)),
+                        }
+                    }
+                    let text = match serde_json::to_string(&SampleMsg { kind: "sample", sample: s }) {
+                        Ok(t) => t,
+                        Err(_) => continue,
+                    };
+                    ok = send(&mut socket, text, max_behind, stats).await;
+                    if !ok {
+                        break;
+                    }
+                }
+            }
+        }
+    }
+    if let Some((code, reason)) = close {
+        let frame = CloseFrame {
+            code,
+            reason: reason.into(),
+        };
+        let _ = tokio::time::timeout(Duration::from_secs(1), socket.send(Message::Close(Some(frame)))).await;
+    }
+    stats.clients.fetch_sub(1, Relaxed);
+}
+
+/// Sends one text message within `limit`; `false` when the client is gone or stuck (a stuck
+/// one is counted as closed for being slow).
+async fn send(socket: &mut WebSocket, text: String, limit: Duration, stats: &StreamStats) -> bool {
+    match tokio::time::timeout(limit, socket.send(Message::text(text))).await {
+        Ok(Ok(())) => true,
+        Ok(Err(_)) => false,
+        Err(_) => {
+            stats.closed_slow.fetch_add(1, Relaxed);
+            false
+        }
+    }
+}

@@ -1,0 +1,121 @@
+//! `GET /api/v1/targets`, `/targets/{id}/latest`, `/targets/{id}/history` and `/alarms`.
+//! A target's `id` is its configured name.
+
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{Path, Query, State};
+use axum::Json;
+use serde::Deserialize;
+use serde_json::{json, Value};
+
+use super::error::ApiError;
+use super::ApiState;
+
+/// Default and largest `max_points` of a history query.
+pub const HISTORY_DEFAULT_POINTS: usize = 1000;
+pub const HISTORY_MAX_POINTS: usize = 100_000;
+
+fn units(state: &ApiState) -> (&'static str, Option<(f64, f64)>) {
+    match state.handle().config().scale.factors() {
+        Some(f) => ("mm", Some(f)),
+        None => ("px", None),
+    }
+}
+
+fn index_of(state: &ApiState, id: &str) -> Result<usize, ApiError> {
+    state
+        .handle()
+        .targets()
+        .iter()
+        .position(|n| n == id)
+        .ok_or_else(|| ApiError::not_found(format!("target '{id}'")))
+}
+
+fn latest_of(state: &ApiState, i: usize) -> Value {
+    let rx = state.handle().watch_target_index(i);
+    let s = rx.and_then(|rx| rx.borrow().clone());
+    serde_json::to_value(s).unwrap_or(Value::Null)
+}
+
+pub(crate) async fn list(State(state): State<ApiState>) -> Json<Value> {
+    let cfg = state.handle().config();
+    let (unit, scale) = units(&state);
+    let targets: Vec<Value> = cfg
+        .targets
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            json!({
+                "id": t.name,
+                "name": t.name,
+                "index": i,
+                "roi": {"x": t.roi[0], "y": t.roi[1], "w": t.roi[2], "h": t.roi[3]},
+                "scale_mm_per_px": scale.map(|(x, y)| json!({"x": x, "y": y})),
+                "units": unit,
+                "latest": latest_of(&state, i),
+            })
+        })
+        .collect();
+    Json(json!({
+        "targets": targets,
+        "reference_roi": cfg.reference_roi.map(|r| json!({"x": r[0], "y": r[1], "w": r[2], "h": r[3]})),
+    }))
+}
+
+pub(crate) async fn latest(
+    State(state): State<ApiState>,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    let i = index_of(&state, &id)?;
+    match latest_of(&state, i) {
+        Value::Null => Err(ApiError::not_found(format!("sample of target '{id}' (none yet)"))),
+        v => Ok(Json(v)),
+    }
+}
+
+/// `?from=&to=&max_points=`: times in ms since the Unix epoch, both ends included.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct HistoryQuery {
+    from: Option<i64>,
+    to: Option<i64>,
+    max_points: Option<usize>,
+    /// Accepted here so `?token=` auth does not trip `deny_unknown_fields`.
+    #[allow(dead_code)]
+    token: Option<String>,
+}
+
+pub(crate) async fn history(
+    State(state): State<ApiState>,
+    Path(id): Path<String>,
+    q: Result<Query<HistoryQuery>, QueryRejection>,
+) -> Result<Json<Value>, ApiError> {
+    let Query(q) = q.map_err(|e| ApiError::bad_request(format!("bad query: {}", e.body_text())))?;
+    index_of(&state, &id)?;
+    let from = q.from.unwrap_or(i64::MIN);
+    let to = q.to.unwrap_or(i64::MAX);
+    if from > to {
+        return Err(ApiError::bad_request(format!(
+            "from ({from}) is after to ({to}), expected from <= to (ms since the Unix epoch)"
+        )));
+    }
+    let max_points = q.max_points.unwrap_or(HISTORY_DEFAULT_POINTS);
+    if !(4..=HISTORY_MAX_POINTS).contains(&max_points) {
+        return Err(ApiError::bad_request(format!(
+            "max_points {max_points} is out of range, expected 4 to {HISTORY_MAX_POINTS}"
+        )));
+    }
+    let points = state.history().query(&id, from, to, max_points);
+    Ok(Json(json!({
+        "id": id,
+        "source": "memory",
+        "window_samples": state.history().capacity(),
+        "max_points": max_points,
+        "count": points.len(),
+        "points": points,
+    })))
+}
+
+/// Alarm states arrive with the alarm issue; until then there are no rules and no states.
+pub(crate) async fn alarms() -> Json<Value> {
+    Json(json!({"enabled": false, "states": [], "transitions": []}))
+}
