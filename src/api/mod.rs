@@ -34,6 +34,7 @@ pub use auth::constant_time_eq;
 pub use error::ApiError;
 pub use history::{downsample, History, HistoryPoint};
 pub use listener::CappedListener;
+pub use openapi::document as openapi_document;
 
 use crate::config::{Secret, ServerSection};
 use crate::pipeline::Handle;
