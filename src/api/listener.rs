@@ -1,5 +1,7 @@
 //! A TCP listener that keeps at most N connections open: `accept` waits for a free slot, and
-//! the slot is freed when the connection's stream is dropped.
+//! the slot is freed when the connection's stream is dropped. Each connection's kernel send
+//! buffer is capped, so a client that does not read shows up as back-pressure within a few
+//! seconds (and is then handled as slow) instead of hiding megabytes in the kernel.
 
 use std::io;
 use std::pin::Pin;
@@ -17,6 +19,7 @@ pub struct CappedListener {
     inner: TcpListener,
     slots: Arc<Semaphore>,
     open: Arc<AtomicU64>,
+    send_buffer_bytes: Option<u32>,
 }
 
 impl CappedListener {
@@ -26,8 +29,24 @@ impl CappedListener {
             inner,
             slots: Arc::new(Semaphore::new(max_connections.max(1))),
             open,
+            send_buffer_bytes: None,
         }
     }
+
+    /// Caps the kernel send buffer of every accepted connection (`SO_SNDBUF`).
+    pub fn with_send_buffer(mut self, bytes: u32) -> Self {
+        self.send_buffer_bytes = Some(bytes);
+        self
+    }
+}
+
+/// Sets `SO_SNDBUF` through a duplicate of the socket's descriptor (the option belongs to the
+/// socket, so it holds after the duplicate is closed).
+fn cap_send_buffer(stream: &TcpStream, bytes: u32) -> io::Result<()> {
+    use std::os::fd::AsFd;
+    let fd = stream.as_fd().try_clone_to_owned()?;
+    let dup = tokio::net::TcpSocket::from_std_stream(std::net::TcpStream::from(fd));
+    dup.set_send_buffer_size(bytes)
 }
 
 /// A connection holding its slot.
@@ -57,6 +76,11 @@ impl axum::serve::Listener for CappedListener {
             match self.inner.accept().await {
                 Ok((stream, addr)) => {
                     let _ = stream.set_nodelay(true);
+                    if let Some(b) = self.send_buffer_bytes {
+                        if let Err(e) = cap_send_buffer(&stream, b) {
+                            tracing::debug!(error = %e, "cannot cap the send buffer");
+                        }
+                    }
                     self.open.fetch_add(1, Ordering::Relaxed);
                     let io = CappedStream {
                         stream,

@@ -194,7 +194,8 @@ pub async fn serve(
         listener,
         state.server().max_connections,
         state.connections().clone(),
-    );
+    )
+    .with_send_buffer(state.server().send_buffer_bytes);
     let st = state.clone();
     axum::serve(capped, app(state))
         .with_graceful_shutdown(async move {

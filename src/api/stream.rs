@@ -4,8 +4,10 @@
 //! Messages: `{"type":"hello",...}` first, then `{"type":"sample",...sample fields}`, and
 //! `{"type":"lag","skipped":N}` when this client fell `N` batches behind. Each client has its
 //! own task reading the broadcast, so a slow client never slows the tracker or the others.
-//! A client behind for longer than `[server] ws_max_behind_s` (lagging without catching
-//! up, or a send that does not complete) is closed with code 1008.
+//! A client that stays behind is closed: one that keeps lagging (lags again within
+//! `[server] ws_max_behind_s` of its previous lag, for longer than `ws_max_behind_s` in
+//! all) gets close code 1008; one whose send does not complete within `ws_max_behind_s` is
+//! dropped. A single burst of lag is only reported.
 
 use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
@@ -100,16 +102,16 @@ async fn client(
         "max_behind_s": max_behind.as_secs_f64(),
     });
     let mut ok = send(&mut socket, hello.to_string(), max_behind, stats).await;
+    // Start of the current run of lags, and the latest lag.
     let mut behind_since: Option<Instant> = None;
+    let mut last_lag: Option<Instant> = None;
     let mut last_sent: Vec<(String, Instant)> = Vec::new();
     let mut close = None;
     while ok {
         let item = match sub.try_recv() {
             Ok(Some(item)) => item,
             Err(()) => break,
-            // Nothing waiting: this client has caught up.
             Ok(None) => {
-                behind_since = None;
                 tokio::select! {
                     item = sub.recv() => match item {
                         Some(i) => i,
@@ -130,8 +132,12 @@ async fn client(
             StreamItem::Lagged(n) => {
                 stats.lag_notices.fetch_add(1, Relaxed);
                 stats.skipped.fetch_add(n, Relaxed);
-                let since = *behind_since.get_or_insert_with(Instant::now);
-                if since.elapsed() > max_behind {
+                let now = Instant::now();
+                if last_lag.is_none_or(|t| now.duration_since(t) > max_behind) {
+                    behind_since = Some(now);
+                }
+                last_lag = Some(now);
+                if behind_since.is_some_and(|t| now.duration_since(t) > max_behind) {
                     close = Some((CLOSE_TOO_SLOW, "too slow: behind for too long"));
                     stats.closed_slow.fetch_add(1, Relaxed);
                     break;

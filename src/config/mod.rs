@@ -277,6 +277,9 @@ pub struct ServerSection {
     pub request_timeout_s: f64,
     /// A stream client behind (lagging) longer than this is closed, s.
     pub ws_max_behind_s: f64,
+    /// Kernel send buffer per connection, bytes (4096 to 16777216): what a client that stops
+    /// reading can hide before it counts as behind.
+    pub send_buffer_bytes: u32,
     /// Origins allowed by CORS (`https://host:port`, or `*`); empty = CORS off.
     pub cors_origins: Vec<String>,
 }
@@ -291,6 +294,7 @@ impl Default for ServerSection {
             max_ws_clients: 32,
             request_timeout_s: 10.0,
             ws_max_behind_s: 5.0,
+            send_buffer_bytes: 128 * 1024,
             cors_origins: Vec::new(),
         }
     }
@@ -518,6 +522,13 @@ impl Config {
             0.1,
             3600.0,
             " s",
+        )?;
+        range(
+            "server.send_buffer_bytes",
+            f64::from(srv.send_buffer_bytes),
+            4096.0,
+            16_777_216.0,
+            " bytes",
         )?;
         range(
             "server.ws_max_behind_s",
