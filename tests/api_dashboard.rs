@@ -94,7 +94,11 @@ token = "{TOKEN}"
     );
     let cfg = Config::parse(&text, "dashboard").unwrap();
     let handle = pipeline::start(&cfg).unwrap();
-    let state = ApiState::new(handle.clone(), &cfg.server, cfg.server.load_token().unwrap());
+    let state = ApiState::new(
+        handle.clone(),
+        &cfg.server,
+        cfg.server.load_token().unwrap(),
+    );
     let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
@@ -109,7 +113,11 @@ token = "{TOKEN}"
     })
     .await
     .unwrap();
-    assert_eq!(element_text(&dom, "ws-state"), Some("live"), "stream connected");
+    assert_eq!(
+        element_text(&dom, "ws-state"),
+        Some("live"),
+        "stream connected"
+    );
     let samples: u64 = element_text(&dom, "sample-count").unwrap().parse().unwrap();
     assert!(samples > 0, "the plots received samples");
     assert!(dom.contains("<canvas"), "a plot per target");
@@ -123,7 +131,10 @@ token = "{TOKEN}"
         .unwrap();
     let img = image::open(&shot).unwrap();
     assert_eq!((img.width(), img.height()), (1280, 900));
-    eprintln!("{samples} samples plotted; screenshot at {}", shot.display());
+    eprintln!(
+        "{samples} samples plotted; screenshot at {}",
+        shot.display()
+    );
 
     let _ = stop_tx.send(());
     let _ = tokio::time::timeout(Duration::from_secs(5), server).await;

@@ -51,22 +51,35 @@ fn router(h: &Handle, cfg: &Config) -> Router {
     api::app(ApiState::new(h.clone(), &cfg.server, token))
 }
 
-async fn get(app: &Router, uri: &str, auth: Option<&str>) -> (StatusCode, axum::http::HeaderMap, Vec<u8>) {
+async fn get(
+    app: &Router,
+    uri: &str,
+    auth: Option<&str>,
+) -> (StatusCode, axum::http::HeaderMap, Vec<u8>) {
     let mut req = Request::get(uri);
     if let Some(t) = auth {
         req = req.header(header::AUTHORIZATION, format!("Bearer {t}"));
     }
-    let resp = app.clone().oneshot(req.body(Body::empty()).unwrap()).await.unwrap();
+    let resp = app
+        .clone()
+        .oneshot(req.body(Body::empty()).unwrap())
+        .await
+        .unwrap();
     let status = resp.status();
     let headers = resp.headers().clone();
-    let body = axum::body::to_bytes(resp.into_body(), 64 << 20).await.unwrap();
+    let body = axum::body::to_bytes(resp.into_body(), 64 << 20)
+        .await
+        .unwrap();
     (status, headers, body.to_vec())
 }
 
 async fn get_json(app: &Router, uri: &str, auth: Option<&str>) -> (StatusCode, Value) {
     let (s, h, b) = get(app, uri, auth).await;
     assert!(
-        h[header::CONTENT_TYPE].to_str().unwrap().starts_with("application/json"),
+        h[header::CONTENT_TYPE]
+            .to_str()
+            .unwrap()
+            .starts_with("application/json"),
         "{uri}: {:?}",
         h[header::CONTENT_TYPE]
     );
@@ -80,7 +93,11 @@ async fn rest_endpoints_answer_json() {
     let app = router(&h, &cfg);
 
     let (s, j) = get_json(&app, "/api/v1/health", None).await;
-    let want = if j["status"] == "ok" { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    let want = if j["status"] == "ok" {
+        StatusCode::OK
+    } else {
+        StatusCode::SERVICE_UNAVAILABLE
+    };
     assert_eq!(s, want, "{j}");
     assert!(["ok", "degraded", "down"].contains(&j["status"].as_str().unwrap()));
     assert_eq!(j["sources"][0]["state"], "up");
@@ -115,11 +132,27 @@ async fn rest_endpoints_answer_json() {
     let n = j["count"].as_u64().unwrap();
     assert!((1..=8).contains(&n), "{j}");
     let pts = j["points"].as_array().unwrap();
-    assert!(pts.windows(2).all(|w| w[0]["t_ms"].as_i64() <= w[1]["t_ms"].as_i64()));
+    assert!(pts
+        .windows(2)
+        .all(|w| w[0]["t_ms"].as_i64() <= w[1]["t_ms"].as_i64()));
     let t0 = pts[0]["t_ms"].as_i64().unwrap();
-    let (_, j) = get_json(&app, &format!("/api/v1/targets/span-1/history?from={}&to={}", t0 + 1_000_000, t0 + 2_000_000), None).await;
+    let (_, j) = get_json(
+        &app,
+        &format!(
+            "/api/v1/targets/span-1/history?from={}&to={}",
+            t0 + 1_000_000,
+            t0 + 2_000_000
+        ),
+        None,
+    )
+    .await;
     assert_eq!(j["count"], 0);
-    for bad in ["max_points=2", "max_points=abc", "from=10&to=5", "colour=red"] {
+    for bad in [
+        "max_points=2",
+        "max_points=abc",
+        "from=10&to=5",
+        "colour=red",
+    ] {
         let (s, j) = get_json(&app, &format!("/api/v1/targets/span-1/history?{bad}"), None).await;
         assert_eq!(s, StatusCode::BAD_REQUEST, "{bad}: {j}");
         assert!(j["error"].is_string());
@@ -136,17 +169,27 @@ async fn rest_endpoints_answer_json() {
     assert_eq!(j["error"], "route not found");
     let resp = app
         .clone()
-        .oneshot(Request::post("/api/v1/targets").body(Body::empty()).unwrap())
+        .oneshot(
+            Request::post("/api/v1/targets")
+                .body(Body::empty())
+                .unwrap(),
+        )
         .await
         .unwrap();
     assert_eq!(resp.status(), StatusCode::METHOD_NOT_ALLOWED);
 
     let (s, hd, body) = get(&app, "/", None).await;
     assert_eq!(s, StatusCode::OK);
-    assert!(hd[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/html"));
+    assert!(hd[header::CONTENT_TYPE]
+        .to_str()
+        .unwrap()
+        .starts_with("text/html"));
     let page = String::from_utf8(body).unwrap();
     assert!(page.contains("id=\"sample-count\""));
-    assert!(!page.contains("http://") && !page.contains("https://"), "no CDN");
+    assert!(
+        !page.contains("http://") && !page.contains("https://"),
+        "no CDN"
+    );
     h.shutdown(Duration::from_secs(5)).await;
 }
 
@@ -157,7 +200,10 @@ async fn metrics_are_prometheus_text() {
     let app = router(&h, &cfg);
     let (s, hd, body) = get(&app, "/metrics", None).await;
     assert_eq!(s, StatusCode::OK);
-    assert!(hd[header::CONTENT_TYPE].to_str().unwrap().starts_with("text/plain; version=0.0.4"));
+    assert!(hd[header::CONTENT_TYPE]
+        .to_str()
+        .unwrap()
+        .starts_with("text/plain; version=0.0.4"));
     let text = String::from_utf8(body).unwrap();
     for name in [
         "dispwatch_frames_produced_total",
@@ -178,7 +224,10 @@ async fn metrics_are_prometheus_text() {
     // Every sample line is `name{labels} value` with a number Prometheus can parse.
     for line in text.lines().filter(|l| !l.starts_with('#')) {
         let v = line.rsplit(' ').next().unwrap();
-        assert!(v.parse::<f64>().is_ok() || ["NaN", "+Inf", "-Inf"].contains(&v), "{line}");
+        assert!(
+            v.parse::<f64>().is_ok() || ["NaN", "+Inf", "-Inf"].contains(&v),
+            "{line}"
+        );
         assert!(line.starts_with("dispwatch_"), "{line}");
     }
     h.shutdown(Duration::from_secs(5)).await;
@@ -197,7 +246,10 @@ async fn snapshot_draws_targets_on_the_frame() {
     // The reference region is outlined in blue, and every target in a status colour.
     assert_eq!(img.get_pixel(260, 180).0, [40, 120, 255]);
     let status_colours = [[40, 200, 60], [255, 176, 0], [230, 30, 30]];
-    let coloured = img.pixels().filter(|p| status_colours.contains(&p.0)).count();
+    let coloured = img
+        .pixels()
+        .filter(|p| status_colours.contains(&p.0))
+        .count();
     assert!(coloured > 4 * 40, "target outlines drawn ({coloured} px)");
     let (s, hd, body) = get(&app, "/api/v1/snapshot.jpg", None).await;
     assert_eq!(s, StatusCode::OK);
@@ -215,10 +267,13 @@ async fn a_dead_source_is_down_and_has_no_snapshot() {
     let cfg = Config::parse(&text, "dead").unwrap();
     let h = pipeline::start(&cfg).unwrap();
     let mut rx = h.watch_source();
-    tokio::time::timeout(Duration::from_secs(10), rx.wait_for(|s| s.state == pipeline::SourceState::Down))
-        .await
-        .unwrap()
-        .unwrap();
+    tokio::time::timeout(
+        Duration::from_secs(10),
+        rx.wait_for(|s| s.state == pipeline::SourceState::Down),
+    )
+    .await
+    .unwrap()
+    .unwrap();
     let app = router(&h, &cfg);
     let (s, j) = get_json(&app, "/api/v1/health", None).await;
     assert_eq!(s, StatusCode::SERVICE_UNAVAILABLE);
@@ -247,7 +302,13 @@ async fn token_guards_everything_but_health() {
             continue;
         }
         let uri = path.replace("{id}", "span-1");
-        for auth in [None, Some("wrong"), Some("correct horsf"), Some("correct hors"), Some("")] {
+        for auth in [
+            None,
+            Some("wrong"),
+            Some("correct horsf"),
+            Some("correct hors"),
+            Some(""),
+        ] {
             let (s, hd, body) = get(&app, &uri, auth).await;
             assert_eq!(s, StatusCode::UNAUTHORIZED, "{uri} with {auth:?}");
             assert_eq!(hd[header::WWW_AUTHENTICATE], "Bearer");
@@ -259,7 +320,12 @@ async fn token_guards_everything_but_health() {
     assert_eq!(s, StatusCode::OK);
     let (s, _, _) = get(&app, "/metrics?token=correct%20horse", None).await;
     assert_eq!(s, StatusCode::OK);
-    let (s, _, _) = get(&app, "/api/v1/targets/span-1/history?token=correct+horse&max_points=10", None).await;
+    let (s, _, _) = get(
+        &app,
+        "/api/v1/targets/span-1/history?token=correct+horse&max_points=10",
+        None,
+    )
+    .await;
     assert_eq!(s, StatusCode::OK);
     h.shutdown(Duration::from_secs(5)).await;
 }
@@ -274,7 +340,10 @@ async fn cors_is_off_unless_configured() {
         .body(Body::empty())
         .unwrap();
     let resp = app.clone().oneshot(req).await.unwrap();
-    assert!(resp.headers().get(header::ACCESS_CONTROL_ALLOW_ORIGIN).is_none());
+    assert!(resp
+        .headers()
+        .get(header::ACCESS_CONTROL_ALLOW_ORIGIN)
+        .is_none());
 
     let cfg = config("cors_origins = [\"http://dash.local\"]\ntoken = \"t\"");
     let app = router(&h, &cfg);
@@ -285,7 +354,10 @@ async fn cors_is_off_unless_configured() {
         .unwrap();
     let resp = app.clone().oneshot(pre).await.unwrap();
     assert_eq!(resp.status(), StatusCode::NO_CONTENT);
-    assert_eq!(resp.headers()[header::ACCESS_CONTROL_ALLOW_ORIGIN], "http://dash.local");
+    assert_eq!(
+        resp.headers()[header::ACCESS_CONTROL_ALLOW_ORIGIN],
+        "http://dash.local"
+    );
     let req = Request::get("/api/v1/targets")
         .header(header::ORIGIN, "http://other")
         .header(header::AUTHORIZATION, "Bearer t")
@@ -293,7 +365,10 @@ async fn cors_is_off_unless_configured() {
         .unwrap();
     let resp = app.clone().oneshot(req).await.unwrap();
     assert_eq!(resp.status(), StatusCode::OK);
-    assert!(resp.headers().get(header::ACCESS_CONTROL_ALLOW_ORIGIN).is_none());
+    assert!(resp
+        .headers()
+        .get(header::ACCESS_CONTROL_ALLOW_ORIGIN)
+        .is_none());
     h.shutdown(Duration::from_secs(5)).await;
 }
 
@@ -307,14 +382,27 @@ async fn every_route_is_documented_and_served() {
     assert_eq!(doc, dispwatch::api::openapi_document());
     let paths = doc["paths"].as_object().unwrap();
     for (method, path) in ROUTES {
-        let op = &paths.get(*path).unwrap_or_else(|| panic!("{path} not in openapi.json"))[method.to_lowercase()];
-        assert!(op["summary"].is_string() && op["responses"].is_object(), "{path}");
+        let op = &paths
+            .get(*path)
+            .unwrap_or_else(|| panic!("{path} not in openapi.json"))[method.to_lowercase()];
+        assert!(
+            op["summary"].is_string() && op["responses"].is_object(),
+            "{path}"
+        );
         // The route exists in the router: a 404 here would be the fallback's.
         let (s, _, body) = get(&app, &path.replace("{id}", "span-1"), None).await;
-        assert_ne!(s, StatusCode::NOT_FOUND, "{path}: {}", String::from_utf8_lossy(&body));
+        assert_ne!(
+            s,
+            StatusCode::NOT_FOUND,
+            "{path}: {}",
+            String::from_utf8_lossy(&body)
+        );
     }
     for p in paths.keys() {
-        assert!(ROUTES.iter().any(|(_, r)| r == p), "{p} documented but not routed");
+        assert!(
+            ROUTES.iter().any(|(_, r)| r == p),
+            "{p} documented but not routed"
+        );
     }
     h.shutdown(Duration::from_secs(5)).await;
 }

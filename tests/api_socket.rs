@@ -60,7 +60,11 @@ struct Server {
 
 async fn start(cfg: &Config) -> Server {
     let handle = pipeline::start(cfg).unwrap();
-    let state = ApiState::new(handle.clone(), &cfg.server, cfg.server.load_token().unwrap());
+    let state = ApiState::new(
+        handle.clone(),
+        &cfg.server,
+        cfg.server.load_token().unwrap(),
+    );
     let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (tx, rx) = oneshot::channel::<()>();
@@ -79,14 +83,19 @@ async fn start(cfg: &Config) -> Server {
 /// One HTTP/1.1 GET on a fresh connection: (status, body).
 async fn http_get(addr: SocketAddr, path: &str, token: Option<&str>) -> (u16, String) {
     let mut s = TcpStream::connect(addr).await.unwrap();
-    let auth = token.map(|t| format!("Authorization: Bearer {t}\r\n")).unwrap_or_default();
+    let auth = token
+        .map(|t| format!("Authorization: Bearer {t}\r\n"))
+        .unwrap_or_default();
     let req = format!("GET {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n{auth}\r\n");
     s.write_all(req.as_bytes()).await.unwrap();
     let mut out = Vec::new();
     s.read_to_end(&mut out).await.unwrap();
     let text = String::from_utf8_lossy(&out).to_string();
     let code = text.split(' ').nth(1).unwrap().parse().unwrap();
-    let body = text.split_once("\r\n\r\n").map(|b| b.1.to_string()).unwrap_or_default();
+    let body = text
+        .split_once("\r\n\r\n")
+        .map(|b| b.1.to_string())
+        .unwrap_or_default();
     (code, body)
 }
 
@@ -105,16 +114,25 @@ async fn slow_client(addr: SocketAddr) -> Ws {
 
 type Ws = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<TcpStream>>;
 
-fn ws_request(addr: SocketAddr, query: &str, token: Option<&str>) -> tokio_tungstenite::tungstenite::handshake::client::Request {
-    let mut req = format!("ws://{addr}/api/v1/stream{query}").into_client_request().unwrap();
+fn ws_request(
+    addr: SocketAddr,
+    query: &str,
+    token: Option<&str>,
+) -> tokio_tungstenite::tungstenite::handshake::client::Request {
+    let mut req = format!("ws://{addr}/api/v1/stream{query}")
+        .into_client_request()
+        .unwrap();
     if let Some(t) = token {
-        req.headers_mut().insert("authorization", format!("Bearer {t}").parse().unwrap());
+        req.headers_mut()
+            .insert("authorization", format!("Bearer {t}").parse().unwrap());
     }
     req
 }
 
 async fn ws_connect(addr: SocketAddr, query: &str, token: Option<&str>) -> Result<Ws, WsError> {
-    tokio_tungstenite::connect_async(ws_request(addr, query, token)).await.map(|(ws, _)| ws)
+    tokio_tungstenite::connect_async(ws_request(addr, query, token))
+        .await
+        .map(|(ws, _)| ws)
 }
 
 async fn next_json<S>(ws: &mut S) -> Option<Value>
@@ -122,7 +140,10 @@ where
     S: futures_util::Stream<Item = Result<Message, WsError>> + Unpin,
 {
     loop {
-        match tokio::time::timeout(Duration::from_secs(10), ws.next()).await.ok()?? {
+        match tokio::time::timeout(Duration::from_secs(10), ws.next())
+            .await
+            .ok()??
+        {
             Ok(Message::Text(t)) => return Some(serde_json::from_str(&t).unwrap()),
             Ok(Message::Close(_)) | Err(_) => return None,
             Ok(_) => continue,
@@ -163,14 +184,19 @@ async fn stream_auth_and_a_slow_client() {
     assert_eq!(http_get(addr, "/api/v1/targets", Some(TOKEN)).await.0, 200);
     match ws_connect(addr, "", None).await {
         Err(WsError::Http(r)) => assert_eq!(r.status(), 401),
-        other => panic!("unauthenticated stream must be refused, got {:?}", other.map(|_| ())),
+        other => panic!(
+            "unauthenticated stream must be refused, got {:?}",
+            other.map(|_| ())
+        ),
     }
     match ws_connect(addr, "?hz=0", Some(TOKEN)).await {
         Err(WsError::Http(r)) => assert_eq!(r.status(), 400),
         other => panic!("hz=0 must be refused, got {:?}", other.map(|_| ())),
     }
     // Browsers pass the token in the query.
-    let mut q = ws_connect(addr, &format!("?token={TOKEN}&targets=span-2"), None).await.unwrap();
+    let mut q = ws_connect(addr, &format!("?token={TOKEN}&targets=span-2"), None)
+        .await
+        .unwrap();
     assert_eq!(next_json(&mut q).await.unwrap()["type"], "hello");
     drop(q);
 
@@ -182,15 +208,23 @@ async fn stream_auth_and_a_slow_client() {
     let got = collect_for(&mut all, Duration::from_millis(500)).await;
     assert!(got.len() > 20, "samples arrive ({})", got.len());
     assert!(got.iter().any(|s| s["name"] == "span-1") && got.iter().any(|s| s["name"] == "span-2"));
-    assert!(got.iter().all(|s| s["dx_mm"].is_number() && s["status"].is_string()));
+    assert!(got
+        .iter()
+        .all(|s| s["dx_mm"].is_number() && s["status"].is_string()));
     drop(all);
 
     // Filtered and decimated.
-    let mut fast = ws_connect(addr, "?targets=span-1&hz=20", Some(TOKEN)).await.unwrap();
+    let mut fast = ws_connect(addr, "?targets=span-1&hz=20", Some(TOKEN))
+        .await
+        .unwrap();
     next_json(&mut fast).await.unwrap();
     let got = collect_for(&mut fast, Duration::from_secs(1)).await;
     assert!(got.iter().all(|s| s["name"] == "span-1"));
-    assert!((8..=30).contains(&got.len()), "about 20 samples in 1 s at hz=20, got {}", got.len());
+    assert!(
+        (8..=30).contains(&got.len()),
+        "about 20 samples in 1 s at hz=20, got {}",
+        got.len()
+    );
 
     // Two slow clients with small receive buffers: one stops reading (stuck), one reads far
     // slower than the 600 samples/s (behind). Both must be closed in bounded time.
@@ -209,7 +243,10 @@ async fn stream_auth_and_a_slow_client() {
         // Drain what the kernel still holds; the stream must end soon after.
         let t = Instant::now();
         loop {
-            assert!(t.elapsed() < Duration::from_secs(15), "a stuck client was never closed");
+            assert!(
+                t.elapsed() < Duration::from_secs(15),
+                "a stuck client was never closed"
+            );
             match tokio::time::timeout(Duration::from_secs(10), stuck.next()).await {
                 Ok(Some(Ok(Message::Close(_)))) | Ok(Some(Err(_))) | Ok(None) => break,
                 Ok(Some(Ok(_))) => {}
@@ -250,16 +287,33 @@ async fn stream_auth_and_a_slow_client() {
     assert!(matches!(code, None | Some(CloseCode::Policy)), "{code:?}");
     assert!(closed_after < Duration::from_secs(30));
     let drained = stuck_task.await.unwrap();
-    assert!(drained < Duration::from_secs(10), "stuck client closed ({drained:?})");
+    assert!(
+        drained < Duration::from_secs(10),
+        "stuck client closed ({drained:?})"
+    );
     let (fast_n, mut fast) = fast_task.await.unwrap();
-    assert!(fast_n >= 20, "the fast client was not slowed ({fast_n} in 3 s at hz=20)");
+    assert!(
+        fast_n >= 20,
+        "the fast client was not slowed ({fast_n} in 3 s at hz=20)"
+    );
     let tracked = srv.handle.counters().tracked - tracked0;
-    assert!(tracked as f64 > 300.0 * 2.0 * 0.3, "the tracker was not slowed ({tracked} frames)");
+    assert!(
+        tracked as f64 > 300.0 * 2.0 * 0.3,
+        "the tracker was not slowed ({tracked} frames)"
+    );
     let stats = srv.state.handle().counters();
     assert!(stats.lagged > 0);
     let (_, metrics) = http_get(addr, "/metrics", Some(TOKEN)).await;
     let value = |name: &str| -> f64 {
-        metrics.lines().find(|l| l.starts_with(&format!("{name} "))).unwrap().rsplit(' ').next().unwrap().parse().unwrap()
+        metrics
+            .lines()
+            .find(|l| l.starts_with(&format!("{name} ")))
+            .unwrap()
+            .rsplit(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
     };
     assert!(value("dispwatch_ws_closed_slow_total") >= 2.0, "{metrics}");
     assert!(value("dispwatch_ws_lag_notices_total") >= 1.0);
@@ -277,7 +331,11 @@ async fn stream_auth_and_a_slow_client() {
     }
     assert_eq!(code, Some(CloseCode::Away));
     drop(fast);
-    tokio::time::timeout(Duration::from_secs(5), srv.task).await.unwrap().unwrap().unwrap();
+    tokio::time::timeout(Duration::from_secs(5), srv.task)
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
     srv.handle.shutdown(Duration::from_secs(5)).await;
 }
 
@@ -294,7 +352,10 @@ async fn stream_clients_and_connections_are_capped() {
             let body = String::from_utf8(r.body().clone().unwrap_or_default()).unwrap();
             assert!(body.contains("too many stream clients"), "{body}");
         }
-        other => panic!("a second stream client must be refused, got {:?}", other.map(|_| ())),
+        other => panic!(
+            "a second stream client must be refused, got {:?}",
+            other.map(|_| ())
+        ),
     }
     futures_util::SinkExt::close(&mut first).await.unwrap();
     drop(first);
@@ -303,7 +364,9 @@ async fn stream_clients_and_connections_are_capped() {
     let mut again = loop {
         match ws_connect(addr, "", Some(TOKEN)).await {
             Ok(ws) => break ws,
-            Err(_) if t0.elapsed() < Duration::from_secs(5) => tokio::time::sleep(Duration::from_millis(50)).await,
+            Err(_) if t0.elapsed() < Duration::from_secs(5) => {
+                tokio::time::sleep(Duration::from_millis(50)).await
+            }
             Err(e) => panic!("slot not released: {e}"),
         }
     };
@@ -325,7 +388,10 @@ async fn stream_clients_and_connections_are_capped() {
     assert!(!waiting.is_finished(), "a 4th connection must wait");
     assert_eq!(open.load(Ordering::Relaxed), 3);
     idle.pop();
-    let (code, _) = tokio::time::timeout(Duration::from_secs(5), waiting).await.unwrap().unwrap();
+    let (code, _) = tokio::time::timeout(Duration::from_secs(5), waiting)
+        .await
+        .unwrap()
+        .unwrap();
     assert!(code == 200 || code == 503);
     srv.handle.shutdown(Duration::from_secs(5)).await;
 }

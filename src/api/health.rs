@@ -57,15 +57,14 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
         })
         .collect();
     let hb = h.heartbeat_age();
-    let overall = if matches!(src.state, SourceState::Down | SourceState::Ended)
-        || hb > HEARTBEAT_STALE
-    {
-        "down"
-    } else if src.state == SourceState::Starting || any_bad_target {
-        "degraded"
-    } else {
-        "ok"
-    };
+    let overall =
+        if matches!(src.state, SourceState::Down | SourceState::Ended) || hb > HEARTBEAT_STALE {
+            "down"
+        } else if src.state == SourceState::Starting || any_bad_target {
+            "degraded"
+        } else {
+            "ok"
+        };
     let cfg = h.config();
     let stats = state.stream_stats();
     let doc = json!({

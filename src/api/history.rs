@@ -70,7 +70,13 @@ impl History {
     }
 
     /// The samples of `name` with `from_ms <= t_ms <= to_ms`, at most `max_points` of them.
-    pub fn query(&self, name: &str, from_ms: i64, to_ms: i64, max_points: usize) -> Vec<HistoryPoint> {
+    pub fn query(
+        &self,
+        name: &str,
+        from_ms: i64,
+        to_ms: i64,
+        max_points: usize,
+    ) -> Vec<HistoryPoint> {
         let w = self.windows.lock().unwrap_or_else(|p| p.into_inner());
         let Some(q) = w.get(name) else {
             return Vec::new();
@@ -82,7 +88,13 @@ impl History {
             return Vec::new();
         }
         let (a, b) = q.as_slices();
-        let run: Vec<HistoryPoint> = a.iter().chain(b).skip(start).take(end - start).copied().collect();
+        let run: Vec<HistoryPoint> = a
+            .iter()
+            .chain(b)
+            .skip(start)
+            .take(end - start)
+            .copied()
+            .collect();
         drop(w);
         downsample(&run, max_points, |p| (p.dx_px, p.dy_px))
     }
@@ -105,7 +117,11 @@ impl History {
 /// equal buckets and each bucket keeps the points holding its minimum and maximum of both
 /// values (`value` gives them; NaN never wins), so every peak of either value survives.
 /// Input no longer than `max_points` comes back whole; `max_points < 4` is treated as 4.
-pub fn downsample<T: Copy>(points: &[T], max_points: usize, value: impl Fn(&T) -> (f64, f64)) -> Vec<T> {
+pub fn downsample<T: Copy>(
+    points: &[T],
+    max_points: usize,
+    value: impl Fn(&T) -> (f64, f64),
+) -> Vec<T> {
     let max_points = max_points.max(4);
     if points.len() <= max_points {
         return points.to_vec();
@@ -124,7 +140,11 @@ pub fn downsample<T: Copy>(points: &[T], max_points: usize, value: impl Fn(&T) -
             let (x, y) = value(p);
             let cand = [x, x, y, y];
             for k in 0..4 {
-                let better = if k % 2 == 0 { cand[k] < val[k] } else { cand[k] > val[k] };
+                let better = if k % 2 == 0 {
+                    cand[k] < val[k]
+                } else {
+                    cand[k] > val[k]
+                };
                 if better || (val[k].is_nan() && !cand[k].is_nan()) {
                     ext[k] = i;
                     val[k] = cand[k];
@@ -165,7 +185,10 @@ mod tests {
             let d = downsample(&s, max, |p| p.1);
             assert!(d.len() <= max, "{} > {max}", d.len());
             assert!(d.len() >= max / 4);
-            assert!(d.windows(2).all(|w| w[0].0 < w[1].0), "order kept, no duplicates");
+            assert!(
+                d.windows(2).all(|w| w[0].0 < w[1].0),
+                "order kept, no duplicates"
+            );
         }
     }
 
@@ -179,7 +202,9 @@ mod tests {
         assert!(d.contains(&(9.0, 0.0)));
         assert!(d.contains(&(0.0, -5.0)));
         assert!(d.contains(&(-3.0, 4.0)));
-        let (mx, mn) = d.iter().fold((f64::MIN, f64::MAX), |a, p| (a.0.max(p.0), a.1.min(p.1)));
+        let (mx, mn) = d
+            .iter()
+            .fold((f64::MIN, f64::MAX), |a, p| (a.0.max(p.0), a.1.min(p.1)));
         assert_eq!((mx, mn), (9.0, -5.0));
     }
 
@@ -210,9 +235,15 @@ mod tests {
             });
         }
         let all = h.query("a", i64::MIN, i64::MAX, 100);
-        assert_eq!(all.iter().map(|p| p.frame_index).collect::<Vec<_>>(), [3, 4, 5, 6, 7]);
+        assert_eq!(
+            all.iter().map(|p| p.frame_index).collect::<Vec<_>>(),
+            [3, 4, 5, 6, 7]
+        );
         let some = h.query("a", 1040, 1060, 100);
-        assert_eq!(some.iter().map(|p| p.frame_index).collect::<Vec<_>>(), [4, 5, 6]);
+        assert_eq!(
+            some.iter().map(|p| p.frame_index).collect::<Vec<_>>(),
+            [4, 5, 6]
+        );
         assert!(h.query("a", 2000, 3000, 100).is_empty());
         assert!(h.query("nope", i64::MIN, i64::MAX, 100).is_empty());
     }

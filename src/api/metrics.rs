@@ -38,60 +38,206 @@ pub(crate) fn render(state: &ApiState) -> String {
     let src = h.source_status();
     let st = state.stream_stats();
     let mut o = Out(String::with_capacity(4096));
-    o.one("dispwatch_frames_produced_total", "counter", "Frames the source delivered.", c.produced as f64);
-    o.one("dispwatch_frames_tracked_total", "counter", "Frames the tracker finished.", c.tracked as f64);
-    o.one("dispwatch_frames_dropped_total", "counter", "Frames evicted unseen from the ring.", c.dropped as f64);
-    o.one("dispwatch_ring_frames", "gauge", "Frames waiting in the ring.", c.ring_len as f64);
-    o.one("dispwatch_ring_capacity_frames", "gauge", "Capacity of the ring.", c.ring_capacity as f64);
-    o.one("dispwatch_tracker_errors_total", "counter", "Frames the tracker could not use.", c.tracker_errors as f64);
-    o.one("dispwatch_reselections_total", "counter", "Feature point reselections after a loss.", c.reselections as f64);
-    o.one("dispwatch_source_up", "gauge", "1 when the source delivers frames.", f64::from(u8::from(src.state == SourceState::Up)));
-    o.one("dispwatch_source_fps", "gauge", "Frames per second measured over the last second.", src.fps);
-    o.one("dispwatch_source_reconnects_total", "counter", "Times the source was reopened after a failure.", src.restarts as f64);
-    o.one("dispwatch_tracker_heartbeat_age_seconds", "gauge", "Time since the tracker loop last turned.", h.heartbeat_age().as_secs_f64());
-    o.one("dispwatch_stream_lagged_batches_total", "counter", "Sample batches slow stream subscribers missed.", c.lagged as f64);
-    o.one("dispwatch_ws_clients", "gauge", "WebSocket stream clients connected.", st.clients.load(Relaxed) as f64);
-    o.one("dispwatch_ws_lag_notices_total", "counter", "Lag notices sent to WebSocket clients.", st.lag_notices.load(Relaxed) as f64);
-    o.one("dispwatch_ws_skipped_batches_total", "counter", "Batches WebSocket clients skipped by lagging.", st.skipped.load(Relaxed) as f64);
-    o.one("dispwatch_ws_closed_slow_total", "counter", "WebSocket clients closed for staying behind.", st.closed_slow.load(Relaxed) as f64);
-    o.one("dispwatch_http_connections", "gauge", "HTTP connections open.", state.connections().load(Relaxed) as f64);
+    o.one(
+        "dispwatch_frames_produced_total",
+        "counter",
+        "Frames the source delivered.",
+        c.produced as f64,
+    );
+    o.one(
+        "dispwatch_frames_tracked_total",
+        "counter",
+        "Frames the tracker finished.",
+        c.tracked as f64,
+    );
+    o.one(
+        "dispwatch_frames_dropped_total",
+        "counter",
+        "Frames evicted unseen from the ring.",
+        c.dropped as f64,
+    );
+    o.one(
+        "dispwatch_ring_frames",
+        "gauge",
+        "Frames waiting in the ring.",
+        c.ring_len as f64,
+    );
+    o.one(
+        "dispwatch_ring_capacity_frames",
+        "gauge",
+        "Capacity of the ring.",
+        c.ring_capacity as f64,
+    );
+    o.one(
+        "dispwatch_tracker_errors_total",
+        "counter",
+        "Frames the tracker could not use.",
+        c.tracker_errors as f64,
+    );
+    o.one(
+        "dispwatch_reselections_total",
+        "counter",
+        "Feature point reselections after a loss.",
+        c.reselections as f64,
+    );
+    o.one(
+        "dispwatch_source_up",
+        "gauge",
+        "1 when the source delivers frames.",
+        f64::from(u8::from(src.state == SourceState::Up)),
+    );
+    o.one(
+        "dispwatch_source_fps",
+        "gauge",
+        "Frames per second measured over the last second.",
+        src.fps,
+    );
+    o.one(
+        "dispwatch_source_reconnects_total",
+        "counter",
+        "Times the source was reopened after a failure.",
+        src.restarts as f64,
+    );
+    o.one(
+        "dispwatch_tracker_heartbeat_age_seconds",
+        "gauge",
+        "Time since the tracker loop last turned.",
+        h.heartbeat_age().as_secs_f64(),
+    );
+    o.one(
+        "dispwatch_stream_lagged_batches_total",
+        "counter",
+        "Sample batches slow stream subscribers missed.",
+        c.lagged as f64,
+    );
+    o.one(
+        "dispwatch_ws_clients",
+        "gauge",
+        "WebSocket stream clients connected.",
+        st.clients.load(Relaxed) as f64,
+    );
+    o.one(
+        "dispwatch_ws_lag_notices_total",
+        "counter",
+        "Lag notices sent to WebSocket clients.",
+        st.lag_notices.load(Relaxed) as f64,
+    );
+    o.one(
+        "dispwatch_ws_skipped_batches_total",
+        "counter",
+        "Batches WebSocket clients skipped by lagging.",
+        st.skipped.load(Relaxed) as f64,
+    );
+    o.one(
+        "dispwatch_ws_closed_slow_total",
+        "counter",
+        "WebSocket clients closed for staying behind.",
+        st.closed_slow.load(Relaxed) as f64,
+    );
+    o.one(
+        "dispwatch_http_connections",
+        "gauge",
+        "HTTP connections open.",
+        state.connections().load(Relaxed) as f64,
+    );
     // Webhooks come with the alarm issue; the series exists so dashboards can be built now.
-    o.one("dispwatch_webhook_deliveries_total", "counter", "Alarm webhook deliveries (none until alarms are configured).", 0.0);
-    o.one("dispwatch_uptime_seconds", "gauge", "Time since the API started.", state.uptime().as_secs_f64());
+    o.one(
+        "dispwatch_webhook_deliveries_total",
+        "counter",
+        "Alarm webhook deliveries (none until alarms are configured).",
+        0.0,
+    );
+    o.one(
+        "dispwatch_uptime_seconds",
+        "gauge",
+        "Time since the API started.",
+        state.uptime().as_secs_f64(),
+    );
 
     let batch = h.latest().borrow().clone();
     let samples = batch.as_ref().map(|b| b.samples.as_slice()).unwrap_or(&[]);
-    o.head("dispwatch_target_displacement_mm", "gauge", "Latest displacement per target and axis, mm (scaled targets only).");
+    o.head(
+        "dispwatch_target_displacement_mm",
+        "gauge",
+        "Latest displacement per target and axis, mm (scaled targets only).",
+    );
     for s in samples {
         let n = label(&s.name);
         if let (Some(x), Some(y)) = (s.dx_mm, s.dy_mm) {
-            let _ = writeln!(o.0, "dispwatch_target_displacement_mm{{target=\"{n}\",axis=\"x\"}} {x}");
-            let _ = writeln!(o.0, "dispwatch_target_displacement_mm{{target=\"{n}\",axis=\"y\"}} {y}");
+            let _ = writeln!(
+                o.0,
+                "dispwatch_target_displacement_mm{{target=\"{n}\",axis=\"x\"}} {x}"
+            );
+            let _ = writeln!(
+                o.0,
+                "dispwatch_target_displacement_mm{{target=\"{n}\",axis=\"y\"}} {y}"
+            );
         }
     }
-    o.head("dispwatch_target_displacement_px", "gauge", "Latest displacement per target and axis, px.");
+    o.head(
+        "dispwatch_target_displacement_px",
+        "gauge",
+        "Latest displacement per target and axis, px.",
+    );
     for s in samples {
         let n = label(&s.name);
-        let _ = writeln!(o.0, "dispwatch_target_displacement_px{{target=\"{n}\",axis=\"x\"}} {}", s.dx_px);
-        let _ = writeln!(o.0, "dispwatch_target_displacement_px{{target=\"{n}\",axis=\"y\"}} {}", s.dy_px);
+        let _ = writeln!(
+            o.0,
+            "dispwatch_target_displacement_px{{target=\"{n}\",axis=\"x\"}} {}",
+            s.dx_px
+        );
+        let _ = writeln!(
+            o.0,
+            "dispwatch_target_displacement_px{{target=\"{n}\",axis=\"y\"}} {}",
+            s.dy_px
+        );
     }
-    o.head("dispwatch_target_status", "gauge", "1 for the target's current status (ok, suspect, lost).");
+    o.head(
+        "dispwatch_target_status",
+        "gauge",
+        "1 for the target's current status (ok, suspect, lost).",
+    );
     for s in samples {
         let n = label(&s.name);
         for st in [Status::Ok, Status::Suspect, Status::Lost] {
             let v = u8::from(s.status == st);
-            let _ = writeln!(o.0, "dispwatch_target_status{{target=\"{n}\",status=\"{}\"}} {v}", st.name());
+            let _ = writeln!(
+                o.0,
+                "dispwatch_target_status{{target=\"{n}\",status=\"{}\"}} {v}",
+                st.name()
+            );
         }
     }
-    o.head("dispwatch_target_zncc", "gauge", "Template correlation of the target's latest frame (NaN when not computed).");
+    o.head(
+        "dispwatch_target_zncc",
+        "gauge",
+        "Template correlation of the target's latest frame (NaN when not computed).",
+    );
     for s in samples {
-        let _ = writeln!(o.0, "dispwatch_target_zncc{{target=\"{}\"}} {}", label(&s.name), prom_f(s.quality.zncc));
+        let _ = writeln!(
+            o.0,
+            "dispwatch_target_zncc{{target=\"{}\"}} {}",
+            label(&s.name),
+            prom_f(s.quality.zncc)
+        );
     }
-    o.head("dispwatch_target_inlier_ratio", "gauge", "Share of the target's feature points that agree.");
+    o.head(
+        "dispwatch_target_inlier_ratio",
+        "gauge",
+        "Share of the target's feature points that agree.",
+    );
     for s in samples {
         let q = s.quality;
-        let r = if q.points > 0 { f64::from(q.inliers) / f64::from(q.points) } else { 0.0 };
-        let _ = writeln!(o.0, "dispwatch_target_inlier_ratio{{target=\"{}\"}} {r}", label(&s.name));
+        let r = if q.points > 0 {
+            f64::from(q.inliers) / f64::from(q.points)
+        } else {
+            0.0
+        };
+        let _ = writeln!(
+            o.0,
+            "dispwatch_target_inlier_ratio{{target=\"{}\"}} {r}",
+            label(&s.name)
+        );
     }
     o.0
 }
@@ -101,7 +247,11 @@ fn prom_f(v: f32) -> String {
     if v.is_nan() {
         "NaN".into()
     } else if v.is_infinite() {
-        if v > 0.0 { "+Inf".into() } else { "-Inf".into() }
+        if v > 0.0 {
+            "+Inf".into()
+        } else {
+            "-Inf".into()
+        }
     } else {
         v.to_string()
     }
@@ -109,7 +259,10 @@ fn prom_f(v: f32) -> String {
 
 pub(crate) async fn metrics(State(state): State<ApiState>) -> impl IntoResponse {
     (
-        [(header::CONTENT_TYPE, "text/plain; version=0.0.4; charset=utf-8")],
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
         render(&state),
     )
 }

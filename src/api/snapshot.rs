@@ -76,7 +76,15 @@ pub(crate) fn render(state: &ApiState) -> Option<RgbImage> {
     let cfg = h.config();
     let mut img = to_rgb(&frame.frame);
     if let Some(r) = cfg.reference_roi {
-        rect(&mut img, r[0].into(), r[1].into(), r[2].into(), r[3].into(), 2, BLUE);
+        rect(
+            &mut img,
+            r[0].into(),
+            r[1].into(),
+            r[2].into(),
+            r[3].into(),
+            2,
+            BLUE,
+        );
     }
     for (i, t) in cfg.targets.iter().enumerate() {
         let s = batch
@@ -103,13 +111,17 @@ async fn encoded(state: ApiState, format: ImageFormat, mime: &'static str) -> Re
     .await;
     match job {
         Ok(Some(Ok(bytes))) => (
-            [(header::CONTENT_TYPE, mime), (header::CACHE_CONTROL, "no-store")],
+            [
+                (header::CONTENT_TYPE, mime),
+                (header::CACHE_CONTROL, "no-store"),
+            ],
             bytes,
         )
             .into_response(),
         Ok(None) => ApiError::NotFound {
             message: "no frame yet".into(),
-        }.into_response(),
+        }
+        .into_response(),
         Ok(Some(Err(e))) => ApiError::Internal {
             detail: format!("snapshot encoding: {e}"),
         }

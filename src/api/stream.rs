@@ -51,7 +51,9 @@ pub(crate) async fn stream(
 ) -> Response {
     let Query(q) = match q {
         Ok(q) => q,
-        Err(e) => return ApiError::bad_request(format!("bad query: {}", e.body_text())).into_response(),
+        Err(e) => {
+            return ApiError::bad_request(format!("bad query: {}", e.body_text())).into_response()
+        }
     };
     let names = state.handle().targets();
     let filter: Option<Vec<String>> = match q.targets.as_deref().map(str::trim) {
@@ -69,10 +71,14 @@ pub(crate) async fn stream(
     };
     let period = match q.hz {
         None => None,
-        Some(hz) if hz.is_finite() && hz > 0.0 && hz <= 1000.0 => Some(Duration::from_secs_f64(1.0 / hz)),
+        Some(hz) if hz.is_finite() && hz > 0.0 && hz <= 1000.0 => {
+            Some(Duration::from_secs_f64(1.0 / hz))
+        }
         Some(hz) => {
-            return ApiError::bad_request(format!("hz {hz} is out of range, expected 0 < hz <= 1000"))
-                .into_response()
+            return ApiError::bad_request(format!(
+                "hz {hz} is out of range, expected 0 < hz <= 1000"
+            ))
+            .into_response()
         }
     };
     let Ok(slot) = state.ws_slots().clone().try_acquire_owned() else {
@@ -160,7 +166,10 @@ async fn client(
                             None => last_sent.push((s.name.to_string(), now)),
                         }
                     }
-                    let text = match serde_json::to_string(&SampleMsg { kind: "sample", sample: s }) {
+                    let text = match serde_json::to_string(&SampleMsg {
+                        kind: "sample",
+                        sample: s,
+                    }) {
                         Ok(t) => t,
                         Err(_) => continue,
                     };
@@ -177,7 +186,11 @@ async fn client(
             code,
             reason: reason.into(),
         };
-        let _ = tokio::time::timeout(Duration::from_secs(1), socket.send(Message::Close(Some(frame)))).await;
+        let _ = tokio::time::timeout(
+            Duration::from_secs(1),
+            socket.send(Message::Close(Some(frame))),
+        )
+        .await;
     }
     stats.clients.fetch_sub(1, Relaxed);
 }

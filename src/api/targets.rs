@@ -67,7 +67,9 @@ pub(crate) async fn latest(
 ) -> Result<Json<Value>, ApiError> {
     let i = index_of(&state, &id)?;
     match latest_of(&state, i) {
-        Value::Null => Err(ApiError::not_found(format!("sample of target '{id}' (none yet)"))),
+        Value::Null => Err(ApiError::not_found(format!(
+            "sample of target '{id}' (none yet)"
+        ))),
         v => Ok(Json(v)),
     }
 }

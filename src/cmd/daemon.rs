@@ -179,7 +179,10 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
     let _ = stop_tx.send(());
     let task = server_task.lock().unwrap_or_else(|p| p.into_inner()).take();
     if let Some(task) = task {
-        if tokio::time::timeout(HTTP_SHUTDOWN_DEADLINE, task).await.is_err() {
+        if tokio::time::timeout(HTTP_SHUTDOWN_DEADLINE, task)
+            .await
+            .is_err()
+        {
             tracing::warn!("HTTP connections did not close within the deadline; exiting anyway");
         }
     }

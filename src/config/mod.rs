@@ -499,7 +499,11 @@ impl Config {
                 "give either token or token_file, not both".into(),
             ));
         }
-        if srv.token.as_ref().is_some_and(|t| t.expose().trim().is_empty()) {
+        if srv
+            .token
+            .as_ref()
+            .is_some_and(|t| t.expose().trim().is_empty())
+        {
             return Err(("server.token".into(), "expected a non-empty token".into()));
         }
         range(
@@ -765,7 +769,10 @@ roi = [100, 100, 64, 64]
         .unwrap();
         assert_eq!(c.server.max_ws_clients, 4);
         assert_eq!(c.server.load_token().unwrap().unwrap().expose(), "s3cret");
-        assert!(!format!("{c:?}").contains("s3cret"), "Debug must hide the token");
+        assert!(
+            !format!("{c:?}").contains("s3cret"),
+            "Debug must hide the token"
+        );
         let e = err(&format!(
             "{BASE}\n[server]\ntoken = \"a\"\ntoken_file = \"/x\"\n"
         ));
