@@ -115,7 +115,9 @@ fn demo_notifies_systemd_and_stops_on_sigterm() {
 fn run_reloads_on_sighup_and_logs_json() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("d.toml");
-    std::fs::write(&cfg, dispwatch::config::DEMO_TOML).unwrap();
+    // Port 0: the HTTP API now binds `[server] listen`, and 8080 may be taken.
+    let demo = dispwatch::config::DEMO_TOML.replace("127.0.0.1:8080", "127.0.0.1:0");
+    std::fs::write(&cfg, &demo).unwrap();
     let mut child = Command::new(BIN)
         .args(["run", "--log-format", "json", "--config"])
         .arg(&cfg)
@@ -142,7 +144,7 @@ fn run_reloads_on_sighup_and_logs_json() {
         }
     };
     wait_for("starting");
-    std::fs::write(&cfg, dispwatch::config::DEMO_TOML.replace("span-3", "pier")).unwrap();
+    std::fs::write(&cfg, demo.replace("span-3", "pier")).unwrap();
     signal(child.id(), "-HUP");
     let v = wait_for("config reloaded");
     assert_eq!(v["level"], "INFO");
