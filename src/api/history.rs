@@ -247,4 +247,24 @@ mod tests {
         assert!(h.query("a", 2000, 3000, 100).is_empty());
         assert!(h.query("nope", i64::MIN, i64::MAX, 100).is_empty());
     }
+
+    proptest::proptest! {
+        #[test]
+        fn downsampling_keeps_extremes_order_and_bound(
+            xs in proptest::collection::vec((-1e3f64..1e3, -1e3f64..1e3), 0..3000),
+            max in 4usize..500,
+        ) {
+            let pts: Vec<(usize, (f64, f64))> = xs.iter().copied().enumerate().collect();
+            let d = downsample(&pts, max, |p| p.1);
+            proptest::prop_assert!(d.len() <= max.max(pts.len().min(max)));
+            proptest::prop_assert!(d.windows(2).all(|w| w[0].0 < w[1].0));
+            // Every extreme of either value survives.
+            let ext = |v: &[(usize, (f64, f64))]| {
+                v.iter().fold([f64::MAX, f64::MIN, f64::MAX, f64::MIN], |e, p| {
+                    [e[0].min(p.1 .0), e[1].max(p.1 .0), e[2].min(p.1 .1), e[3].max(p.1 .1)]
+                })
+            };
+            proptest::prop_assert_eq!(ext(&d), ext(&pts));
+        }
+    }
 }

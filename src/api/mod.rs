@@ -204,3 +204,45 @@ pub async fn serve(
         })
         .await
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+    use axum::body::Body;
+    use axum::http::StatusCode;
+    use tower::ServiceExt;
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn slow_requests_time_out_with_a_json_error() {
+        let text = crate::config::DEMO_TOML.replace(
+            "listen = \"127.0.0.1:8080\"",
+            "listen = \"127.0.0.1:0\"\nrequest_timeout_s = 0.1",
+        );
+        let cfg = crate::config::Config::parse(&text, "t").unwrap();
+        let handle = crate::pipeline::start(&cfg).unwrap();
+        let state = ApiState::new(handle.clone(), &cfg.server, None);
+        let app: Router = Router::new()
+            .route(
+                "/slow",
+                get(|| async {
+                    tokio::time::sleep(Duration::from_secs(30)).await;
+                    "late"
+                }),
+            )
+            .layer(from_fn_with_state(state.clone(), request_timeout))
+            .with_state(state);
+        let t0 = Instant::now();
+        let resp = app
+            .oneshot(Request::get("/slow").body(Body::empty()).unwrap())
+            .await
+            .unwrap();
+        assert!(t0.elapsed() < Duration::from_secs(5));
+        assert_eq!(resp.status(), StatusCode::SERVICE_UNAVAILABLE);
+        let body = axum::body::to_bytes(resp.into_body(), 1024).await.unwrap();
+        let j: serde_json::Value = serde_json::from_slice(&body).unwrap();
+        assert_eq!(j["error"], "request timed out");
+        handle.shutdown(Duration::from_secs(5)).await;
+    }
+}
