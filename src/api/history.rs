@@ -256,7 +256,7 @@ mod tests {
         ) {
             let pts: Vec<(usize, (f64, f64))> = xs.iter().copied().enumerate().collect();
             let d = downsample(&pts, max, |p| p.1);
-            proptest::prop_assert!(d.len() <= max.max(pts.len().min(max)));
+            proptest::prop_assert!(d.len() <= max);
             proptest::prop_assert!(d.windows(2).all(|w| w[0].0 < w[1].0));
             // Every extreme of either value survives.
             let ext = |v: &[(usize, (f64, f64))]| {
