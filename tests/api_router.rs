@@ -178,6 +178,10 @@ async fn rest_endpoints_answer_json() {
         .unwrap();
     assert_eq!(resp.status(), StatusCode::METHOD_NOT_ALLOWED);
 
+    let (s, j) = get_json(&app, "/api/v1/stream", None).await;
+    assert_eq!(s, StatusCode::BAD_REQUEST);
+    assert!(j["error"].as_str().unwrap().contains("WebSocket"));
+
     let (s, hd, body) = get(&app, "/", None).await;
     assert_eq!(s, StatusCode::OK);
     assert!(hd[header::CONTENT_TYPE]

@@ -47,8 +47,12 @@ struct SampleMsg<'a> {
 pub(crate) async fn stream(
     State(state): State<ApiState>,
     q: Result<Query<StreamQuery>, axum::extract::rejection::QueryRejection>,
-    ws: WebSocketUpgrade,
+    ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Response {
+    let Ok(ws) = ws else {
+        return ApiError::bad_request("expected a WebSocket upgrade (GET with Upgrade: websocket)")
+            .into_response();
+    };
     let Query(q) = match q {
         Ok(q) => q,
         Err(e) => {
