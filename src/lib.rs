@@ -8,6 +8,9 @@
 //! - [`pipeline`]: capture thread -> bounded ring -> tracker thread -> fan-out; the service.
 //! - [`api`]: the HTTP API (REST, WebSocket stream, metrics, dashboard) over the pipeline.
 //! - [`cmd`]: subcommand arguments and run functions.
+//!
+//! Arrows point one way: `track` <- `capture` <- `config` <- `pipeline` <- `api` <- `cmd`
+//! (a module uses only those to its left).
 pub mod api;
 pub mod capture;
 pub mod cmd;
