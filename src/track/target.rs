@@ -94,7 +94,9 @@ pub struct Quality {
     pub residual: f32,
     /// Smallest eigenvalue of the LK normal matrix per pixel, median over points (grey²/px²).
     pub min_eig: f32,
-    /// Median forward-backward error, px (NaN when the check is off).
+    /// Median forward-backward error of the windows that were checked, px: only questionable
+    /// windows are (residual above the others', correlation below `ok_zncc`), so 0 means none
+    /// needed it. NaN when the check is off.
     pub fb_error_px: f32,
     /// Distance between the LK result and the ZNCC template cross-check, px (NaN when off).
     pub crosscheck_px: f32,
@@ -307,7 +309,8 @@ impl TargetTracker {
         // Windows keep clear of the region's edge by the smoothing kernel's reach when there is
         // room, so that the background around a target does not bleed into them.
         let edge = (3.0 * params.smooth_sigma_px).ceil() as usize + 1;
-        let edge = if (roi.w.min(roi.h) as usize) > 2 * (half + edge) + 8 {
+        // (Only where room for about three windows across remains.)
+        let edge = if (roi.w.min(roi.h) as usize) > 2 * (half + edge) + 2 * half {
             edge
         } else {
             0
@@ -681,7 +684,11 @@ impl TargetTracker {
             zncc: best.zncc,
             residual: best.rms,
             min_eig: self.min_eig,
-            fb_error_px: if best.inliers == 0 { f32::NAN } else { best.fb },
+            fb_error_px: if best.inliers == 0 || self.params.fb_max_px <= 0.0 {
+                f32::NAN
+            } else {
+                best.fb
+            },
             crosscheck_px: f32::NAN,
             spread_px: best.spread,
             levels: best.levels,
@@ -826,26 +833,51 @@ impl TargetTracker {
                         r.usable = z >= p.min_zncc;
                     }
                     r.fb = f32::NAN;
-                    if r.usable && p.fb_max_px > 0.0 {
-                        let fb = lk::forward_backward(
-                            tm,
-                            &self.cur.coeffs[0],
-                            &self.reference.coeffs[0],
-                            p.interp,
-                            off,
-                            d,
-                            start,
-                            // A check against a 0.3 px limit needs no finer answer.
-                            p.max_iterations.min(10),
-                            0.01,
-                            &mut self.scratch,
-                        );
-                        r.fb = fb.map_or(f32::INFINITY, |v| v as f32);
-                        r.usable = r.fb <= p.fb_max_px;
-                    }
                 }
             }
             self.results.push(r);
+        }
+        if p.fb_max_px > 0.0 {
+            // The forward-backward check runs on the windows that look questionable: a
+            // residual above the crowd's or a correlation below `ok_zncc` (occluder edges,
+            // reflections, a wrong lock). Clean windows pass it anyway, so skipping them
+            // keeps the check nearly free on ordinary frames.
+            self.sort_buf.clear();
+            self.sort_buf.extend(
+                self.results
+                    .iter()
+                    .filter(|r| r.usable)
+                    .map(|r| r.rms as f64),
+            );
+            let rms_med = median(&mut self.sort_buf);
+            let off = LevelOffset {
+                x: (ref_ox - cx) as f64,
+                y: (ref_oy - cy) as f64,
+            };
+            for (pt, r) in self.points.iter().zip(self.results.iter_mut()) {
+                let questionable = (r.rms as f64) > 1.25 * rms_med + 0.2 || r.zncc < p.ok_zncc;
+                if !r.usable || !questionable {
+                    continue;
+                }
+                let Some(tm) = pt.levels[0].as_ref() else {
+                    continue;
+                };
+                let fb = lk::forward_backward(
+                    tm,
+                    &self.cur.coeffs[0],
+                    &self.reference.coeffs[0],
+                    p.interp,
+                    off,
+                    (r.dx, r.dy),
+                    start,
+                    // A check against a 0.3 px limit needs no finer answer.
+                    p.max_iterations.min(10),
+                    0.01,
+                    &mut self.scratch,
+                );
+                r.fb = fb.map_or(f32::INFINITY, |v| v as f32);
+                r.usable = r.fb <= p.fb_max_px;
+            }
         }
         if std::env::var("DW_DEBUG").is_ok() {
             eprintln!("attempt start {start:?} top {top}: {:?}", self.results);
@@ -1116,12 +1148,14 @@ fn combine(results: &mut [PointResult], inlier_px: f64, buf: &mut Vec<f64>) -> A
     );
     let spread = (1.4826 * median(buf)) as f32;
     buf.clear();
-    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.fb as f64));
-    let fb = if buf.iter().any(|v| v.is_nan()) {
-        f32::NAN
-    } else {
-        median(buf) as f32
-    };
+    // Over the windows that were checked (only questionable ones are); 0 when none needed it.
+    buf.extend(
+        results
+            .iter()
+            .filter(|r| r.usable && r.fb.is_finite())
+            .map(|r| r.fb as f64),
+    );
+    let fb = median(buf) as f32;
     Attempt {
         dx,
         dy,
