@@ -22,6 +22,11 @@ use dispwatch::config::{Config, Pace, SyntheticConfig};
 use dispwatch::pipeline::{self, PipelineOptions, StreamItem};
 use dispwatch::track::{Frame, Roi};
 
+/// One whole period of the scene's 0.5 Hz sine at 30 frames/s, so the looped replay moves
+/// smoothly across the loop point instead of jumping back (which would measure the tracker's
+/// re-acquisition, not its steady state).
+const LOOP_FRAMES: u64 = 60;
+
 fn config(w: u32, h: u32, policy: &str) -> Config {
     let t = |x: u32, y: u32| format!("[[target]]\nname = \"t{x}_{y}\"\nroi = [{x}, {y}, 96, 96]\n");
     let text = format!(
@@ -83,7 +88,7 @@ fn throughput(c: &mut Criterion) {
     let mut g = c.benchmark_group("pipeline/throughput");
     for (name, w, h) in [("1080p", 1920u32, 1080u32), ("2160p", 3840, 2160)] {
         let cfg = config(w, h, "block");
-        let fr = frames(&cfg, w, h, 8);
+        let fr = frames(&cfg, w, h, LOOP_FRAMES);
         g.throughput(Throughput::Elements(1));
         g.bench_with_input(BenchmarkId::from_parameter(name), &(), |b, _| {
             b.iter_custom(|iters| run_frames(&cfg, &fr, iters.max(1), 1000.0, Pace::Fast).0)
@@ -135,7 +140,7 @@ fn latency_and_overload() {
         ("2160p", 3840, 2160, 250.0),
     ] {
         let cfg = config(w, h, "drop-oldest");
-        let fr = frames(&cfg, w, h, 8);
+        let fr = frames(&cfg, w, h, LOOP_FRAMES);
         let n = (fps * 3.0) as u64;
         let src = MemoryReplay::new(fr.to_vec(), fps, Pace::Realtime, Some(n));
         let p =
@@ -163,7 +168,7 @@ fn latency_and_overload() {
         );
     }
     let cfg = config(1920, 1080, "drop-oldest");
-    let fr = frames(&cfg, 1920, 1080, 8);
+    let fr = frames(&cfg, 1920, 1080, LOOP_FRAMES);
     let src = MemoryReplay::new(fr, 2000.0, Pace::Realtime, None);
     let hd = pipeline::start_with(
         &cfg,
