@@ -189,3 +189,44 @@ fn generate_refuses_a_full_folder_and_an_unknown_name() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("mts-sine"));
 }
+
+#[test]
+fn a_calibration_file_gives_the_mm_columns() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("seq");
+    let opts = generate("patch-0.5", &dir);
+    let cal = tmp.path().join("scale.toml");
+    std::fs::write(&cal, "[scale]\nmm_per_px_x = 0.5\nmm_per_px_y = 0.25\n").unwrap();
+    let out = bin()
+        .arg("analyze")
+        .arg(&dir)
+        .args(opts.split_whitespace())
+        .arg("--calibration")
+        .arg(&cal)
+        .arg("--quiet")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let row: Vec<&str> = text.lines().nth(2).unwrap().split(',').collect();
+    let (dx, dy): (f64, f64) = (row[3].parse().unwrap(), row[4].parse().unwrap());
+    let (mx, my): (f64, f64) = (row[5].parse().unwrap(), row[6].parse().unwrap());
+    assert!(
+        (mx - 0.5 * dx).abs() < 1e-5 && (my - 0.25 * dy).abs() < 1e-5,
+        "{row:?}"
+    );
+
+    std::fs::write(&cal, "[scale]\nmm_per_px_x = 0.5\nmm_per_py = 1\n").unwrap();
+    let (_, e) = analyze_err(&[
+        dir.to_str().unwrap(),
+        "--roi",
+        "40,40,40,40",
+        "--calibration",
+        cal.to_str().unwrap(),
+    ]);
+    assert!(e.contains("scale.toml"), "{e}");
+}

@@ -55,6 +55,10 @@ pub struct AnalyzeArgs {
     /// (0 = off).
     #[arg(long, value_name = "PX")]
     pub fb_max: Option<f32>,
+    /// A calibration written by `dispwatch calibrate --out` (scale, optional lens distortion);
+    /// instead of --mm-per-px.
+    #[arg(long, value_name = "FILE.toml", conflicts_with = "mm_per_px")]
+    pub calibration: Option<PathBuf>,
     /// Do not re-acquire lost targets by template search (the solver alone).
     #[arg(long)]
     pub no_reacquire: bool,
@@ -92,6 +96,8 @@ pub enum AnalyzeError {
     },
     #[error("cannot write {path}: {reason}")]
     Output { path: PathBuf, reason: String },
+    #[error(transparent)]
+    Calibration(#[from] crate::calib::CalibError),
 }
 
 impl AnalyzeError {
@@ -113,15 +119,12 @@ pub struct Row {
 /// The header of the CSV `analyze` and `export` write.
 pub const CSV_HEADER: &str = "frame,time_s,target,dx_px,dy_px,dx_mm,dy_mm,status,zncc,inliers,points,residual,crosscheck_px,fb_px,reacquired";
 
-/// Formats one row; the mm columns are empty without a scale.
-pub fn csv_line(row: &Row, mm_per_px: Option<(f64, f64)>) -> String {
+/// Formats one row; `mm` is the displacement in millimetres (empty columns without a scale).
+pub fn csv_line(row: &Row, mm: Option<(f64, f64)>) -> String {
     let s = &row.sample;
     let q = &s.raw.quality;
-    let (mmx, mmy) = match mm_per_px {
-        Some((sx, sy)) => (
-            format!("{:.6}", s.dx_px * sx),
-            format!("{:.6}", s.dy_px * sy),
-        ),
+    let (mmx, mmy) = match mm {
+        Some((x, y)) => (format!("{x:.6}"), format!("{y:.6}")),
         None => (String::new(), String::new()),
     };
     let f = |v: f32, d: usize| {
@@ -347,7 +350,23 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
     }
     let input = open_input(&args.input)?;
     let fps = args.fps.or(input.fps).unwrap_or(30.0);
-    let scale = args.mm_per_px.map(|s| (s, s));
+    let calibration = match (&args.calibration, args.mm_per_px) {
+        (Some(path), _) => Some(crate::calib::Calibration::load_toml(path)?),
+        (None, Some(s)) => Some(crate::calib::Calibration::new(
+            crate::calib::Scale::uniform(s)?,
+        )),
+        (None, None) => None,
+    };
+    // Each target's displacement is converted at its own place in the image (its region's
+    // centre), which is what lens distortion needs.
+    let centres: Vec<(f64, f64)> = args.rois.iter().map(|r| r.centre()).collect();
+    let to_mm = |target: usize, dx: f64, dy: f64| -> Result<Option<(f64, f64)>, AnalyzeError> {
+        match &calibration {
+            Some(c) => Ok(Some(c.displacement_mm(centres[target], (dx, dy))?)),
+            None => Ok(None),
+        }
+    };
+    let scale = calibration.as_ref();
 
     let out_path = args.out.clone();
     let mut writer: Box<dyn Write> = match &out_path {
@@ -389,15 +408,13 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
         &params,
         fps,
         |row| {
-            writeln!(writer, "{}", csv_line(row, scale)).map_err(werr)?;
             let s = &row.sample;
+            let mm = to_mm(row.target, s.dx_px, s.dy_px)?;
+            writeln!(writer, "{}", csv_line(row, mm)).map_err(werr)?;
             let (vx, vy) = if s.status == Status::Lost {
                 (f64::NAN, f64::NAN)
             } else {
-                match scale {
-                    Some((sx, sy)) => (s.dx_px * sx, s.dy_px * sy),
-                    None => (s.dx_px, s.dy_px),
-                }
+                mm.unwrap_or((s.dx_px, s.dy_px))
             };
             series[row.target].push((row.time_s, vx, vy));
             if let (Some(b), true) = (&bar, row.target + 1 == ntargets) {
