@@ -159,21 +159,9 @@ pub fn sample_window(
     out: &mut [f32],
     tmp: &mut Vec<f32>,
 ) -> bool {
-    if !x0.is_finite() || !y0.is_finite() {
+    let Some((bx, by, fx, fy)) = taps(src, x0, y0, nw, nh) else {
         return false;
-    }
-    let bx = x0.floor();
-    let by = y0.floor();
-    let (fx, fy) = ((x0 - bx) as f32, (y0 - by) as f32);
-    let (bx, by) = (bx as i64 - 1, by as i64 - 1);
-    if bx < 0
-        || by < 0
-        || bx + nw as i64 + 3 > src.width() as i64
-        || by + nh as i64 + 3 > src.height() as i64
-    {
-        return false;
-    }
-    let (bx, by) = (bx as usize, by as usize);
+    };
     let wx = weights(kind, fx);
     let wy = weights(kind, fy);
     convolve_window(src, bx, by, wx, wy, nw, nh, out, tmp);
@@ -193,27 +181,45 @@ pub fn sample_window_derivative(
     out: &mut [f32],
     tmp: &mut Vec<f32>,
 ) -> bool {
-    if !x0.is_finite() || !y0.is_finite() {
+    let Some((bx, by, fx, fy)) = taps(src, x0, y0, nw, nh) else {
         return false;
-    }
-    let bx = x0.floor();
-    let by = y0.floor();
-    let (fx, fy) = ((x0 - bx) as f32, (y0 - by) as f32);
-    let (bx, by) = (bx as i64 - 1, by as i64 - 1);
-    if bx < 0
-        || by < 0
-        || bx + nw as i64 + 3 > src.width() as i64
-        || by + nh as i64 + 3 > src.height() as i64
-    {
-        return false;
-    }
+    };
     let (wx, wy) = if axis_x {
         (bspline_derivative_weights(fx), weights(Interp::BSpline, fy))
     } else {
         (weights(Interp::BSpline, fx), bspline_derivative_weights(fy))
     };
-    convolve_window(src, bx as usize, by as usize, wx, wy, nw, nh, out, tmp);
+    convolve_window(src, bx, by, wx, wy, nw, nh, out, tmp);
     true
+}
+
+/// The top-left tap and the fractional offsets of a window whose first sample is at
+/// `(x0, y0)`, or `None` when any of its 4x4 taps would fall outside `src`.
+fn taps(
+    src: &ImageF32,
+    x0: f64,
+    y0: f64,
+    nw: usize,
+    nh: usize,
+) -> Option<(usize, usize, f32, f32)> {
+    if !x0.is_finite() || !y0.is_finite() {
+        return None;
+    }
+    let (fx0, fy0) = (x0.floor(), y0.floor());
+    let (bx, by) = (fx0 as i64 - 1, fy0 as i64 - 1);
+    if bx < 0
+        || by < 0
+        || bx + nw as i64 + 3 > src.width() as i64
+        || by + nh as i64 + 3 > src.height() as i64
+    {
+        return None;
+    }
+    Some((
+        bx as usize,
+        by as usize,
+        (x0 - fx0) as f32,
+        (y0 - fy0) as f32,
+    ))
 }
 
 /// Derivatives of the cubic B-spline weights of [`weights`] with respect to the position.

@@ -343,15 +343,7 @@ impl TargetTracker {
             }
             FeatureKind::Grid => {
                 let step = params.min_distance_px.max(4.0) as usize;
-                let mut y = inset;
-                while y + inset < roi.h as usize {
-                    let mut x = inset;
-                    while x + inset < roi.w as usize {
-                        cands.push((x as f64 + sx0 as f64, y as f64 + sy0 as f64, 0.0, half));
-                        x += step;
-                    }
-                    y += step;
-                }
+                push_grid(&mut cands, roi, inset, step, half);
             }
             kind => {
                 let area = roi.w as f32 * roi.h as f32;
@@ -371,15 +363,7 @@ impl TargetTracker {
                     // Few corners (a smooth or periodic region): fill with grid windows, which
                     // are kept only if textured enough below.
                     let step = (2 * half + 1).max(params.min_distance_px as usize);
-                    let mut y = inset;
-                    while y + inset < roi.h as usize {
-                        let mut x = inset;
-                        while x + inset < roi.w as usize {
-                            cands.push((x as f64 + sx0 as f64, y as f64 + sy0 as f64, 0.0, half));
-                            x += step;
-                        }
-                        y += step;
-                    }
+                    push_grid(&mut cands, roi, inset, step, half);
                 }
             }
         }
@@ -1179,6 +1163,30 @@ fn median(v: &mut [f64]) -> f64 {
         v[n / 2]
     } else {
         0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Candidate window centres (frame px, score 0) on a grid of `step` px, `inset` px inside `roi`.
+fn push_grid(
+    cands: &mut Vec<(f64, f64, f32, usize)>,
+    roi: Roi,
+    inset: usize,
+    step: usize,
+    half: usize,
+) {
+    let mut y = inset;
+    while y + inset < roi.h as usize {
+        let mut x = inset;
+        while x + inset < roi.w as usize {
+            cands.push((
+                (roi.x as usize + x) as f64,
+                (roi.y as usize + y) as f64,
+                0.0,
+                half,
+            ));
+            x += step;
+        }
+        y += step;
     }
 }
 
