@@ -211,37 +211,3 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
     }
     Ok(s)
 }
-
-#[cfg(test)]
-mod explore {
-    use super::*;
-    use crate::track::Interp;
-
-    #[test]
-    #[ignore]
-    fn lk_half_pixel_variants() {
-        for name in ["patch-0.5", "patch-0.5-u16"] {
-            let seq = synth::build(name, Scale::Full).unwrap();
-            let frames: Vec<_> = seq.frames().collect();
-            println!("{name} rois {:?}", seq.rois());
-            for sigma in [1.0f32, 1.5, 2.0, 2.5, 3.0] {
-                for g in [Gradient::Central5, Gradient::Spline] {
-                    for w in [21u32, 31] {
-                        let p = TrackParams {
-                            method: Method::Lk,
-                            gradient: g,
-                            smooth_sigma_px: sigma,
-                            window_px: w,
-                            interp: Interp::BSpline,
-                            reacquire: false,
-                            ..TrackParams::default()
-                        };
-                        if let Some(r) = score(&seq, &frames, &p) {
-                            println!("  sigma {sigma} {g} w{w}: {:.4}", r.rms_px);
-                        }
-                    }
-                }
-            }
-        }
-    }
-}

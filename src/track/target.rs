@@ -863,9 +863,6 @@ impl TargetTracker {
                 r.usable = r.fb <= p.fb_max_px;
             }
         }
-        if std::env::var("DW_DEBUG").is_ok() {
-            eprintln!("attempt start {start:?} top {top}: {:?}", self.results);
-        }
         let mut a = combine(&mut self.results, p.inlier_px as f64, &mut self.sort_buf);
         a.levels = top as u32;
         a
@@ -1319,6 +1316,22 @@ mod tests {
     }
 
     #[test]
+    fn a_sine_through_a_brightness_ramp_stays_accurate() {
+        let frames = sine_frames(60, 12.0, 0.0, 0.3);
+        let roi = Roi {
+            x: 40,
+            y: 40,
+            w: 80,
+            h: 80,
+        };
+        let (rms, max, ok, _) = run(&frames, roi, &TrackParams::default());
+        assert!(
+            rms < 0.005 && max < 0.01 && ok == 1.0,
+            "rms {rms} max {max} ok {ok}"
+        );
+    }
+
+    #[test]
     fn brightness_gain_does_not_break_it() {
         for g in [0.7, 1.3] {
             let frames = two((1.7, -2.2), g);
@@ -1505,60 +1518,6 @@ mod tests {
             let frames = two((dx, dy), 1.0);
             let (rms, _, ok, _) = run(&frames, ROI, &TrackParams::default());
             proptest::prop_assert!(rms < 0.005 && ok == 1.0, "({dx}, {dy}): {rms}");
-        }
-    }
-
-    #[test]
-    #[ignore]
-    fn explore() {
-        let part = std::env::var("PART").unwrap_or_default();
-        let tex = Texture::new(3, 60, 0.9);
-        let roi = Roi {
-            x: 48,
-            y: 48,
-            w: 64,
-            h: 64,
-        };
-        if part.contains('a') {
-            let d = (0.5, 0.5);
-            let frames = vec![
-                (tex.frame(160, 160, 0.0, 0.0, 1.0, 0.0, 0), (0.0, 0.0)),
-                (tex.frame(160, 160, d.0, d.1, 1.0, 0.0, 1), d),
-            ];
-            for sigma in [1.0, 1.5, 2.0, 2.5, 3.0] {
-                for g in [Gradient::Central, Gradient::Central5, Gradient::SobelSecond] {
-                    let p = TrackParams {
-                        method: Method::Lk,
-                        gradient: g,
-                        smooth_sigma_px: sigma,
-                        ..Default::default()
-                    };
-                    let (rms, _mx, _ok, ms) = run(&frames, roi, &p);
-                    println!(
-                        "lk0.5 sigma {sigma} {g}: err {rms:.4} {:?}",
-                        (ms[0].dx_px, ms[0].dy_px)
-                    );
-                }
-            }
-        }
-        if part.contains('b') {
-            for (noise, ramp) in [(2.0, 0.0), (0.0, 0.3), (0.0, -0.3)] {
-                let frames = sine_frames(300, 39.37, noise, ramp);
-                let roi = Roi {
-                    x: 40,
-                    y: 40,
-                    w: 80,
-                    h: 80,
-                };
-                for sigma in [0.0, 1.0, 1.5] {
-                    let p = TrackParams {
-                        smooth_sigma_px: sigma,
-                        ..Default::default()
-                    };
-                    let (rms, mx, ok, _) = run(&frames, roi, &p);
-                    println!("sine noise {noise} ramp {ramp} sigma {sigma}: rms {rms:.5} max {mx:.5} ok {ok:.3}");
-                }
-            }
         }
     }
 }
