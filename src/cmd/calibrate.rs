@@ -23,6 +23,11 @@ pub struct KnownLength {
     pub length_mm: f64,
 }
 
+/// Comma-separated numbers, spaces allowed around them; `None` when any is not a number.
+fn parse_numbers(s: &str) -> Option<Vec<f64>> {
+    s.split(',').map(|p| p.trim().parse::<f64>().ok()).collect()
+}
+
 impl std::str::FromStr for KnownLength {
     type Err = CalibError;
     fn from_str(s: &str) -> Result<Self, CalibError> {
@@ -31,11 +36,7 @@ impl std::str::FromStr for KnownLength {
             what: "known length",
             expected: "X1,Y1,X2,Y2,MM (two image points in px and their distance in mm)",
         };
-        let v: Vec<f64> = s
-            .split(',')
-            .map(|p| p.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| bad())?;
+        let v = parse_numbers(s).ok_or_else(bad)?;
         match v[..] {
             [x1, y1, x2, y2, mm] => Ok(Self {
                 p1_px: (x1, y1),
@@ -64,11 +65,7 @@ impl std::str::FromStr for PixelPitch {
             what: "pixel pitch",
             expected: "UM or X_UM,Y_UM (micrometres, e.g. 3.45 or 3.45,3.45)",
         };
-        let v: Vec<f64> = s
-            .split(',')
-            .map(|p| p.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| bad())?;
+        let v = parse_numbers(s).ok_or_else(bad)?;
         match v[..] {
             [p] => Ok(Self { x_um: p, y_um: p }),
             [x, y] => Ok(Self { x_um: x, y_um: y }),
