@@ -11,10 +11,12 @@
 //! - [`capture`]: frame sources behind one trait (V4L2, replays, synthetic scene, files).
 //! - [`config`]: the daemon's TOML config, checked with errors that name key and line.
 //! - [`pipeline`]: capture thread -> bounded ring -> tracker thread -> fan-out; the service.
+//! - [`alarm`]: alarm rules (pure state machine) and their delivery (webhooks, MQTT outbox).
 //! - [`api`]: the HTTP API (REST, WebSocket stream, metrics, dashboard) over the pipeline.
 //! - [`plot`]: time-history PNGs.
 //! - [`cmd`]: the command implementations behind `main.rs`.
 #![cfg_attr(test, allow(clippy::unwrap_used))]
+pub mod alarm;
 pub mod api;
 pub mod calib;
 pub mod capture;
