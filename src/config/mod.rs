@@ -24,6 +24,10 @@ pub const DEMO_TOML: &str = include_str!("../../config/demo.toml");
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
+    /// Name of this unit (camera computer) in alarms, MQTT topics and health; letters,
+    /// digits, `-`, `_` and `.` only. Default: the host name.
+    #[serde(default)]
+    pub unit: Option<String>,
     /// Region whose motion is the camera's (shake compensation), `[x, y, w, h]` px.
     #[serde(default)]
     pub reference_roi: Option<[u32; 4]>,
@@ -331,6 +335,25 @@ pub struct StorageSection {
     pub path: Option<PathBuf>,
 }
 
+/// Why `name` cannot be a unit name (it goes into MQTT topics and file names), if it cannot.
+fn unit_name_problem(name: &str) -> Option<String> {
+    if name.is_empty() || name.len() > 64 {
+        return Some(format!(
+            "'{name}' has {} characters, expected 1 to 64",
+            name.len()
+        ));
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')))
+    {
+        return Some(format!(
+            "'{name}' contains {c:?}, expected only letters, digits, '-', '_' and '.'"
+        ));
+    }
+    None
+}
+
 impl Config {
     /// Reads and checks a config file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -367,6 +390,18 @@ impl Config {
         self.tracker.params().unwrap_or_default()
     }
 
+    /// This unit's name: `unit` from the config, else the host name, else `dispwatch`.
+    pub fn unit_name(&self) -> String {
+        if let Some(u) = &self.unit {
+            return u.clone();
+        }
+        std::fs::read_to_string("/etc/hostname")
+            .ok()
+            .map(|h| h.trim().to_string())
+            .filter(|h| unit_name_problem(h).is_none())
+            .unwrap_or_else(|| "dispwatch".to_string())
+    }
+
     /// The reference region, if any.
     pub fn reference(&self) -> Option<Roi> {
         self.reference_roi.map(roi_of)
@@ -385,6 +420,11 @@ impl Config {
             }
         }
         self.tracker.params()?;
+        if let Some(u) = &self.unit {
+            if let Some(why) = unit_name_problem(u) {
+                return Err(("unit".into(), why));
+            }
+        }
         for (key, v) in [
             ("scale.mm_per_px", self.scale.mm_per_px),
             ("scale.mm_per_px_x", self.scale.mm_per_px_x),
@@ -680,6 +720,17 @@ roi = [100, 100, 64, 64]
         assert_eq!(c.track_params(), TrackParams::default());
         assert_eq!(c.pipeline.ring_capacity, 8);
         assert!(c.scale.factors().is_none());
+    }
+
+    #[test]
+    fn unit_name_is_checked_for_topic_safety() {
+        let c = Config::parse(&format!("unit = \"pier-3.cam_1\"\n{BASE}"), "t").unwrap();
+        assert_eq!(c.unit_name(), "pier-3.cam_1");
+        let e = err(&format!("unit = \"a/b\"\n{BASE}"));
+        assert_eq!(e.key(), Some("unit"), "{e}");
+        assert_eq!(e.line(), Some(1), "{e}");
+        assert!(e.to_string().contains("'/'"), "{e}");
+        assert!(!Config::parse(BASE, "t").unwrap().unit_name().is_empty());
     }
 
     #[test]
