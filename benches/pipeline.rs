@@ -3,9 +3,11 @@
 //!
 //! - `pipeline/throughput/{1080p,2160p}`: frames/s as fast as possible (block policy: the
 //!   source waits for the tracker, so nothing is dropped), criterion-measured.
-//! - latency (printed): frame arrival to sample on the broadcast, median and p99, with the
-//!   source paced at 1000 frames/s (1080p) and 250 frames/s (2160p) under drop-oldest, and
-//!   the drops that pacing caused (must be 0).
+//! - latency (printed): frame arrival to its batch on the broadcast, median, p99 and max,
+//!   split into the wait in the ring and the tracking, plus the time until a subscriber
+//!   thread holds it; the source paced at camera rates up to 1000 frames/s (1080p) and
+//!   250 frames/s (2160p) under drop-oldest, and the drops that pacing caused (must be 0).
+//!   Set `DISPWATCH_BENCH_LATENCY_ONLY=1` to skip the criterion part.
 //! - overload (printed): tracker slowed to 1 ms/frame behind a 2000 frames/s source: ring
 //!   occupancy, RSS at 1 s and 3 s, and the counters adding up.
 //!
@@ -28,9 +30,14 @@ use dispwatch::track::{Frame, Roi};
 const LOOP_FRAMES: u64 = 60;
 
 fn config(w: u32, h: u32, policy: &str) -> Config {
+    config_rt(w, h, policy, 0)
+}
+
+/// As [`config`], with the capture and tracker threads at `SCHED_FIFO` priority `rt`.
+fn config_rt(w: u32, h: u32, policy: &str, rt: u8) -> Config {
     let t = |x: u32, y: u32| format!("[[target]]\nname = \"t{x}_{y}\"\nroi = [{x}, {y}, 96, 96]\n");
     let text = format!(
-        "[source]\nkind = \"replay\"\npath = \"mem\"\n{}{}{}{}[pipeline]\nring_capacity = 32\ndrop_policy = \"{policy}\"\nbroadcast_capacity = 4096\n",
+        "[source]\nkind = \"replay\"\npath = \"mem\"\n{}{}{}{}[pipeline]\nring_capacity = 32\ndrop_policy = \"{policy}\"\nbroadcast_capacity = 4096\nrealtime_priority = {rt}\n",
         t(w / 5, h / 5),
         t(3 * w / 5, h / 5),
         t(w / 5, 3 * h / 5),
@@ -134,38 +141,105 @@ fn rss_kib() -> u64 {
         .unwrap_or(0)
 }
 
-fn latency_and_overload() {
-    for (name, w, h, fps) in [
-        ("1080p", 1920u32, 1080u32, 1000.0),
-        ("2160p", 3840, 2160, 250.0),
-    ] {
-        let cfg = config(w, h, "drop-oldest");
-        let fr = frames(&cfg, w, h, LOOP_FRAMES);
-        let n = (fps * 3.0) as u64;
-        let src = MemoryReplay::new(fr.to_vec(), fps, Pace::Realtime, Some(n));
-        let p =
-            pipeline::prepare(&cfg, Box::new(src), PipelineOptions::default()).expect("prepare");
-        let mut sub = p.handle().subscribe();
-        let hd = p.start().expect("start");
-        let mut lat = Vec::new();
-        while let Some(item) = sub.blocking_recv() {
-            if let StreamItem::Batch(b) = item {
-                lat.push(b.arrived.elapsed().as_secs_f64() * 1e3);
-                if b.frame_index + 1 >= n {
-                    break;
-                }
+/// Latency figures of one paced run, ms.
+struct Latency {
+    /// Arrival to the batch on the broadcast (the pipeline's latency).
+    publish: Vec<f64>,
+    /// Arrival to the tracker taking the frame (waiting in the ring).
+    wait: Vec<f64>,
+    /// Tracker time per frame.
+    track: Vec<f64>,
+    /// Arrival to a subscriber thread holding the batch (adds the subscriber's wake-up).
+    received: Vec<f64>,
+}
+
+fn paced_run(cfg: &Config, fr: &[Frame], fps: f64, seconds: f64) -> (Latency, pipeline::Counters) {
+    let n = (fps * seconds) as u64;
+    let src = MemoryReplay::new(fr.to_vec(), fps, Pace::Realtime, Some(n));
+    let p = pipeline::prepare(cfg, Box::new(src), PipelineOptions::default()).expect("prepare");
+    let mut sub = p.handle().subscribe();
+    let hd = p.start().expect("start");
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    let mut l = Latency {
+        publish: Vec::new(),
+        wait: Vec::new(),
+        track: Vec::new(),
+        received: Vec::new(),
+    };
+    while let Some(item) = sub.blocking_recv() {
+        if let StreamItem::Batch(b) = item {
+            l.received.push(ms(b.arrived.elapsed()));
+            l.publish.push(ms(b.published - b.arrived));
+            l.wait.push(ms(b.dequeued - b.arrived));
+            l.track.push(ms(b.published - b.dequeued));
+            if b.frame_index + 1 >= n {
+                break;
             }
         }
-        let c = hd.shutdown_blocking(Duration::from_secs(10)).counters;
-        println!(
-            "latency {name} paced at {fps} frames/s, drop-oldest: median {:.3} ms, p99 {:.3} ms, max {:.3} ms; produced {} tracked {} dropped {}",
-            percentile(&mut lat, 0.5),
-            percentile(&mut lat, 0.99),
-            percentile(&mut lat, 1.0),
-            c.produced,
-            c.tracked,
-            c.dropped
-        );
+    }
+    let c = hd.shutdown_blocking(Duration::from_secs(10)).counters;
+    (l, c)
+}
+
+/// Time the hypervisor gave this machine's CPUs to others (`steal` of /proc/stat), ms. On a
+/// virtual machine a stolen vCPU stops every thread on it, whatever its priority: the
+/// latency tail cannot be shorter than those pauses, so each run prints how much there was.
+fn steal_ms() -> f64 {
+    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    let ticks: f64 = stat
+        .lines()
+        .next()
+        .and_then(|l| l.split_whitespace().nth(8)?.parse().ok())
+        .unwrap_or(0.0);
+    ticks * 10.0 // USER_HZ is 100 on Linux
+}
+
+fn latency_and_overload() {
+    // The floors (median <= 2 ms, p99 <= 5 ms) are checked at the throughput floors' rates
+    // (1000 frames/s at 1080p, 250 at 2160p) and at camera rates below them.
+    // Both schedulers: the default one, and SCHED_FIFO for the pipeline threads
+    // (`[pipeline] realtime_priority`, skipped with a note where the kernel refuses it).
+    let rt_ok = dispwatch::pipeline::priority::raise_current_thread(0).is_ok()
+        && std::thread::spawn(|| dispwatch::pipeline::priority::raise_current_thread(10))
+            .join()
+            .is_ok_and(|r| r.is_ok());
+    if !rt_ok {
+        println!("latency: SCHED_FIFO refused here (needs CAP_SYS_NICE or RLIMIT_RTPRIO >= 10): default scheduler only");
+    }
+    let schedulers: &[(u8, &str)] = if rt_ok {
+        &[(0, "default scheduler"), (10, "SCHED_FIFO 10")]
+    } else {
+        &[(0, "default scheduler")]
+    };
+    for &(rt, sched) in schedulers {
+        for (name, w, h, rates) in [
+            ("1080p", 1920u32, 1080u32, &[60.0, 250.0, 500.0, 1000.0][..]),
+            ("2160p", 3840, 2160, &[30.0, 60.0, 250.0][..]),
+        ] {
+            let cfg = config_rt(w, h, "drop-oldest", rt);
+            let fr = frames(&cfg, w, h, LOOP_FRAMES);
+            for &fps in rates {
+                // At least 3 s and 1500 frames, so the p99 rests on 15+ samples.
+                let seconds = (1500.0_f64 / fps).max(3.0);
+                let steal0 = steal_ms();
+                let (mut l, c) = paced_run(&cfg, &fr, fps, seconds);
+                let steal = steal_ms() - steal0;
+                let q = |v: &mut Vec<f64>| {
+                    (percentile(v, 0.5), percentile(v, 0.99), percentile(v, 1.0))
+                };
+                let (pm, p99, pmax) = q(&mut l.publish);
+                let (wm, w99, _) = q(&mut l.wait);
+                let (tm, t99, _) = q(&mut l.track);
+                let (rm, r99, _) = q(&mut l.received);
+                println!(
+                "latency {name} paced at {fps} frames/s, {sched}, drop-oldest: arrival->broadcast median {pm:.3} ms, p99 {p99:.3} ms, max {pmax:.3} ms \
+                 (ring wait median {wm:.3} / p99 {w99:.3}, tracking median {tm:.3} / p99 {t99:.3}; \
+                 to a subscriber thread median {rm:.3} / p99 {r99:.3}); produced {} tracked {} dropped {}; \
+                 CPU time stolen by the hypervisor during the run {steal:.0} ms",
+                c.produced, c.tracked, c.dropped
+            );
+            }
+        }
     }
     let cfg = config(1920, 1080, "drop-oldest");
     let fr = frames(&cfg, 1920, 1080, LOOP_FRAMES);
@@ -210,7 +284,9 @@ fn latency_and_overload() {
 criterion_group!(benches, throughput, synthetic_render);
 
 fn main() {
-    benches();
+    if std::env::var_os("DISPWATCH_BENCH_LATENCY_ONLY").is_none() {
+        benches();
+    }
     Criterion::default().configure_from_args().final_summary();
     latency_and_overload();
 }

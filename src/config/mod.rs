@@ -220,6 +220,10 @@ pub struct PipelineSection {
     pub reselect_after_lost_frames: u32,
     /// How long shutdown waits for the threads, s, before the process exits anyway.
     pub shutdown_deadline_s: f64,
+    /// `SCHED_FIFO` priority of the capture and tracker threads, 1 to 99, or 0 for the
+    /// default scheduler. Keeps the latency tail short on a busy unit; needs CAP_SYS_NICE
+    /// or `LimitRTPRIO=` (see `systemd/dispwatch.service`).
+    pub realtime_priority: u8,
 }
 
 impl Default for PipelineSection {
@@ -233,6 +237,7 @@ impl Default for PipelineSection {
             retry_max_s: 30.0,
             reselect_after_lost_frames: 0,
             shutdown_deadline_s: 5.0,
+            realtime_priority: 0,
         }
     }
 }
@@ -502,6 +507,13 @@ impl Config {
             1.0,
             65536.0,
             " batches",
+        )?;
+        range(
+            "pipeline.realtime_priority",
+            p.realtime_priority as f64,
+            0.0,
+            crate::pipeline::priority::MAX_REALTIME_PRIORITY as f64,
+            " (0 = default scheduler)",
         )?;
         range(
             "pipeline.stall_timeout_s",

@@ -87,6 +87,8 @@ pub(crate) struct CaptureOptions {
     pub stall_timeout: Duration,
     pub retry_initial: Duration,
     pub retry_max: Duration,
+    /// `SCHED_FIFO` priority of the thread (0 = default scheduler).
+    pub realtime_priority: u8,
 }
 
 pub(crate) struct Capture {
@@ -134,6 +136,7 @@ impl Capture {
 
     /// Runs until the stop signal.
     pub(crate) fn run(mut self) {
+        super::priority::apply(self.opts.realtime_priority, "capture");
         let what = self.source.describe();
         let mut backoff = Backoff::new(self.opts.retry_initial, self.opts.retry_max);
         let mut restarts = 0u64;

@@ -13,6 +13,7 @@
 mod capture;
 mod fanout;
 pub mod notify;
+pub mod priority;
 mod ring;
 mod sample;
 pub mod service;
@@ -133,6 +134,7 @@ fn capture_options(cfg: &Config) -> CaptureOptions {
         stall_timeout: Duration::from_secs_f64(cfg.pipeline.stall_timeout_s),
         retry_initial: Duration::from_secs_f64(cfg.pipeline.retry_initial_s),
         retry_max: Duration::from_secs_f64(cfg.pipeline.retry_max_s),
+        realtime_priority: cfg.pipeline.realtime_priority,
     }
 }
 
@@ -203,6 +205,7 @@ pub fn prepare(
         heartbeat: heartbeat.clone(),
         stats: stats.clone(),
         throttle: opts.throttle,
+        realtime_priority: cfg.pipeline.realtime_priority,
     };
     let worker = std::thread::Builder::new()
         .name("dispwatch-track".into())
@@ -385,6 +388,9 @@ impl Handle {
             || capture_options(&old).stall_timeout != capture_options(&new).stall_timeout
             || old.pipeline.retry_initial_s != new.pipeline.retry_initial_s
             || old.pipeline.retry_max_s != new.pipeline.retry_max_s;
+        if old.pipeline.realtime_priority != new.pipeline.realtime_priority {
+            report.needs_restart.push("pipeline.realtime_priority");
+        }
         *lock(&self.inner.config) = new.clone();
         if restart_source {
             if let Some(old) = lock(&self.inner.capture).take() {

@@ -74,6 +74,14 @@ pub struct SampleBatch {
     /// When the frame left the source (for latency figures; not serialised).
     #[serde(skip)]
     pub arrived: Instant,
+    /// When the tracker took the frame from the ring (`dequeued - arrived` is the wait in
+    /// the ring; not serialised).
+    #[serde(skip)]
+    pub dequeued: Instant,
+    /// When the batch went onto the broadcast (`published - arrived` is the pipeline's
+    /// latency; not serialised).
+    #[serde(skip)]
+    pub published: Instant,
     /// One per target, in target order.
     pub samples: Vec<Sample>,
 }

@@ -103,6 +103,8 @@ pub(crate) struct Worker {
     pub stats: Arc<WorkerStats>,
     /// Test and benchmark hook: extra time spent per frame (an artificially slow tracker).
     pub throttle: Duration,
+    /// `SCHED_FIFO` priority of the thread (0 = default scheduler).
+    pub realtime_priority: u8,
 }
 
 /// Per-target continuity across tracker rebuilds (reload, reselection).
@@ -129,6 +131,7 @@ impl TargetState {
 
 impl Worker {
     pub(crate) fn run(mut self) {
+        super::priority::apply(self.realtime_priority, "tracker");
         let mut tracker: Option<Tracker> = None;
         let mut targets: Vec<TargetState> = self
             .setup
@@ -175,7 +178,8 @@ impl Worker {
                 Popped::Timeout => continue,
                 Popped::Closed => break,
             };
-            self.track(&item, &mut tracker, &mut targets, &mut out);
+            let dequeued = Instant::now();
+            self.track(&item, dequeued, &mut tracker, &mut targets, &mut out);
             if !self.throttle.is_zero() {
                 std::thread::sleep(self.throttle);
             }
@@ -205,6 +209,7 @@ impl Worker {
     fn track(
         &self,
         item: &RingFrame,
+        dequeued: Instant,
         tracker: &mut Option<Tracker>,
         targets: &mut [TargetState],
         out: &mut Vec<TrackerSample>,
@@ -277,6 +282,8 @@ impl Worker {
             source_time_s: item.source_time_s,
             wall_time_ms: item.wall_time_ms,
             arrived: item.arrived,
+            dequeued,
+            published: Instant::now(),
             samples,
         }));
         if reselect {
