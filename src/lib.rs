@@ -12,6 +12,7 @@
 //! - [`config`]: the daemon's TOML config, checked with errors that name key and line.
 //! - [`pipeline`]: capture thread -> bounded ring -> tracker thread -> fan-out; the service.
 //! - [`alarm`]: alarm rules (pure state machine) and their delivery (webhooks, MQTT outbox).
+//! - [`mqtt`]: the optional MQTT output (samples, status, last will; the alarm sink).
 //! - [`api`]: the HTTP API (REST, WebSocket stream, metrics, dashboard) over the pipeline.
 //! - [`plot`]: time-history PNGs.
 //! - [`cmd`]: the command implementations behind `main.rs`.
@@ -22,6 +23,7 @@ pub mod calib;
 pub mod capture;
 pub mod cmd;
 pub mod config;
+pub mod mqtt;
 pub mod pipeline;
 pub mod plot;
 pub mod synth;

@@ -3,6 +3,8 @@
 //! - down: the source is down or ended, or the tracker loop has not turned for 5 s;
 //! - degraded: the source is starting, or a target is lost or has no sample yet;
 //! - ok otherwise (a `suspect` target is reported but does not degrade).
+//!
+//! The MQTT output (`mqtt`, null when off) is reported but never degrades the status.
 
 use std::time::Duration;
 
@@ -67,7 +69,7 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
         };
     let cfg = h.config();
     let stats = state.stream_stats();
-    let doc = json!({
+    let mut doc = json!({
         "status": overall,
         "version": env!("CARGO_PKG_VERSION"),
         "uptime_s": state.uptime().as_secs_f64(),
@@ -99,6 +101,12 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
             "max_clients": state.server().max_ws_clients,
         },
     });
+    // A broker that is down is reported but does not degrade the unit: it keeps measuring,
+    // and probes must not restart it for a network problem elsewhere.
+    doc["mqtt"] = match state.mqtt() {
+        Some(m) => json!(m.snapshot()),
+        None => Value::Null,
+    };
     (overall == "ok", doc)
 }
 

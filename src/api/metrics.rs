@@ -147,6 +147,9 @@ pub(crate) fn render(state: &ApiState) -> String {
         "Alarm webhook deliveries (none until alarms are configured).",
         0.0,
     );
+    if let Some(m) = state.mqtt() {
+        mqtt_series(&mut o, m);
+    }
     o.one(
         "dispwatch_uptime_seconds",
         "gauge",
@@ -240,6 +243,73 @@ pub(crate) fn render(state: &ApiState) -> String {
         );
     }
     o.0
+}
+
+/// The MQTT output's series (only when `[mqtt]` is configured).
+fn mqtt_series(o: &mut Out, m: &crate::mqtt::MqttHandle) {
+    use crate::mqtt::Kind;
+    let s = m.snapshot();
+    o.one(
+        "dispwatch_mqtt_connected",
+        "gauge",
+        "1 while connected to the MQTT broker.",
+        f64::from(u8::from(s.connected)),
+    );
+    o.head(
+        "dispwatch_mqtt_published_total",
+        "counter",
+        "Messages written to the MQTT broker, by kind.",
+    );
+    for k in Kind::ALL {
+        let _ = writeln!(
+            o.0,
+            "dispwatch_mqtt_published_total{{kind=\"{}\"}} {}",
+            k.name(),
+            m.published(k)
+        );
+    }
+    o.one(
+        "dispwatch_mqtt_acked_total",
+        "counter",
+        "QoS 1 publishes the MQTT broker acknowledged.",
+        s.acked as f64,
+    );
+    o.one(
+        "dispwatch_mqtt_dropped_oldest_total",
+        "counter",
+        "Samples evicted from the full MQTT queue.",
+        s.dropped_oldest as f64,
+    );
+    o.one(
+        "dispwatch_mqtt_lagged_batches_total",
+        "counter",
+        "Sample batches the MQTT output missed behind the stream.",
+        s.lagged_batches as f64,
+    );
+    o.one(
+        "dispwatch_mqtt_queue_samples",
+        "gauge",
+        "Messages waiting for the MQTT broker.",
+        s.queue_len as f64,
+    );
+    o.one(
+        "dispwatch_mqtt_queue_capacity_samples",
+        "gauge",
+        "Capacity of the MQTT queue.",
+        s.queue_capacity as f64,
+    );
+    o.one(
+        "dispwatch_mqtt_reconnects_total",
+        "counter",
+        "Successful reconnections to the MQTT broker.",
+        s.reconnects as f64,
+    );
+    o.one(
+        "dispwatch_mqtt_connection_errors_total",
+        "counter",
+        "Failed connection attempts and lost connections to the MQTT broker.",
+        s.connection_errors as f64,
+    );
 }
 
 /// Prometheus spells the special values `NaN`, `+Inf`, `-Inf`.

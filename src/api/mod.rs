@@ -79,6 +79,8 @@ struct Shared {
     stream: StreamStats,
     connections: Arc<AtomicU64>,
     stop: watch::Sender<bool>,
+    /// The MQTT output's counters, when `[mqtt]` is configured (set once at start).
+    mqtt: std::sync::OnceLock<crate::mqtt::MqttHandle>,
 }
 
 /// What the handlers share; cheap to clone.
@@ -105,6 +107,7 @@ impl ApiState {
                 stream: StreamStats::default(),
                 connections: Arc::new(AtomicU64::new(0)),
                 stop: watch::channel(false).0,
+                mqtt: std::sync::OnceLock::new(),
             }),
         }
     }
@@ -144,6 +147,15 @@ impl ApiState {
 
     pub(crate) fn stopping(&self) -> watch::Receiver<bool> {
         self.inner.stop.subscribe()
+    }
+
+    /// Reports the MQTT output in health and `/metrics` (only the first call counts).
+    pub fn set_mqtt(&self, mqtt: crate::mqtt::MqttHandle) {
+        let _ = self.inner.mqtt.set(mqtt);
+    }
+
+    pub(crate) fn mqtt(&self) -> Option<&crate::mqtt::MqttHandle> {
+        self.inner.mqtt.get()
     }
 
     /// Open HTTP connections (kept by [`CappedListener`]).

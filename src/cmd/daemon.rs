@@ -9,6 +9,7 @@ use tokio::sync::mpsc;
 
 use crate::api::{self, ApiState};
 use crate::config::{Config, ConfigError};
+use crate::mqtt::{MqttError, MqttOutput};
 use crate::pipeline::notify::{watchdog_from_env, Notifier};
 use crate::pipeline::service::{self, Control, ServiceOptions};
 use crate::pipeline::PipelineError;
@@ -65,6 +66,8 @@ pub enum DaemonError {
     Config(#[from] ConfigError),
     #[error(transparent)]
     Pipeline(#[from] PipelineError),
+    #[error("[mqtt] {0}")]
+    Mqtt(#[from] MqttError),
     #[error("cannot listen on {addr}: {reason}")]
     Listen { addr: SocketAddr, reason: String },
     #[error("cannot install the {signal} handler: {reason}")]
@@ -80,6 +83,8 @@ impl DaemonError {
     pub fn exit_code(&self) -> i32 {
         match self {
             DaemonError::Config(_) => 78,
+            // Every MQTT start error is a config problem (unreadable or bad file, bad key).
+            DaemonError::Mqtt(_) => 78,
             _ => 1,
         }
     }
@@ -136,6 +141,23 @@ fn signals() -> Result<mpsc::Receiver<Control>, DaemonError> {
 /// How long the HTTP server may take to close its connections after the pipeline stopped.
 const HTTP_SHUTDOWN_DEADLINE: Duration = Duration::from_secs(2);
 
+/// How long shutdown waits for the broker to acknowledge the offline status.
+const MQTT_SHUTDOWN_DEADLINE: Duration = Duration::from_secs(2);
+
+/// Starts the MQTT output when `[mqtt]` is configured. Its files (password, CA, client
+/// certificate) are read now, so a bad one stops the start as a config error; a broker that
+/// is down does not: it is retried in the background. The alarm outbox registers
+/// [`MqttOutput::sink`] (id `mqtt`) from the returned output.
+pub fn start_mqtt(cfg: &Config) -> Result<Option<Arc<MqttOutput>>, DaemonError> {
+    let Some(section) = &cfg.mqtt else {
+        return Ok(None);
+    };
+    Ok(Some(Arc::new(MqttOutput::start(
+        section,
+        &cfg.unit_name(),
+    )?)))
+}
+
 async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result<(), DaemonError> {
     let control = signals()?;
     // Token and address are checked before the pipeline starts: a bad one is a config error.
@@ -149,13 +171,19 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
         })?;
     let local = listener.local_addr().unwrap_or(addr);
     tracing::info!(listen = %local, auth = token.is_some(), "HTTP API and dashboard at http://{local}/");
+    let mqtt = start_mqtt(&cfg)?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server_task = Arc::new(Mutex::new(None));
     let on_start = {
         let server = cfg.server.clone();
         let slot = server_task.clone();
-        move |handle| {
-            let state = ApiState::new(handle, &server, token);
+        let mqtt = mqtt.clone();
+        move |handle: crate::pipeline::Handle| {
+            let state = ApiState::new(handle.clone(), &server, token);
+            if let Some(m) = &mqtt {
+                m.follow(handle);
+                state.set_mqtt(m.handle());
+            }
             let task = tokio::spawn(async move {
                 let stop = async move {
                     let _ = stop_rx.await;
@@ -176,6 +204,9 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
         ..Default::default()
     };
     let result = service::run(cfg, opts, control).await;
+    if let Some(m) = &mqtt {
+        m.shutdown(MQTT_SHUTDOWN_DEADLINE).await;
+    }
     let _ = stop_tx.send(());
     let task = server_task.lock().unwrap_or_else(|p| p.into_inner()).take();
     if let Some(task) = task {

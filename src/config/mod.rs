@@ -48,6 +48,9 @@ pub struct Config {
     /// Alarm rules: reserved for the alarm issue, kept as raw TOML until then.
     #[serde(default)]
     pub alarms: toml::Table,
+    /// `[mqtt]`: samples, alarms and status to a broker; absent = no MQTT output.
+    #[serde(default)]
+    pub mqtt: Option<crate::mqtt::MqttSection>,
 }
 
 /// One `[[target]]`.
@@ -420,6 +423,9 @@ impl Config {
             }
         }
         self.tracker.params()?;
+        if let Some(m) = &self.mqtt {
+            m.check()?;
+        }
         if let Some(u) = &self.unit {
             if let Some(why) = unit_name_problem(u) {
                 return Err(("unit".into(), why));
