@@ -63,13 +63,18 @@ struct Broker {
 
 impl Broker {
     fn start(exe: PathBuf, port: u16) -> Self {
+        Self::start_with(
+            exe,
+            port,
+            &format!("listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"),
+        )
+    }
+
+    /// A broker with the given config; `port` is the one waited for.
+    fn start_with(exe: PathBuf, port: u16, conf_text: &str) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let conf = dir.path().join("mosquitto.conf");
-        std::fs::write(
-            &conf,
-            format!("listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"),
-        )
-        .unwrap();
+        std::fs::write(&conf, conf_text).unwrap();
         let mut b = Broker {
             exe,
             conf,
@@ -268,10 +273,13 @@ async fn samples_arrive_at_the_decimated_rate_and_the_status_is_retained() {
             .entry(name)
             .or_default()
             .push(m.json["source_time_s"].as_f64().unwrap());
-        let _ = m.at;
     }
     assert_eq!(by_target.len(), 2, "{:?}", by_target.keys());
     for (name, times) in &by_target {
+        eprintln!(
+            "{name}: {} samples in {window:?} (10 Hz expected)",
+            times.len()
+        );
         // 30 expected; loose, because 2 cores are shared with other builds.
         assert!(
             (15..=40).contains(&times.len()),
@@ -371,6 +379,7 @@ async fn a_down_broker_does_not_stop_the_daemon_and_the_last_will_fires_when_it_
         .await
         .expect("no last will");
     let took = will.at.duration_since(killed);
+    eprintln!("last will {took:?} after SIGKILL (keepalive 1 s)");
     // keepalive 1 s: the broker gives up after 1.5 keepalives at the latest (a closed socket
     // is noticed at once); 2 s of margin for a loaded machine.
     assert!(took < Duration::from_millis(3500), "the will took {took:?}");
@@ -467,4 +476,124 @@ async fn the_sink_delivers_on_puback_retries_while_down_and_loses_nothing_across
     assert!(snap.reconnects >= 1, "{snap:?}");
     assert!(snap.connection_errors >= 1, "{snap:?}");
     out.shutdown(Duration::from_secs(5)).await;
+}
+
+/// Runs `openssl` with `args` in `dir`; false when it is missing or fails.
+fn openssl(dir: &Path, args: &[&str]) -> bool {
+    Command::new("openssl")
+        .args(args)
+        .current_dir(dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// A test CA and a server certificate for `localhost` (openssl CLI), or `None`.
+fn make_certs(dir: &Path) -> Option<()> {
+    let ec = [
+        "-newkey",
+        "ec",
+        "-pkeyopt",
+        "ec_paramgen_curve:prime256v1",
+        "-nodes",
+    ];
+    let ca = [
+        &["req", "-x509"][..],
+        &ec,
+        &["-keyout", "ca.key", "-out", "ca.pem"],
+    ]
+    .concat();
+    let ca = [&ca[..], &["-days", "2", "-subj", "/CN=dispwatch-test-ca"]].concat();
+    let csr = [
+        &["req"][..],
+        &ec,
+        &["-keyout", "server.key", "-out", "server.csr"],
+    ]
+    .concat();
+    let csr = [&csr[..], &["-subj", "/CN=localhost"]].concat();
+    std::fs::write(
+        dir.join("ext.cnf"),
+        "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature\nextendedKeyUsage=serverAuth\n",
+    )
+    .ok()?;
+    let sign = [
+        "x509",
+        "-req",
+        "-in",
+        "server.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-out",
+        "server.pem",
+        "-days",
+        "2",
+        "-extfile",
+        "ext.cnf",
+    ];
+    if !(openssl(dir, &ca) && openssl(dir, &csr) && openssl(dir, &sign)) {
+        return None;
+    }
+    // Mosquitto started as root drops to its own user before it reads the key files.
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o755)).ok()?;
+    for f in ["ca.pem", "server.pem", "server.key"] {
+        std::fs::set_permissions(dir.join(f), std::fs::Permissions::from_mode(0o644)).ok()?;
+    }
+    Some(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn alarms_go_over_tls_with_rustls_on_ring() {
+    let exe = require_mosquitto!();
+    let certs = tempfile::tempdir().unwrap();
+    if make_certs(certs.path()).is_none() {
+        eprintln!("skipped: the openssl command is not available to make test certificates");
+        return;
+    }
+    let (plain, tls) = (free_port(), free_port());
+    let d = certs.path().display();
+    let conf = format!(
+        "allow_anonymous true\npersistence false\nlistener {plain} 127.0.0.1\n\
+         listener {tls} 127.0.0.1\ncafile {d}/ca.pem\ncertfile {d}/server.pem\nkeyfile {d}/server.key\n"
+    );
+    let _broker = Broker::start_with(exe, tls, &conf);
+    let mut alarms = subscribe(plain, "site/pier-1/+/alarm").await;
+    let cfg = config(tls, "ack_timeout_s = 5.0\n");
+    let mut section = cfg.mqtt.clone().unwrap();
+    section.url = format!("mqtts://localhost:{tls}");
+    section.ca_file = Some(certs.path().join("ca.pem"));
+    section.check().unwrap();
+    let out = MqttOutput::start(&section, "pier-1").unwrap();
+    wait_connected(&out, true).await;
+    assert_eq!(
+        out.sink().deliver(&[transition(7)]).await,
+        Delivery::Delivered
+    );
+    let m = alarms.next_where(PATIENCE, |_| true).await.unwrap();
+    assert_eq!(m.json["idempotency_key"], "key-7");
+    out.shutdown(Duration::from_secs(5)).await;
+
+    // A broker whose certificate the CA did not sign is refused, and deliveries retry.
+    let other = tempfile::tempdir().unwrap();
+    assert!(make_certs(other.path()).is_some());
+    section.ca_file = Some(other.path().join("ca.pem"));
+    let out = MqttOutput::start(&section, "pier-1").unwrap();
+    let t0 = Instant::now();
+    while out.handle().snapshot().connection_errors == 0 {
+        assert!(t0.elapsed() < PATIENCE, "no TLS failure reported");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let snap = out.handle().snapshot();
+    assert!(!snap.connected);
+    let err = snap.last_error.unwrap_or_default();
+    assert!(err.to_lowercase().contains("cert"), "{err}");
+    assert!(matches!(
+        out.sink().deliver(&[transition(8)]).await,
+        Delivery::Retry(_)
+    ));
+    out.shutdown(Duration::from_secs(2)).await;
 }

@@ -227,7 +227,7 @@ impl MqttOutput {
                 }
             },
             _ => tracing::info!(
-                "MQTT not connected at shutdown; the last will covers the offline status"
+                "MQTT offline status not sent (not connected or busy); the last will covers it"
             ),
         }
         self.link.disconnect();
