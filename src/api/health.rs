@@ -1,7 +1,8 @@
 //! `GET /api/v1/health`: 200 when ok, 503 when degraded or down, so probes use it as is.
 //!
 //! - down: the source is down or ended, or the tracker loop has not turned for 5 s;
-//! - degraded: the source is starting, or a target is lost or has no sample yet;
+//! - degraded: the source is starting, a target is lost or has no sample yet, or the alarm
+//!   outbox is in memory (its file cannot be opened or written);
 //! - ok otherwise (a `suspect` target is reported but does not degrade).
 
 use std::time::Duration;
@@ -57,10 +58,13 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
         })
         .collect();
     let hb = h.heartbeat_age();
+    let alarms = state.alarms().map(|a| a.status());
+    // An outbox in memory loses undelivered alerts on a restart: degraded.
+    let alarms_degraded = alarms.as_ref().is_some_and(|a| a.outbox.state != "disk");
     let overall =
         if matches!(src.state, SourceState::Down | SourceState::Ended) || hb > HEARTBEAT_STALE {
             "down"
-        } else if src.state == SourceState::Starting || any_bad_target {
+        } else if src.state == SourceState::Starting || any_bad_target || alarms_degraded {
             "degraded"
         } else {
             "ok"
@@ -93,6 +97,10 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
             "state": "memory",
             "path": cfg.storage.path,
             "history_samples_per_target": state.history().capacity(),
+        },
+        "alarms": match &alarms {
+            Some(a) => serde_json::to_value(a).unwrap_or(Value::Null),
+            None => json!({"enabled": false}),
         },
         "stream": {
             "clients": stats.clients.load(std::sync::atomic::Ordering::Relaxed),

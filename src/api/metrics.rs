@@ -140,13 +140,7 @@ pub(crate) fn render(state: &ApiState) -> String {
         "HTTP connections open.",
         state.connections().load(Relaxed) as f64,
     );
-    // Webhooks come with the alarm issue; the series exists so dashboards can be built now.
-    o.one(
-        "dispwatch_webhook_deliveries_total",
-        "counter",
-        "Alarm webhook deliveries (none until alarms are configured).",
-        0.0,
-    );
+    alarm_series(&mut o, state);
     o.one(
         "dispwatch_uptime_seconds",
         "gauge",
@@ -240,6 +234,108 @@ pub(crate) fn render(state: &ApiState) -> String {
         );
     }
     o.0
+}
+
+/// Alarm, outbox and per-sink delivery series (present, at zero, without alarms).
+fn alarm_series(o: &mut Out, state: &ApiState) {
+    let status = state.alarms().map(|a| a.status());
+    let sinks = status.as_ref().map(|s| s.sinks.as_slice()).unwrap_or(&[]);
+    o.head(
+        "dispwatch_webhook_deliveries_total",
+        "counter",
+        "Alarm deliveries per sink and result (delivered and rejected count transitions, retry counts failed attempts).",
+    );
+    if sinks.is_empty() {
+        let _ = writeln!(
+            o.0,
+            "dispwatch_webhook_deliveries_total{{sink=\"\",result=\"delivered\"}} 0"
+        );
+    }
+    for s in sinks {
+        let n = label(&s.id);
+        for (result, v) in [
+            ("delivered", s.delivered),
+            ("retry", s.retries),
+            ("rejected", s.rejected),
+        ] {
+            let _ = writeln!(
+                o.0,
+                "dispwatch_webhook_deliveries_total{{sink=\"{n}\",result=\"{result}\"}} {v}"
+            );
+        }
+    }
+    o.head(
+        "dispwatch_outbox_pending",
+        "gauge",
+        "Alarm transitions waiting in the outbox per sink.",
+    );
+    for s in sinks {
+        let _ = writeln!(
+            o.0,
+            "dispwatch_outbox_pending{{sink=\"{}\"}} {}",
+            label(&s.id),
+            s.pending
+        );
+    }
+    let (dropped, on_disk, total, firing, lagged) = match &status {
+        Some(s) => (
+            s.outbox.dropped as f64,
+            f64::from(u8::from(s.outbox.state == "disk")),
+            s.transitions as f64,
+            s.firing as f64,
+            s.lagged_batches as f64,
+        ),
+        None => (0.0, 0.0, 0.0, 0.0, 0.0),
+    };
+    o.one(
+        "dispwatch_outbox_dropped_total",
+        "counter",
+        "Alarm transitions dropped because a sink's queue was full.",
+        dropped,
+    );
+    o.one(
+        "dispwatch_outbox_on_disk",
+        "gauge",
+        "1 when the alarm outbox is on disk, 0 when in memory (or no alarms).",
+        on_disk,
+    );
+    o.one(
+        "dispwatch_alarm_transitions_total",
+        "counter",
+        "Alarm transitions (firing and resolved) since start.",
+        total,
+    );
+    o.one(
+        "dispwatch_alarm_levels_firing",
+        "gauge",
+        "Alarm rule levels firing now.",
+        firing,
+    );
+    o.one(
+        "dispwatch_alarm_lagged_batches_total",
+        "counter",
+        "Sample batches the alarm evaluation missed by falling behind.",
+        lagged,
+    );
+    o.head(
+        "dispwatch_alarm_firing",
+        "gauge",
+        "1 while a rule's level is firing.",
+    );
+    if let Some(a) = state.alarms() {
+        for r in a.states() {
+            for l in &r.levels {
+                let _ = writeln!(
+                    o.0,
+                    "dispwatch_alarm_firing{{target=\"{}\",rule=\"{}\",level=\"{}\"}} {}",
+                    label(&r.target),
+                    label(&r.rule),
+                    l.level.name(),
+                    u8::from(l.state.active())
+                );
+            }
+        }
+    }
 }
 
 /// Prometheus spells the special values `NaN`, `+Inf`, `-Inf`.

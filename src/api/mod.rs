@@ -36,6 +36,7 @@ pub use history::{downsample, History, HistoryPoint};
 pub use listener::CappedListener;
 pub use openapi::document as openapi_document;
 
+use crate::alarm::AlarmsHandle;
 use crate::config::{Secret, ServerSection};
 use crate::pipeline::Handle;
 
@@ -79,6 +80,8 @@ struct Shared {
     stream: StreamStats,
     connections: Arc<AtomicU64>,
     stop: watch::Sender<bool>,
+    /// Set once by [`ApiState::with_alarms`].
+    alarms: std::sync::OnceLock<AlarmsHandle>,
 }
 
 /// What the handlers share; cheap to clone.
@@ -105,8 +108,20 @@ impl ApiState {
                 stream: StreamStats::default(),
                 connections: Arc::new(AtomicU64::new(0)),
                 stop: watch::channel(false).0,
+                alarms: std::sync::OnceLock::new(),
             }),
         }
+    }
+
+    /// Shows these alarms in `/api/v1/alarms`, health and `/metrics` (without it the API
+    /// reports alarms as not configured). Only the first call takes effect.
+    pub fn with_alarms(self, alarms: AlarmsHandle) -> Self {
+        let _ = self.inner.alarms.set(alarms);
+        self
+    }
+
+    pub(crate) fn alarms(&self) -> Option<&AlarmsHandle> {
+        self.inner.alarms.get()
     }
 
     pub fn handle(&self) -> &Handle {

@@ -28,6 +28,12 @@ pub fn document() -> Value {
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
             "schemas": {
                 "Error": {"type": "object", "required": ["error"], "properties": {"error": {"type": "string"}}},
+                "Transition": {"type": "object", "description": "One alarm transition, as webhooks receive it.", "properties": {
+                    "target": {"type": "string"}, "rule": {"type": "string"}, "kind": {"type": "string"},
+                    "level": {"enum": ["warning", "alarm"]}, "phase": {"enum": ["firing", "resolved"]},
+                    "value": {"type": "number"}, "threshold": {"type": "number"}, "unit": {"type": "string"},
+                    "since_ms": {"type": "integer"}, "at_ms": {"type": "integer"},
+                    "fingerprint": {"type": "string"}, "idempotency_key": {"type": "string"}, "unit_name": {"type": "string"}}},
                 "Sample": {"type": "object", "properties": {
                     "frame_index": {"type": "integer"}, "source_time_s": {"type": "number"},
                     "wall_time_ms": {"type": "integer"}, "target": {"type": "integer"},
@@ -54,8 +60,8 @@ pub fn document() -> Value {
                     {"name": "max_points", "in": "query", "description": "At most this many points (4 to 100000, default 1000).", "schema": {"type": "integer", "minimum": 4, "maximum": 100000}}],
                 "responses": {"200": ok_json("`points`: [{t_ms, frame_index, dx_px, dy_px, dx_mm, dy_mm, status}]"),
                     "400": err("Bad parameter."), "404": err("Unknown target."), "401": err("Missing or wrong token.")}}},
-            "/api/v1/alarms": {"get": {"summary": "Current alarm states and recent transitions (empty until alarm rules exist).",
-                "responses": {"200": ok_json("Alarms."), "401": err("Missing or wrong token.")}}},
+            "/api/v1/alarms": {"get": {"summary": "Alarm rules with the state of each level (normal, pending, firing, clearing), the recent transitions (newest first), the outbox and every sink's delivery counters.",
+                "responses": {"200": ok_json("`enabled`, `firing`, `states`: [{target, rule, kind, unit, value, levels: [{level, state, since_ms, trigger, clear, fingerprint}]}], `transitions`: [Transition], `outbox`, `sinks`"), "401": err("Missing or wrong token.")}}},
             "/api/v1/snapshot.png": {"get": {"summary": "Latest frame with targets drawn in their status colour (PNG).",
                 "responses": {"200": {"description": "PNG image.", "content": {"image/png": {}}}, "404": err("No frame yet."), "401": err("Missing or wrong token.")}}},
             "/api/v1/snapshot.jpg": {"get": {"summary": "As snapshot.png, JPEG.",

@@ -117,7 +117,18 @@ pub(crate) async fn history(
     })))
 }
 
-/// Alarm states arrive with the alarm issue; until then there are no rules and no states.
-pub(crate) async fn alarms() -> Json<Value> {
-    Json(json!({"enabled": false, "states": [], "transitions": []}))
+/// Every rule's levels with their state, and the recent transitions (newest first).
+pub(crate) async fn alarms(State(state): State<ApiState>) -> Json<Value> {
+    let Some(a) = state.alarms() else {
+        return Json(json!({"enabled": false, "states": [], "transitions": []}));
+    };
+    let status = a.status();
+    Json(json!({
+        "enabled": status.enabled,
+        "firing": status.firing,
+        "states": a.states(),
+        "transitions": a.recent(),
+        "outbox": status.outbox,
+        "sinks": status.sinks,
+    }))
 }

@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use tokio::sync::mpsc;
 
+use crate::alarm::AlarmsHandle;
 use crate::api::{self, ApiState};
 use crate::config::{Config, ConfigError};
 use crate::pipeline::notify::{watchdog_from_env, Notifier};
@@ -67,6 +68,8 @@ pub enum DaemonError {
     Pipeline(#[from] PipelineError),
     #[error("cannot listen on {addr}: {reason}")]
     Listen { addr: SocketAddr, reason: String },
+    #[error(transparent)]
+    Webhook(#[from] crate::alarm::webhook::WebhookError),
     #[error("cannot install the {signal} handler: {reason}")]
     Signal {
         signal: &'static str,
@@ -79,7 +82,7 @@ impl DaemonError {
     /// loop on it; 1 otherwise.
     pub fn exit_code(&self) -> i32 {
         match self {
-            DaemonError::Config(_) => 78,
+            DaemonError::Config(_) | DaemonError::Webhook(_) => 78,
             _ => 1,
         }
     }
@@ -149,13 +152,26 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
         })?;
     let local = listener.local_addr().unwrap_or(addr);
     tracing::info!(listen = %local, auth = token.is_some(), "HTTP API and dashboard at http://{local}/");
+    // Webhook secrets are read now: a bad secret_file is a config error, like the token.
+    let sinks = crate::alarm::service::webhook_sinks(&cfg.webhooks)?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server_task = Arc::new(Mutex::new(None));
+    let alarms_slot: Arc<Mutex<Option<AlarmsHandle>>> = Arc::new(Mutex::new(None));
     let on_start = {
         let server = cfg.server.clone();
         let slot = server_task.clone();
-        move |handle| {
-            let state = ApiState::new(handle, &server, token);
+        let alarm_cfg = cfg.clone();
+        let alarms_out = alarms_slot.clone();
+        move |handle: crate::pipeline::Handle| {
+            let mut state = ApiState::new(handle.clone(), &server, token);
+            let storage = crate::alarm::service::storage_dir(&alarm_cfg);
+            match AlarmsHandle::start(&alarm_cfg, &handle, sinks, &storage) {
+                Ok(a) => {
+                    state = state.with_alarms(a.clone());
+                    *alarms_out.lock().unwrap_or_else(|p| p.into_inner()) = Some(a);
+                }
+                Err(e) => tracing::error!(error = %e, "alarms not started"),
+            }
             let task = tokio::spawn(async move {
                 let stop = async move {
                     let _ = stop_rx.await;
@@ -176,6 +192,11 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
         ..Default::default()
     };
     let result = service::run(cfg, opts, control).await;
+    let alarms = alarms_slot.lock().unwrap_or_else(|p| p.into_inner()).take();
+    if let Some(a) = alarms {
+        // Undelivered alerts stay in the outbox for the next start.
+        a.shutdown(HTTP_SHUTDOWN_DEADLINE).await;
+    }
     let _ = stop_tx.send(());
     let task = server_task.lock().unwrap_or_else(|p| p.into_inner()).take();
     if let Some(task) = task {

@@ -1,5 +1,5 @@
 //! The daemon's TOML config: source, targets, tracker parameters, scale, pipeline, server,
-//! storage and (reserved) alarm rules.
+//! storage, alarm rules, webhooks and the alarm outbox.
 //!
 //! Unknown keys are errors. Every error names the file, the key, the line and what was
 //! expected ([`ConfigError`]); `main` turns it into exit code 78. The demo config is embedded
@@ -45,9 +45,15 @@ pub struct Config {
     pub server: ServerSection,
     #[serde(default)]
     pub storage: StorageSection,
-    /// Alarm rules: reserved for the alarm issue, kept as raw TOML until then.
+    /// `[[alarm]]` rules (see [`crate::alarm::config`]).
+    #[serde(default, rename = "alarm")]
+    pub alarms: Vec<crate::alarm::config::RuleConfig>,
+    /// `[[webhook]]` receivers of alarm transitions.
+    #[serde(default, rename = "webhook")]
+    pub webhooks: Vec<crate::alarm::config::WebhookConfig>,
+    /// `[outbox]`: bound and retry backoff of undelivered alarm transitions.
     #[serde(default)]
-    pub alarms: toml::Table,
+    pub outbox: crate::alarm::config::OutboxConfig,
 }
 
 /// One `[[target]]`.
@@ -488,6 +494,18 @@ impl Config {
         if let Some(r) = self.reference_roi {
             check_roi("reference_roi".into(), r)?;
         }
+        crate::alarm::config::check(
+            &self.alarms,
+            &self.webhooks,
+            &self.outbox,
+            &self
+                .targets
+                .iter()
+                .map(|t| t.name.clone())
+                .collect::<Vec<_>>(),
+            self.scale.factors().is_some(),
+            self.reference_roi.is_some(),
+        )?;
         let p = &self.pipeline;
         range(
             "pipeline.ring_capacity",

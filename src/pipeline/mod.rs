@@ -371,6 +371,9 @@ impl Handle {
         if old.storage != new.storage {
             report.needs_restart.push("storage");
         }
+        if old.alarms != new.alarms || old.webhooks != new.webhooks || old.outbox != new.outbox {
+            report.needs_restart.push("alarm");
+        }
         let setup = TrackSetup::from_config(&new);
         if setup != TrackSetup::from_config(&old) {
             self.inner.fanout.set_targets(&setup.names);

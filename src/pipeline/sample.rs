@@ -76,6 +76,14 @@ pub struct SampleBatch {
     pub arrived: Instant,
     /// One per target, in target order.
     pub samples: Vec<Sample>,
+    /// Cheap digest of the frame (a sparse grid of pixels in the target and reference
+    /// regions): identical frames give identical digests, for the `frozen_frame` alarm.
+    #[serde(skip)]
+    pub frame_digest: u64,
+    /// The reference region's own displacement (the camera's motion), px; `None` without a
+    /// reference region or when it is lost. For the `reference_motion` alarm.
+    #[serde(skip)]
+    pub reference_px: Option<(f64, f64)>,
 }
 
 fn ser_str<S: Serializer>(v: &Arc<str>, s: S) -> Result<S::Ok, S::Error> {

@@ -93,6 +93,33 @@ pub(crate) struct WorkerStats {
     pub last_error: Mutex<Option<String>>,
 }
 
+/// Pixels sampled per region by [`frame_digest`] (a grid of side `DIGEST_GRID`).
+const DIGEST_GRID: usize = 8;
+
+/// FNV-1a over an 8x8 grid of pixels in each target and reference region: 64 reads per
+/// region (well under a microsecond for a few targets), enough to tell a frozen source
+/// (the same buffer again) from a live one, whose sensor noise changes the grey levels.
+pub(crate) fn frame_digest(
+    frame: &crate::track::Frame,
+    rois: &[Roi],
+    reference: Option<Roi>,
+) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let (w, hgt) = (frame.width(), frame.height());
+    for r in rois.iter().chain(reference.iter()) {
+        for j in 0..DIGEST_GRID {
+            let y = r.y as usize + (r.h as usize * (2 * j + 1)) / (2 * DIGEST_GRID);
+            for i in 0..DIGEST_GRID {
+                let x = r.x as usize + (r.w as usize * (2 * i + 1)) / (2 * DIGEST_GRID);
+                if x < w && y < hgt {
+                    h = (h ^ u64::from(frame.get(x, y).to_bits())).wrapping_mul(0x0100_0000_01b3);
+                }
+            }
+        }
+    }
+    h
+}
+
 pub(crate) struct Worker {
     pub ring: Arc<Ring<RingFrame>>,
     pub fanout: Arc<Fanout>,
@@ -278,6 +305,11 @@ impl Worker {
             wall_time_ms: item.wall_time_ms,
             arrived: item.arrived,
             samples,
+            frame_digest: frame_digest(frame, &self.setup.rois, self.setup.reference),
+            reference_px: t
+                .last_reference()
+                .filter(|m| m.status != Status::Lost)
+                .map(|m| (m.dx_px, m.dy_px)),
         }));
         if reselect {
             // Choose points again on the next frame; each target carries on from its last

@@ -1,0 +1,491 @@
+//! The persistent outbox: every transition is committed here, once per sink queue, before
+//! any delivery is tried; an entry leaves only when its sink delivered or rejected it.
+//!
+//! On disk it is one SQLite file (`alarms.sqlite` in the storage folder) in WAL mode with
+//! `synchronous=FULL`: a committed entry survives a crash or a power cut, so undelivered
+//! transitions are sent after a restart. Alerts are rare; durability matters more than the
+//! fsync per transition.
+//!
+//! Bounded per sink queue ([`OutboxConfig::capacity`](super::config::OutboxConfig)): when a
+//! queue is full, its oldest *resolved* entry is dropped first (a receiver that misses a
+//! resolve still has the firing), then its oldest entry; every drop is counted.
+//!
+//! When the file cannot be opened (read-only disk, bad permissions) or a write fails, the
+//! outbox keeps entries in memory (same bound) and says so in [`OutboxStatus`]: alarms still
+//! evaluate and deliver, but entries in memory do not survive a restart.
+
+use std::collections::{HashMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, MutexGuard};
+
+use rusqlite::{params, Connection, OptionalExtension};
+use serde::Serialize;
+
+use super::{Phase, Transition};
+
+/// File name of the outbox in the storage folder.
+pub const FILE_NAME: &str = "alarms.sqlite";
+
+/// What can go wrong with the outbox file.
+#[derive(Debug, thiserror::Error)]
+pub enum OutboxError {
+    #[error("cannot create the storage folder {path}: {reason}")]
+    Folder { path: PathBuf, reason: String },
+    #[error("outbox {path}: {reason}")]
+    Sqlite { path: PathBuf, reason: String },
+    #[error("cannot encode a transition: {0}")]
+    Encode(String),
+}
+
+/// One undelivered transition for one sink.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Entry {
+    /// Order within the outbox (disk entries positive, memory entries negative).
+    pub id: i64,
+    pub sink: String,
+    pub transition: Transition,
+    /// Failed delivery attempts so far.
+    pub attempts: u32,
+}
+
+/// Where the outbox keeps entries.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct OutboxStatus {
+    /// `disk`, or `memory` (degraded: entries do not survive a restart).
+    pub state: &'static str,
+    pub path: Option<PathBuf>,
+    /// Why the outbox is in memory.
+    pub reason: Option<String>,
+    /// Entries per sink queue at most.
+    pub capacity: usize,
+    /// Entries waiting, all sinks.
+    pub pending: usize,
+    /// Entries dropped because a queue was full, since start.
+    pub dropped: u64,
+    /// Entries dropped while resolved (a subset of `dropped`).
+    pub dropped_resolved: u64,
+    /// Writes that failed on disk and went to memory instead.
+    pub write_errors: u64,
+}
+
+struct Inner {
+    db: Option<Connection>,
+    /// Entries that could not go to disk, per sink, oldest first.
+    memory: HashMap<String, VecDeque<Entry>>,
+    next_memory_id: i64,
+    reason: Option<String>,
+    dropped: u64,
+    dropped_resolved: u64,
+    write_errors: u64,
+}
+
+/// The outbox; share it behind an `Arc`. Every method is a short blocking call (an fsync
+/// at most): call it from a plain thread or `spawn_blocking`.
+pub struct Outbox {
+    path: Option<PathBuf>,
+    capacity: usize,
+    inner: Mutex<Inner>,
+}
+
+fn sql(path: &Path, e: rusqlite::Error) -> OutboxError {
+    OutboxError::Sqlite {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    }
+}
+
+fn open_db(path: &Path) -> Result<Connection, OutboxError> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| OutboxError::Folder {
+            path: dir.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+    }
+    let db = Connection::open(path).map_err(|e| sql(path, e))?;
+    db.busy_timeout(std::time::Duration::from_secs(5))
+        .map_err(|e| sql(path, e))?;
+    db.pragma_update(None, "journal_mode", "WAL")
+        .map_err(|e| sql(path, e))?;
+    db.pragma_update(None, "synchronous", "FULL")
+        .map_err(|e| sql(path, e))?;
+    db.execute_batch(
+        "CREATE TABLE IF NOT EXISTS outbox (
+            id INTEGER PRIMARY KEY AUTOINCREMENT,
+            sink TEXT NOT NULL,
+            phase TEXT NOT NULL,
+            idempotency_key TEXT NOT NULL,
+            created_ms INTEGER NOT NULL,
+            attempts INTEGER NOT NULL DEFAULT 0,
+            body TEXT NOT NULL,
+            UNIQUE (sink, idempotency_key)
+        );
+        CREATE INDEX IF NOT EXISTS outbox_sink ON outbox (sink, id);",
+    )
+    .map_err(|e| sql(path, e))?;
+    Ok(db)
+}
+
+fn lock(m: &Mutex<Inner>) -> MutexGuard<'_, Inner> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Outbox {
+    /// Opens (or creates) `folder/alarms.sqlite`. Never fails: when the file cannot be
+    /// opened the outbox works in memory and [`Outbox::status`] says why (also logged).
+    pub fn open(folder: &Path, capacity: usize) -> Self {
+        let path = folder.join(FILE_NAME);
+        match open_db(&path) {
+            Ok(db) => Self {
+                path: Some(path),
+                capacity,
+                inner: Mutex::new(Inner::new(Some(db), None)),
+            },
+            Err(e) => {
+                tracing::error!(error = %e, "alarm outbox unavailable: undelivered alerts are kept in memory only");
+                Self {
+                    path: Some(path),
+                    capacity,
+                    inner: Mutex::new(Inner::new(None, Some(e.to_string()))),
+                }
+            }
+        }
+    }
+
+    /// An outbox in memory only (tests, or when there is nowhere to write).
+    pub fn memory(capacity: usize, reason: &str) -> Self {
+        Self {
+            path: None,
+            capacity,
+            inner: Mutex::new(Inner::new(None, Some(reason.to_string()))),
+        }
+    }
+
+    /// Commits `t` once for every sink in `sinks` (one transaction on disk), dropping the
+    /// oldest resolved (then oldest) entries of full queues. Returns how many were dropped.
+    pub fn push(&self, sinks: &[&str], t: &Transition) -> Result<u64, OutboxError> {
+        let body = serde_json::to_string(t).map_err(|e| OutboxError::Encode(e.to_string()))?;
+        let mut g = lock(&self.inner);
+        let inner = &mut *g;
+        let mut dropped = 0;
+        if let Some(db) = inner.db.as_mut() {
+            let path = self.path.clone().unwrap_or_default();
+            let r = (|| -> Result<(u64, u64), rusqlite::Error> {
+                let tx = db.transaction()?;
+                let mut dropped = 0u64;
+                let mut dropped_resolved = 0u64;
+                for sink in sinks {
+                    let n: i64 = tx.query_row(
+                        "SELECT COUNT(*) FROM outbox WHERE sink = ?1",
+                        params![sink],
+                        |r| r.get(0),
+                    )?;
+                    for _ in 0..(n + 1).saturating_sub(self.capacity as i64).max(0) {
+                        let victim: Option<(i64, String)> = tx
+                            .query_row(
+                                "SELECT id, phase FROM outbox WHERE sink = ?1
+                                 ORDER BY (phase = 'resolved') DESC, id LIMIT 1",
+                                params![sink],
+                                |r| Ok((r.get(0)?, r.get(1)?)),
+                            )
+                            .optional()?;
+                        if let Some((id, phase)) = victim {
+                            tx.execute("DELETE FROM outbox WHERE id = ?1", params![id])?;
+                            dropped += 1;
+                            dropped_resolved += u64::from(phase == Phase::Resolved.name());
+                        }
+                    }
+                    tx.execute(
+                        "INSERT OR IGNORE INTO outbox (sink, phase, idempotency_key, created_ms, body)
+                         VALUES (?1, ?2, ?3, ?4, ?5)",
+                        params![sink, t.phase.name(), t.idempotency_key, t.at_ms, body],
+                    )?;
+                }
+                tx.commit()?;
+                Ok((dropped, dropped_resolved))
+            })();
+            match r {
+                Ok((d, dr)) => {
+                    inner.dropped += d;
+                    inner.dropped_resolved += dr;
+                    return Ok(d);
+                }
+                Err(e) => {
+                    inner.write_errors += 1;
+                    tracing::error!(error = %sql(&path, e), "alarm outbox write failed: keeping the transition in memory");
+                }
+            }
+        }
+        for sink in sinks {
+            let id = inner.next_memory_id;
+            inner.next_memory_id -= 1;
+            let q = inner.memory.entry((*sink).to_string()).or_default();
+            while q.len() >= self.capacity.max(1) {
+                let victim = q
+                    .iter()
+                    .position(|e| e.transition.phase == Phase::Resolved)
+                    .unwrap_or(0);
+                if let Some(e) = q.remove(victim) {
+                    dropped += 1;
+                    inner.dropped += 1;
+                    inner.dropped_resolved += u64::from(e.transition.phase == Phase::Resolved);
+                }
+            }
+            q.push_back(Entry {
+                id,
+                sink: (*sink).to_string(),
+                transition: t.clone(),
+                attempts: 0,
+            });
+        }
+        Ok(dropped)
+    }
+
+    /// Up to `limit` entries of `sink`, oldest first (disk entries, then memory ones).
+    pub fn pending(&self, sink: &str, limit: usize) -> Vec<Entry> {
+        let g = lock(&self.inner);
+        let mut out = Vec::new();
+        if let Some(db) = g.db.as_ref() {
+            let r = (|| -> Result<Vec<Entry>, rusqlite::Error> {
+                let mut st = db.prepare_cached(
+                    "SELECT id, body, attempts FROM outbox WHERE sink = ?1 ORDER BY id LIMIT ?2",
+                )?;
+                let rows = st.query_map(params![sink, limit as i64], |r| {
+                    Ok((
+                        r.get::<_, i64>(0)?,
+                        r.get::<_, String>(1)?,
+                        r.get::<_, i64>(2)?,
+                    ))
+                })?;
+                let mut v = Vec::new();
+                for row in rows {
+                    let (id, body, attempts) = row?;
+                    match serde_json::from_str::<Transition>(&body) {
+                        Ok(transition) => v.push(Entry {
+                            id,
+                            sink: sink.to_string(),
+                            transition,
+                            attempts: attempts.clamp(0, i64::from(u32::MAX)) as u32,
+                        }),
+                        // An entry this version cannot read (hand-edited file): skip it,
+                        // loudly, rather than block the queue for ever.
+                        Err(e) => {
+                            tracing::error!(id, error = %e, "unreadable outbox entry skipped")
+                        }
+                    }
+                }
+                Ok(v)
+            })();
+            match r {
+                Ok(v) => out = v,
+                Err(e) => tracing::error!(error = %e, "alarm outbox read failed"),
+            }
+        }
+        if let Some(q) = g.memory.get(sink) {
+            out.extend(q.iter().take(limit.saturating_sub(out.len())).cloned());
+        }
+        out
+    }
+
+    /// Removes delivered (or rejected) entries.
+    pub fn remove(&self, ids: &[i64]) {
+        let mut g = lock(&self.inner);
+        if let Some(db) = g.db.as_mut() {
+            let r = (|| -> Result<(), rusqlite::Error> {
+                let tx = db.transaction()?;
+                for id in ids.iter().filter(|&&i| i > 0) {
+                    tx.execute("DELETE FROM outbox WHERE id = ?1", params![id])?;
+                }
+                tx.commit()
+            })();
+            if let Err(e) = r {
+                // The entries stay and are sent again: at-least-once, never lost.
+                tracing::error!(error = %e, "alarm outbox delete failed");
+            }
+        }
+        for q in g.memory.values_mut() {
+            q.retain(|e| !ids.contains(&e.id));
+        }
+    }
+
+    /// Counts a failed attempt for the entries.
+    pub fn record_attempt(&self, ids: &[i64]) {
+        let mut g = lock(&self.inner);
+        if let Some(db) = g.db.as_mut() {
+            for id in ids.iter().filter(|&&i| i > 0) {
+                if let Err(e) = db.execute(
+                    "UPDATE outbox SET attempts = attempts + 1 WHERE id = ?1",
+                    params![id],
+                ) {
+                    tracing::warn!(error = %e, "alarm outbox update failed");
+                }
+            }
+        }
+        for q in g.memory.values_mut() {
+            for e in q.iter_mut().filter(|e| ids.contains(&e.id)) {
+                e.attempts = e.attempts.saturating_add(1);
+            }
+        }
+    }
+
+    /// Entries waiting for `sink`.
+    pub fn len(&self, sink: &str) -> usize {
+        let g = lock(&self.inner);
+        let disk =
+            g.db.as_ref()
+                .and_then(|db| {
+                    db.query_row(
+                        "SELECT COUNT(*) FROM outbox WHERE sink = ?1",
+                        params![sink],
+                        |r| r.get::<_, i64>(0),
+                    )
+                    .ok()
+                })
+                .unwrap_or(0) as usize;
+        disk + g.memory.get(sink).map_or(0, VecDeque::len)
+    }
+
+    /// Sink ids with entries waiting (also those of sinks no longer configured).
+    pub fn sinks(&self) -> Vec<String> {
+        let g = lock(&self.inner);
+        let mut v: Vec<String> =
+            g.db.as_ref()
+                .and_then(|db| {
+                    let mut st = db.prepare("SELECT DISTINCT sink FROM outbox").ok()?;
+                    let rows = st.query_map([], |r| r.get::<_, String>(0)).ok()?;
+                    Some(rows.filter_map(Result::ok).collect())
+                })
+                .unwrap_or_default();
+        for (k, q) in &g.memory {
+            if !q.is_empty() && !v.contains(k) {
+                v.push(k.clone());
+            }
+        }
+        v.sort();
+        v
+    }
+
+    /// Where entries are kept and the counts.
+    pub fn status(&self) -> OutboxStatus {
+        let pending = self.sinks().iter().map(|s| self.len(s)).sum();
+        let g = lock(&self.inner);
+        let memory = g.db.is_none() || g.write_errors > 0;
+        OutboxStatus {
+            state: if memory { "memory" } else { "disk" },
+            path: self.path.clone(),
+            reason: g.reason.clone().or_else(|| {
+                (g.write_errors > 0).then(|| "writes to the outbox file failed".to_string())
+            }),
+            capacity: self.capacity,
+            pending,
+            dropped: g.dropped,
+            dropped_resolved: g.dropped_resolved,
+            write_errors: g.write_errors,
+        }
+    }
+}
+
+impl Inner {
+    fn new(db: Option<Connection>, reason: Option<String>) -> Self {
+        Self {
+            db,
+            memory: HashMap::new(),
+            next_memory_id: -1,
+            reason,
+            dropped: 0,
+            dropped_resolved: 0,
+            write_errors: 0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::alarm::Level;
+
+    pub(crate) fn tr(key: &str, phase: Phase) -> Transition {
+        Transition {
+            target: "t".into(),
+            rule: "r".into(),
+            kind: "abs".into(),
+            level: Level::Alarm,
+            phase,
+            value: 1.0,
+            threshold: 0.5,
+            unit: "mm".into(),
+            since_ms: 1,
+            at_ms: 2,
+            fingerprint: "f".into(),
+            idempotency_key: key.into(),
+            unit_name: "u".into(),
+        }
+    }
+
+    fn keys(o: &Outbox, sink: &str) -> Vec<String> {
+        o.pending(sink, 100)
+            .into_iter()
+            .map(|e| e.transition.idempotency_key)
+            .collect()
+    }
+
+    #[test]
+    fn entries_survive_reopening_and_leave_when_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let o = Outbox::open(dir.path(), 10);
+            assert_eq!(o.status().state, "disk");
+            o.push(&["a", "b"], &tr("k1", Phase::Firing)).unwrap();
+            o.push(&["a", "b"], &tr("k2", Phase::Resolved)).unwrap();
+            // The same transition twice is one entry.
+            o.push(&["a"], &tr("k2", Phase::Resolved)).unwrap();
+        }
+        let o = Outbox::open(dir.path(), 10);
+        assert_eq!(keys(&o, "a"), ["k1", "k2"]);
+        assert_eq!(keys(&o, "b"), ["k1", "k2"]);
+        let first = o.pending("a", 1);
+        o.record_attempt(&[first[0].id]);
+        assert_eq!(o.pending("a", 1)[0].attempts, 1);
+        o.remove(&[first[0].id]);
+        assert_eq!(keys(&o, "a"), ["k2"]);
+        assert_eq!(keys(&o, "b"), ["k1", "k2"], "queues are independent");
+        assert_eq!(o.sinks(), ["a", "b"]);
+        assert_eq!(o.status().pending, 3);
+    }
+
+    #[test]
+    fn a_full_queue_drops_the_oldest_resolved_first_then_the_oldest() {
+        for o in [
+            Outbox::open(tempfile::tempdir().unwrap().keep().as_path(), 3),
+            Outbox::memory(3, "test"),
+        ] {
+            o.push(&["a"], &tr("f1", Phase::Firing)).unwrap();
+            o.push(&["a"], &tr("r1", Phase::Resolved)).unwrap();
+            o.push(&["a"], &tr("f2", Phase::Firing)).unwrap();
+            assert_eq!(o.push(&["a"], &tr("r2", Phase::Resolved)).unwrap(), 1);
+            assert_eq!(keys(&o, "a"), ["f1", "f2", "r2"]);
+            o.push(&["a"], &tr("f3", Phase::Firing)).unwrap();
+            assert_eq!(keys(&o, "a"), ["f1", "f2", "f3"]);
+            o.push(&["a"], &tr("f4", Phase::Firing)).unwrap();
+            assert_eq!(keys(&o, "a"), ["f2", "f3", "f4"]);
+            let s = o.status();
+            assert_eq!((s.dropped, s.dropped_resolved), (3, 2));
+        }
+    }
+
+    #[test]
+    fn an_unopenable_file_falls_back_to_memory() {
+        let dir = tempfile::tempdir().unwrap();
+        let blocker = dir.path().join("file");
+        std::fs::write(&blocker, "not a folder").unwrap();
+        let o = Outbox::open(&blocker.join("sub"), 5);
+        let s = o.status();
+        assert_eq!(s.state, "memory");
+        assert!(s.reason.is_some());
+        o.push(&["a"], &tr("k", Phase::Firing)).unwrap();
+        let e = o.pending("a", 10);
+        assert_eq!(e.len(), 1);
+        assert!(e[0].id < 0);
+        o.remove(&[e[0].id]);
+        assert_eq!(o.len("a"), 0);
+    }
+}

@@ -1,0 +1,375 @@
+//! The running alarms: an evaluation thread subscribed to the pipeline's stream, the outbox,
+//! and one delivery task per sink. [`AlarmsHandle`] is what the API (and the store and MQTT
+//! branches) use.
+//!
+//! ```text
+//! pipeline broadcast --(alarm thread: Engine, outbox commit)--> Outbox --(task per sink)--> Sink
+//!                                  \--> states, recent transitions, transition broadcast
+//! ```
+//!
+//! The evaluation thread only reads the broadcast stream, so it can never block the tracker;
+//! if it falls behind, the batches it missed are counted (`lagged_batches`) and evaluation
+//! goes on with the oldest batch still kept. It owns its own single-threaded runtime, so
+//! the outbox's fsync never stalls an async worker.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use serde::Serialize;
+use tokio::sync::{broadcast, watch, Notify};
+
+use super::config::WebhookConfig;
+use super::delivery::{self, DeliveryOptions, SinkStats, SinkStatus};
+use super::engine::{Engine, EngineError, FrameReading, Observation, Recent, RuleStatus};
+use super::outbox::{Outbox, OutboxStatus};
+use super::webhook::{WebhookError, WebhookSink};
+use super::{Sink, Transition};
+use crate::config::Config;
+use crate::pipeline::{Handle, SourceState, StreamItem};
+
+/// Transitions kept for `GET /api/v1/alarms`.
+pub const RECENT_CAPACITY: usize = 200;
+
+/// How often duration rules are re-evaluated without frames, and frame drops sampled.
+const TICK: Duration = Duration::from_millis(250);
+
+/// What can stop the alarms from starting.
+#[derive(Debug, thiserror::Error)]
+pub enum AlarmError {
+    #[error(transparent)]
+    Engine(#[from] EngineError),
+    #[error(transparent)]
+    Webhook(#[from] WebhookError),
+    #[error("cannot start the alarm thread: {0}")]
+    Thread(String),
+}
+
+/// The storage folder: `[storage] path`, else `$STATE_DIRECTORY` (systemd), else
+/// `/var/lib/dispwatch`.
+pub fn storage_dir(cfg: &Config) -> PathBuf {
+    if let Some(p) = &cfg.storage.path {
+        return p.clone();
+    }
+    if let Some(d) = std::env::var_os("STATE_DIRECTORY") {
+        // systemd may pass several, colon-separated: the first is ours.
+        let d = d
+            .to_string_lossy()
+            .split(':')
+            .next()
+            .unwrap_or("")
+            .to_string();
+        if !d.is_empty() {
+            return PathBuf::from(d);
+        }
+    }
+    PathBuf::from("/var/lib/dispwatch")
+}
+
+/// The `[[webhook]]` sinks of a config (secrets read now, so a bad `secret_file` is found
+/// before the pipeline starts).
+pub fn webhook_sinks(hooks: &[WebhookConfig]) -> Result<Vec<Arc<dyn Sink>>, WebhookError> {
+    hooks
+        .iter()
+        .map(|w| WebhookSink::new(w).map(|s| Arc::new(s) as Arc<dyn Sink>))
+        .collect()
+}
+
+struct SinkSlot {
+    id: String,
+    stats: Arc<SinkStats>,
+    wake: Arc<Notify>,
+}
+
+struct Shared {
+    enabled: bool,
+    states: Mutex<Vec<RuleStatus>>,
+    recent: Mutex<Recent>,
+    transitions: broadcast::Sender<Transition>,
+    outbox: Arc<Outbox>,
+    sinks: Vec<SinkSlot>,
+    total: AtomicU64,
+    lagged: AtomicU64,
+    stop: watch::Sender<bool>,
+    tasks: Mutex<Vec<tokio::task::JoinHandle<()>>>,
+    thread: Mutex<Option<std::thread::JoinHandle<()>>>,
+}
+
+/// The alarms as the rest of the daemon sees them; cheap to clone.
+#[derive(Clone)]
+pub struct AlarmsHandle {
+    inner: Arc<Shared>,
+}
+
+/// Alarm and delivery figures for health and `/metrics`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct AlarmsStatus {
+    /// Whether any rule is configured.
+    pub enabled: bool,
+    /// Levels firing now.
+    pub firing: usize,
+    /// Transitions since start.
+    pub transitions: u64,
+    /// Sample batches the evaluation missed by falling behind.
+    pub lagged_batches: u64,
+    pub outbox: OutboxStatus,
+    pub sinks: Vec<SinkStatus>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn unix_ms_now() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+/// A string unique to this run of the process (part of every idempotency key).
+fn run_id() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    format!("{:x}{:x}", nanos, std::process::id())
+}
+
+impl AlarmsHandle {
+    /// Starts evaluation of `cfg`'s rules over `pipeline` and one delivery task per sink
+    /// (webhooks from [`webhook_sinks`], plus any other sink such as MQTT), with the outbox in
+    /// `storage`. Must be called inside a Tokio runtime (the delivery tasks run on it).
+    pub fn start(
+        cfg: &Config,
+        pipeline: &Handle,
+        sinks: Vec<Arc<dyn Sink>>,
+        storage: &Path,
+    ) -> Result<Self, AlarmError> {
+        let engine = Engine::new(
+            &cfg.alarms,
+            &pipeline.targets(),
+            cfg.scale.factors(),
+            &cfg.unit_name(),
+            &run_id(),
+        )?;
+        let outbox = Arc::new(Outbox::open(storage, cfg.outbox.capacity));
+        for orphan in outbox
+            .sinks()
+            .into_iter()
+            .filter(|s| !sinks.iter().any(|k| k.id() == s))
+        {
+            tracing::warn!(sink = %orphan, pending = outbox.len(&orphan),
+                "the outbox holds alerts for a sink that is no longer configured; kept, not sent");
+        }
+        Self::start_with(cfg, engine, pipeline, sinks, outbox)
+    }
+
+    fn start_with(
+        cfg: &Config,
+        engine: Engine,
+        pipeline: &Handle,
+        sinks: Vec<Arc<dyn Sink>>,
+        outbox: Arc<Outbox>,
+    ) -> Result<Self, AlarmError> {
+        let (stop, _) = watch::channel(false);
+        let slots: Vec<SinkSlot> = sinks
+            .iter()
+            .map(|s| SinkSlot {
+                id: s.id().to_string(),
+                stats: Arc::new(SinkStats::default()),
+                wake: Arc::new(Notify::new()),
+            })
+            .collect();
+        let group = |id: &str| {
+            cfg.webhooks
+                .iter()
+                .find(|w| format!("webhook:{}", w.name) == id)
+                .map(|w| Duration::from_secs_f64(w.group_window_s))
+                .unwrap_or_default()
+        };
+        let mut tasks = Vec::new();
+        for (sink, slot) in sinks.into_iter().zip(&slots) {
+            let opts = DeliveryOptions {
+                retry_initial: Duration::from_secs_f64(cfg.outbox.initial_s),
+                retry_max: Duration::from_secs_f64(cfg.outbox.max_s),
+                group_window: group(&slot.id),
+            };
+            tasks.push(tokio::spawn(delivery::run(
+                sink,
+                outbox.clone(),
+                slot.wake.clone(),
+                opts,
+                slot.stats.clone(),
+                stop.subscribe(),
+            )));
+        }
+        let handle = Self {
+            inner: Arc::new(Shared {
+                enabled: !engine.is_empty(),
+                states: Mutex::new(engine.states()),
+                recent: Mutex::new(Recent::new(RECENT_CAPACITY)),
+                transitions: broadcast::channel(256).0,
+                outbox,
+                sinks: slots,
+                total: AtomicU64::new(0),
+                lagged: AtomicU64::new(0),
+                stop,
+                tasks: Mutex::new(tasks),
+                thread: Mutex::new(None),
+            }),
+        };
+        if !engine.is_empty() {
+            let h = handle.clone();
+            let p = pipeline.clone();
+            // Subscribe before the thread starts, so no batch from now on is missed.
+            let sub = p.subscribe();
+            let join = std::thread::Builder::new()
+                .name("dispwatch-alarm".into())
+                .spawn(move || h.evaluate(engine, p, sub))
+                .map_err(|e| AlarmError::Thread(e.to_string()))?;
+            *lock(&handle.inner.thread) = Some(join);
+        }
+        Ok(handle)
+    }
+
+    /// The evaluation loop (its own thread and current-thread runtime).
+    fn evaluate(self, mut engine: Engine, pipeline: Handle, mut sub: crate::pipeline::Subscriber) {
+        let rt = match tokio::runtime::Builder::new_current_thread()
+            .enable_time()
+            .build()
+        {
+            Ok(rt) => rt,
+            Err(e) => {
+                tracing::error!(error = %e, "alarm evaluation cannot start");
+                return;
+            }
+        };
+        let mut source = pipeline.watch_source();
+        let mut stop = self.inner.stop.subscribe();
+        rt.block_on(async move {
+            let mut out = Vec::new();
+            let mut tick = tokio::time::interval(TICK);
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            let mut last_drops = std::time::Instant::now();
+            let up = |s: &crate::pipeline::SourceStatus| s.state == SourceState::Up;
+            let first = up(&source.borrow_and_update());
+            engine.observe(unix_ms_now(), Observation::Source { up: first }, &mut out);
+            loop {
+                tokio::select! {
+                    item = sub.recv() => match item {
+                        Some(StreamItem::Batch(b)) => {
+                            let reading = FrameReading::from(&*b);
+                            engine.observe(b.wall_time_ms, Observation::Frame(&reading), &mut out);
+                        }
+                        Some(StreamItem::Lagged(n)) => {
+                            self.inner.lagged.fetch_add(n, Relaxed);
+                        }
+                        None => break,
+                    },
+                    r = source.changed() => {
+                        if r.is_err() { break; }
+                        let s = up(&source.borrow_and_update());
+                        engine.observe(unix_ms_now(), Observation::Source { up: s }, &mut out);
+                    }
+                    _ = tick.tick() => {
+                        let now = unix_ms_now();
+                        engine.observe(now, Observation::Tick, &mut out);
+                        if last_drops.elapsed() >= Duration::from_secs(1) {
+                            last_drops = std::time::Instant::now();
+                            let d = pipeline.counters().dropped;
+                            engine.observe(now, Observation::Drops { dropped_total: d }, &mut out);
+                        }
+                    }
+                    r = stop.changed() => if r.is_err() || *stop.borrow() { break },
+                }
+                self.publish(&engine, &mut out);
+            }
+        });
+    }
+
+    /// Commits new transitions to every sink's queue, then wakes the sinks and updates what
+    /// the API shows.
+    fn publish(&self, engine: &Engine, out: &mut Vec<Transition>) {
+        *lock(&self.inner.states) = engine.states();
+        if out.is_empty() {
+            return;
+        }
+        let ids: Vec<&str> = self.inner.sinks.iter().map(|s| s.id.as_str()).collect();
+        for t in out.drain(..) {
+            tracing::info!(target_name = %t.target, rule = %t.rule, level = t.level.name(),
+                phase = t.phase.name(), value = t.value, threshold = t.threshold, unit = %t.unit,
+                "alarm transition");
+            if !ids.is_empty() {
+                if let Err(e) = self.inner.outbox.push(&ids, &t) {
+                    tracing::error!(error = %e, "alarm transition not queued");
+                }
+            }
+            self.inner.total.fetch_add(1, Relaxed);
+            lock(&self.inner.recent).push(t.clone());
+            // No receiver is fine: nobody listens to the transition feed.
+            let _ = self.inner.transitions.send(t);
+        }
+        for s in &self.inner.sinks {
+            s.wake.notify_one();
+        }
+    }
+
+    /// Every rule's state now.
+    pub fn states(&self) -> Vec<RuleStatus> {
+        lock(&self.inner.states).clone()
+    }
+
+    /// The latest transitions (at most [`RECENT_CAPACITY`]), newest first.
+    pub fn recent(&self) -> Vec<Transition> {
+        lock(&self.inner.recent).iter().rev().cloned().collect()
+    }
+
+    /// Every transition from now on (for the history store); a slow receiver gets
+    /// `Lagged` and goes on.
+    pub fn subscribe_transitions(&self) -> broadcast::Receiver<Transition> {
+        self.inner.transitions.subscribe()
+    }
+
+    /// Counters and the outbox's state.
+    pub fn status(&self) -> AlarmsStatus {
+        let states = self.states();
+        AlarmsStatus {
+            enabled: self.inner.enabled,
+            firing: states
+                .iter()
+                .flat_map(|r| &r.levels)
+                .filter(|l| l.state.active())
+                .count(),
+            transitions: self.inner.total.load(Relaxed),
+            lagged_batches: self.inner.lagged.load(Relaxed),
+            outbox: self.inner.outbox.status(),
+            sinks: self
+                .inner
+                .sinks
+                .iter()
+                .map(|s| s.stats.snapshot(&s.id, self.inner.outbox.len(&s.id)))
+                .collect(),
+        }
+    }
+
+    /// Stops evaluation and delivery; undelivered entries stay in the outbox. Waits up to
+    /// `deadline` for the tasks.
+    pub async fn shutdown(&self, deadline: Duration) {
+        self.inner.stop.send_replace(true);
+        let tasks: Vec<_> = lock(&self.inner.tasks).drain(..).collect();
+        let thread = lock(&self.inner.thread).take();
+        let all = async move {
+            for t in tasks {
+                let _ = t.await;
+            }
+            if let Some(j) = thread {
+                let _ = tokio::task::spawn_blocking(move || j.join()).await;
+            }
+        };
+        if tokio::time::timeout(deadline, all).await.is_err() {
+            tracing::warn!("alarm tasks did not stop within the deadline");
+        }
+    }
+}
