@@ -470,3 +470,7 @@ impl Recent {
         self.items.iter()
     }
 }
+
+#[cfg(test)]
+#[path = "engine_tests.rs"]
+mod tests;
