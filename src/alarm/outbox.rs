@@ -51,7 +51,7 @@ pub struct Entry {
 /// Where the outbox keeps entries.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct OutboxStatus {
-    /// `disk`, or `memory` (degraded: entries do not survive a restart).
+    /// `disk`; `memory` (degraded: entries do not survive a restart); `none` (no sinks).
     pub state: &'static str,
     pub path: Option<PathBuf>,
     /// Why the outbox is in memory.
@@ -157,6 +157,16 @@ impl Outbox {
             path: None,
             capacity,
             inner: Mutex::new(Inner::new(None, Some(reason.to_string()))),
+        }
+    }
+
+    /// The outbox of a config without sinks: nothing is ever queued, no file is opened, and
+    /// the status says `none` (not degraded).
+    pub fn unused(capacity: usize) -> Self {
+        Self {
+            path: None,
+            capacity,
+            inner: Mutex::new(Inner::new(None, None)),
         }
     }
 
@@ -368,9 +378,14 @@ impl Outbox {
     pub fn status(&self) -> OutboxStatus {
         let pending = self.sinks().iter().map(|s| self.len(s)).sum();
         let g = lock(&self.inner);
-        let memory = g.db.is_none() || g.write_errors > 0;
+        let state = match (&g.db, &g.reason) {
+            (None, None) => "none",
+            (None, Some(_)) => "memory",
+            (Some(_), _) if g.write_errors > 0 => "memory",
+            (Some(_), _) => "disk",
+        };
         OutboxStatus {
-            state: if memory { "memory" } else { "disk" },
+            state,
             path: self.path.clone(),
             reason: g.reason.clone().or_else(|| {
                 (g.write_errors > 0).then(|| "writes to the outbox file failed".to_string())

@@ -154,7 +154,11 @@ impl AlarmsHandle {
             &cfg.unit_name(),
             &run_id(),
         )?;
-        let outbox = Arc::new(Outbox::open(storage, cfg.outbox.capacity));
+        let outbox = Arc::new(if sinks.is_empty() {
+            Outbox::unused(cfg.outbox.capacity)
+        } else {
+            Outbox::open(storage, cfg.outbox.capacity)
+        });
         for orphan in outbox
             .sinks()
             .into_iter()

@@ -60,7 +60,7 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
     let hb = h.heartbeat_age();
     let alarms = state.alarms().map(|a| a.status());
     // An outbox in memory loses undelivered alerts on a restart: degraded.
-    let alarms_degraded = alarms.as_ref().is_some_and(|a| a.outbox.state != "disk");
+    let alarms_degraded = alarms.as_ref().is_some_and(|a| a.outbox.state == "memory");
     let overall =
         if matches!(src.state, SourceState::Down | SourceState::Ended) || hb > HEARTBEAT_STALE {
             "down"

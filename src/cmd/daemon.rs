@@ -223,5 +223,9 @@ pub async fn demo(args: DemoArgs) -> Result<(), DaemonError> {
     if let Some(addr) = args.listen {
         cfg.server.listen = addr;
     }
+    if cfg.storage.path.is_none() {
+        // The demo runs as any user: state (the alarm outbox) under the temp dir.
+        cfg.storage.path = Some(std::env::temp_dir().join("dispwatch-demo"));
+    }
     serve(cfg, None, !args.quiet).await
 }
