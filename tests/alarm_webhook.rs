@@ -89,13 +89,14 @@ fn outbox_keys(storage: &Path) -> Vec<String> {
     if !path.exists() {
         return Vec::new();
     }
-    let Ok(db) = rusqlite::Connection::open_with_flags(
-        &path,
-        rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY,
-    ) else {
+    let Ok(db) =
+        rusqlite::Connection::open_with_flags(&path, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+    else {
         return Vec::new();
     };
-    let Ok(mut st) = db.prepare("SELECT idempotency_key FROM outbox WHERE sink = 'webhook:ops' ORDER BY id") else {
+    let Ok(mut st) =
+        db.prepare("SELECT idempotency_key FROM outbox WHERE sink = 'webhook:ops' ORDER BY id")
+    else {
         return Vec::new();
     };
     st.query_map([], |r| r.get::<_, String>(0))
@@ -142,7 +143,10 @@ async fn undelivered_alerts_survive_sigkill_and_arrive_once_after_restart() {
         if before.iter().all(|k| got.contains_key(k)) {
             break;
         }
-        assert!(t0.elapsed() < PATIENCE, "not all delivered: {before:?} vs {got:?}");
+        assert!(
+            t0.elapsed() < PATIENCE,
+            "not all delivered: {before:?} vs {got:?}"
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     // Room for duplicates to show up, if there were any.
@@ -170,5 +174,8 @@ async fn undelivered_alerts_survive_sigkill_and_arrive_once_after_restart() {
     assert_eq!(j["rule"], "deflection");
     assert_eq!(j["unit"], "mm");
     assert!(j["at_ms"].as_i64().unwrap() >= j["since_ms"].as_i64().unwrap());
-    assert!(g.header("x-dispwatch-signature").unwrap().starts_with("sha256="));
+    assert!(g
+        .header("x-dispwatch-signature")
+        .unwrap()
+        .starts_with("sha256="));
 }
