@@ -328,3 +328,45 @@ impl Worker {
         }
     }
 }
+
+#[cfg(test)]
+mod digest_tests {
+    use super::*;
+    use crate::track::Frame;
+
+    fn roi(x: u32, y: u32) -> Roi {
+        Roi {
+            x,
+            y,
+            w: 128,
+            h: 128,
+        }
+    }
+
+    #[test]
+    fn frame_digest_tells_identical_frames_from_changed_ones_cheaply() {
+        let (w, h) = (1280, 720);
+        let data: Vec<u8> = (0..w * h).map(|i| (i * 7 % 251) as u8).collect();
+        let a = Frame::from_u8(w, h, data.clone()).unwrap();
+        let rois = [roi(160, 240), roi(480, 240), roi(800, 240)];
+        let reference = Some(roi(1040, 560));
+        let d = frame_digest(&a, &rois, reference);
+        assert_eq!(d, frame_digest(&a.clone(), &rois, reference));
+        // One grey level changed at a sampled pixel (the grid's first point of target 0).
+        let mut changed = data;
+        changed[(240 + 8) * w + 160 + 8] ^= 1;
+        let b = Frame::from_u8(w, h, changed).unwrap();
+        assert_ne!(d, frame_digest(&b, &rois, reference));
+        // Budget: well under 0.05 ms per frame (debug builds included).
+        let n = 2000;
+        let t0 = std::time::Instant::now();
+        let mut acc = 0u64;
+        for _ in 0..n {
+            acc ^= frame_digest(std::hint::black_box(&a), &rois, reference);
+        }
+        let per = t0.elapsed() / n;
+        std::hint::black_box(acc);
+        println!("frame_digest: {per:?} per frame (4 regions, 256 pixels)");
+        assert!(per < std::time::Duration::from_micros(50), "{per:?}");
+    }
+}
