@@ -49,10 +49,11 @@ mod tests {
             fingerprint("a/b", "c", "r", Level::Alarm),
             fingerprint("a", "b/c", "r", Level::Alarm)
         );
-        // Pinned: receivers store fingerprints, so the recipe must not change.
+        // Pinned (python3: sha256 over u64-LE length + bytes of each part, first 8 bytes):
+        // receivers store fingerprints, so the recipe must not change.
         assert_eq!(
             fingerprint("unit", "t", "r", Level::Warning),
-            fingerprint("unit", "t", "r", Level::Warning)
+            "0978d2700af18a7d"
         );
     }
 
