@@ -12,7 +12,7 @@
 //! | `rate`             | `|p(now) − p(now − window_s)| / Δt`           | `trigger_mm_s`/`clear_mm_s` or `_px_s` |
 //! | `reference_motion` | `|reference displacement|` (the camera moved) | `trigger_px`/`clear_px` or `_mm` |
 //! | `frame_drop`       | frames dropped per second over `window_s`     | `trigger_per_s`/`clear_per_s`  |
-//! | `source_lost`      | seconds the source has not been up            | `trigger_s`                    |
+//! | `source_lost`      | seconds the source has not been up (starting, down or ended) | `trigger_s`     |
 //! | `frozen_frame`     | seconds the frame digest has not changed      | `trigger_s`                    |
 //! | `target_lost`      | seconds the target's status has been `lost`   | `trigger_s`                    |
 //!

@@ -92,7 +92,7 @@ impl DaemonError {
 pub fn check_config(args: &CheckConfigArgs) -> Result<(), ConfigError> {
     let cfg = Config::load(&args.file)?;
     println!(
-        "{}: ok: {} source, {} target(s){}, ring {} ({}), listen {}",
+        "{}: ok: {} source, {} target(s){}, ring {} ({}), listen {}, {} alarm rule(s), {} webhook(s)",
         args.file.display(),
         cfg.source.kind(),
         cfg.targets.len(),
@@ -103,7 +103,9 @@ pub fn check_config(args: &CheckConfigArgs) -> Result<(), ConfigError> {
         },
         cfg.pipeline.ring_capacity,
         cfg.pipeline.drop_policy.name(),
-        cfg.server.listen
+        cfg.server.listen,
+        cfg.alarms.len(),
+        cfg.webhooks.len()
     );
     Ok(())
 }
