@@ -36,6 +36,7 @@ pub use history::{downsample, History, HistoryPoint};
 pub use listener::CappedListener;
 pub use openapi::document as openapi_document;
 
+use crate::alarm::AlarmsHandle;
 use crate::config::{Secret, ServerSection};
 use crate::pipeline::Handle;
 
@@ -81,6 +82,8 @@ struct Shared {
     stop: watch::Sender<bool>,
     /// The MQTT output's counters, when `[mqtt]` is configured (set once at start).
     mqtt: std::sync::OnceLock<crate::mqtt::MqttHandle>,
+    /// Set once by [`ApiState::with_alarms`].
+    alarms: std::sync::OnceLock<AlarmsHandle>,
 }
 
 /// What the handlers share; cheap to clone.
@@ -108,8 +111,20 @@ impl ApiState {
                 connections: Arc::new(AtomicU64::new(0)),
                 stop: watch::channel(false).0,
                 mqtt: std::sync::OnceLock::new(),
+                alarms: std::sync::OnceLock::new(),
             }),
         }
+    }
+
+    /// Shows these alarms in `/api/v1/alarms`, health and `/metrics` (without it the API
+    /// reports alarms as not configured). Only the first call takes effect.
+    pub fn with_alarms(self, alarms: AlarmsHandle) -> Self {
+        let _ = self.inner.alarms.set(alarms);
+        self
+    }
+
+    pub(crate) fn alarms(&self) -> Option<&AlarmsHandle> {
+        self.inner.alarms.get()
     }
 
     pub fn handle(&self) -> &Handle {

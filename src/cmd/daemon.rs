@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use tokio::sync::mpsc;
 
+use crate::alarm::AlarmsHandle;
 use crate::api::{self, ApiState};
 use crate::config::{Config, ConfigError};
 use crate::mqtt::{MqttError, MqttOutput};
@@ -70,6 +71,8 @@ pub enum DaemonError {
     Mqtt(#[from] MqttError),
     #[error("cannot listen on {addr}: {reason}")]
     Listen { addr: SocketAddr, reason: String },
+    #[error(transparent)]
+    Webhook(#[from] crate::alarm::webhook::WebhookError),
     #[error("cannot install the {signal} handler: {reason}")]
     Signal {
         signal: &'static str,
@@ -82,9 +85,8 @@ impl DaemonError {
     /// loop on it; 1 otherwise.
     pub fn exit_code(&self) -> i32 {
         match self {
-            DaemonError::Config(_) => 78,
             // Every MQTT start error is a config problem (unreadable or bad file, bad key).
-            DaemonError::Mqtt(_) => 78,
+            DaemonError::Config(_) | DaemonError::Webhook(_) | DaemonError::Mqtt(_) => 78,
             _ => 1,
         }
     }
@@ -94,7 +96,7 @@ impl DaemonError {
 pub fn check_config(args: &CheckConfigArgs) -> Result<(), ConfigError> {
     let cfg = Config::load(&args.file)?;
     println!(
-        "{}: ok: {} source, {} target(s){}, ring {} ({}), listen {}",
+        "{}: ok: {} source, {} target(s){}, ring {} ({}), listen {}, {} alarm rule(s), {} webhook(s)",
         args.file.display(),
         cfg.source.kind(),
         cfg.targets.len(),
@@ -105,7 +107,9 @@ pub fn check_config(args: &CheckConfigArgs) -> Result<(), ConfigError> {
         },
         cfg.pipeline.ring_capacity,
         cfg.pipeline.drop_policy.name(),
-        cfg.server.listen
+        cfg.server.listen,
+        cfg.alarms.len(),
+        cfg.webhooks.len()
     );
     Ok(())
 }
@@ -172,17 +176,33 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
     let local = listener.local_addr().unwrap_or(addr);
     tracing::info!(listen = %local, auth = token.is_some(), "HTTP API and dashboard at http://{local}/");
     let mqtt = start_mqtt(&cfg)?;
+    // Webhook secrets are read now: a bad secret_file is a config error, like the token.
+    let mut sinks = crate::alarm::service::webhook_sinks(&cfg.webhooks)?;
+    if let Some(m) = &mqtt {
+        sinks.push(Arc::new(m.sink()));
+    }
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server_task = Arc::new(Mutex::new(None));
+    let alarms_slot: Arc<Mutex<Option<AlarmsHandle>>> = Arc::new(Mutex::new(None));
     let on_start = {
         let server = cfg.server.clone();
         let slot = server_task.clone();
         let mqtt = mqtt.clone();
+        let alarm_cfg = cfg.clone();
+        let alarms_out = alarms_slot.clone();
         move |handle: crate::pipeline::Handle| {
-            let state = ApiState::new(handle.clone(), &server, token);
+            let mut state = ApiState::new(handle.clone(), &server, token);
             if let Some(m) = &mqtt {
-                m.follow(handle);
+                m.follow(handle.clone());
                 state.set_mqtt(m.handle());
+            }
+            let storage = crate::alarm::service::storage_dir(&alarm_cfg);
+            match AlarmsHandle::start(&alarm_cfg, &handle, sinks, &storage) {
+                Ok(a) => {
+                    state = state.with_alarms(a.clone());
+                    *alarms_out.lock().unwrap_or_else(|p| p.into_inner()) = Some(a);
+                }
+                Err(e) => tracing::error!(error = %e, "alarms not started"),
             }
             let task = tokio::spawn(async move {
                 let stop = async move {
@@ -204,6 +224,11 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
         ..Default::default()
     };
     let result = service::run(cfg, opts, control).await;
+    let alarms = alarms_slot.lock().unwrap_or_else(|p| p.into_inner()).take();
+    if let Some(a) = alarms {
+        // Undelivered alerts stay in the outbox for the next start.
+        a.shutdown(HTTP_SHUTDOWN_DEADLINE).await;
+    }
     if let Some(m) = &mqtt {
         m.shutdown(MQTT_SHUTDOWN_DEADLINE).await;
     }
@@ -232,6 +257,10 @@ pub async fn demo(args: DemoArgs) -> Result<(), DaemonError> {
     let mut cfg = Config::demo()?;
     if let Some(addr) = args.listen {
         cfg.server.listen = addr;
+    }
+    if cfg.storage.path.is_none() {
+        // The demo runs as any user: state (the alarm outbox) under the temp dir.
+        cfg.storage.path = Some(std::env::temp_dir().join("dispwatch-demo"));
     }
     serve(cfg, None, !args.quiet).await
 }

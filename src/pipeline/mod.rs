@@ -377,6 +377,9 @@ impl Handle {
         if old.mqtt != new.mqtt {
             report.needs_restart.push("mqtt");
         }
+        if old.alarms != new.alarms || old.webhooks != new.webhooks || old.outbox != new.outbox {
+            report.needs_restart.push("alarm");
+        }
         let setup = TrackSetup::from_config(&new);
         if setup != TrackSetup::from_config(&old) {
             self.inner.fanout.set_targets(&setup.names);

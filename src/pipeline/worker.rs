@@ -93,6 +93,33 @@ pub(crate) struct WorkerStats {
     pub last_error: Mutex<Option<String>>,
 }
 
+/// Pixels sampled per region by [`frame_digest`] (a grid of side `DIGEST_GRID`).
+const DIGEST_GRID: usize = 8;
+
+/// FNV-1a over an 8x8 grid of pixels in each target and reference region: 64 reads per
+/// region (well under a microsecond for a few targets), enough to tell a frozen source
+/// (the same buffer again) from a live one, whose sensor noise changes the grey levels.
+pub(crate) fn frame_digest(
+    frame: &crate::track::Frame,
+    rois: &[Roi],
+    reference: Option<Roi>,
+) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let (w, hgt) = (frame.width(), frame.height());
+    for r in rois.iter().chain(reference.iter()) {
+        for j in 0..DIGEST_GRID {
+            let y = r.y as usize + (r.h as usize * (2 * j + 1)) / (2 * DIGEST_GRID);
+            for i in 0..DIGEST_GRID {
+                let x = r.x as usize + (r.w as usize * (2 * i + 1)) / (2 * DIGEST_GRID);
+                if x < w && y < hgt {
+                    h = (h ^ u64::from(frame.get(x, y).to_bits())).wrapping_mul(0x0100_0000_01b3);
+                }
+            }
+        }
+    }
+    h
+}
+
 pub(crate) struct Worker {
     pub ring: Arc<Ring<RingFrame>>,
     pub fanout: Arc<Fanout>,
@@ -285,6 +312,11 @@ impl Worker {
             dequeued,
             published: Instant::now(),
             samples,
+            frame_digest: frame_digest(frame, &self.setup.rois, self.setup.reference),
+            reference_px: t
+                .last_reference()
+                .filter(|m| m.status != Status::Lost)
+                .map(|m| (m.dx_px, m.dy_px)),
         }));
         if reselect {
             // Choose points again on the next frame; each target carries on from its last
@@ -301,5 +333,47 @@ impl Worker {
             self.stats.reselections.fetch_add(1, Ordering::Relaxed);
             tracing::info!("a target was lost: choosing feature points again");
         }
+    }
+}
+
+#[cfg(test)]
+mod digest_tests {
+    use super::*;
+    use crate::track::Frame;
+
+    fn roi(x: u32, y: u32) -> Roi {
+        Roi {
+            x,
+            y,
+            w: 128,
+            h: 128,
+        }
+    }
+
+    #[test]
+    fn frame_digest_tells_identical_frames_from_changed_ones_cheaply() {
+        let (w, h) = (1280, 720);
+        let data: Vec<u8> = (0..w * h).map(|i| (i * 7 % 251) as u8).collect();
+        let a = Frame::from_u8(w, h, data.clone()).unwrap();
+        let rois = [roi(160, 240), roi(480, 240), roi(800, 240)];
+        let reference = Some(roi(1040, 560));
+        let d = frame_digest(&a, &rois, reference);
+        assert_eq!(d, frame_digest(&a.clone(), &rois, reference));
+        // One grey level changed at a sampled pixel (the grid's first point of target 0).
+        let mut changed = data;
+        changed[(240 + 8) * w + 160 + 8] ^= 1;
+        let b = Frame::from_u8(w, h, changed).unwrap();
+        assert_ne!(d, frame_digest(&b, &rois, reference));
+        // Budget: well under 0.05 ms per frame (debug builds included).
+        let n = 2000;
+        let t0 = std::time::Instant::now();
+        let mut acc = 0u64;
+        for _ in 0..n {
+            acc ^= frame_digest(std::hint::black_box(&a), &rois, reference);
+        }
+        let per = t0.elapsed() / n;
+        std::hint::black_box(acc);
+        println!("frame_digest: {per:?} per frame (4 regions, 256 pixels)");
+        assert!(per < std::time::Duration::from_micros(50), "{per:?}");
     }
 }
