@@ -12,6 +12,7 @@
 //! - [`config`]: the daemon's TOML config, checked with errors that name key and line.
 //! - [`pipeline`]: capture thread -> bounded ring -> tracker thread -> fan-out; the service.
 //! - [`alarm`]: alarm rules (pure state machine) and their delivery (webhooks, MQTT outbox).
+//! - [`store`]: history on disk (SQLite, WAL): samples, minute rollups, retention, export.
 //! - [`api`]: the HTTP API (REST, WebSocket stream, metrics, dashboard) over the pipeline.
 //! - [`plot`]: time-history PNGs.
 //! - [`cmd`]: the command implementations behind `main.rs`.
@@ -24,5 +25,6 @@ pub mod cmd;
 pub mod config;
 pub mod pipeline;
 pub mod plot;
+pub mod store;
 pub mod synth;
 pub mod track;

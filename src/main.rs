@@ -39,6 +39,8 @@ enum Command {
     Calibrate(cmd::calibrate::CalibrateArgs),
     /// Write a test sequence with exactly known motion as a frame folder with truth.csv.
     Generate(cmd::generate::GenerateArgs),
+    /// Write one target's stored history (history.sqlite) as CSV (analyze's columns) or JSON.
+    Export(cmd::export::ExportArgs),
     /// Measure accuracy or speed (tables for the README).
     Bench {
         #[command(subcommand)]
@@ -155,6 +157,20 @@ fn main() -> ExitCode {
             BenchWhat::Speed { quick } => {
                 print!("{}", cmd::bench_speed::run(quick));
                 ExitCode::SUCCESS
+            }
+        },
+        Command::Export(args) => match cmd::export::run(&args) {
+            Ok(rows) => {
+                eprintln!("dispwatch: {rows} rows exported");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("dispwatch export: {e}");
+                ExitCode::from(if e.is_input_error() {
+                    EXIT_DATAERR
+                } else {
+                    EXIT_IOERR
+                })
             }
         },
         Command::Analyze(args) => match cmd::analyze::run(&args) {

@@ -1,7 +1,8 @@
 //! `GET /api/v1/health`: 200 when ok, 503 when degraded or down, so probes use it as is.
 //!
 //! - down: the source is down or ended, or the tracker loop has not turned for 5 s;
-//! - degraded: the source is starting, or a target is lost or has no sample yet;
+//! - degraded: the source is starting, a target is lost or has no sample yet, or the
+//!   history store cannot write (disk full, read-only, I/O error);
 //! - ok otherwise (a `suspect` target is reported but does not degrade).
 
 use std::time::Duration;
@@ -67,6 +68,32 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
         };
     let cfg = h.config();
     let stats = state.stream_stats();
+    let store = state.store().map(|s| s.stats());
+    // A failing disk does not stop monitoring, but it is not "ok" either.
+    let overall = match (&store, overall) {
+        (Some(s), "ok") if s.state != crate::store::StoreState::Ok => "degraded",
+        (_, o) => o,
+    };
+    let storage = match store {
+        Some(s) => json!({
+            "state": s.state,
+            "reason": s.reason,
+            "since_ms": s.since_ms,
+            "path": s.path,
+            "samples_written": s.samples_written,
+            "backlog_samples": s.backlog_samples,
+            "dropped_samples": s.dropped_backlog_samples,
+            "dropped_batches": s.dropped_lagged_batches + s.dropped_channel_batches,
+            "last_commit_ms": s.last_commit_ms,
+            "disk_bytes": s.disk_bytes,
+            "history_samples_per_target": state.history().capacity(),
+        }),
+        None => json!({
+            "state": "memory",
+            "path": cfg.storage.path,
+            "history_samples_per_target": state.history().capacity(),
+        }),
+    };
     let doc = json!({
         "status": overall,
         "version": env!("CARGO_PKG_VERSION"),
@@ -89,11 +116,7 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
         },
         "targets": targets,
         "ring": h.counters(),
-        "storage": {
-            "state": "memory",
-            "path": cfg.storage.path,
-            "history_samples_per_target": state.history().capacity(),
-        },
+        "storage": storage,
         "stream": {
             "clients": stats.clients.load(std::sync::atomic::Ordering::Relaxed),
             "max_clients": state.server().max_ws_clients,

@@ -154,6 +154,10 @@ pub(crate) fn render(state: &ApiState) -> String {
         state.uptime().as_secs_f64(),
     );
 
+    if let Some(store) = state.store() {
+        store_metrics(&mut o, &store.stats());
+    }
+
     let batch = h.latest().borrow().clone();
     let samples = batch.as_ref().map(|b| b.samples.as_slice()).unwrap_or(&[]);
     o.head(
@@ -240,6 +244,82 @@ pub(crate) fn render(state: &ApiState) -> String {
         );
     }
     o.0
+}
+
+fn store_metrics(o: &mut Out, s: &crate::store::StoreStats) {
+    use crate::store::StoreState;
+    o.one(
+        "dispwatch_store_up",
+        "gauge",
+        "1 when the history store commits, 0 when degraded or starting.",
+        f64::from(u8::from(s.state == StoreState::Ok)),
+    );
+    for (name, help, v) in [
+        (
+            "dispwatch_store_samples_written_total",
+            "Samples committed to the history file.",
+            s.samples_written,
+        ),
+        (
+            "dispwatch_store_commits_total",
+            "Transactions committed.",
+            s.commits,
+        ),
+        (
+            "dispwatch_store_transitions_written_total",
+            "Alarm transitions committed.",
+            s.transitions_written,
+        ),
+        (
+            "dispwatch_store_lagged_batches_total",
+            "Stream batches the store missed by falling behind.",
+            s.dropped_lagged_batches,
+        ),
+        (
+            "dispwatch_store_channel_dropped_batches_total",
+            "Batches dropped because the writer's queue was full.",
+            s.dropped_channel_batches,
+        ),
+        (
+            "dispwatch_store_backlog_dropped_samples_total",
+            "Samples dropped from a full backlog while the disk failed.",
+            s.dropped_backlog_samples,
+        ),
+        (
+            "dispwatch_store_dropped_transitions_total",
+            "Alarm transitions dropped because the writer's queue was full.",
+            s.dropped_transitions,
+        ),
+        (
+            "dispwatch_store_write_errors_total",
+            "Failed opens, commits and retention steps.",
+            s.write_errors,
+        ),
+        (
+            "dispwatch_store_minutes_rolled_up_total",
+            "Target-minutes summarised into rollups.",
+            s.minutes_rolled_up,
+        ),
+        (
+            "dispwatch_store_raw_deleted_total",
+            "Raw samples deleted by retention.",
+            s.raw_samples_deleted,
+        ),
+    ] {
+        o.one(name, "counter", help, v as f64);
+    }
+    o.one(
+        "dispwatch_store_backlog_samples",
+        "gauge",
+        "Samples waiting in memory for the disk.",
+        s.backlog_samples as f64,
+    );
+    o.one(
+        "dispwatch_store_disk_bytes",
+        "gauge",
+        "Size of the history file and its write-ahead log.",
+        s.disk_bytes as f64,
+    );
 }
 
 /// Prometheus spells the special values `NaN`, `+Inf`, `-Inf`.

@@ -79,6 +79,8 @@ struct Shared {
     stream: StreamStats,
     connections: Arc<AtomicU64>,
     stop: watch::Sender<bool>,
+    /// The history on disk, when one is attached ([`ApiState::with_store`]).
+    store: std::sync::OnceLock<crate::store::StoreHandle>,
 }
 
 /// What the handlers share; cheap to clone.
@@ -105,8 +107,21 @@ impl ApiState {
                 stream: StreamStats::default(),
                 connections: Arc::new(AtomicU64::new(0)),
                 stop: watch::channel(false).0,
+                store: std::sync::OnceLock::new(),
             }),
         }
+    }
+
+    /// Serves history from `store` (the in-memory window stays as the fallback) and shows
+    /// its state in health and `/metrics`. A second call keeps the first store.
+    pub fn with_store(self, store: crate::store::StoreHandle) -> Self {
+        let _ = self.inner.store.set(store);
+        self
+    }
+
+    /// The attached history store, if any.
+    pub fn store(&self) -> Option<&crate::store::StoreHandle> {
+        self.inner.store.get()
     }
 
     pub fn handle(&self) -> &Handle {

@@ -106,6 +106,17 @@ pub(crate) async fn history(
             "max_points {max_points} is out of range, expected 4 to {HISTORY_MAX_POINTS}"
         )));
     }
+    if let Some(store) = state.store().cloned() {
+        let name = id.clone();
+        let read =
+            tokio::task::spawn_blocking(move || store.history(&name, from, to, max_points)).await;
+        match read {
+            Ok(Ok(h)) => return Ok(Json(stored_history(&id, max_points, h))),
+            // The file may not exist yet (degraded at start): the window in memory answers.
+            Ok(Err(e)) => tracing::debug!(error = %e, "history store read failed; using memory"),
+            Err(e) => tracing::warn!(error = %e, "history store read panicked; using memory"),
+        }
+    }
     let points = state.history().query(&id, from, to, max_points);
     Ok(Json(json!({
         "id": id,
@@ -115,6 +126,28 @@ pub(crate) async fn history(
         "count": points.len(),
         "points": points,
     })))
+}
+
+/// The store's answer: raw samples downsampled keeping each bucket's extremes, or minute
+/// envelopes (already at most `max_points`).
+fn stored_history(id: &str, max_points: usize, h: crate::store::History) -> Value {
+    let resolution = h.resolution();
+    let points = match h {
+        crate::store::History::Raw(raw) => {
+            let kept = super::history::downsample(&raw, max_points, |p| (p.dx_px, p.dy_px));
+            serde_json::to_value(kept)
+        }
+        crate::store::History::Minute(m) => serde_json::to_value(m),
+    }
+    .unwrap_or(Value::Null);
+    json!({
+        "id": id,
+        "source": "store",
+        "resolution": resolution,
+        "max_points": max_points,
+        "count": points.as_array().map_or(0, Vec::len),
+        "points": points,
+    })
 }
 
 /// Alarm states arrive with the alarm issue; until then there are no rules and no states.

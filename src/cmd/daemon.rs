@@ -151,11 +151,18 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
     tracing::info!(listen = %local, auth = token.is_some(), "HTTP API and dashboard at http://{local}/");
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server_task = Arc::new(Mutex::new(None));
+    let store_slot = Arc::new(Mutex::new(None));
     let on_start = {
         let server = cfg.server.clone();
         let slot = server_task.clone();
-        move |handle| {
-            let state = ApiState::new(handle, &server, token);
+        let storage = cfg.storage.clone();
+        let store_slot = store_slot.clone();
+        move |handle: crate::pipeline::Handle| {
+            let mut state = ApiState::new(handle.clone(), &server, token);
+            if let Some(store) = crate::store::start_for_daemon(&storage, &handle) {
+                state = state.with_store(store.clone());
+                *store_slot.lock().unwrap_or_else(|p| p.into_inner()) = Some(store);
+            }
             let task = tokio::spawn(async move {
                 let stop = async move {
                     let _ = stop_rx.await;
@@ -175,7 +182,16 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
         on_start: Some(Box::new(on_start)),
         ..Default::default()
     };
+    let deadline = Duration::from_secs_f64(cfg.pipeline.shutdown_deadline_s);
     let result = service::run(cfg, opts, control).await;
+    let store = store_slot.lock().unwrap_or_else(|p| p.into_inner()).take();
+    if let Some(store) = store {
+        // The pipeline has stopped: commit the last batch and close the file.
+        let closed = tokio::task::spawn_blocking(move || store.close(deadline)).await;
+        if !matches!(closed, Ok(true)) {
+            tracing::warn!("the history store did not close within the deadline");
+        }
+    }
     let _ = stop_tx.send(());
     let task = server_task.lock().unwrap_or_else(|p| p.into_inner()).take();
     if let Some(task) = task {

@@ -6,4 +6,5 @@ pub mod bench_accuracy;
 pub mod bench_speed;
 pub mod calibrate;
 pub mod daemon;
+pub mod export;
 pub mod generate;

@@ -327,12 +327,70 @@ impl ServerSection {
     }
 }
 
-/// `[storage]`.
-#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// `[storage]`: the history on disk (`history.sqlite` in `path`).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct StorageSection {
-    /// Folder for history and state (the systemd unit's StateDirectory).
+    /// Folder for history and state. Default: `$STATE_DIRECTORY` (set by systemd's
+    /// StateDirectory=), else `/var/lib/dispwatch`. A leading `$TMPDIR` is the system temp
+    /// folder (the demo uses `$TMPDIR/dispwatch-demo`).
     pub path: Option<PathBuf>,
+    /// Keep samples on disk; `false` keeps only the in-memory window of the API.
+    pub enabled: bool,
+    /// Raw samples are kept this long, days (then only their minute rollups).
+    pub raw_retention_days: f64,
+    /// Minute rollups and alarm transitions are kept this long, days.
+    pub rollup_retention_days: f64,
+    /// Samples are committed at least this often, ms: a killed process loses at most this
+    /// much (or `batch_max_samples`).
+    pub batch_ms: u64,
+    /// Samples are committed as soon as this many wait.
+    pub batch_max_samples: usize,
+    /// Sample batches (frames) queued between the stream and the writer; more are dropped
+    /// and counted.
+    pub channel_capacity: usize,
+    /// Samples kept in memory while the disk is full or failing (about 200 bytes each);
+    /// beyond, the oldest are dropped and counted.
+    pub backlog_max_samples: usize,
+    /// A failing disk is tried again this often, s.
+    pub retry_s: f64,
+}
+
+impl Default for StorageSection {
+    fn default() -> Self {
+        Self {
+            path: None,
+            enabled: true,
+            raw_retention_days: 7.0,
+            rollup_retention_days: 3650.0,
+            batch_ms: 100,
+            batch_max_samples: 1000,
+            channel_capacity: 4096,
+            backlog_max_samples: 500_000,
+            retry_s: 5.0,
+        }
+    }
+}
+
+impl StorageSection {
+    /// The folder in effect (see `path`).
+    pub fn dir(&self) -> PathBuf {
+        match &self.path {
+            Some(p) => match p.strip_prefix("$TMPDIR") {
+                Ok(rest) => std::env::temp_dir().join(rest),
+                Err(_) => p.clone(),
+            },
+            None => std::env::var_os("STATE_DIRECTORY")
+                .filter(|v| !v.is_empty())
+                // systemd passes a colon-separated list when there are several.
+                .and_then(|v| {
+                    v.to_str()
+                        .and_then(|s| s.split(':').next())
+                        .map(PathBuf::from)
+                })
+                .unwrap_or_else(|| PathBuf::from("/var/lib/dispwatch")),
+        }
+    }
 }
 
 /// Why `name` cannot be a unit name (it goes into MQTT topics and file names), if it cannot.
@@ -580,6 +638,47 @@ impl Config {
             3600.0,
             " s",
         )?;
+        let st = &self.storage;
+        if st.path.as_ref().is_some_and(|p| p.as_os_str().is_empty()) {
+            return Err(("storage.path".into(), "expected a folder, got an empty path".into()));
+        }
+        range(
+            "storage.raw_retention_days",
+            st.raw_retention_days,
+            0.001,
+            36500.0,
+            " days",
+        )?;
+        range(
+            "storage.rollup_retention_days",
+            st.rollup_retention_days,
+            st.raw_retention_days,
+            36500.0,
+            " days (at least raw_retention_days)",
+        )?;
+        range("storage.batch_ms", st.batch_ms as f64, 1.0, 10_000.0, " ms")?;
+        range(
+            "storage.batch_max_samples",
+            st.batch_max_samples as f64,
+            1.0,
+            1_000_000.0,
+            " samples",
+        )?;
+        range(
+            "storage.channel_capacity",
+            st.channel_capacity as f64,
+            1.0,
+            1_048_576.0,
+            " batches",
+        )?;
+        range(
+            "storage.backlog_max_samples",
+            st.backlog_max_samples as f64,
+            1000.0,
+            100_000_000.0,
+            " samples",
+        )?;
+        range("storage.retry_s", st.retry_s, 0.01, 3600.0, " s")?;
         match &self.source {
             SourceConfig::Synthetic(s) => {
                 range("source.width_px", s.width_px as f64, 16.0, 8192.0, " px")?;
@@ -808,6 +907,29 @@ roi = [100, 100, 64, 64]
         let c = Config::demo().unwrap();
         assert_eq!(c.source.kind(), "synthetic");
         assert!(c.targets.len() >= 2);
+    }
+
+    #[test]
+    fn storage_keys_default_and_are_checked() {
+        let c = Config::parse(BASE, "t").unwrap();
+        assert!(c.storage.enabled);
+        assert_eq!(c.storage.batch_ms, 100);
+        let c = Config::parse(
+            &format!("{BASE}\n[storage]\npath = \"$TMPDIR/dw\"\nraw_retention_days = 2\n"),
+            "t",
+        )
+        .unwrap();
+        assert_eq!(c.storage.dir(), std::env::temp_dir().join("dw"));
+        assert_eq!(c.storage.raw_retention_days, 2.0);
+        let e = err(&format!("{BASE}\n[storage]\nbatch_ms = 0\n"));
+        assert_eq!(e.key(), Some("storage.batch_ms"), "{e}");
+        assert_eq!(e.line(), Some(12), "{e}");
+        assert!(e.to_string().contains("1 to 10000 ms"), "{e}");
+        let e = err(&format!(
+            "{BASE}\n[storage]\nraw_retention_days = 30\nrollup_retention_days = 10\n"
+        ));
+        assert_eq!(e.key(), Some("storage.rollup_retention_days"), "{e}");
+        assert_eq!(e.line(), Some(13), "{e}");
     }
 
     #[test]

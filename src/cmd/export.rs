@@ -1,0 +1,309 @@
+//! `dispwatch export`: one target's samples from a history file, as the CSV `analyze`
+//! writes (same columns, same formats) or as JSON, for offline analysis.
+
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+
+use crate::cmd::analyze::{csv_line, Row, CSV_HEADER};
+use crate::store::export::{self, ExportRow};
+use crate::store::{schema, StoreError};
+use crate::track::{Measurement, Quality, Status, TrackerSample};
+
+/// Output format of `dispwatch export`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExportFormat {
+    /// The columns of `dispwatch analyze`.
+    #[default]
+    Csv,
+    /// One JSON array of objects (every column plus t_ms, run and name).
+    Json,
+}
+
+/// Options of `dispwatch export`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ExportArgs {
+    /// The history file (history.sqlite in the `[storage] path` folder). Opened read-only,
+    /// so a running daemon may keep writing.
+    #[arg(long, value_name = "FILE")]
+    pub db: PathBuf,
+    /// The target: its name, or its index in the config's [[target]] list.
+    #[arg(long, value_name = "NAME_OR_INDEX")]
+    pub target: String,
+    /// Start, included: RFC 3339 (2024-05-01T12:00:00Z, 2024-05-01T14:00:00.5+02:00) or ms
+    /// since the Unix epoch. Default: the first sample.
+    #[arg(long, value_name = "TIME", allow_hyphen_values = true)]
+    pub from: Option<String>,
+    /// End, included, as --from. Default: the last sample.
+    #[arg(long, value_name = "TIME", allow_hyphen_values = true)]
+    pub to: Option<String>,
+    /// csv (the columns of `dispwatch analyze`) or json.
+    #[arg(long, value_enum, default_value_t = ExportFormat::Csv)]
+    pub format: ExportFormat,
+    /// Write here instead of standard output.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+}
+
+/// What can go wrong in `export`.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    #[error("{flag} {value:?}: expected {expected}")]
+    BadTime {
+        flag: &'static str,
+        value: String,
+        expected: &'static str,
+    },
+    #[error("--from {from} is after --to {to}, expected from <= to")]
+    Reversed { from: i64, to: i64 },
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("cannot write {path}: {reason}")]
+    Output { path: String, reason: String },
+}
+
+impl ExportError {
+    /// True when the user's input (file, target, times) is at fault rather than the system.
+    pub fn is_input_error(&self) -> bool {
+        !matches!(self, ExportError::Output { .. })
+    }
+}
+
+const TIME_EXPECTED: &str =
+    "RFC 3339 (e.g. 2024-05-01T12:00:00Z or 2024-05-01T14:00:00.250+02:00) or ms since the Unix epoch";
+
+/// Days from 1970-01-01 to the civil date (proleptic Gregorian; H. Hinnant's algorithm).
+fn days_from_civil(y: i64, m: i64, d: i64) -> i64 {
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let mp = (m + 9) % 12;
+    let doy = (153 * mp + 2) / 5 + d - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    era * 146_097 + doe - 719_468
+}
+
+/// Ms since the Unix epoch from an RFC 3339 time or an integer of ms.
+pub fn parse_time(s: &str) -> Option<i64> {
+    let s = s.trim();
+    if let Ok(ms) = s.parse::<i64>() {
+        return Some(ms);
+    }
+    let b = s.as_bytes();
+    let num = |r: std::ops::Range<usize>| -> Option<i64> {
+        let t = s.get(r)?;
+        t.bytes()
+            .all(|c| c.is_ascii_digit())
+            .then(|| t.parse().ok())?
+    };
+    if b.len() < 20 || b[4] != b'-' || b[7] != b'-' || !matches!(b[10], b'T' | b't' | b' ') {
+        return None;
+    }
+    if b[13] != b':' || b[16] != b':' {
+        return None;
+    }
+    let (y, mo, d) = (num(0..4)?, num(5..7)?, num(8..10)?);
+    let (h, mi, sec) = (num(11..13)?, num(14..16)?, num(17..19)?);
+    if !(1..=12).contains(&mo) || !(1..=31).contains(&d) || h > 23 || mi > 59 || sec > 60 {
+        return None;
+    }
+    let mut i = 19;
+    let mut frac_ms = 0i64;
+    if b.get(i) == Some(&b'.') {
+        let start = i + 1;
+        i = start;
+        while b.get(i).is_some_and(u8::is_ascii_digit) {
+            i += 1;
+        }
+        if i == start {
+            return None;
+        }
+        let digits = s.get(start..i)?;
+        let mut ms_digits: String = digits.chars().take(3).collect();
+        while ms_digits.len() < 3 {
+            ms_digits.push('0');
+        }
+        frac_ms = ms_digits.parse().ok()?;
+    }
+    let offset_min = match s.get(i..)? {
+        "Z" | "z" => 0,
+        tz if tz.len() == 6 && matches!(&tz[..1], "+" | "-") && &tz[3..4] == ":" => {
+            let (oh, om) = (num(i + 1..i + 3)?, num(i + 4..i + 6)?);
+            let sign = if &tz[..1] == "-" { -1 } else { 1 };
+            sign * (oh * 60 + om)
+        }
+        _ => return None,
+    };
+    let days = days_from_civil(y, mo, d);
+    let secs = days * 86_400 + h * 3600 + mi * 60 + sec - offset_min * 60;
+    Some(secs * 1000 + frac_ms)
+}
+
+fn time_arg(flag: &'static str, v: &Option<String>, default: i64) -> Result<i64, ExportError> {
+    match v {
+        None => Ok(default),
+        Some(s) => parse_time(s).ok_or_else(|| ExportError::BadTime {
+            flag,
+            value: s.clone(),
+            expected: TIME_EXPECTED,
+        }),
+    }
+}
+
+fn status_of(name: &str) -> Status {
+    match name {
+        "ok" => Status::Ok,
+        "suspect" => Status::Suspect,
+        _ => Status::Lost,
+    }
+}
+
+/// The analyze CSV line of a stored row (through `analyze`'s own formatter, so the two
+/// files never differ in format).
+pub fn csv_of(r: &ExportRow) -> String {
+    let nan = |v: Option<f64>| v.unwrap_or(f64::NAN);
+    let nanf = |v: Option<f64>| v.map_or(f32::NAN, |x| x as f32);
+    let status = status_of(r.status);
+    let quality = Quality {
+        inliers: r.inliers,
+        points: r.points,
+        zncc: nanf(r.zncc),
+        residual: nanf(r.residual),
+        fb_error_px: nanf(r.fb_px),
+        crosscheck_px: nanf(r.crosscheck_px),
+        reacquired: r.reacquired,
+        ..Default::default()
+    };
+    let sample = TrackerSample {
+        target: r.target.max(0) as usize,
+        dx_px: nan(r.dx_px),
+        dy_px: nan(r.dy_px),
+        status,
+        raw: Measurement {
+            dx_px: nan(r.dx_px),
+            dy_px: nan(r.dy_px),
+            status,
+            quality,
+        },
+    };
+    let row = Row {
+        frame: r.frame as usize,
+        time_s: r.time_s,
+        target: r.target.max(0) as usize,
+        sample,
+    };
+    let mm = match (r.dx_mm, r.dy_mm) {
+        (Some(x), Some(y)) => Some((x, y)),
+        _ => None,
+    };
+    csv_line(&row, mm)
+}
+
+fn json_of(r: &ExportRow, name: &str) -> serde_json::Value {
+    serde_json::json!({
+        "t_ms": r.t_ms, "run": r.run, "frame": r.frame, "time_s": r.time_s,
+        "target": r.target, "name": name,
+        "dx_px": r.dx_px, "dy_px": r.dy_px, "dx_mm": r.dx_mm, "dy_mm": r.dy_mm,
+        "status": r.status, "zncc": r.zncc, "inliers": r.inliers, "points": r.points,
+        "residual": r.residual, "crosscheck_px": r.crosscheck_px, "fb_px": r.fb_px,
+        "reacquired": r.reacquired,
+    })
+}
+
+/// Runs the export; returns the number of rows written.
+pub fn run(args: &ExportArgs) -> Result<u64, ExportError> {
+    let from = time_arg("--from", &args.from, i64::MIN)?;
+    let to = time_arg("--to", &args.to, i64::MAX)?;
+    if from > to {
+        return Err(ExportError::Reversed { from, to });
+    }
+    let conn = schema::open_ro(&args.db)?;
+    let target = export::find_target(&conn, &args.target, &args.db)?;
+    let out_name = args
+        .out
+        .as_ref()
+        .map_or("standard output".to_string(), |p| p.display().to_string());
+    let werr = |e: std::io::Error| ExportError::Output {
+        path: out_name.clone(),
+        reason: e.to_string(),
+    };
+    let sink: Box<dyn Write> = match &args.out {
+        Some(p) => Box::new(std::fs::File::create(p).map_err(werr)?),
+        None => Box::new(std::io::stdout().lock()),
+    };
+    let mut w = BufWriter::with_capacity(1 << 16, sink);
+    let n = match args.format {
+        ExportFormat::Csv => {
+            writeln!(w, "{CSV_HEADER}").map_err(werr)?;
+            export::for_each(&conn, &target, from, to, |r| writeln!(w, "{}", csv_of(r)))?
+                .map_err(werr)?
+        }
+        ExportFormat::Json => {
+            write!(w, "[").map_err(werr)?;
+            let mut first = true;
+            let n = export::for_each(&conn, &target, from, to, |r| {
+                let sep = if std::mem::take(&mut first) { "\n" } else { ",\n" };
+                write!(w, "{sep}{}", json_of(r, &target.name))
+            })?
+            .map_err(werr)?;
+            writeln!(w, "\n]").map_err(werr)?;
+            n
+        }
+    };
+    w.flush().map_err(werr)?;
+    Ok(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn times_parse_as_rfc3339_or_ms() {
+        assert_eq!(parse_time("0"), Some(0));
+        assert_eq!(parse_time("1700000000123"), Some(1_700_000_000_123));
+        assert_eq!(parse_time("1970-01-01T00:00:00Z"), Some(0));
+        assert_eq!(parse_time("2023-11-14T22:13:20Z"), Some(1_700_000_000_000));
+        assert_eq!(parse_time("2023-11-14T22:13:20.5Z"), Some(1_700_000_000_500));
+        assert_eq!(
+            parse_time("2023-11-15T00:13:20.123456+02:00"),
+            Some(1_700_000_000_123)
+        );
+        assert_eq!(parse_time("2024-02-29T00:00:00-01:30"), Some(1_709_170_200_000));
+        for bad in ["", "yesterday", "2023-13-01T00:00:00Z", "2023-11-14 22:13Z", "2023-11-14T22:13:20"] {
+            assert_eq!(parse_time(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
+    fn csv_rows_use_analyze_columns_and_formats() {
+        let r = ExportRow {
+            t_ms: 5,
+            run: 1,
+            frame: 7,
+            time_s: 0.25,
+            target: 1,
+            dx_px: Some(1.5),
+            dy_px: Some(-0.25),
+            dx_mm: Some(0.75),
+            dy_mm: Some(-0.125),
+            status: "suspect",
+            zncc: Some(0.9876),
+            inliers: 9,
+            points: 12,
+            residual: Some(1.234),
+            crosscheck_px: None,
+            fb_px: Some(0.0125),
+            reacquired: true,
+        };
+        let line = csv_of(&r);
+        assert_eq!(
+            line.split(',').count(),
+            CSV_HEADER.split(',').count(),
+            "{line}"
+        );
+        assert_eq!(
+            line,
+            "7,0.250000,1,1.500000,-0.250000,0.750000,-0.125000,suspect,0.9876,9,12,1.234,,0.0125,1"
+        );
+    }
+}

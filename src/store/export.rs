@@ -1,0 +1,143 @@
+//! Rows for `dispwatch export`: every raw sample of one target in a time range, read one at
+//! a time (a month of samples never sits in memory).
+
+use rusqlite::{params, Connection};
+
+use super::schema::{from_fixed, E3, E4, NM_PER_MM, UPX_PER_PX, US_PER_S};
+use super::StoreError;
+
+/// One stored sample with every column the analyze CSV has.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExportRow {
+    pub t_ms: i64,
+    pub run: i64,
+    pub frame: u64,
+    pub time_s: f64,
+    /// The target's index in the config's `[[target]]` list.
+    pub target: i64,
+    pub dx_px: Option<f64>,
+    pub dy_px: Option<f64>,
+    pub dx_mm: Option<f64>,
+    pub dy_mm: Option<f64>,
+    /// `ok`, `suspect` or `lost`.
+    pub status: &'static str,
+    pub zncc: Option<f64>,
+    pub inliers: u32,
+    pub points: u32,
+    pub residual: Option<f64>,
+    pub crosscheck_px: Option<f64>,
+    pub fb_px: Option<f64>,
+    pub reacquired: bool,
+}
+
+/// A target of the file: row id, config index, name.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct StoredTarget {
+    pub id: i64,
+    pub index: i64,
+    pub name: String,
+}
+
+/// Every target in the file, by config index.
+pub fn targets(conn: &Connection) -> Result<Vec<StoredTarget>, StoreError> {
+    let mut st = conn
+        .prepare("SELECT id, idx, name FROM targets ORDER BY idx, id")
+        .map_err(StoreError::sql("list targets"))?;
+    let rows = st
+        .query_map([], |r| {
+            Ok(StoredTarget {
+                id: r.get(0)?,
+                index: r.get(1)?,
+                name: r.get(2)?,
+            })
+        })
+        .map_err(StoreError::sql("list targets"))?;
+    rows.collect::<Result<_, _>>()
+        .map_err(StoreError::sql("list targets"))
+}
+
+/// The target called `key`, else the one whose config index is `key`.
+pub fn find_target(
+    conn: &Connection,
+    key: &str,
+    path: &std::path::Path,
+) -> Result<StoredTarget, StoreError> {
+    let all = targets(conn)?;
+    let by_name = all.iter().find(|t| t.name == key);
+    let by_index = || {
+        key.parse::<i64>()
+            .ok()
+            .and_then(|i| all.iter().find(|t| t.index == i))
+    };
+    by_name
+        .or_else(by_index)
+        .cloned()
+        .ok_or_else(|| StoreError::UnknownTarget {
+            target: key.to_string(),
+            path: path.to_path_buf(),
+            known: if all.is_empty() {
+                "(none)".to_string()
+            } else {
+                all.iter()
+                    .map(|t| format!("{} (index {})", t.name, t.index))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            },
+        })
+}
+
+/// Calls `f` for every sample of `target` with `from_ms <= t_ms <= to_ms`, in time order;
+/// stops at `f`'s first error. Returns the number of rows.
+pub fn for_each<E>(
+    conn: &Connection,
+    target: &StoredTarget,
+    from_ms: i64,
+    to_ms: i64,
+    mut f: impl FnMut(&ExportRow) -> Result<(), E>,
+) -> Result<Result<u64, E>, StoreError> {
+    let mut st = conn
+        .prepare(
+            "SELECT t_ms, run, frame, source_time_us, dx_upx, dy_upx, dx_nm, dy_nm, status,
+                zncc_e4, inliers, points, residual_e3, crosscheck_e4, fb_e4, reacquired
+             FROM samples WHERE target = ?1 AND t_ms BETWEEN ?2 AND ?3 ORDER BY t_ms, run, frame",
+        )
+        .map_err(StoreError::sql("prepare the export"))?;
+    let mut rows = st
+        .query(params![target.id, from_ms, to_ms])
+        .map_err(StoreError::sql("read samples"))?;
+    let mut n = 0;
+    while let Some(r) = rows.next().map_err(StoreError::sql("read samples"))? {
+        let get = |i: usize| -> Result<Option<i64>, StoreError> {
+            r.get(i).map_err(StoreError::sql("read a sample"))
+        };
+        let status: u8 = r.get(8).map_err(StoreError::sql("read a sample"))?;
+        let row = ExportRow {
+            t_ms: get(0)?.unwrap_or(0),
+            run: get(1)?.unwrap_or(0),
+            frame: get(2)?.unwrap_or(0) as u64,
+            time_s: from_fixed(get(3)?, US_PER_S).unwrap_or(0.0),
+            target: target.index,
+            dx_px: from_fixed(get(4)?, UPX_PER_PX),
+            dy_px: from_fixed(get(5)?, UPX_PER_PX),
+            dx_mm: from_fixed(get(6)?, NM_PER_MM),
+            dy_mm: from_fixed(get(7)?, NM_PER_MM),
+            status: match status {
+                0 => "ok",
+                1 => "suspect",
+                _ => "lost",
+            },
+            zncc: from_fixed(get(9)?, E4),
+            inliers: get(10)?.unwrap_or(0) as u32,
+            points: get(11)?.unwrap_or(0) as u32,
+            residual: from_fixed(get(12)?, E3),
+            crosscheck_px: from_fixed(get(13)?, E4),
+            fb_px: from_fixed(get(14)?, E4),
+            reacquired: get(15)?.unwrap_or(0) != 0,
+        };
+        if let Err(e) = f(&row) {
+            return Ok(Err(e));
+        }
+        n += 1;
+    }
+    Ok(Ok(n))
+}
