@@ -51,7 +51,7 @@ fn options(dir: &std::path::Path) -> StoreOptions {
     o
 }
 
-fn wait_until(what: &str, f: impl Fn() -> bool) {
+fn wait_until(what: &str, mut f: impl FnMut() -> bool) {
     let t0 = std::time::Instant::now();
     while !f() {
         assert!(t0.elapsed() < Duration::from_secs(20), "timed out: {what}");
@@ -117,8 +117,13 @@ fn write_series(dir: &std::path::Path, series: &[(i64, f64, Status)]) -> std::pa
     let store = start(options(dir)).unwrap();
     for (f, &(t, dx, st)) in series.iter().enumerate() {
         store.record_batch(batch(f as u64, t, &[(dx, st)]));
+        if f % 2000 == 1999 {
+            // Stay within the channel's capacity: a full channel drops (and counts).
+            assert!(store.flush_blocking(Duration::from_secs(10)));
+        }
     }
     assert!(store.flush_blocking(Duration::from_secs(10)));
+    assert_eq!(store.stats().dropped_channel_batches, 0);
     assert!(store.close(Duration::from_secs(10)));
     dir.join(HISTORY_FILE)
 }
