@@ -59,6 +59,12 @@ enum BenchWhat {
         #[arg(long)]
         only: Option<String>,
     },
+    /// History store: insert rate, size per million samples, one-day query time.
+    Store {
+        /// An hour of data instead of a day (a smoke run).
+        #[arg(long)]
+        quick: bool,
+    },
     /// Time per frame of the tracker, frames in memory, one thread.
     Speed {
         /// Fewer frames and rounds (a smoke run).
@@ -154,6 +160,16 @@ fn main() -> ExitCode {
                     }
                 }
             }
+            BenchWhat::Store { quick } => match cmd::bench_store::run(quick) {
+                Ok(table) => {
+                    print!("{table}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("dispwatch bench store: {e}");
+                    ExitCode::from(EXIT_IOERR)
+                }
+            },
             BenchWhat::Speed { quick } => {
                 print!("{}", cmd::bench_speed::run(quick));
                 ExitCode::SUCCESS

@@ -4,6 +4,7 @@
 pub mod analyze;
 pub mod bench_accuracy;
 pub mod bench_speed;
+pub mod bench_store;
 pub mod calibrate;
 pub mod daemon;
 pub mod export;
