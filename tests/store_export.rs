@@ -32,7 +32,11 @@ fn csv_has_the_analyze_columns_and_every_row() {
     let db = history(dir.path());
     let db = db.to_str().unwrap();
     let out = export(&["--db", db, "--target", "t1"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     let mut lines = text.lines();
     assert_eq!(lines.next(), Some(dispwatch::cmd::analyze::CSV_HEADER));
@@ -46,10 +50,24 @@ fn csv_has_the_analyze_columns_and_every_row() {
     // By index, a time window (frames 60..=119 are the second second), JSON to a file.
     let f = dir.path().join("out.json");
     let out = export(&[
-        "--db", db, "--target", "0", "--from", "2023-11-14T22:14:01Z", "--to", "1700000041999",
-        "--format", "json", "--out", f.to_str().unwrap(),
+        "--db",
+        db,
+        "--target",
+        "0",
+        "--from",
+        "2023-11-14T22:14:01Z",
+        "--to",
+        "1700000041999",
+        "--format",
+        "json",
+        "--out",
+        f.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&f).unwrap()).unwrap();
     let a = j.as_array().unwrap();
     assert_eq!(a.len(), 60);
@@ -64,10 +82,19 @@ fn bad_input_exits_65_and_bad_output_74_naming_the_value() {
     let db = history(dir.path());
     let db = db.to_str().unwrap();
     for (args, needle) in [
-        (vec!["--db", db, "--target", "t0", "--from", "yesterday"], "\"yesterday\""),
+        (
+            vec!["--db", db, "--target", "t0", "--from", "yesterday"],
+            "\"yesterday\"",
+        ),
         (vec!["--db", db, "--target", "nope"], "t0 (index 0)"),
-        (vec!["--db", "/nonexistent/h.sqlite", "--target", "t0"], "/nonexistent/h.sqlite"),
-        (vec!["--db", db, "--target", "t0", "--from", "5", "--to", "4"], "from <= to"),
+        (
+            vec!["--db", "/nonexistent/h.sqlite", "--target", "t0"],
+            "/nonexistent/h.sqlite",
+        ),
+        (
+            vec!["--db", db, "--target", "t0", "--from", "5", "--to", "4"],
+            "from <= to",
+        ),
     ] {
         let out = export(&args);
         let err = String::from_utf8_lossy(&out.stderr);
@@ -75,6 +102,13 @@ fn bad_input_exits_65_and_bad_output_74_naming_the_value() {
         assert!(err.contains(needle), "{args:?}: {err}");
         assert_eq!(err.trim().lines().count(), 1, "{err}");
     }
-    let out = export(&["--db", db, "--target", "t0", "--out", "/nonexistent/dir/x.csv"]);
+    let out = export(&[
+        "--db",
+        db,
+        "--target",
+        "t0",
+        "--out",
+        "/nonexistent/dir/x.csv",
+    ]);
     assert_eq!(out.status.code(), Some(74));
 }

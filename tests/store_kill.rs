@@ -51,8 +51,10 @@ batch_ms = 50
 /// Samples of `run` per target, or None while the file is not readable yet.
 fn samples_of_run(db: &std::path::Path, run: i64) -> Option<i64> {
     let c = Connection::open_with_flags(db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY).ok()?;
-    c.query_row("SELECT count(*) FROM samples WHERE run = ?1", [run], |r| r.get(0))
-        .ok()
+    c.query_row("SELECT count(*) FROM samples WHERE run = ?1", [run], |r| {
+        r.get(0)
+    })
+    .ok()
 }
 
 #[test]
@@ -119,7 +121,10 @@ fn sigkill_loses_at_most_the_last_batch_and_leaves_a_sound_file() {
                 .collect();
             assert!(frames.len() > 1, "round {round}: {} rows", frames.len());
             if let Some(w) = frames.windows(2).find(|w| w[1] != w[0] + 1) {
-                panic!("round {round} target {target}: frame {} follows {}", w[1], w[0]);
+                panic!(
+                    "round {round} target {target}: frame {} follows {}",
+                    w[1], w[0]
+                );
             }
             seen.push((round, target, frames.len() as i64));
             per_target.push(frames);

@@ -64,7 +64,10 @@ async fn a_full_disk_degrades_the_store_not_the_stream_and_writing_resumes() {
     .await
     .unwrap();
     let stats = st.stats();
-    assert!(stats.reason.as_deref().unwrap().contains("full"), "{stats:?}");
+    assert!(
+        stats.reason.as_deref().unwrap().contains("full"),
+        "{stats:?}"
+    );
 
     // Meanwhile the stream goes on: new batches arrive while the store is degraded.
     let mut sub = handle.subscribe();
@@ -142,7 +145,9 @@ async fn get_text(app: &axum::Router, uri: &str) -> (StatusCode, String) {
         .await
         .unwrap();
     let code = resp.status();
-    let body = axum::body::to_bytes(resp.into_body(), 1 << 24).await.unwrap();
+    let body = axum::body::to_bytes(resp.into_body(), 1 << 24)
+        .await
+        .unwrap();
     (code, String::from_utf8_lossy(&body).into_owned())
 }
 

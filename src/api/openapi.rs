@@ -52,7 +52,7 @@ pub fn document() -> Value {
                     {"name": "from", "in": "query", "description": "Start, ms since the Unix epoch (included).", "schema": {"type": "integer"}},
                     {"name": "to", "in": "query", "description": "End, ms since the Unix epoch (included).", "schema": {"type": "integer"}},
                     {"name": "max_points", "in": "query", "description": "At most this many points (4 to 100000, default 1000).", "schema": {"type": "integer", "minimum": 4, "maximum": 100000}}],
-                "responses": {"200": ok_json("`points`: [{t_ms, frame_index, dx_px, dy_px, dx_mm, dy_mm, status}]"),
+                "responses": {"200": ok_json("`source`: `store` (the history file) or `memory` (the last 10 minutes); `resolution`: `raw`, `points`: [{t_ms, frame_index, dx_px, dy_px, dx_mm, dy_mm, status}] (store points add `run`), or `minute` (long ranges, or past the raw retention), `points`: [{t_ms, last_t_ms, count, ok_count, dx_px, dy_px, dx_mm, dy_mm (means), dx_px_min, dx_px_max, dy_px_min, dy_px_max, dx_mm_min, ..., status}]"),
                     "400": err("Bad parameter."), "404": err("Unknown target."), "401": err("Missing or wrong token.")}}},
             "/api/v1/alarms": {"get": {"summary": "Current alarm states and recent transitions (empty until alarm rules exist).",
                 "responses": {"200": ok_json("Alarms."), "401": err("Missing or wrong token.")}}},

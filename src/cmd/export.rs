@@ -241,7 +241,11 @@ pub fn run(args: &ExportArgs) -> Result<u64, ExportError> {
             write!(w, "[").map_err(werr)?;
             let mut first = true;
             let n = export::for_each(&conn, &target, from, to, |r| {
-                let sep = if std::mem::take(&mut first) { "\n" } else { ",\n" };
+                let sep = if std::mem::take(&mut first) {
+                    "\n"
+                } else {
+                    ",\n"
+                };
                 write!(w, "{sep}{}", json_of(r, &target.name))
             })?
             .map_err(werr)?;
@@ -263,13 +267,25 @@ mod tests {
         assert_eq!(parse_time("1700000000123"), Some(1_700_000_000_123));
         assert_eq!(parse_time("1970-01-01T00:00:00Z"), Some(0));
         assert_eq!(parse_time("2023-11-14T22:13:20Z"), Some(1_700_000_000_000));
-        assert_eq!(parse_time("2023-11-14T22:13:20.5Z"), Some(1_700_000_000_500));
+        assert_eq!(
+            parse_time("2023-11-14T22:13:20.5Z"),
+            Some(1_700_000_000_500)
+        );
         assert_eq!(
             parse_time("2023-11-15T00:13:20.123456+02:00"),
             Some(1_700_000_000_123)
         );
-        assert_eq!(parse_time("2024-02-29T00:00:00-01:30"), Some(1_709_170_200_000));
-        for bad in ["", "yesterday", "2023-13-01T00:00:00Z", "2023-11-14 22:13Z", "2023-11-14T22:13:20"] {
+        assert_eq!(
+            parse_time("2024-02-29T00:00:00-01:30"),
+            Some(1_709_170_200_000)
+        );
+        for bad in [
+            "",
+            "yesterday",
+            "2023-13-01T00:00:00Z",
+            "2023-11-14 22:13Z",
+            "2023-11-14T22:13:20",
+        ] {
             assert_eq!(parse_time(bad), None, "{bad}");
         }
     }

@@ -640,7 +640,10 @@ impl Config {
         )?;
         let st = &self.storage;
         if st.path.as_ref().is_some_and(|p| p.as_os_str().is_empty()) {
-            return Err(("storage.path".into(), "expected a folder, got an empty path".into()));
+            return Err((
+                "storage.path".into(),
+                "expected a folder, got an empty path".into(),
+            ));
         }
         range(
             "storage.raw_retention_days",

@@ -289,7 +289,10 @@ pub fn start(opts: StoreOptions) -> Result<StoreHandle, StoreError> {
 }
 
 /// Starts the store and a forwarder thread that feeds it every batch of `pipeline`'s stream.
-pub fn start_with_pipeline(opts: StoreOptions, pipeline: &Handle) -> Result<StoreHandle, StoreError> {
+pub fn start_with_pipeline(
+    opts: StoreOptions,
+    pipeline: &Handle,
+) -> Result<StoreHandle, StoreError> {
     let store = start(opts)?;
     store.follow(pipeline)?;
     Ok(store)

@@ -175,7 +175,12 @@ pub fn history(
 }
 
 /// True when some minute of `from_ms..to_ms` is summarised.
-fn rollups_between(conn: &Connection, tid: i64, from_ms: i64, to_ms: i64) -> Result<bool, StoreError> {
+fn rollups_between(
+    conn: &Connection,
+    tid: i64,
+    from_ms: i64,
+    to_ms: i64,
+) -> Result<bool, StoreError> {
     conn.query_row(
         "SELECT EXISTS (SELECT 1 FROM rollups WHERE target = ?1 AND minute BETWEEN ?2 AND ?3)",
         params![tid, minute_of(from_ms), minute_of(to_ms)],

@@ -84,12 +84,14 @@ impl ColumnStat {
         if later.n == 0 {
             return;
         }
-        self.min = Some(self.min.map_or(later.min.unwrap_or(0), |m| {
-            m.min(later.min.unwrap_or(m))
-        }));
-        self.max = Some(self.max.map_or(later.max.unwrap_or(0), |m| {
-            m.max(later.max.unwrap_or(m))
-        }));
+        self.min = Some(
+            self.min
+                .map_or(later.min.unwrap_or(0), |m| m.min(later.min.unwrap_or(m))),
+        );
+        self.max = Some(
+            self.max
+                .map_or(later.max.unwrap_or(0), |m| m.max(later.max.unwrap_or(m))),
+        );
         self.sum += later.sum;
         self.n += later.n;
         self.last = later.last;
@@ -306,13 +308,12 @@ pub fn step(conn: &Connection, policy: &Policy, now_ms: i64) -> Result<StepRepor
         if let Some(oldest) = first_at_or_after(&tx, target, i64::MIN)? {
             if oldest < until {
                 let chunk_end = until.min(oldest + policy.max_minutes_per_step * MINUTE_MS);
-                rep.raw_deleted += tx
-                    .execute(
+                rep.raw_deleted +=
+                    tx.execute(
                         "DELETE FROM samples WHERE target = ?1 AND t_ms < ?2",
                         params![target, chunk_end],
                     )
-                    .map_err(StoreError::sql("delete old samples"))?
-                    as u64;
+                    .map_err(StoreError::sql("delete old samples"))? as u64;
                 rep.more |= chunk_end < until;
             }
         }
@@ -382,7 +383,9 @@ mod tests {
 
     #[test]
     fn merging_equals_aggregating_at_once() {
-        let rows: Vec<RawValues> = (0..500).map(|i| raw(i * 700, (i * 37) % 101 - 50, (i % 3) as u8)).collect();
+        let rows: Vec<RawValues> = (0..500)
+            .map(|i| raw(i * 700, (i * 37) % 101 - 50, (i % 3) as u8))
+            .collect();
         let minutes = aggregate_minutes(rows.iter().copied());
         let mut all = minutes[0];
         for m in &minutes[1..] {

@@ -263,7 +263,10 @@ mod tests {
             let c = Connection::open(&p).unwrap();
             c.execute_batch("PRAGMA user_version = 99").unwrap();
         }
-        assert!(matches!(open_rw(&p), Err(StoreError::TooNew { found: 99, .. })));
+        assert!(matches!(
+            open_rw(&p),
+            Err(StoreError::TooNew { found: 99, .. })
+        ));
         assert!(matches!(open_ro(&p), Err(StoreError::TooNew { .. })));
     }
 

@@ -169,7 +169,10 @@ fn retention_rolls_minutes_up_then_deletes_raw_then_rollups() {
             },
         )
         .unwrap();
-    assert_eq!(m, (3, 2, 1_000_000, 3_000_000, 2_000_000, 2_000_000, -3_000_000, 1_500_000));
+    assert_eq!(
+        m,
+        (3, 2, 1_000_000, 3_000_000, 2_000_000, 2_000_000, -3_000_000, 1_500_000)
+    );
     let (n, ok, mean): (i64, i64, i64) = c
         .query_row(
             "SELECT count, ok_count, dx_mean_upx FROM rollups WHERE minute = ?1",
@@ -208,7 +211,12 @@ fn a_late_sample_makes_its_minute_roll_up_again() {
     let c = schema::open_rw(&path).unwrap();
     let policy = retention::Policy::default();
     retention::step(&c, &policy, T0 + 200_000).unwrap();
-    let n = |c: &rusqlite::Connection| count(c, &format!("SELECT count FROM rollups WHERE minute = {}", T0 / 60_000));
+    let n = |c: &rusqlite::Connection| {
+        count(
+            c,
+            &format!("SELECT count FROM rollups WHERE minute = {}", T0 / 60_000),
+        )
+    };
     assert_eq!(n(&c), 1);
     drop(c);
     // From the backlog, say: written after its minute was summarised.
@@ -237,15 +245,24 @@ fn long_ranges_come_from_rollups_short_ones_raw() {
         max_minutes_per_step: 1000,
         ..Default::default()
     };
-    while retention::step(&c, &policy, T0 + 3 * 3_600_000 + 60_000).unwrap().more {}
+    while retention::step(&c, &policy, T0 + 3 * 3_600_000 + 60_000)
+        .unwrap()
+        .more
+    {}
     let h = query::history(&c, "a", i64::MIN, i64::MAX, 40).unwrap();
     let History::Minute(p) = h else {
         panic!("expected rollups");
     };
     assert!(p.len() <= 40 && p.len() >= 30, "{}", p.len());
     assert_eq!(p.iter().map(|p| p.count).sum::<u64>(), 216_000);
-    let max = p.iter().filter_map(|p| p.dx_px_max).fold(f64::MIN, f64::max);
-    let min = p.iter().filter_map(|p| p.dx_px_min).fold(f64::MAX, f64::min);
+    let max = p
+        .iter()
+        .filter_map(|p| p.dx_px_max)
+        .fold(f64::MIN, f64::max);
+    let min = p
+        .iter()
+        .filter_map(|p| p.dx_px_min)
+        .fold(f64::MAX, f64::min);
     assert_eq!((max, min), (50.0, -40.0), "extremes survive the envelopes");
     assert!(p.windows(2).all(|w| w[0].t_ms < w[1].t_ms));
     // Ten minutes: raw, every sample.
@@ -255,7 +272,9 @@ fn long_ranges_come_from_rollups_short_ones_raw() {
     };
     assert_eq!(r.len(), 12_000);
     assert!(r.windows(2).all(|w| w[0].t_ms < w[1].t_ms));
-    assert!(query::history(&c, "nope", i64::MIN, i64::MAX, 40).unwrap().is_empty());
+    assert!(query::history(&c, "nope", i64::MIN, i64::MAX, 40)
+        .unwrap()
+        .is_empty());
 }
 
 #[test]
@@ -347,7 +366,10 @@ fn a_full_database_degrades_keeps_the_backlog_and_recovers() {
     assert_eq!(s.samples_written, 1 + (f - 1) * 3);
     assert!(s.samples_written > written_before);
     let c = schema::open_ro(&dir.path().join(HISTORY_FILE)).unwrap();
-    assert_eq!(count(&c, "SELECT count(*) FROM samples") as u64, s.samples_written);
+    assert_eq!(
+        count(&c, "SELECT count(*) FROM samples") as u64,
+        s.samples_written
+    );
 }
 
 #[test]
@@ -361,6 +383,9 @@ fn a_folder_that_cannot_be_created_is_degraded_not_fatal() {
     store.record_batch(batch(0, T0, &[(0.0, Status::Ok)]));
     wait_until("degraded", || store.state() == StoreState::Degraded);
     assert!(store.stats().reason.is_some());
-    assert!(store.history("a", 0, 1, 10).is_err(), "queries report the failure");
+    assert!(
+        store.history("a", 0, 1, 10).is_err(),
+        "queries report the failure"
+    );
     assert!(store.close(Duration::from_secs(10)));
 }
