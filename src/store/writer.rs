@@ -173,9 +173,15 @@ impl Writer {
         if self.db.is_some() {
             return;
         }
+        let known_run = self.shared.stats.run.load(Relaxed);
         let opened = (|| {
             let conn = schema::open_rw(&self.cfg.path)?;
-            let run = schema::begin_run(&conn, (self.cfg.clock)())?;
+            // A reopen after a disk error stays in the same run: frame indices go on.
+            let run = if known_run > 0 {
+                known_run
+            } else {
+                schema::begin_run(&conn, (self.cfg.clock)())?
+            };
             Ok::<_, StoreError>(Open {
                 conn,
                 run,
