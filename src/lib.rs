@@ -13,6 +13,7 @@
 //! - [`pipeline`]: capture thread -> bounded ring -> tracker thread -> fan-out; the service.
 //! - [`alarm`]: alarm rules (pure state machine) and their delivery (webhooks, MQTT outbox).
 //! - [`mqtt`]: the optional MQTT output (samples, status, last will; the alarm sink).
+//! - [`store`]: history on disk (SQLite, WAL): samples, minute rollups, retention, export.
 //! - [`api`]: the HTTP API (REST, WebSocket stream, metrics, dashboard) over the pipeline.
 //! - [`plot`]: time-history PNGs.
 //! - [`cmd`]: the command implementations behind `main.rs`.
@@ -26,5 +27,6 @@ pub mod config;
 pub mod mqtt;
 pub mod pipeline;
 pub mod plot;
+pub mod store;
 pub mod synth;
 pub mod track;

@@ -39,6 +39,8 @@ enum Command {
     Calibrate(cmd::calibrate::CalibrateArgs),
     /// Write a test sequence with exactly known motion as a frame folder with truth.csv.
     Generate(cmd::generate::GenerateArgs),
+    /// Write one target's stored history (history.sqlite) as CSV (analyze's columns) or JSON.
+    Export(cmd::export::ExportArgs),
     /// Measure accuracy or speed (tables for the README).
     Bench {
         #[command(subcommand)]
@@ -56,6 +58,12 @@ enum BenchWhat {
         /// Only sequences whose name contains this.
         #[arg(long)]
         only: Option<String>,
+    },
+    /// History store: insert rate, size per million samples, one-day query time.
+    Store {
+        /// An hour of data instead of a day (a smoke run).
+        #[arg(long)]
+        quick: bool,
     },
     /// Time per frame of the tracker, frames in memory, one thread.
     Speed {
@@ -152,9 +160,33 @@ fn main() -> ExitCode {
                     }
                 }
             }
+            BenchWhat::Store { quick } => match cmd::bench_store::run(quick) {
+                Ok(table) => {
+                    print!("{table}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("dispwatch bench store: {e}");
+                    ExitCode::from(EXIT_IOERR)
+                }
+            },
             BenchWhat::Speed { quick } => {
                 print!("{}", cmd::bench_speed::run(quick));
                 ExitCode::SUCCESS
+            }
+        },
+        Command::Export(args) => match cmd::export::run(&args) {
+            Ok(rows) => {
+                eprintln!("dispwatch: {rows} rows exported");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("dispwatch export: {e}");
+                ExitCode::from(if e.is_input_error() {
+                    EXIT_DATAERR
+                } else {
+                    EXIT_IOERR
+                })
             }
         },
         Command::Analyze(args) => match cmd::analyze::run(&args) {

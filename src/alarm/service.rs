@@ -46,25 +46,9 @@ pub enum AlarmError {
     Thread(String),
 }
 
-/// The storage folder: `[storage] path`, else `$STATE_DIRECTORY` (systemd), else
-/// `/var/lib/dispwatch`.
+/// The storage folder the outbox shares with the history store ([`crate::config::StorageSection::dir`]).
 pub fn storage_dir(cfg: &Config) -> PathBuf {
-    if let Some(p) = &cfg.storage.path {
-        return p.clone();
-    }
-    if let Some(d) = std::env::var_os("STATE_DIRECTORY") {
-        // systemd may pass several, colon-separated: the first is ours.
-        let d = d
-            .to_string_lossy()
-            .split(':')
-            .next()
-            .unwrap_or("")
-            .to_string();
-        if !d.is_empty() {
-            return PathBuf::from(d);
-        }
-    }
-    PathBuf::from("/var/lib/dispwatch")
+    cfg.storage.dir()
 }
 
 /// The `[[webhook]]` sinks of a config (secrets read now, so a bad `secret_file` is found

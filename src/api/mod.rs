@@ -84,6 +84,8 @@ struct Shared {
     mqtt: std::sync::OnceLock<crate::mqtt::MqttHandle>,
     /// Set once by [`ApiState::with_alarms`].
     alarms: std::sync::OnceLock<AlarmsHandle>,
+    /// The history on disk, when one is attached ([`ApiState::with_store`]).
+    store: std::sync::OnceLock<crate::store::StoreHandle>,
 }
 
 /// What the handlers share; cheap to clone.
@@ -112,6 +114,7 @@ impl ApiState {
                 stop: watch::channel(false).0,
                 mqtt: std::sync::OnceLock::new(),
                 alarms: std::sync::OnceLock::new(),
+                store: std::sync::OnceLock::new(),
             }),
         }
     }
@@ -125,6 +128,18 @@ impl ApiState {
 
     pub(crate) fn alarms(&self) -> Option<&AlarmsHandle> {
         self.inner.alarms.get()
+    }
+
+    /// Serves history from `store` (the in-memory window stays as the fallback) and shows
+    /// its state in health and `/metrics`. A second call keeps the first store.
+    pub fn with_store(self, store: crate::store::StoreHandle) -> Self {
+        let _ = self.inner.store.set(store);
+        self
+    }
+
+    /// The attached history store, if any.
+    pub fn store(&self) -> Option<&crate::store::StoreHandle> {
+        self.inner.store.get()
     }
 
     pub fn handle(&self) -> &Handle {

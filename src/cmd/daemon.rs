@@ -184,21 +184,31 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server_task = Arc::new(Mutex::new(None));
     let alarms_slot: Arc<Mutex<Option<AlarmsHandle>>> = Arc::new(Mutex::new(None));
+    let store_slot = Arc::new(Mutex::new(None));
     let on_start = {
         let server = cfg.server.clone();
         let slot = server_task.clone();
         let mqtt = mqtt.clone();
         let alarm_cfg = cfg.clone();
         let alarms_out = alarms_slot.clone();
+        let storage = cfg.storage.clone();
+        let store_slot = store_slot.clone();
         move |handle: crate::pipeline::Handle| {
             let mut state = ApiState::new(handle.clone(), &server, token);
             if let Some(m) = &mqtt {
                 m.follow(handle.clone());
                 state.set_mqtt(m.handle());
             }
-            let storage = crate::alarm::service::storage_dir(&alarm_cfg);
-            match AlarmsHandle::start(&alarm_cfg, &handle, sinks, &storage) {
+            if let Some(store) = crate::store::start_for_daemon(&storage, &handle) {
+                state = state.with_store(store.clone());
+                *store_slot.lock().unwrap_or_else(|p| p.into_inner()) = Some(store);
+            }
+            let alarm_dir = crate::alarm::service::storage_dir(&alarm_cfg);
+            match AlarmsHandle::start(&alarm_cfg, &handle, sinks, &alarm_dir) {
                 Ok(a) => {
+                    if let Some(store) = state.store().cloned() {
+                        record_transitions(&a, store);
+                    }
                     state = state.with_alarms(a.clone());
                     *alarms_out.lock().unwrap_or_else(|p| p.into_inner()) = Some(a);
                 }
@@ -223,6 +233,7 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
         on_start: Some(Box::new(on_start)),
         ..Default::default()
     };
+    let deadline = Duration::from_secs_f64(cfg.pipeline.shutdown_deadline_s);
     let result = service::run(cfg, opts, control).await;
     let alarms = alarms_slot.lock().unwrap_or_else(|p| p.into_inner()).take();
     if let Some(a) = alarms {
@@ -231,6 +242,14 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
     }
     if let Some(m) = &mqtt {
         m.shutdown(MQTT_SHUTDOWN_DEADLINE).await;
+    }
+    let store = store_slot.lock().unwrap_or_else(|p| p.into_inner()).take();
+    if let Some(store) = store {
+        // The pipeline has stopped: commit the last batch and close the file.
+        let closed = tokio::task::spawn_blocking(move || store.close(deadline)).await;
+        if !matches!(closed, Ok(true)) {
+            tracing::warn!("the history store did not close within the deadline");
+        }
     }
     let _ = stop_tx.send(());
     let task = server_task.lock().unwrap_or_else(|p| p.into_inner()).take();
@@ -244,6 +263,24 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
     }
     result?;
     Ok(())
+}
+
+/// Every alarm transition also goes to the history store (beside the samples it explains).
+/// The outbox, not this copy, is what delivery relies on.
+fn record_transitions(alarms: &AlarmsHandle, store: crate::store::StoreHandle) {
+    let mut rx = alarms.subscribe_transitions();
+    tokio::spawn(async move {
+        use tokio::sync::broadcast::error::RecvError;
+        loop {
+            match rx.recv().await {
+                Ok(t) => store.record_transition(&t),
+                Err(RecvError::Lagged(n)) => {
+                    tracing::warn!(missed = n, "history store missed alarm transitions")
+                }
+                Err(RecvError::Closed) => break,
+            }
+        }
+    });
 }
 
 /// `dispwatch run --config FILE`.

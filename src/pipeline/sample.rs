@@ -94,6 +94,30 @@ pub struct SampleBatch {
     pub reference_px: Option<(f64, f64)>,
 }
 
+impl SampleBatch {
+    /// A batch built outside the tracker (tests, benchmarks, imports): every instant is now,
+    /// no frame digest, no reference motion.
+    pub fn new(
+        frame_index: u64,
+        source_time_s: f64,
+        wall_time_ms: i64,
+        samples: Vec<Sample>,
+    ) -> Self {
+        let now = Instant::now();
+        Self {
+            frame_index,
+            source_time_s,
+            wall_time_ms,
+            arrived: now,
+            dequeued: now,
+            published: now,
+            samples,
+            frame_digest: 0,
+            reference_px: None,
+        }
+    }
+}
+
 fn ser_str<S: Serializer>(v: &Arc<str>, s: S) -> Result<S::Ok, S::Error> {
     s.serialize_str(v)
 }
