@@ -77,6 +77,8 @@ struct Inner {
     dropped: u64,
     dropped_resolved: u64,
     write_errors: u64,
+    /// The latest write to the file failed (cleared by the next one that succeeds).
+    last_write_failed: bool,
 }
 
 /// The outbox; share it behind an `Arc`. Every method is a short blocking call (an fsync
@@ -215,12 +217,14 @@ impl Outbox {
             })();
             match r {
                 Ok((d, dr)) => {
+                    inner.last_write_failed = false;
                     inner.dropped += d;
                     inner.dropped_resolved += dr;
                     return Ok(d);
                 }
                 Err(e) => {
                     inner.write_errors += 1;
+                    inner.last_write_failed = true;
                     tracing::error!(error = %sql(&path, e), "alarm outbox write failed: keeping the transition in memory");
                 }
             }
@@ -378,17 +382,20 @@ impl Outbox {
     pub fn status(&self) -> OutboxStatus {
         let pending = self.sinks().iter().map(|s| self.len(s)).sum();
         let g = lock(&self.inner);
+        // In memory while the file fails or entries it could not take are still waiting;
+        // back on disk by itself once writes succeed again and those are delivered.
+        let in_memory = g.memory.values().any(|q| !q.is_empty());
         let state = match (&g.db, &g.reason) {
             (None, None) => "none",
             (None, Some(_)) => "memory",
-            (Some(_), _) if g.write_errors > 0 => "memory",
+            (Some(_), _) if g.last_write_failed || in_memory => "memory",
             (Some(_), _) => "disk",
         };
         OutboxStatus {
             state,
             path: self.path.clone(),
             reason: g.reason.clone().or_else(|| {
-                (g.write_errors > 0).then(|| "writes to the outbox file failed".to_string())
+                (state == "memory").then(|| "writes to the outbox file failed".to_string())
             }),
             capacity: self.capacity,
             pending,
@@ -409,6 +416,7 @@ impl Inner {
             dropped: 0,
             dropped_resolved: 0,
             write_errors: 0,
+            last_write_failed: false,
         }
     }
 }

@@ -126,6 +126,10 @@ fn signals() -> Result<mpsc::Receiver<Control>, DaemonError> {
     let mut int = install(SignalKind::interrupt(), "SIGINT")?;
     let mut term = install(SignalKind::terminate(), "SIGTERM")?;
     let mut hup = install(SignalKind::hangup(), "SIGHUP")?;
+    // A file-size limit (RLIMIT_FSIZE) would otherwise kill the daemon with SIGXFSZ on the
+    // first write past it. With a handler installed the write fails with EFBIG instead, the
+    // store turns degraded like on a full disk, and monitoring goes on.
+    let mut xfsz = install(SignalKind::from_raw(libc::SIGXFSZ), "SIGXFSZ")?;
     let (tx, rx) = mpsc::channel(8);
     tokio::spawn(async move {
         loop {
@@ -133,6 +137,7 @@ fn signals() -> Result<mpsc::Receiver<Control>, DaemonError> {
                 _ = int.recv() => { tracing::info!("SIGINT"); Control::Shutdown }
                 _ = term.recv() => { tracing::info!("SIGTERM"); Control::Shutdown }
                 _ = hup.recv() => { tracing::info!("SIGHUP: reloading the config"); Control::Reload }
+                _ = xfsz.recv() => { tracing::warn!("SIGXFSZ: a write went past the file-size limit"); continue }
             };
             if tx.send(c).await.is_err() {
                 break;
