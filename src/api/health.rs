@@ -84,6 +84,9 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
             "reconnects": src.restarts,
             "width_px": src.width,
             "height_px": src.height,
+            "invalid_frames": h.counters().invalid,
+            "last_invalid": src.last_invalid,
+            "last_invalid_ms": src.last_invalid_ms,
         }],
         "tracker": {
             "heartbeat_age_s": hb.as_secs_f64(),

@@ -57,6 +57,12 @@ pub(crate) fn render(state: &ApiState) -> String {
         c.dropped as f64,
     );
     o.one(
+        "dispwatch_frames_invalid_total",
+        "counter",
+        "Frames rejected before the tracker (wrong size, all zeros, undecodable).",
+        c.invalid as f64,
+    );
+    o.one(
         "dispwatch_ring_frames",
         "gauge",
         "Frames waiting in the ring.",

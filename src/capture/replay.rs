@@ -5,7 +5,7 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::Arc;
 use std::time::Duration;
 
-use super::files::{CaptureError, FolderFrames};
+use super::files::{list_frame_files, CaptureError, FolderFrames};
 use super::settings::{Pace, ReplayConfig};
 use super::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
 use super::video::{VideoFrames, VideoKiller};
@@ -31,6 +31,8 @@ pub struct ReplaySource {
     fps: f64,
     index: u64,
     size: Option<(usize, usize)>,
+    /// Folder files in a row that could not be used, across loops (reset by a good one).
+    bad_run: usize,
 }
 
 impl ReplaySource {
@@ -41,6 +43,7 @@ impl ReplaySource {
             input: None,
             index: 0,
             size: None,
+            bad_run: 0,
         }
     }
 
@@ -91,10 +94,39 @@ impl ReplaySource {
                 what,
                 reason: "not opened".into(),
             }),
-            Some(Input::Folder(f)) => f.next().transpose().map_err(|e| SourceError::Read {
-                what,
-                reason: e.to_string(),
-            }),
+            Some(Input::Folder(f)) => {
+                let files = f.len();
+                match f.next() {
+                    None => Ok(None),
+                    Some(Ok(frame)) => {
+                        self.bad_run = 0;
+                        Ok(Some(frame))
+                    }
+                    Some(Err(e)) => {
+                        // One bad file is skipped; a folder that was removed or emptied, or
+                        // a full pass without one usable file, is the source failing.
+                        if let Err(gone) = list_frame_files(&self.cfg.path) {
+                            return Err(SourceError::Read {
+                                what,
+                                reason: gone.to_string(),
+                            });
+                        }
+                        self.bad_run += 1;
+                        if self.bad_run >= files {
+                            return Err(SourceError::Read {
+                                what,
+                                reason: format!(
+                                    "none of the {files} frame files could be used (last: {e})"
+                                ),
+                            });
+                        }
+                        Err(SourceError::BadFrame {
+                            what,
+                            reason: e.to_string(),
+                        })
+                    }
+                }
+            }
             Some(Input::Video { rx, .. }) => match rx.recv_timeout(timeout) {
                 Ok(r) => r.map(Some).map_err(|e| SourceError::Read {
                     what,
@@ -110,6 +142,18 @@ impl ReplaySource {
     }
 }
 
+impl ReplaySource {
+    /// As `read`, and a skipped file keeps its slot on the clock (the next frame's time is
+    /// still its position in the folder over the rate).
+    fn read_counted(&mut self, timeout: Duration) -> Result<Option<Frame>, SourceError> {
+        let r = self.read(timeout);
+        if matches!(r, Err(SourceError::BadFrame { .. })) {
+            self.index += 1;
+        }
+        r
+    }
+}
+
 impl FrameSource for ReplaySource {
     fn describe(&self) -> String {
         self.what()
@@ -117,6 +161,7 @@ impl FrameSource for ReplaySource {
 
     fn open(&mut self) -> Result<SourceInfo, SourceError> {
         self.close();
+        self.bad_run = 0;
         self.start()?;
         let (width, height) = self.size.unwrap_or((0, 0));
         Ok(SourceInfo {
@@ -128,11 +173,11 @@ impl FrameSource for ReplaySource {
     }
 
     fn next_frame(&mut self, timeout: Duration) -> Result<Option<CapturedFrame>, SourceError> {
-        let mut frame = self.read(timeout)?;
+        let mut frame = self.read_counted(timeout)?;
         if frame.is_none() && self.cfg.looping && self.index > 0 {
             self.close();
             self.start()?;
-            frame = self.read(timeout)?;
+            frame = self.read_counted(timeout)?;
         }
         let Some(frame) = frame else {
             return Ok(None);
@@ -267,6 +312,54 @@ mod tests {
         });
         let e = src.open().unwrap_err().to_string();
         assert!(e.contains("gone"), "{e}");
+    }
+
+    #[test]
+    fn a_bad_file_is_skipped_and_a_folder_of_only_bad_files_fails() {
+        let dir = tempfile::tempdir().unwrap();
+        write_png(&dir.path().join("a.png"), 1);
+        std::fs::write(dir.path().join("b.png"), b"not a png").unwrap();
+        write_png(&dir.path().join("c.png"), 3);
+        let cfg = ReplayConfig {
+            path: dir.path().to_path_buf(),
+            fps: Some(10.0),
+            pace: Pace::Fast,
+            looping: false,
+        };
+        let mut src = ReplaySource::new(cfg.clone());
+        src.open().unwrap();
+        let t = Duration::from_secs(1);
+        assert_eq!(src.next_frame(t).unwrap().unwrap().frame.get(0, 0), 1.0);
+        let e = src.next_frame(t).unwrap_err();
+        assert!(
+            matches!(&e, SourceError::BadFrame { reason, .. } if reason.contains("b.png")),
+            "{e}"
+        );
+        let c = src.next_frame(t).unwrap().unwrap();
+        assert_eq!(c.frame.get(0, 0), 3.0);
+        assert!(
+            (c.source_time_s - 0.2).abs() < 1e-12,
+            "the bad file kept its slot"
+        );
+
+        let bad = tempfile::tempdir().unwrap();
+        std::fs::write(bad.path().join("a.png"), b"x").unwrap();
+        std::fs::write(bad.path().join("b.png"), b"y").unwrap();
+        let mut src = ReplaySource::new(ReplayConfig {
+            path: bad.path().to_path_buf(),
+            looping: true,
+            ..cfg
+        });
+        src.open().unwrap();
+        assert!(matches!(
+            src.next_frame(t),
+            Err(SourceError::BadFrame { .. })
+        ));
+        let e = src.next_frame(t).unwrap_err();
+        assert!(
+            matches!(&e, SourceError::Read { reason, .. } if reason.contains("none of the 2")),
+            "{e}"
+        );
     }
 
     #[test]

@@ -6,9 +6,15 @@ use std::time::Duration;
 use super::settings::{Pace, SourceConfig};
 use crate::track::{Frame, Roi};
 
-/// Why a source is down. Every variant is retried by the pipeline; none ends the daemon.
+/// Why a source is down. Every variant but [`SourceError::BadFrame`] marks the source down
+/// and is retried by the pipeline; none ends the daemon.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum SourceError {
+    /// One frame could not be used (a truncated or corrupt file, a wrong size) but the source
+    /// is fine: the frame is counted invalid and the next one is read. A source that only
+    /// delivers these for longer than the stall timeout is marked down.
+    #[error("{what} delivered an unusable frame: {reason}")]
+    BadFrame { what: String, reason: String },
     #[error("cannot open {what}: {reason}")]
     Open { what: String, reason: String },
     #[error("reading {what} failed: {reason}")]

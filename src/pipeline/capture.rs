@@ -12,6 +12,7 @@ use tokio::sync::watch;
 
 use super::ring::{Pushed, Ring};
 use super::stop::StopSignal;
+use super::validate::FrameCheck;
 use crate::capture::backoff::Backoff;
 use crate::capture::{CapturedFrame, FrameSource, SourceError};
 use crate::config::Pace;
@@ -48,6 +49,11 @@ pub struct SourceStatus {
     /// Frame size, px (0 until known).
     pub width: usize,
     pub height: usize,
+    /// Why the latest invalid frame was rejected (wrong size, all zeros, undecodable file),
+    /// `None` until one is; kept after the source recovers. Counted in `Counters::invalid`.
+    pub last_invalid: Option<String>,
+    /// When the latest invalid frame came, ms since the Unix epoch.
+    pub last_invalid_ms: Option<i64>,
 }
 
 impl SourceStatus {
@@ -61,6 +67,8 @@ impl SourceStatus {
             restarts: 0,
             width: 0,
             height: 0,
+            last_invalid: None,
+            last_invalid_ms: None,
         }
     }
 }
@@ -99,6 +107,8 @@ pub(crate) struct Capture {
     pub opts: CaptureOptions,
     /// Shared so frame indices continue when the source is replaced on reload.
     pub next_index: Arc<AtomicU64>,
+    /// Frames rejected before the ring (never part of the ring's `produced`).
+    pub invalid: Arc<AtomicU64>,
 }
 
 fn guarded<T>(what: &str, f: impl FnOnce() -> Result<T, SourceError>) -> Result<T, SourceError> {
@@ -134,6 +144,18 @@ impl Capture {
         });
     }
 
+    fn invalid_frame(&self, reason: String) {
+        let n = self.invalid.fetch_add(1, Ordering::Relaxed) + 1;
+        // Logged sparsely: a camera sending garbage at 60 frames/s must not flood the journal.
+        if n.is_power_of_two() {
+            tracing::warn!(source = %self.source.describe(), %reason, invalid_total = n, "invalid frame");
+        }
+        self.set(|s| {
+            s.last_invalid = Some(reason);
+            s.last_invalid_ms = Some(unix_ms(SystemTime::now()));
+        });
+    }
+
     /// Runs until the stop signal.
     pub(crate) fn run(mut self) {
         super::priority::apply(self.opts.realtime_priority, "capture");
@@ -154,21 +176,22 @@ impl Capture {
                 }
             };
             if opened_once {
-                tracing::info!(source = %what, "source back up");
+                tracing::info!(source = %what, "source reopened");
             }
             opened_once = true;
+            // The state turns up with the first valid frame, not at open: a source that opens
+            // but delivers nothing (or only garbage) must not look healthy in between.
             self.set(|s| {
-                s.state = SourceState::Up;
-                s.reason = None;
-                s.since_ms = unix_ms(SystemTime::now());
                 s.width = info.width;
                 s.height = info.height;
                 s.restarts = restarts;
             });
+            let mut check = FrameCheck::new((info.width, info.height));
+            let mut delivering = false;
             let mut pace_base: Option<(Instant, f64)> = None;
             let mut last_frame = Instant::now();
             // Short polls keep the thread responsive to the stop signal; the stall verdict
-            // comes from the time since the last frame.
+            // comes from the time since the last valid frame.
             let poll = self.opts.stall_timeout.min(Duration::from_millis(250));
             let mut window = (Instant::now(), 0u32);
             loop {
@@ -177,6 +200,16 @@ impl Capture {
                 }
                 let got: Result<Option<CapturedFrame>, SourceError> =
                     guarded(&what, || self.source.next_frame(poll));
+                let got = match got {
+                    Ok(Some(f)) => match check.check(&f.frame) {
+                        Ok(()) => Ok(Some(f)),
+                        Err(bad) => Err(SourceError::BadFrame {
+                            what: what.clone(),
+                            reason: bad.to_string(),
+                        }),
+                    },
+                    other => other,
+                };
                 let f = match got {
                     Ok(Some(f)) => f,
                     Ok(None) => {
@@ -192,6 +225,12 @@ impl Capture {
                         while !self.stop.wait(Duration::from_secs(3600)) {}
                         break 'outer;
                     }
+                    Err(SourceError::BadFrame { reason, .. })
+                        if last_frame.elapsed() < self.opts.stall_timeout =>
+                    {
+                        self.invalid_frame(reason);
+                        continue;
+                    }
                     Err(SourceError::Stalled { .. })
                         if last_frame.elapsed() < self.opts.stall_timeout =>
                     {
@@ -203,6 +242,14 @@ impl Capture {
                                 what,
                                 seconds: last_frame.elapsed().as_secs_f64(),
                             },
+                            SourceError::BadFrame { what, reason } => {
+                                let seconds = last_frame.elapsed().as_secs_f64();
+                                self.invalid_frame(reason.clone());
+                                SourceError::Read {
+                                    what,
+                                    reason: format!("no valid frame for {seconds:.1} s: {reason}"),
+                                }
+                            }
                             e => e,
                         };
                         self.source.close();
@@ -214,6 +261,16 @@ impl Capture {
                         continue 'outer;
                     }
                 };
+                if !delivering {
+                    delivering = true;
+                    self.set(|s| {
+                        s.state = SourceState::Up;
+                        s.reason = None;
+                        s.since_ms = unix_ms(SystemTime::now());
+                        s.width = f.frame.width();
+                        s.height = f.frame.height();
+                    });
+                }
                 backoff.success();
                 last_frame = Instant::now();
                 if info.pace == Pace::Realtime {

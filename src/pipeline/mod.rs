@@ -18,6 +18,7 @@ mod ring;
 mod sample;
 pub mod service;
 mod stop;
+mod validate;
 mod worker;
 
 use std::sync::atomic::AtomicU64;
@@ -33,6 +34,7 @@ pub use capture::{SourceState, SourceStatus};
 pub use fanout::{LatestFrame, StreamItem, Subscriber};
 pub use ring::{Popped, Pushed, Ring, RingCounters};
 pub use sample::{Sample, SampleBatch, SampleQuality};
+pub use validate::InvalidFrame;
 
 use crate::capture::FrameSource;
 use crate::config::Config;
@@ -60,7 +62,8 @@ pub struct PipelineOptions {
 }
 
 /// Every counter of the pipeline. `produced == tracked + dropped + in_flight` holds exactly
-/// in every snapshot.
+/// in every snapshot. Frames rejected before the ring are counted in `invalid` only: a frame
+/// the source delivered is either invalid or produced, never both.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 pub struct Counters {
     /// Frames the source delivered into the ring.
@@ -81,6 +84,10 @@ pub struct Counters {
     pub tracker_errors: u64,
     /// Times feature points were chosen again because a target was lost.
     pub reselections: u64,
+    /// Frames rejected on the capture thread before the ring (wrong size, all zeros,
+    /// undecodable file): they never reach the tracker and are not part of `produced`. The
+    /// latest reason is [`SourceStatus::last_invalid`].
+    pub invalid: u64,
 }
 
 /// What a reload changed.
@@ -117,6 +124,7 @@ struct Inner {
     worker: Mutex<Option<JoinHandle<()>>>,
     config: Mutex<Config>,
     next_index: Arc<AtomicU64>,
+    invalid: Arc<AtomicU64>,
 }
 
 /// The running pipeline; cheap to clone, every clone drives the same pipeline.
@@ -227,6 +235,7 @@ pub fn prepare(
             worker: Mutex::new(Some(worker)),
             config: Mutex::new(cfg.clone()),
             next_index: Arc::new(AtomicU64::new(0)),
+            invalid: Arc::new(AtomicU64::new(0)),
         }),
     };
     Ok(Prepared {
@@ -250,6 +259,7 @@ impl Handle {
             stop: stop.clone(),
             opts,
             next_index: self.inner.next_index.clone(),
+            invalid: self.inner.invalid.clone(),
         };
         let join = std::thread::Builder::new()
             .name("dispwatch-capture".into())
@@ -332,6 +342,7 @@ impl Handle {
             lagged: self.inner.fanout.lagged(),
             tracker_errors: self.inner.stats.tracker_errors.load(Relaxed),
             reselections: self.inner.stats.reselections.load(Relaxed),
+            invalid: self.inner.invalid.load(Relaxed),
         }
     }
 
