@@ -16,6 +16,8 @@ pub enum ApiError {
     NotFound { message: String },
     #[error("method not allowed")]
     MethodNotAllowed,
+    #[error("request body of {length} bytes is over the limit of {limit} bytes")]
+    PayloadTooLarge { length: u64, limit: usize },
     #[error("{message}")]
     Unavailable { message: String },
     /// Logged with its detail; the client only learns that something failed.
@@ -48,6 +50,7 @@ impl ApiError {
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
             ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
+            ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::Unavailable { .. } => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal { .. } => StatusCode::INTERNAL_SERVER_ERROR,
         }

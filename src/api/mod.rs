@@ -15,6 +15,7 @@ pub mod history;
 mod listener;
 mod metrics;
 mod openapi;
+pub mod query;
 mod snapshot;
 mod stream;
 mod targets;
@@ -42,7 +43,9 @@ use crate::pipeline::Handle;
 /// Samples kept per target for `/history` (10 minutes at 60 samples/s).
 pub const HISTORY_CAPACITY: usize = 36_000;
 
-/// Largest request body accepted (no endpoint takes one yet), bytes.
+/// Largest request body accepted, bytes. No endpoint reads a body yet: a request announcing
+/// a longer one gets 413 before routing (see `body_limit`), and `DefaultBodyLimit` holds
+/// for any future extractor.
 pub const BODY_LIMIT_BYTES: usize = 16 * 1024;
 
 /// Every route as `(method, path)`, in the router's syntax.
@@ -172,6 +175,24 @@ async fn request_timeout(State(state): State<ApiState>, req: Request, next: Next
     }
 }
 
+/// Refuses a request whose `Content-Length` is over [`BODY_LIMIT_BYTES`] with 413, whatever
+/// the route or method (hyper then closes the connection instead of reading the body).
+async fn body_limit(req: Request, next: Next) -> Response {
+    let length = req
+        .headers()
+        .get(axum::http::header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse::<u64>().ok());
+    match length {
+        Some(length) if length > BODY_LIMIT_BYTES as u64 => ApiError::PayloadTooLarge {
+            length,
+            limit: BODY_LIMIT_BYTES,
+        }
+        .into_response(),
+        _ => next.run(req).await,
+    }
+}
+
 /// The whole API.
 pub fn app(state: ApiState) -> Router {
     Router::new()
@@ -192,29 +213,78 @@ pub fn app(state: ApiState) -> Router {
         .layer(from_fn_with_state(state.clone(), request_timeout))
         .layer(from_fn_with_state(state.clone(), cors::cors))
         .layer(DefaultBodyLimit::max(BODY_LIMIT_BYTES))
+        .layer(axum::middleware::from_fn(body_limit))
         .with_state(state)
 }
 
 /// Serves [`app`] on `listener` with at most `[server] max_connections` connections open,
-/// until `shutdown` resolves; stream clients are told to close then.
+/// until `shutdown` resolves; stream clients are told to close then, and it returns once
+/// every connection has ended (each finishes its request in flight).
+///
+/// HTTP/1.1 only (as before: axum was built without HTTP/2). A client that has not sent a
+/// request's whole head within `[server] header_read_timeout_s` is disconnected, so clients
+/// that trickle headers (or send nothing) cannot hold the connection slots.
 pub async fn serve(
     listener: tokio::net::TcpListener,
     state: ApiState,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
-    let capped = CappedListener::new(
+    use axum::serve::Listener as _;
+    use hyper_util::rt::{TokioIo, TokioTimer};
+    use hyper_util::service::TowerToHyperService;
+
+    let mut capped = CappedListener::new(
         listener,
         state.server().max_connections,
         state.connections().clone(),
     )
     .with_send_buffer(state.server().send_buffer_bytes);
-    let st = state.clone();
-    axum::serve(capped, app(state))
-        .with_graceful_shutdown(async move {
-            shutdown.await;
-            st.shutdown();
-        })
-        .await
+    let header_timeout = Duration::from_secs_f64(state.server().header_read_timeout_s);
+    let router = app(state.clone());
+    let (stop_tx, stop_rx) = watch::channel(false);
+    // Every connection task holds a receiver; `closed()` resolves when the last one ends.
+    let (done_tx, done_rx) = watch::channel(());
+    let mut shutdown = std::pin::pin!(shutdown);
+    loop {
+        let (io, _addr) = tokio::select! {
+            c = capped.accept() => c,
+            () = &mut shutdown => break,
+        };
+        let svc = TowerToHyperService::new(router.clone());
+        let mut stop = stop_rx.clone();
+        let done = done_rx.clone();
+        tokio::spawn(async move {
+            let mut builder = hyper::server::conn::http1::Builder::new();
+            builder
+                .timer(TokioTimer::new())
+                .header_read_timeout(header_timeout);
+            let conn = builder
+                .serve_connection(TokioIo::new(io), svc)
+                .with_upgrades();
+            let mut conn = std::pin::pin!(conn);
+            // Mapped to `()` so the watch guard is not held across the graceful wait.
+            let stopping = async move {
+                let _ = stop.wait_for(|s| *s).await.map(|_| ());
+            };
+            tokio::select! {
+                r = conn.as_mut() => {
+                    if let Err(e) = r {
+                        tracing::debug!(error = %e, "connection ended with an error");
+                    }
+                }
+                () = stopping => {
+                    conn.as_mut().graceful_shutdown();
+                    let _ = conn.as_mut().await;
+                }
+            }
+            drop(done);
+        });
+    }
+    state.shutdown();
+    stop_tx.send_replace(true);
+    drop(done_rx);
+    done_tx.closed().await;
+    Ok(())
 }
 
 #[cfg(test)]

@@ -13,13 +13,15 @@ use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
-use axum::extract::{Query, State};
+use axum::extract::State;
+use axum::http::Uri;
 use axum::response::{IntoResponse, Response};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use tokio::sync::OwnedSemaphorePermit;
 use tokio::time::Instant;
 
 use super::error::ApiError;
+use super::query::stream_params;
 use super::{ApiState, StreamStats};
 use crate::pipeline::{Sample, StreamItem};
 
@@ -27,14 +29,6 @@ use crate::pipeline::{Sample, StreamItem};
 pub const CLOSE_TOO_SLOW: u16 = 1008;
 /// Close code when the server stops.
 pub const CLOSE_GOING_AWAY: u16 = 1001;
-
-#[derive(Debug, Default, Deserialize)]
-pub(crate) struct StreamQuery {
-    /// Comma-separated target names; all targets when absent.
-    targets: Option<String>,
-    /// Most messages per second per target (0 < hz <= 1000); every sample when absent.
-    hz: Option<f64>,
-}
 
 #[derive(Serialize)]
 struct SampleMsg<'a> {
@@ -46,24 +40,21 @@ struct SampleMsg<'a> {
 
 pub(crate) async fn stream(
     State(state): State<ApiState>,
-    q: Result<Query<StreamQuery>, axum::extract::rejection::QueryRejection>,
+    uri: Uri,
     ws: Result<WebSocketUpgrade, axum::extract::ws::rejection::WebSocketUpgradeRejection>,
 ) -> Response {
     let Ok(ws) = ws else {
         return ApiError::bad_request("expected a WebSocket upgrade (GET with Upgrade: websocket)")
             .into_response();
     };
-    let Query(q) = match q {
+    let q = match stream_params(uri.query()) {
         Ok(q) => q,
-        Err(e) => {
-            return ApiError::bad_request(format!("bad query: {}", e.body_text())).into_response()
-        }
+        Err(e) => return ApiError::bad_request(e.message).into_response(),
     };
     let names = state.handle().targets();
-    let filter: Option<Vec<String>> = match q.targets.as_deref().map(str::trim) {
-        None | Some("") => None,
-        Some(list) => {
-            let wanted: Vec<String> = list.split(',').map(|s| s.trim().to_string()).collect();
+    let filter: Option<Vec<String>> = match q.targets {
+        None => None,
+        Some(wanted) => {
             if let Some(bad) = wanted.iter().find(|w| !names.contains(w)) {
                 return ApiError::bad_request(format!(
                     "unknown target '{bad}' in targets, expected some of {names:?}"
@@ -73,18 +64,7 @@ pub(crate) async fn stream(
             Some(wanted)
         }
     };
-    let period = match q.hz {
-        None => None,
-        Some(hz) if hz.is_finite() && hz > 0.0 && hz <= 1000.0 => {
-            Some(Duration::from_secs_f64(1.0 / hz))
-        }
-        Some(hz) => {
-            return ApiError::bad_request(format!(
-                "hz {hz} is out of range, expected 0 < hz <= 1000"
-            ))
-            .into_response()
-        }
-    };
+    let period = q.hz.map(|hz| Duration::from_secs_f64(1.0 / hz));
     let Ok(slot) = state.ws_slots().clone().try_acquire_owned() else {
         return ApiError::unavailable("too many stream clients, try again later").into_response();
     };

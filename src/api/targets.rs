@@ -1,18 +1,15 @@
 //! `GET /api/v1/targets`, `/targets/{id}/latest`, `/targets/{id}/history` and `/alarms`.
 //! A target's `id` is its configured name.
 
-use axum::extract::rejection::QueryRejection;
-use axum::extract::{Path, Query, State};
+use axum::extract::{Path, State};
+use axum::http::Uri;
 use axum::Json;
-use serde::Deserialize;
 use serde_json::{json, Value};
 
 use super::error::ApiError;
 use super::ApiState;
 
-/// Default and largest `max_points` of a history query.
-pub const HISTORY_DEFAULT_POINTS: usize = 1000;
-pub const HISTORY_MAX_POINTS: usize = 100_000;
+use super::query::history_params;
 
 fn units(state: &ApiState) -> (&'static str, Option<(f64, f64)>) {
     match state.handle().config().scale.factors() {
@@ -74,38 +71,16 @@ pub(crate) async fn latest(
     }
 }
 
-/// `?from=&to=&max_points=`: times in ms since the Unix epoch, both ends included.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub(crate) struct HistoryQuery {
-    from: Option<i64>,
-    to: Option<i64>,
-    max_points: Option<usize>,
-    /// Accepted here so `?token=` auth does not trip `deny_unknown_fields`.
-    #[allow(dead_code)]
-    token: Option<String>,
-}
-
+/// `?from=&to=&max_points=` (see [`super::query::history_params`]): times in ms since the
+/// Unix epoch, both ends included.
 pub(crate) async fn history(
     State(state): State<ApiState>,
     Path(id): Path<String>,
-    q: Result<Query<HistoryQuery>, QueryRejection>,
+    uri: Uri,
 ) -> Result<Json<Value>, ApiError> {
-    let Query(q) = q.map_err(|e| ApiError::bad_request(format!("bad query: {}", e.body_text())))?;
+    let q = history_params(uri.query()).map_err(|e| ApiError::bad_request(e.message))?;
     index_of(&state, &id)?;
-    let from = q.from.unwrap_or(i64::MIN);
-    let to = q.to.unwrap_or(i64::MAX);
-    if from > to {
-        return Err(ApiError::bad_request(format!(
-            "from ({from}) is after to ({to}), expected from <= to (ms since the Unix epoch)"
-        )));
-    }
-    let max_points = q.max_points.unwrap_or(HISTORY_DEFAULT_POINTS);
-    if !(4..=HISTORY_MAX_POINTS).contains(&max_points) {
-        return Err(ApiError::bad_request(format!(
-            "max_points {max_points} is out of range, expected 4 to {HISTORY_MAX_POINTS}"
-        )));
-    }
+    let (from, to, max_points) = (q.from_ms, q.to_ms, q.max_points);
     let points = state.history().query(&id, from, to, max_points);
     Ok(Json(json!({
         "id": id,

@@ -286,6 +286,9 @@ pub struct ServerSection {
     pub max_ws_clients: usize,
     /// Time a request may take before it gets 503, s (WebSocket streams are not bound by it).
     pub request_timeout_s: f64,
+    /// Time a client has to send a request's whole head (request line and headers), s; a
+    /// client that trickles or sends nothing is disconnected then (0.1 to 3600).
+    pub header_read_timeout_s: f64,
     /// A stream client behind (lagging) longer than this is closed, s.
     pub ws_max_behind_s: f64,
     /// Kernel send buffer per connection, bytes (4096 to 16777216): what a client that stops
@@ -304,6 +307,7 @@ impl Default for ServerSection {
             max_connections: 256,
             max_ws_clients: 32,
             request_timeout_s: 10.0,
+            header_read_timeout_s: 10.0,
             ws_max_behind_s: 5.0,
             send_buffer_bytes: 128 * 1024,
             cors_origins: Vec::new(),
@@ -580,6 +584,13 @@ impl Config {
         range(
             "server.request_timeout_s",
             srv.request_timeout_s,
+            0.1,
+            3600.0,
+            " s",
+        )?;
+        range(
+            "server.header_read_timeout_s",
+            srv.header_read_timeout_s,
             0.1,
             3600.0,
             " s",
