@@ -45,6 +45,8 @@ kind = "synthetic"
 width_px = {w}
 height_px = {h}
 pace = "fast"
+amplitude_px = 2.0
+frequency_hz = 1.5
 
 [[target]]
 name = "a"
@@ -219,7 +221,10 @@ async fn bad_files_in_a_replayed_folder_are_counted_and_never_reach_the_tracker(
         }
     }
     // The scene moves, so equality is not the trivial all-zero track.
-    assert!(want.iter().any(|(_, s)| s[0].0.abs() > 0.05));
+    assert!(
+        want.iter().any(|(_, s)| s[0].0.hypot(s[0].1) > 0.2),
+        "{want:?}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
