@@ -2,8 +2,9 @@
 //! as [`app`]`(state) -> Router` over the pipeline's [`Handle`].
 //!
 //! Every endpoint is listed in [`ROUTES`] and documented in the OpenAPI file served at
-//! `/api/v1/openapi.json` (a test checks both agree). Limits: request timeout, body limit,
-//! a cap on connections ([`serve`]) and on stream clients; an optional bearer token guards
+//! `/api/v1/openapi.json` (a test checks both agree). Limits: request timeout, body limit
+//! (413), header read timeout and a cap on connections ([`serve`]), and a cap on stream
+//! clients; an optional bearer token guards
 //! every endpoint but health; CORS is off unless `[server] cors_origins` lists origins.
 
 mod auth;

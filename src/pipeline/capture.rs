@@ -22,11 +22,12 @@ use crate::track::Frame;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SourceState {
-    /// Not opened yet.
+    /// Not opened yet, or opened but no valid frame yet.
     Starting,
     /// Delivering frames.
     Up,
-    /// Failed; being retried (see `reason`).
+    /// Failed; being retried (see `reason`). Stays down after a reopen until the first
+    /// valid frame comes.
     Down,
     /// A replay reached its end (no loop): no more frames will come.
     Ended,
