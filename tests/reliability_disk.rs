@@ -57,25 +57,9 @@ path = "{}"
 batch_ms = 50
 retry_s = 0.2
 
-[[alarm]]
-id = "deflection"
-kind = "abs"
-target = "a"
-warning = {{ trigger_mm = 0.5, clear_mm = 0.3 }}
-fire_hold_s = 0.02
-clear_hold_s = 0.02
-
-[[webhook]]
-name = "ops"
-url = "{url}"
-timeout_s = 1.0
-
-[outbox]
-initial_s = 0.05
-max_s = 0.2
 "#,
         storage.display()
-    )
+    ) + &child::fast_alarm_toml("a", url)
 }
 
 async fn wait_health(

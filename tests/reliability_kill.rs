@@ -66,25 +66,9 @@ path = "{}"
 batch_ms = {BATCH_MS}
 
 # The 1 mm sine passes 0.5 mm four times a second: a firing and a resolve each time.
-[[alarm]]
-id = "deflection"
-kind = "abs"
-target = "t0"
-warning = {{ trigger_mm = 0.5, clear_mm = 0.3 }}
-fire_hold_s = 0.02
-clear_hold_s = 0.02
-
-[[webhook]]
-name = "ops"
-url = "{url}"
-timeout_s = 1.0
-
-[outbox]
-initial_s = 0.05
-max_s = 0.2
 "#,
         storage.display()
-    )
+    ) + &child::fast_alarm_toml("t0", url)
 }
 
 fn open_ro(path: &Path) -> Connection {

@@ -53,3 +53,28 @@ pub fn health(addr: SocketAddr) -> Option<serde_json::Value> {
 pub fn tracked(addr: SocketAddr) -> Option<u64> {
     health(addr)?["ring"]["tracked"].as_u64()
 }
+
+/// A displacement rule on `target` that fires and resolves within tens of milliseconds
+/// (thresholds 0.5 / 0.3 mm), a webhook `ops` to `url`, and a fast-retrying outbox.
+pub fn fast_alarm_toml(target: &str, url: &str) -> String {
+    format!(
+        r#"
+[[alarm]]
+id = "deflection"
+kind = "abs"
+target = "{target}"
+warning = {{ trigger_mm = 0.5, clear_mm = 0.3 }}
+fire_hold_s = 0.02
+clear_hold_s = 0.02
+
+[[webhook]]
+name = "ops"
+url = "{url}"
+timeout_s = 1.0
+
+[outbox]
+initial_s = 0.05
+max_s = 0.2
+"#
+    )
+}
