@@ -104,6 +104,19 @@ fn throughput(c: &mut Criterion) {
     g.finish();
 }
 
+/// Cost of the frozen-frame digest the worker computes for every frame (4 targets).
+fn digest(c: &mut Criterion) {
+    let cfg = config(1920, 1080, "block");
+    let rois: Vec<Roi> = cfg.targets.iter().map(|t| t.roi()).collect();
+    let fr = frames(&cfg, 1920, 1080, 1);
+    let mut g = c.benchmark_group("pipeline/frame_digest");
+    g.throughput(Throughput::Elements(1));
+    g.bench_function("1080p, 4 targets", |b| {
+        b.iter(|| dispwatch::pipeline::frame_digest(std::hint::black_box(&fr[0]), &rois, None))
+    });
+    g.finish();
+}
+
 /// Cost of the demo source: one synthetic 1080p frame with 4 targets, shake and noise.
 fn synthetic_render(c: &mut Criterion) {
     let cfg = config(1920, 1080, "block");
@@ -159,15 +172,25 @@ fn paced_run(cfg: &Config, fr: &[Frame], fps: f64, seconds: f64) -> (Latency, pi
     let p = pipeline::prepare(cfg, Box::new(src), PipelineOptions::default()).expect("prepare");
     let mut sub = p.handle().subscribe();
     let hd = p.start().expect("start");
-    let ms = |d: Duration| d.as_secs_f64() * 1e3;
     let mut l = Latency {
         publish: Vec::new(),
         wait: Vec::new(),
         track: Vec::new(),
         received: Vec::new(),
     };
+    let t0 = Instant::now();
+    let mut trace = String::from("frame,arrived_ms,dequeued_ms,published_ms,received_ms\n");
     while let Some(item) = sub.blocking_recv() {
         if let StreamItem::Batch(b) = item {
+            let at = |t: Instant| ms(t.saturating_duration_since(t0));
+            trace += &format!(
+                "{},{:.3},{:.3},{:.3},{:.3}\n",
+                b.frame_index,
+                at(b.arrived),
+                at(b.dequeued),
+                at(b.published),
+                at(Instant::now())
+            );
             l.received.push(ms(b.arrived.elapsed()));
             l.publish.push(ms(b.published - b.arrived));
             l.wait.push(ms(b.dequeued - b.arrived));
@@ -178,7 +201,79 @@ fn paced_run(cfg: &Config, fr: &[Frame], fps: f64, seconds: f64) -> (Latency, pi
         }
     }
     let c = hd.shutdown_blocking(Duration::from_secs(10)).counters;
+    if let Some(dir) = std::env::var_os("DISPWATCH_BENCH_TRACE") {
+        let name = format!(
+            "{}x{}-{fps}fps-rt{}.csv",
+            fr[0].width(),
+            fr[0].height(),
+            cfg.pipeline.realtime_priority
+        );
+        let path = std::path::Path::new(&dir).join(name);
+        std::fs::write(&path, trace).expect("write trace");
+    }
     (l, c)
+}
+
+/// This process's page faults and context switches (getrusage), to tell a latency tail caused
+/// by memory (faults) from one caused by scheduling (involuntary switches).
+#[derive(Clone, Copy)]
+struct Usage {
+    minflt: i64,
+    majflt: i64,
+    nvcsw: i64,
+    nivcsw: i64,
+}
+
+impl Usage {
+    fn since(&self, before: &Usage) -> Usage {
+        Usage {
+            minflt: self.minflt - before.minflt,
+            majflt: self.majflt - before.majflt,
+            nvcsw: self.nvcsw - before.nvcsw,
+            nivcsw: self.nivcsw - before.nivcsw,
+        }
+    }
+}
+
+/// Summed over this process's threads, from /proc (zeros where it is absent).
+fn rusage() -> Usage {
+    let mut u = Usage {
+        minflt: 0,
+        majflt: 0,
+        nvcsw: 0,
+        nivcsw: 0,
+    };
+    // /proc/self/stat fields 10 and 12 (after the parenthesised name) are minflt and majflt.
+    if let Ok(stat) = std::fs::read_to_string("/proc/self/stat") {
+        let rest = stat.rsplit(')').next().unwrap_or("");
+        let f: Vec<i64> = rest
+            .split_whitespace()
+            .map(|x| x.parse().unwrap_or(0))
+            .collect();
+        u.minflt = f.get(7).copied().unwrap_or(0);
+        u.majflt = f.get(9).copied().unwrap_or(0);
+    }
+    for task in std::fs::read_dir("/proc/self/task")
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        let status = std::fs::read_to_string(task.path().join("status")).unwrap_or_default();
+        for line in status.lines() {
+            let num = |l: &str| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|x| x.parse().ok())
+                    .unwrap_or(0)
+            };
+            if line.starts_with("voluntary_ctxt_switches") {
+                u.nvcsw += num(line);
+            } else if line.starts_with("nonvoluntary_ctxt_switches") {
+                u.nivcsw += num(line);
+            }
+        }
+    }
+    u
 }
 
 /// Time the hypervisor gave this machine's CPUs to others (`steal` of /proc/stat), ms. On a
@@ -194,7 +289,81 @@ fn steal_ms() -> f64 {
     ticks * 10.0 // USER_HZ is 100 on Linux
 }
 
+/// Pauses of the whole machine, the floor under any latency figure here.
+///
+/// One thread per CPU spins for `dur`, reading the clock; a gap between two readings is time
+/// that CPU gave to something else (another task, the kernel, or, on a virtual machine, the
+/// hypervisor, which does not always account it as steal). Where every CPU is stopped at once,
+/// no thread of this process can run. Returns (stops longer than 5 ms on all CPUs at once,
+/// the longest such stop in ms, the share of instants from which the next 5 ms hold no CPU
+/// time on any CPU, and the same share for one CPU, averaged over the CPUs: a frame being
+/// tracked on a CPU that stops waits with it). The shares is a lower bound on the share of frames that wait longer than
+/// 5 ms, whatever the pipeline does: above 1 %, a 99th percentile within 5 ms is out of reach.
+fn machine_pauses(dur: Duration) -> (usize, f64, f64, f64) {
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let t0 = Instant::now();
+    let threads: Vec<_> = (0..cpus)
+        .map(|_| {
+            std::thread::spawn(move || {
+                let mut gaps = Vec::new();
+                let mut last = Instant::now();
+                while last - t0 < dur {
+                    let t = Instant::now();
+                    if t - last > Duration::from_micros(500) {
+                        gaps.push((ms(last - t0), ms(t - t0)));
+                    }
+                    last = t;
+                }
+                gaps
+            })
+        })
+        .collect();
+    let per_cpu: Vec<Vec<(f64, f64)>> = threads.into_iter().map(|h| h.join().unwrap()).collect();
+    // Intersect the CPUs' stopped intervals: time when none of them ran this process.
+    let mut joint = per_cpu[0].clone();
+    for other in &per_cpu[1..] {
+        let mut next = Vec::new();
+        for &(a0, a1) in &joint {
+            for &(b0, b1) in other {
+                let (s, e) = (a0.max(b0), a1.min(b1));
+                if e > s {
+                    next.push((s, e));
+                }
+            }
+        }
+        joint = next;
+    }
+    let (n, longest, share) = over_5ms(&joint, dur);
+    let one = per_cpu.iter().map(|g| over_5ms(g, dur).2).sum::<f64>() / per_cpu.len() as f64;
+    (n, longest, share, one)
+}
+
+/// Stops longer than 5 ms among `gaps`: count, longest, and the share of `dur` they keep
+/// beyond their first 5 ms.
+fn over_5ms(gaps: &[(f64, f64)], dur: Duration) -> (usize, f64, f64) {
+    let long: Vec<f64> = gaps
+        .iter()
+        .map(|(s, e)| e - s)
+        .filter(|&l| l > 5.0)
+        .collect();
+    let longest = long.iter().copied().fold(0.0, f64::max);
+    let blocked_ms: f64 = long.iter().map(|l| l - 5.0).sum();
+    (long.len(), longest, blocked_ms / ms(dur))
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
 fn latency_and_overload() {
+    let (n, longest, share, one) = machine_pauses(Duration::from_secs(10));
+    println!(
+        "machine pauses: in 10 s every CPU was stopped at once for more than 5 ms {n} times (longest {longest:.1} ms); \
+         {:.2} % of instants are followed by 5 ms in which no CPU runs anything of ours ({:.2} % for a single CPU), \
+         so at least that share of frames waits over 5 ms (above 1 %, no pipeline reaches a 5 ms 99th percentile here)",
+        share * 100.0,
+        one * 100.0
+    );
     // The floors (median <= 2 ms, p99 <= 5 ms) are checked at the throughput floors' rates
     // (1000 frames/s at 1080p, 250 at 2160p) and at camera rates below them.
     // Both schedulers: the default one, and SCHED_FIFO for the pipeline threads
@@ -219,11 +388,19 @@ fn latency_and_overload() {
             let cfg = config_rt(w, h, "drop-oldest", rt);
             let fr = frames(&cfg, w, h, LOOP_FRAMES);
             for &fps in rates {
+                // `DISPWATCH_BENCH_ONLY=1080p@60` runs one rate only (both schedulers).
+                if let Ok(only) = std::env::var("DISPWATCH_BENCH_ONLY") {
+                    if only != format!("{name}@{fps}") {
+                        continue;
+                    }
+                }
+                let ru0 = rusage();
                 // At least 3 s and 1500 frames, so the p99 rests on 15+ samples.
                 let seconds = (1500.0_f64 / fps).max(3.0);
                 let steal0 = steal_ms();
                 let (mut l, c) = paced_run(&cfg, &fr, fps, seconds);
                 let steal = steal_ms() - steal0;
+                let ru = rusage().since(&ru0);
                 let q = |v: &mut Vec<f64>| {
                     (percentile(v, 0.5), percentile(v, 0.99), percentile(v, 1.0))
                 };
@@ -235,8 +412,9 @@ fn latency_and_overload() {
                 "latency {name} paced at {fps} frames/s, {sched}, drop-oldest: arrival->broadcast median {pm:.3} ms, p99 {p99:.3} ms, max {pmax:.3} ms \
                  (ring wait median {wm:.3} / p99 {w99:.3}, tracking median {tm:.3} / p99 {t99:.3}; \
                  to a subscriber thread median {rm:.3} / p99 {r99:.3}); produced {} tracked {} dropped {}; \
-                 CPU time stolen by the hypervisor during the run {steal:.0} ms",
-                c.produced, c.tracked, c.dropped
+                 CPU time stolen by the hypervisor during the run {steal:.0} ms; \
+                 page faults {} minor / {} major, context switches {} voluntary / {} involuntary",
+                c.produced, c.tracked, c.dropped, ru.minflt, ru.majflt, ru.nvcsw, ru.nivcsw
             );
             }
         }
@@ -281,7 +459,7 @@ fn latency_and_overload() {
     assert_eq!(c.produced, c.tracked + c.dropped + c.in_flight);
 }
 
-criterion_group!(benches, throughput, synthetic_render);
+criterion_group!(benches, throughput, synthetic_render, digest);
 
 fn main() {
     if std::env::var_os("DISPWATCH_BENCH_LATENCY_ONLY").is_none() {

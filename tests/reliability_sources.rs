@@ -10,6 +10,8 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod frames;
+
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -17,13 +19,13 @@ use std::time::{Duration, Instant};
 
 use axum::body::Body;
 use axum::http::Request;
-use dispwatch::capture::synthetic::SyntheticScene;
 use dispwatch::capture::{CapturedFrame, FrameSource, SourceError, SourceInfo};
 use dispwatch::config::{Config, Pace, ReplayConfig, SourceConfig};
 use dispwatch::pipeline::{
     self, open_source, Handle, PipelineOptions, SourceState, SourceStatus, StreamItem,
 };
-use dispwatch::track::{Frame, Roi};
+use dispwatch::track::Frame;
+use frames::{scene_frames, write_frames};
 use tower::ServiceExt;
 
 static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
@@ -60,34 +62,6 @@ roi = [90, 50, 40, 40]
 "#
     );
     Config::parse(&text, "test").unwrap()
-}
-
-fn scene_frames(cfg: &Config, n: u64) -> Vec<Frame> {
-    let SourceConfig::Synthetic(s) = &cfg.source else {
-        unreachable!()
-    };
-    let rois: Vec<Roi> = cfg.targets.iter().map(|t| t.roi()).collect();
-    let mut scene = SyntheticScene::new(s, &rois, cfg.reference(), None);
-    (0..n).map(|i| scene.render(i)).collect()
-}
-
-fn grey(f: &Frame) -> image::GrayImage {
-    image::GrayImage::from_fn(f.width() as u32, f.height() as u32, |x, y| {
-        image::Luma([f.get(x as usize, y as usize) as u8])
-    })
-}
-
-/// Writes `frames` as `000.png`, `001.png`, ... through a temporary name, so a replay never
-/// sees half a file.
-fn write_frames(dir: &Path, frames: &[Frame]) {
-    std::fs::create_dir_all(dir).unwrap();
-    for (i, f) in frames.iter().enumerate() {
-        let tmp = dir.join(format!("{i:03}.png.part"));
-        grey(f)
-            .save_with_format(&tmp, image::ImageFormat::Png)
-            .unwrap();
-        std::fs::rename(&tmp, dir.join(format!("{i:03}.png"))).unwrap();
-    }
 }
 
 /// Waits for `want`, failing when it takes longer than `limit`; returns the status and the

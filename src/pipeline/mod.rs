@@ -35,6 +35,7 @@ pub use fanout::{LatestFrame, StreamItem, Subscriber};
 pub use ring::{Popped, Pushed, Ring, RingCounters};
 pub use sample::{Sample, SampleBatch, SampleQuality};
 pub use validate::InvalidFrame;
+pub use worker::frame_digest;
 
 use crate::capture::FrameSource;
 use crate::config::Config;

@@ -99,11 +99,7 @@ const DIGEST_GRID: usize = 8;
 /// FNV-1a over an 8x8 grid of pixels in each target and reference region: 64 reads per
 /// region (well under a microsecond for a few targets), enough to tell a frozen source
 /// (the same buffer again) from a live one, whose sensor noise changes the grey levels.
-pub(crate) fn frame_digest(
-    frame: &crate::track::Frame,
-    rois: &[Roi],
-    reference: Option<Roi>,
-) -> u64 {
+pub fn frame_digest(frame: &crate::track::Frame, rois: &[Roi], reference: Option<Roi>) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     let (w, hgt) = (frame.width(), frame.height());
     for r in rois.iter().chain(reference.iter()) {
@@ -351,7 +347,7 @@ mod digest_tests {
     }
 
     #[test]
-    fn frame_digest_tells_identical_frames_from_changed_ones_cheaply() {
+    fn frame_digest_tells_identical_frames_from_changed_ones() {
         let (w, h) = (1280, 720);
         let data: Vec<u8> = (0..w * h).map(|i| (i * 7 % 251) as u8).collect();
         let a = Frame::from_u8(w, h, data.clone()).unwrap();
@@ -364,16 +360,5 @@ mod digest_tests {
         changed[(240 + 8) * w + 160 + 8] ^= 1;
         let b = Frame::from_u8(w, h, changed).unwrap();
         assert_ne!(d, frame_digest(&b, &rois, reference));
-        // Budget: well under 0.05 ms per frame (debug builds included).
-        let n = 2000;
-        let t0 = std::time::Instant::now();
-        let mut acc = 0u64;
-        for _ in 0..n {
-            acc ^= frame_digest(std::hint::black_box(&a), &rois, reference);
-        }
-        let per = t0.elapsed() / n;
-        std::hint::black_box(acc);
-        println!("frame_digest: {per:?} per frame (4 regions, 256 pixels)");
-        assert!(per < std::time::Duration::from_micros(50), "{per:?}");
     }
 }
