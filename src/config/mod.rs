@@ -21,6 +21,9 @@ use crate::track::{Roi, TrackError, TrackParams};
 pub const DEMO_TOML: &str = include_str!("../../config/demo.toml");
 
 /// A whole config file, checked.
+/// Target names that alarm transitions of the health rules use (`Transition::target`).
+const RESERVED_TARGET_NAMES: [&str; 3] = ["source", "reference", "unit"];
+
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
@@ -562,6 +565,30 @@ impl Config {
                     format!("name '{}' is used twice, expected unique names", t.name),
                 ));
             }
+            if RESERVED_TARGET_NAMES.contains(&t.name.as_str()) {
+                return Err((
+                    format!("target[{i}].name"),
+                    format!(
+                        "'{}' names the health rules' transitions (source, reference, unit), expected another name",
+                        t.name
+                    ),
+                ));
+            }
+            if self.mqtt.is_some() {
+                let level = crate::mqtt::topics::level(&t.name);
+                if let Some(o) = self.targets[..i]
+                    .iter()
+                    .find(|o| crate::mqtt::topics::level(&o.name) == level)
+                {
+                    return Err((
+                        format!("target[{i}].name"),
+                        format!(
+                            "'{}' and '{}' share the MQTT topic level '{level}' ('/', '+', '#' become '_'), expected names that differ there",
+                            o.name, t.name
+                        ),
+                    ));
+                }
+            }
             check_roi(format!("target[{i}].roi"), t.roi)?;
         }
         if let Some(r) = self.reference_roi {
@@ -880,6 +907,24 @@ roi = [100, 100, 64, 64]
         assert_eq!(e.line(), Some(1), "{e}");
         assert!(e.to_string().contains("'/'"), "{e}");
         assert!(!Config::parse(BASE, "t").unwrap().unit_name().is_empty());
+    }
+
+    #[test]
+    fn target_names_that_would_collide_are_refused() {
+        let second = |name: &str| {
+            format!("{BASE}\n[[target]]\nname = \"{name}\"\nroi = [300, 300, 64, 64]\n")
+        };
+        let e = err(&second("source"));
+        assert_eq!(e.key(), Some("target[1].name"), "{e}");
+        assert!(e.to_string().contains("health rules"), "{e}");
+        // 'a/b' and 'a_b' are one MQTT topic level, which matters only with [mqtt].
+        let two = format!(
+            "{BASE}\n[[target]]\nname = \"a/b\"\nroi = [300, 300, 64, 64]\n[[target]]\nname = \"a_b\"\nroi = [400, 300, 64, 64]\n"
+        );
+        assert!(Config::parse(&two, "t").is_ok());
+        let e = err(&format!("{two}\n[mqtt]\nurl = \"mqtt://127.0.0.1:1883\"\n"));
+        assert_eq!(e.key(), Some("target[2].name"), "{e}");
+        assert!(e.to_string().contains("'a_b'"), "{e}");
     }
 
     #[test]
