@@ -76,6 +76,116 @@ fn csv_has_the_analyze_columns_and_every_row() {
     assert_eq!(a[0]["status"], "ok");
 }
 
+/// Five minutes of one target at 60 samples/s; the store's clock says it is a minute later,
+/// raw samples are kept two minutes: the first minutes survive only as summaries.
+fn history_with_summaries(dir: &std::path::Path) -> std::path::PathBuf {
+    let path = dir.join("history.sqlite");
+    let t0 = 1_700_000_040_000i64;
+    // Written while the clock says t0: no minute has ended, nothing is summarised yet.
+    let mut o = StoreOptions::new(path.clone());
+    o.clock = std::sync::Arc::new(move || t0);
+    let st = store::start(o).unwrap();
+    // In chunks: the writer's queue is bounded and drops when full.
+    for f in 0..5 * 60 * 60 {
+        st.record_batch(frame_batch(f, 1));
+        if f % 500 == 499 {
+            assert!(st.flush_blocking(Duration::from_secs(30)));
+        }
+    }
+    assert!(st.flush_blocking(Duration::from_secs(30)));
+    assert!(st.close(Duration::from_secs(10)));
+    // Reopened a minute after the last sample.
+    let mut o = StoreOptions::new(path.clone());
+    o.clock = std::sync::Arc::new(move || t0 + 6 * 60_000);
+    o.policy.raw_ms = 2 * 60_000;
+    o.policy.max_minutes_per_step = 100;
+    o.retention_every = Duration::from_millis(20);
+    let st = store::start(o).unwrap();
+    // Wait until retention has summarised all five minutes and deleted the old raw samples.
+    let t = std::time::Instant::now();
+    loop {
+        let c = rusqlite::Connection::open(&path).unwrap();
+        let (minutes, raw): (i64, i64) = c
+            .query_row(
+                "SELECT (SELECT count(*) FROM rollups), (SELECT count(*) FROM samples)",
+                [],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .unwrap();
+        if minutes == 5 && raw < 5 * 3600 {
+            break;
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "retention never ran: {minutes} minutes, {raw} raw"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(st.close(Duration::from_secs(10)));
+    path
+}
+
+#[test]
+fn minutes_come_from_summaries_after_the_raw_samples_are_gone() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = history_with_summaries(dir.path());
+    let db = db.to_str().unwrap();
+    let out = export(&["--db", db, "--target", "t0", "--minutes"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some(dispwatch::cmd::export::MINUTES_HEADER));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 5, "{text}");
+    // The raw export has lost the first minutes; the minute export has all of them.
+    let raw = export(&["--db", db, "--target", "t0"]);
+    let raw_rows = String::from_utf8(raw.stdout).unwrap().lines().count() - 1;
+    assert!(raw_rows < 5 * 3600, "{raw_rows}");
+    for (i, r) in rows.iter().enumerate() {
+        assert_eq!(
+            r[0],
+            dispwatch::cmd::export::rfc3339(1_700_000_040_000 + i as i64 * 60_000)
+        );
+        assert_eq!(r[4], "3600", "{r:?}");
+        assert_eq!(r[5], "3600");
+        assert_eq!(r[6], "ok");
+        // dx of frame_batch: 0.8 sin(1.3 s) + a small ripple; mean within min..max.
+        let v = |k: usize| r[k].parse::<f64>().unwrap();
+        assert!(v(8) <= v(7) && v(7) <= v(9), "{r:?}");
+        assert!(v(8) >= -0.81 && v(9) <= 0.93, "{r:?}");
+        assert!((v(13) - v(7) * 0.5).abs() < 1e-5, "mm = px * 0.5: {r:?}");
+    }
+    // JSON, one minute picked by time.
+    let out = export(&[
+        "--db",
+        db,
+        "--target",
+        "0",
+        "--minutes",
+        "--format",
+        "json",
+        "--from",
+        "2023-11-14T22:16:30Z",
+        "--to",
+        "2023-11-14T22:16:40Z",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let a = j.as_array().unwrap();
+    assert_eq!(a.len(), 1, "{j}");
+    assert_eq!(a[0]["minute"], "2023-11-14T22:16:00.000Z");
+    assert_eq!(a[0]["count"], 3600);
+    assert_eq!(a[0]["name"], "t0");
+}
+
 #[test]
 fn bad_input_exits_65_and_bad_output_74_naming_the_value() {
     let dir = tempfile::tempdir().unwrap();

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use crate::cmd::analyze::{csv_line, Row, CSV_HEADER};
 use crate::store::export::{self, ExportRow};
+use crate::store::query::RollupPoint;
 use crate::store::{schema, StoreError};
 use crate::track::{Measurement, Quality, Status, TrackerSample};
 
@@ -42,6 +43,12 @@ pub struct ExportArgs {
     /// Write here instead of standard output.
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// One row per minute instead of per sample: sample count, ok count, and the mean, min
+    /// and max of dx and dy in px and mm. Minutes come from the stored summaries, which are
+    /// kept after the raw samples' retention (`rollup_retention_days`), and from the raw
+    /// samples for the newest minutes not yet summarised.
+    #[arg(long)]
+    pub minutes: bool,
 }
 
 /// What can go wrong in `export`.
@@ -138,6 +145,57 @@ pub fn parse_time(s: &str) -> Option<i64> {
     Some(secs * 1000 + frac_ms)
 }
 
+/// Civil date (y, m, d) of a day count from 1970-01-01 (inverse of [`days_from_civil`]).
+fn civil_from_days(z: i64) -> (i64, i64, i64) {
+    let z = z + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    (yoe + era * 400 + i64::from(m <= 2), m, d)
+}
+
+/// `ms` since the Unix epoch as RFC 3339 in UTC, to the millisecond.
+pub fn rfc3339(ms: i64) -> String {
+    let (days, in_day) = (ms.div_euclid(86_400_000), ms.rem_euclid(86_400_000));
+    let (y, m, d) = civil_from_days(days);
+    let (h, mi) = (in_day / 3_600_000, in_day / 60_000 % 60);
+    let (sec, milli) = (in_day / 1000 % 60, in_day % 1000);
+    format!("{y:04}-{m:02}-{d:02}T{h:02}:{mi:02}:{sec:02}.{milli:03}Z")
+}
+
+/// Header of `export --minutes` as CSV.
+pub const MINUTES_HEADER: &str = "minute,t_ms,last_t_ms,target,count,ok_count,status,dx_px,dx_px_min,dx_px_max,dy_px,dy_px_min,dy_px_max,dx_mm,dx_mm_min,dx_mm_max,dy_mm,dy_mm_min,dy_mm_max";
+
+/// One `export --minutes` CSV line (means, then min and max; empty where there is none).
+pub fn minute_csv(p: &RollupPoint, target: i64) -> String {
+    let f = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:.6}"));
+    format!(
+        "{},{},{},{target},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        rfc3339(p.t_ms),
+        p.t_ms,
+        p.last_t_ms,
+        p.count,
+        p.ok_count,
+        p.status,
+        f(p.dx_px),
+        f(p.dx_px_min),
+        f(p.dx_px_max),
+        f(p.dy_px),
+        f(p.dy_px_min),
+        f(p.dy_px_max),
+        f(p.dx_mm),
+        f(p.dx_mm_min),
+        f(p.dx_mm_max),
+        f(p.dy_mm),
+        f(p.dy_mm_min),
+        f(p.dy_mm_max),
+    )
+}
+
 fn time_arg(flag: &'static str, v: &Option<String>, default: i64) -> Result<i64, ExportError> {
     match v {
         None => Ok(default),
@@ -231,13 +289,41 @@ pub fn run(args: &ExportArgs) -> Result<u64, ExportError> {
         None => Box::new(std::io::stdout().lock()),
     };
     let mut w = BufWriter::with_capacity(1 << 16, sink);
-    let n = match args.format {
-        ExportFormat::Csv => {
+    let n = match (args.format, args.minutes) {
+        (ExportFormat::Csv, true) => {
+            writeln!(w, "{MINUTES_HEADER}").map_err(werr)?;
+            export::for_each_minute(&conn, &target, from, to, |p| {
+                writeln!(w, "{}", minute_csv(p, target.index))
+            })?
+            .map_err(werr)?
+        }
+        (ExportFormat::Json, true) => {
+            write!(w, "[").map_err(werr)?;
+            let mut first = true;
+            let n = export::for_each_minute(&conn, &target, from, to, |p| {
+                let sep = if std::mem::take(&mut first) {
+                    "\n"
+                } else {
+                    ",\n"
+                };
+                let mut v = serde_json::to_value(p).unwrap_or_default();
+                if let Some(o) = v.as_object_mut() {
+                    o.insert("minute".into(), rfc3339(p.t_ms).into());
+                    o.insert("target".into(), target.index.into());
+                    o.insert("name".into(), target.name.clone().into());
+                }
+                write!(w, "{sep}{v}")
+            })?
+            .map_err(werr)?;
+            writeln!(w, "\n]").map_err(werr)?;
+            n
+        }
+        (ExportFormat::Csv, false) => {
             writeln!(w, "{CSV_HEADER}").map_err(werr)?;
             export::for_each(&conn, &target, from, to, |r| writeln!(w, "{}", csv_of(r)))?
                 .map_err(werr)?
         }
-        ExportFormat::Json => {
+        (ExportFormat::Json, false) => {
             write!(w, "[").map_err(werr)?;
             let mut first = true;
             let n = export::for_each(&conn, &target, from, to, |r| {
@@ -287,6 +373,21 @@ mod tests {
             "2023-11-14T22:13:20",
         ] {
             assert_eq!(parse_time(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
+    fn rfc3339_inverts_parse_time() {
+        assert_eq!(rfc3339(0), "1970-01-01T00:00:00.000Z");
+        assert_eq!(rfc3339(1_709_170_200_000), "2024-02-29T01:30:00.000Z");
+        for ms in [
+            -86_400_001,
+            0,
+            951_782_400_000,
+            1_700_000_000_123,
+            4_102_444_800_999,
+        ] {
+            assert_eq!(parse_time(&rfc3339(ms)), Some(ms), "{ms}");
         }
     }
 

@@ -1,8 +1,10 @@
 //! Rows for `dispwatch export`: every raw sample of one target in a time range, read one at
-//! a time (a month of samples never sits in memory).
+//! a time (a month of samples never sits in memory), or one summary per minute.
 
 use rusqlite::{params, Connection};
 
+use super::query::{self, RollupPoint};
+use super::retention::{self, MINUTE_MS};
 use super::schema::{from_fixed, E3, E4, NM_PER_MM, UPX_PER_PX, US_PER_S};
 use super::StoreError;
 
@@ -138,6 +140,64 @@ pub fn for_each<E>(
             return Ok(Err(e));
         }
         n += 1;
+    }
+    Ok(Ok(n))
+}
+
+/// Calls `f` for every minute of `target` that has samples and overlaps `from_ms..=to_ms`
+/// (whole minutes: the first may hold samples from before `from_ms`), in time order:
+/// the stored summaries (which outlive the raw samples' retention), then the minutes not yet
+/// summarised, computed from the raw samples. Read a day at a time. Returns the minutes.
+pub fn for_each_minute<E>(
+    conn: &Connection,
+    target: &StoredTarget,
+    from_ms: i64,
+    to_ms: i64,
+    mut f: impl FnMut(&RollupPoint) -> Result<(), E>,
+) -> Result<Result<u64, E>, StoreError> {
+    const DAY_MS: i64 = 86_400_000;
+    let bounds: [Option<i64>; 5] = conn
+        .query_row(
+            "SELECT (SELECT rolled_until_ms FROM targets WHERE id = ?1),
+                    (SELECT min(minute) FROM rollups WHERE target = ?1),
+                    (SELECT max(last_t_ms) FROM rollups WHERE target = ?1),
+                    (SELECT min(t_ms) FROM samples WHERE target = ?1),
+                    (SELECT max(t_ms) FROM samples WHERE target = ?1)",
+            [target.id],
+            |r| Ok([r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?]),
+        )
+        .map_err(StoreError::sql("find the stored time range"))?;
+    let [rolled, first_minute, last_rolled, first_raw, last_raw] = bounds;
+    let first = [first_minute.map(|m| m * MINUTE_MS), first_raw]
+        .into_iter()
+        .flatten()
+        .min();
+    let last = [last_rolled, last_raw].into_iter().flatten().max();
+    let (Some(first), Some(last)) = (first, last) else {
+        return Ok(Ok(0));
+    };
+    // Windows of whole days starting on a minute boundary: no minute straddles two.
+    let (from, to) = (from_ms.max(first), to_ms.min(last));
+    let mut n = 0;
+    let mut w = retention::minute_of(from) * MINUTE_MS;
+    while w <= to {
+        let w_end = w.saturating_add(DAY_MS - 1).min(to);
+        let mut minutes = query::stored_rollups(conn, target.id, w, w_end, rolled)?;
+        let tail_from = w.max(rolled.unwrap_or(i64::MIN));
+        if tail_from <= w_end {
+            let rows = retention::raw_values(conn, target.id, tail_from, w_end.saturating_add(1))?;
+            minutes.extend(retention::aggregate_minutes(rows));
+        }
+        for m in &minutes {
+            if let Err(e) = f(&query::point(m)) {
+                return Ok(Err(e));
+            }
+            n += 1;
+        }
+        if w_end >= to {
+            break;
+        }
+        w = w_end + 1;
     }
     Ok(Ok(n))
 }

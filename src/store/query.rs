@@ -220,7 +220,7 @@ fn raw_points(
 }
 
 /// The stored minutes overlapping `from_ms..=to_ms` that start before `rolled_until`.
-fn stored_rollups(
+pub(super) fn stored_rollups(
     conn: &Connection,
     tid: i64,
     from_ms: i64,
@@ -291,7 +291,7 @@ pub fn merge(minutes: &[Rollup], max_points: usize) -> Vec<Rollup> {
         .collect()
 }
 
-fn point(m: &Rollup) -> RollupPoint {
+pub(super) fn point(m: &Rollup) -> RollupPoint {
     let px = |v: Option<i64>| from_fixed(v, UPX_PER_PX);
     let mm = |v: Option<i64>| from_fixed(v, NM_PER_MM);
     RollupPoint {
