@@ -10,7 +10,7 @@ mod frames;
 mod receiver;
 
 use std::net::SocketAddr;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use child::{free_port, health, spawn};
 use dispwatch::config::Config;
@@ -66,20 +66,11 @@ id = "camera"
 kind = "source_lost"
 warning = {{ trigger_s = 0.3 }}
 clear_hold_s = 0.3
-
-[[webhook]]
-name = "ops"
-url = "{url}"
-timeout_s = 1.0
-
-[outbox]
-initial_s = 0.05
-max_s = 0.2
 "#,
         folder.display(),
         listen,
         storage.display()
-    )
+    ) + &child::webhook_toml(url)
 }
 
 fn camera(g: &[Got], phase: &str) -> bool {
@@ -90,16 +81,7 @@ fn camera(g: &[Got], phase: &str) -> bool {
 }
 
 async fn wait_health(listen: SocketAddr, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
-    let t0 = Instant::now();
-    loop {
-        if let Some(h) = health(listen) {
-            if pred(&h) {
-                return h;
-            }
-        }
-        assert!(t0.elapsed() < PATIENCE, "never {what}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    child::wait_health(listen, what, PATIENCE, pred).await
 }
 
 #[tokio::test(flavor = "current_thread")]

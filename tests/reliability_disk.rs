@@ -10,7 +10,7 @@ mod receiver;
 
 use std::path::Path;
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use child::{free_port, health, spawn};
 use receiver::Receiver;
@@ -67,16 +67,7 @@ async fn wait_health(
     what: &str,
     pred: impl Fn(&Value) -> bool,
 ) -> Value {
-    let t0 = Instant::now();
-    loop {
-        if let Some(h) = health(addr) {
-            if pred(&h) {
-                return h;
-            }
-        }
-        assert!(t0.elapsed() < PATIENCE, "never {what}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    child::wait_health(addr, what, PATIENCE, pred).await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -288,59 +288,84 @@ pub fn run(args: &ExportArgs) -> Result<u64, ExportError> {
         Some(p) => Box::new(std::fs::File::create(p).map_err(werr)?),
         None => Box::new(std::io::stdout().lock()),
     };
-    let mut w = BufWriter::with_capacity(1 << 16, sink);
-    let n = match (args.format, args.minutes) {
-        (ExportFormat::Csv, true) => {
-            writeln!(w, "{MINUTES_HEADER}").map_err(werr)?;
-            export::for_each_minute(&conn, &target, from, to, |p| {
-                writeln!(w, "{}", minute_csv(p, target.index))
-            })?
-            .map_err(werr)?
-        }
-        (ExportFormat::Json, true) => {
-            write!(w, "[").map_err(werr)?;
-            let mut first = true;
-            let n = export::for_each_minute(&conn, &target, from, to, |p| {
-                let sep = if std::mem::take(&mut first) {
-                    "\n"
-                } else {
-                    ",\n"
-                };
-                let mut v = serde_json::to_value(p).unwrap_or_default();
-                if let Some(o) = v.as_object_mut() {
-                    o.insert("minute".into(), rfc3339(p.t_ms).into());
-                    o.insert("target".into(), target.index.into());
-                    o.insert("name".into(), target.name.clone().into());
-                }
-                write!(w, "{sep}{v}")
-            })?
-            .map_err(werr)?;
-            writeln!(w, "\n]").map_err(werr)?;
-            n
-        }
-        (ExportFormat::Csv, false) => {
-            writeln!(w, "{CSV_HEADER}").map_err(werr)?;
-            export::for_each(&conn, &target, from, to, |r| writeln!(w, "{}", csv_of(r)))?
-                .map_err(werr)?
-        }
-        (ExportFormat::Json, false) => {
-            write!(w, "[").map_err(werr)?;
-            let mut first = true;
-            let n = export::for_each(&conn, &target, from, to, |r| {
-                let sep = if std::mem::take(&mut first) {
-                    "\n"
-                } else {
-                    ",\n"
-                };
-                write!(w, "{sep}{}", json_of(r, &target.name))
-            })?
-            .map_err(werr)?;
-            writeln!(w, "\n]").map_err(werr)?;
-            n
-        }
+    let json = args.format == ExportFormat::Json;
+    let mut out = Rows {
+        w: BufWriter::with_capacity(1 << 16, sink),
+        json,
+        first: true,
     };
-    w.flush().map_err(werr)?;
+    let n = if args.minutes {
+        out.begin(MINUTES_HEADER).map_err(werr)?;
+        export::for_each_minute(&conn, &target, from, to, |p| {
+            if json {
+                out.row(minute_json(p, &target))
+            } else {
+                out.row(minute_csv(p, target.index))
+            }
+        })?
+    } else {
+        out.begin(CSV_HEADER).map_err(werr)?;
+        export::for_each(&conn, &target, from, to, |r| {
+            if json {
+                out.row(json_of(r, &target.name))
+            } else {
+                out.row(csv_of(r))
+            }
+        })?
+    }
+    .map_err(werr)?;
+    out.end().map_err(werr)?;
+    out.w.flush().map_err(werr)?;
     Ok(n)
+}
+
+/// Rows as CSV lines under a header, or as one JSON array with an element per line.
+struct Rows<W: Write> {
+    w: W,
+    json: bool,
+    first: bool,
+}
+
+impl<W: Write> Rows<W> {
+    fn begin(&mut self, csv_header: &str) -> std::io::Result<()> {
+        if self.json {
+            write!(self.w, "[")
+        } else {
+            writeln!(self.w, "{csv_header}")
+        }
+    }
+
+    fn row(&mut self, line: impl std::fmt::Display) -> std::io::Result<()> {
+        if self.json {
+            let sep = if std::mem::take(&mut self.first) {
+                "\n"
+            } else {
+                ",\n"
+            };
+            write!(self.w, "{sep}{line}")
+        } else {
+            writeln!(self.w, "{line}")
+        }
+    }
+
+    fn end(&mut self) -> std::io::Result<()> {
+        if self.json {
+            writeln!(self.w, "\n]")
+        } else {
+            Ok(())
+        }
+    }
+}
+
+/// One `export --minutes` JSON object: the summary's fields plus minute, target and name.
+fn minute_json(p: &RollupPoint, target: &export::StoredTarget) -> serde_json::Value {
+    let mut v = serde_json::to_value(p).unwrap_or_default();
+    if let Some(o) = v.as_object_mut() {
+        o.insert("minute".into(), rfc3339(p.t_ms).into());
+        o.insert("target".into(), target.index.into());
+        o.insert("name".into(), target.name.clone().into());
+    }
+    v
 }
 
 #[cfg(test)]

@@ -55,7 +55,7 @@ pub fn tracked(addr: SocketAddr) -> Option<u64> {
 }
 
 /// A displacement rule on `target` that fires and resolves within tens of milliseconds
-/// (thresholds 0.5 / 0.3 mm), a webhook `ops` to `url`, and a fast-retrying outbox.
+/// (thresholds 0.5 / 0.3 mm), and [`webhook_toml`].
 pub fn fast_alarm_toml(target: &str, url: &str) -> String {
     format!(
         r#"
@@ -66,7 +66,14 @@ target = "{target}"
 warning = {{ trigger_mm = 0.5, clear_mm = 0.3 }}
 fire_hold_s = 0.02
 clear_hold_s = 0.02
+"#
+    ) + &webhook_toml(url)
+}
 
+/// A webhook `ops` to `url`, and a fast-retrying outbox.
+pub fn webhook_toml(url: &str) -> String {
+    format!(
+        r#"
 [[webhook]]
 name = "ops"
 url = "{url}"
@@ -77,4 +84,23 @@ initial_s = 0.05
 max_s = 0.2
 "#
     )
+}
+
+/// Polls `GET /api/v1/health` until `pred` holds (panics naming `what` after `patience`).
+pub async fn wait_health(
+    addr: SocketAddr,
+    what: &str,
+    patience: Duration,
+    pred: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let t0 = std::time::Instant::now();
+    loop {
+        if let Some(h) = health(addr) {
+            if pred(&h) {
+                return h;
+            }
+        }
+        assert!(t0.elapsed() < patience, "never {what}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
 }
