@@ -5,7 +5,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Arc;
 use std::time::Duration;
 
-use v4l::buffer::Type;
+use v4l::buffer::{Flags, Type};
 use v4l::io::mmap::Stream;
 use v4l::io::traits::CaptureStream;
 use v4l::video::capture::Parameters;
@@ -154,6 +154,18 @@ impl FrameSource for V4l2Source {
                     })
                 }
             };
+            if meta.flags.contains(Flags::ERROR) {
+                // The driver says the buffer is damaged (a USB transfer error, a torn frame).
+                bad += 1;
+                tracing::debug!(%what, sequence = meta.sequence, "skipping a frame the driver marked damaged");
+                if bad >= MAX_BAD_FRAMES {
+                    return Err(SourceError::Read {
+                        what,
+                        reason: format!("{bad} frames in a row marked damaged by the driver (V4L2_BUF_FLAG_ERROR)"),
+                    });
+                }
+                continue;
+            }
             let used = match meta.bytesused as usize {
                 0 => buf,
                 u => &buf[..u.min(buf.len())],
