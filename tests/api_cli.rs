@@ -49,8 +49,11 @@ fn wait_exit(child: &mut std::process::Child) -> std::process::ExitStatus {
 #[test]
 fn demo_serves_the_api_and_stops_on_sigint() {
     let addr = free_port();
+    // The demo keeps its history and outbox in $TMPDIR/dispwatch-demo: a folder of its own.
+    let tmp = tempfile::tempdir().unwrap();
     let mut child = Command::new(BIN)
         .args(["demo", "--quiet", "--listen", &addr.to_string()])
+        .env("TMPDIR", tmp.path())
         .env_remove("NOTIFY_SOCKET")
         .stdout(Stdio::null())
         .stderr(Stdio::null())

@@ -96,6 +96,7 @@ fn demo_notifies_systemd_and_stops_on_sigterm() {
     let sock = UnixDatagram::bind(&path).unwrap();
     let mut child = Command::new(BIN)
         .args(["demo", "--quiet", "--listen", "127.0.0.1:0"])
+        .env("TMPDIR", dir.path())
         .env("NOTIFY_SOCKET", &path)
         .env("WATCHDOG_USEC", "200000")
         .env_remove("WATCHDOG_PID")
