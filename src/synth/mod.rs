@@ -22,7 +22,7 @@ mod sequence;
 pub mod spectrum;
 pub mod texture;
 
-pub use sequence::{BitDepth, Sequence};
+pub use sequence::{BitDepth, Sequence, ShadowEdge};
 
 /// How large a sequence is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -144,7 +144,11 @@ mod tests {
                 s.name(),
                 s.len()
             );
-            assert!(s.width() <= 128 && s.height() <= 512, "{}", s.name());
+            assert!(
+                s.width() * s.height() <= 128 * 512 && s.height() <= 512,
+                "{}",
+                s.name()
+            );
             assert!(s.fps() > 0.0 && !s.description().is_empty());
             assert!(!s.rois().is_empty());
             for (t, roi) in s.rois().iter().enumerate() {

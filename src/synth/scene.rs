@@ -112,6 +112,10 @@ pub struct Layer {
     pub mask: Option<SoftBox>,
     /// Displacement of the whole layer (content and mask) at each frame, px.
     pub path_px: Vec<(f64, f64)>,
+    /// Motion blur: per frame, the displacement of the layer during the exposure, px. The
+    /// exposure is centred on `path_px[k]` (it runs from `path - blur / 2` to `path + blur / 2`),
+    /// so the blurred layer stays centred on its truth. Empty = no blur.
+    pub blur_px: Vec<(f64, f64)>,
 }
 
 impl Layer {
@@ -120,14 +124,26 @@ impl Layer {
     /// # Panics
     /// When `k` is past the end of the layer's path.
     pub fn draw(&self, k: usize, out: &mut ImageF32) {
-        let (dx, dy) = self.path_px[k];
-        let (fw, fh) = (out.width() as i64, out.height() as i64);
+        self.draw_at(self.path_px[k], (0, 0), out);
+    }
+
+    /// The blur displacement at frame `k` (zero without blur).
+    pub fn blur_at(&self, k: usize) -> (f64, f64) {
+        self.blur_px.get(k).copied().unwrap_or((0.0, 0.0))
+    }
+
+    /// Composites this layer displaced by `(dx, dy)` over `out`, whose pixel `(0, 0)` is frame
+    /// pixel `origin` (so `out` may be larger than the frame, or a part of it).
+    pub fn draw_at(&self, d: (f64, f64), origin: (i64, i64), out: &mut ImageF32) {
+        let (dx, dy) = d;
+        let (fx0, fy0) = origin;
+        let (fw, fh) = (fx0 + out.width() as i64, fy0 + out.height() as i64);
         let (x_lo, y_lo, x_hi, y_hi) = match &self.mask {
             Some(m) => {
                 let (a, b, c, d) = m.support(dx, dy);
-                (a.max(0), b.max(0), c.min(fw), d.min(fh))
+                (a.max(fx0), b.max(fy0), c.min(fw), d.min(fh))
             }
-            None => (0, 0, fw, fh),
+            None => (fx0, fy0, fw, fh),
         };
         if x_lo >= x_hi || y_lo >= y_hi {
             return;
@@ -172,7 +188,7 @@ impl Layer {
                 let cy = (y - origin.1).rem_euclid(c.height() as i64) as usize;
                 c.row(cy)
             });
-            let dst = out.row_mut(y as usize);
+            let dst = out.row_mut((y - fy0) as usize);
             for (i, x) in (x_lo..x_hi).enumerate() {
                 let a = (row_alpha * ax[i]) as f32;
                 if a < 1e-9 {
@@ -182,7 +198,7 @@ impl Layer {
                     Some(r) => r[(x - origin.0).rem_euclid(r.len() as i64) as usize],
                     None => flat,
                 };
-                let d = &mut dst[x as usize];
+                let d = &mut dst[(x - fx0) as usize];
                 *d += a * (v - *d);
             }
         }
@@ -225,6 +241,7 @@ mod tests {
             content: Content::Flat(0.0),
             mask: Some(SoftBox::pixels(5, 0, 10, 10, 0.5)),
             path_px: vec![(0.0, 0.0), (3.0, 0.0)],
+            blur_px: Vec::new(),
         };
         layer.draw(1, &mut out);
         assert!(out.get(12, 5) < 1e-3, "inside is the flat level");

@@ -13,6 +13,32 @@ pub enum BitDepth {
     U16,
 }
 
+/// A soft shadow edge (a girder's or a cable's shadow, the edge of a cloud's) crossing the
+/// frame: the image is multiplied by `1 - depth * Phi((n . (x, y) - pos) / soft)`, so pixels on
+/// the `+normal` side of the edge are darkened by `depth` and the edge is a Gaussian ramp of
+/// standard deviation `soft_px`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShadowEdge {
+    /// Unit normal of the edge, pointing into the shadow.
+    pub normal: (f64, f64),
+    /// `[frame]`: position of the edge along the normal (`n . (x, y)` of its middle), px.
+    pub pos_px: Vec<f64>,
+    /// Softness (Gaussian standard deviation of the penumbra), px.
+    pub soft_px: f64,
+    /// Darkening in the full shadow (0 = none, 1 = black).
+    pub depth: f64,
+}
+
+impl ShadowEdge {
+    /// The brightness factor at frame pixel `(x, y)` of frame `k`.
+    pub fn factor(&self, k: usize, x: f64, y: f64) -> f64 {
+        let pos = self.pos_px.get(k).copied().unwrap_or(f64::NEG_INFINITY);
+        let t = (self.normal.0 * x + self.normal.1 * y - pos) / (self.soft_px.max(1e-6));
+        let phi = 0.5 * (1.0 + super::scene::erf(t / std::f64::consts::SQRT_2));
+        1.0 - self.depth * phi
+    }
+}
+
 /// A deterministic synthetic sequence with exactly known target motion.
 ///
 /// Frames are generated on demand by [`Sequence::frame`]; the same index always gives the same
@@ -31,10 +57,20 @@ pub struct Sequence {
     pub(super) truth_px: Vec<Vec<(f64, f64)>>,
     /// `[frame]`: whole-image (camera) displacement, px.
     pub(super) camera_px: Vec<(f64, f64)>,
-    /// Index into `layers` of a layer that occludes the targets.
-    pub(super) occluder: Option<usize>,
+    /// Indices into `layers` of the layers that occlude the targets.
+    pub(super) occluders: Vec<usize>,
     /// `[frame]`: brightness gain applied to the whole image.
     pub(super) gains: Vec<f64>,
+    /// `[frame]`: tone curve after the gain, `255 (v / 255)^gamma` (1 = linear).
+    pub(super) gammas: Vec<f64>,
+    /// A shadow edge moving across the frame (applied before the gain).
+    pub(super) shadow: Option<ShadowEdge>,
+    /// `[frame]`: camera roll about the frame centre, radians (+ turns +x towards +y).
+    pub(super) rotation_rad: Vec<f64>,
+    /// `[frame]`: camera zoom about the frame centre (1 = none).
+    pub(super) zoom: Vec<f64>,
+    /// `[frame]`: JPEG quality the 8-bit frame is compressed with and decoded from (0 = none).
+    pub(super) jpeg_quality: Vec<u8>,
     pub(super) noise_sigma: f32,
     pub(super) bit_depth: BitDepth,
     pub(super) seed: u64,
@@ -137,6 +173,37 @@ impl Sequence {
         self.gains[k]
     }
 
+    /// Tone-curve exponent of frame `k` (1.0 = linear).
+    ///
+    /// # Panics
+    /// When `k >= len()`.
+    pub fn gamma(&self, k: usize) -> f64 {
+        self.gammas[k]
+    }
+
+    /// Camera roll (radians) and zoom (1 = none) of frame `k` about the frame centre. With a
+    /// roll or zoom, what a tracker sees at a target is no longer a pure translation: the
+    /// truth stays the target's own translation in the scene.
+    ///
+    /// # Panics
+    /// When `k >= len()`.
+    pub fn roll_zoom(&self, k: usize) -> (f64, f64) {
+        (self.rotation_rad[k], self.zoom[k])
+    }
+
+    /// JPEG quality frame `k` is stored with (0 = not compressed).
+    ///
+    /// # Panics
+    /// When `k >= len()`.
+    pub fn jpeg_quality(&self, k: usize) -> u8 {
+        self.jpeg_quality[k]
+    }
+
+    /// The shadow edge crossing the frame, when the sequence has one.
+    pub fn shadow(&self) -> Option<&ShadowEdge> {
+        self.shadow.as_ref()
+    }
+
     /// The region of `target` at frame `k` in frame pixels, as continuous edges
     /// `(x0, y0, x1, y1)`.
     fn target_edges(&self, k: usize, target: usize) -> (f64, f64, f64, f64) {
@@ -148,72 +215,117 @@ impl Sequence {
         (x0, y0, x0 + roi.w as f64 - 1.0, y0 + roi.h as f64 - 1.0)
     }
 
-    /// Alpha of the occluder over the target's region at frame `k`, separated into its x and
-    /// y factors at the region's pixel centres; `None` without an occluder.
-    fn occluder_alpha(&self, k: usize, target: usize) -> Option<(Vec<f64>, Vec<f64>)> {
-        let layer = self.layers.get(self.occluder?)?;
-        let mask = layer.mask?;
-        let (dx, dy) = layer.path_px[k];
+    /// Alpha of the occluders (combined: `1 - prod(1 - a_i)`) at every pixel of the target's
+    /// region at frame `k`, row-major; `None` without occluders.
+    fn occluder_alpha(&self, k: usize, target: usize) -> Option<Vec<f64>> {
+        if self.occluders.is_empty() {
+            return None;
+        }
         let roi = self.rois[target];
         let (x0, y0, _, _) = self.target_edges(k, target);
-        let ax = (0..roi.w)
-            .map(|i| mask.alpha_x(x0 + i as f64, dx))
-            .collect();
-        let ay = (0..roi.h)
-            .map(|j| mask.alpha_y(y0 + j as f64, dy))
-            .collect();
-        Some((ax, ay))
+        let (w, h) = (roi.w as usize, roi.h as usize);
+        let mut clear = vec![1.0f64; w * h];
+        for &i in &self.occluders {
+            let Some(layer) = self.layers.get(i) else {
+                continue;
+            };
+            let Some(mask) = layer.mask else {
+                continue;
+            };
+            let (dx, dy) = layer.path_px[k];
+            let ax: Vec<f64> = (0..w).map(|i| mask.alpha_x(x0 + i as f64, dx)).collect();
+            for j in 0..h {
+                let ay = mask.alpha_y(y0 + j as f64, dy);
+                for (c, a) in clear[j * w..(j + 1) * w].iter_mut().zip(&ax) {
+                    *c *= 1.0 - a * ay;
+                }
+            }
+        }
+        Some(clear.into_iter().map(|c| 1.0 - c).collect())
     }
 
-    /// True when an occluder covers the whole region of `target` at frame `k` (alpha at least
+    /// True when the occluders cover the whole region of `target` at frame `k` (alpha at least
     /// 0.9 at every pixel): a tracker should report the target lost or suspect. Always false
     /// for sequences without an occluder.
     ///
     /// # Panics
     /// When `target >= rois().len()` or `k >= len()`.
     pub fn occluded(&self, k: usize, target: usize) -> bool {
-        match self.occluder_alpha(k, target) {
-            Some((ax, ay)) => {
-                let min_x = ax.iter().copied().fold(1.0, f64::min);
-                let min_y = ay.iter().copied().fold(1.0, f64::min);
-                min_x * min_y >= 0.9
-            }
-            None => false,
-        }
+        self.occluder_alpha(k, target)
+            .is_some_and(|a| a.iter().all(|&v| v >= 0.9))
     }
 
-    /// Fraction (0..=1) of the region of `target` at frame `k` hidden by an occluder (pixels
+    /// Fraction (0..=1) of the region of `target` at frame `k` hidden by occluders (pixels
     /// with occluder alpha at least 0.5); 0 for sequences without an occluder.
     ///
     /// # Panics
     /// When `target >= rois().len()` or `k >= len()`.
     pub fn covered_fraction(&self, k: usize, target: usize) -> f64 {
         match self.occluder_alpha(k, target) {
-            Some((ax, ay)) => {
-                let covered = ay
-                    .iter()
-                    .map(|a| ax.iter().filter(|b| a * *b >= 0.5).count())
-                    .sum::<usize>();
-                covered as f64 / (ax.len() * ay.len()).max(1) as f64
-            }
+            Some(a) => a.iter().filter(|&&v| v >= 0.5).count() as f64 / a.len().max(1) as f64,
             None => 0.0,
         }
     }
 
-    /// Frame `k` before quantisation: composited layers times the gain plus noise, 8-bit grey
-    /// scale (may leave 0..255 before clamping).
+    /// Frame `k` before quantisation: composited layers (motion-blurred where a layer says
+    /// so), rolled and zoomed by the camera, shadowed, times the gain, through the tone curve,
+    /// plus noise; 8-bit grey scale (may leave 0..255 before clamping). JPEG compression, when
+    /// the sequence has it, is applied by [`Sequence::frame`].
     ///
     /// # Panics
     /// When `k >= len()`.
     pub fn frame_f32(&self, k: usize) -> ImageF32 {
         assert!(k < self.len, "frame {k} of a {}-frame sequence", self.len);
-        let mut img = ImageF32::new(self.width, self.height);
+        let (rot, zoom) = (self.rotation_rad[k], self.zoom[k]);
+        let warped = rot != 0.0 || zoom != 1.0;
+        // A roll or zoom needs the scene a little beyond the frame.
+        let m = if warped { 16i64 } else { 0 };
+        let origin = (-m, -m);
+        let mut img = ImageF32::new(self.width + 2 * m as usize, self.height + 2 * m as usize);
         for layer in &self.layers {
-            layer.draw(k, &mut img);
+            let d = layer.path_px[k];
+            let (bx, by) = layer.blur_at(k);
+            let len = bx.hypot(by);
+            if len < 1e-9 {
+                layer.draw_at(d, origin, &mut img);
+                continue;
+            }
+            // The exposure integral, sampled at most half a pixel apart.
+            let n = ((2.0 * len).ceil() as usize + 1).clamp(2, 401);
+            let mut acc = vec![0.0f32; img.data().len()];
+            let mut tmp = ImageF32::default();
+            for i in 0..n {
+                let s = i as f64 / (n - 1) as f64 - 0.5;
+                tmp.clone_from(&img);
+                layer.draw_at((d.0 + s * bx, d.1 + s * by), origin, &mut tmp);
+                acc.iter_mut().zip(tmp.data()).for_each(|(a, v)| *a += v);
+            }
+            let inv = 1.0 / n as f32;
+            img.data_mut()
+                .iter_mut()
+                .zip(&acc)
+                .for_each(|(v, a)| *v = a * inv);
+        }
+        if warped {
+            img = warp_similarity(&img, m, self.width, self.height, rot, zoom);
+        }
+        if let Some(sh) = &self.shadow {
+            for y in 0..self.height {
+                let row = img.row_mut(y);
+                for (x, v) in row.iter_mut().enumerate() {
+                    *v *= sh.factor(k, x as f64, y as f64) as f32;
+                }
+            }
         }
         let gain = self.gains[k] as f32;
         if gain != 1.0 {
             img.data_mut().iter_mut().for_each(|v| *v *= gain);
+        }
+        let gamma = self.gammas[k];
+        if gamma != 1.0 {
+            img.data_mut().iter_mut().for_each(|v| {
+                *v = (255.0 * (v.max(0.0) as f64 / 255.0).powf(gamma)) as f32;
+            });
         }
         if self.noise_sigma > 0.0 {
             let mut g = SplitMix64::for_item(self.seed, k as u64);
@@ -241,7 +353,13 @@ impl Sequence {
     pub fn frame(&self, k: usize) -> Frame {
         let img = self.frame_f32(k);
         match self.bit_depth {
-            BitDepth::U8 => Frame::from_f32_u8(&img),
+            BitDepth::U8 => {
+                let f = Frame::from_f32_u8(&img);
+                match self.jpeg_quality[k] {
+                    0 => f,
+                    q => jpeg_round_trip(&f, q).unwrap_or(f),
+                }
+            }
             BitDepth::U16 => {
                 let data = img
                     .data()
@@ -255,4 +373,78 @@ impl Sequence {
             }
         }
     }
+}
+
+/// `src` (frame pixel `(0, 0)` at `src` pixel `(m, m)`) seen by a camera rolled by `rot` and
+/// zoomed by `zoom` about the frame centre: output pixel `x` shows the scene at
+/// `c + R(-rot) (x - c) / zoom`, sampled with a normalised Lanczos-3 kernel (the scene is
+/// band-limited, so this is close to exact).
+fn warp_similarity(
+    src: &ImageF32,
+    m: i64,
+    width: usize,
+    height: usize,
+    rot: f64,
+    zoom: f64,
+) -> ImageF32 {
+    let lanczos = |x: f64| {
+        if x.abs() < 1e-12 {
+            1.0
+        } else if x.abs() >= 3.0 {
+            0.0
+        } else {
+            let p = std::f64::consts::PI * x;
+            3.0 * p.sin() * (p / 3.0).sin() / (p * p)
+        }
+    };
+    let (cx, cy) = ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0);
+    let (c, s) = (rot.cos() / zoom, rot.sin() / zoom);
+    let (sw, sh) = (src.width() as i64, src.height() as i64);
+    let mut out = ImageF32::new(width, height);
+    let (mut wx, mut wy) = ([0.0f64; 6], [0.0f64; 6]);
+    for y in 0..height {
+        for x in 0..width {
+            let (u, v) = (x as f64 - cx, y as f64 - cy);
+            // Inverse roll: R(-rot) (u, v).
+            let sx = cx + c * u + s * v + m as f64;
+            let sy = cy - s * u + c * v + m as f64;
+            let (ix, iy) = (sx.floor() as i64, sy.floor() as i64);
+            for t in 0..6 {
+                wx[t] = lanczos(sx - (ix - 2 + t as i64) as f64);
+                wy[t] = lanczos(sy - (iy - 2 + t as i64) as f64);
+            }
+            let (mut acc, mut wsum) = (0.0f64, 0.0f64);
+            for (j, wyj) in wy.iter().enumerate() {
+                let yy = (iy - 2 + j as i64).clamp(0, sh - 1) as usize;
+                let row = src.row(yy);
+                for (i, wxi) in wx.iter().enumerate() {
+                    let xx = (ix - 2 + i as i64).clamp(0, sw - 1) as usize;
+                    let w = wxi * wyj;
+                    acc += w * row[xx] as f64;
+                    wsum += w;
+                }
+            }
+            out.set(x, y, (acc / wsum) as f32);
+        }
+    }
+    out
+}
+
+/// `f` (8-bit) compressed as a baseline JPEG of quality `q` and decoded again, the way many
+/// cameras deliver frames. `None` when the codec fails (never for valid frames).
+fn jpeg_round_trip(f: &Frame, q: u8) -> Option<Frame> {
+    let crate::track::FramePixels::U8(data) = f.pixels() else {
+        return None;
+    };
+    let (w, h) = (f.width() as u32, f.height() as u32);
+    let mut bytes = Vec::new();
+    let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, q.clamp(1, 100));
+    enc.encode(data, w, h, image::ExtendedColorType::L8).ok()?;
+    let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Jpeg)
+        .ok()?
+        .into_luma8();
+    if (img.width(), img.height()) != (w, h) {
+        return None;
+    }
+    Frame::from_u8(f.width(), f.height(), img.into_raw()).ok()
 }

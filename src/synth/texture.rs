@@ -169,6 +169,68 @@ pub fn bricks(width: usize, height: usize, seed: u64, style: &BrickStyle) -> Ima
     ImageF32::from_vec(width, height, data).unwrap_or_default()
 }
 
+/// Geometry and grey levels of a railing or truss seen face-on: vertical bars every
+/// `period_x_px` and horizontal rails every `period_y_px`, dark on a light background.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GratingStyle {
+    /// Bar pitch along x, px.
+    pub period_x_px: usize,
+    /// Bar width, px.
+    pub bar_px: f64,
+    /// Rail pitch along y, px.
+    pub period_y_px: usize,
+    /// Rail height, px.
+    pub rail_px: f64,
+    /// Grey level of bars and rails.
+    pub bar_level: f64,
+    /// Grey level between them.
+    pub gap_level: f64,
+}
+
+impl Default for GratingStyle {
+    fn default() -> Self {
+        Self {
+            period_x_px: 16,
+            bar_px: 6.0,
+            period_y_px: 48,
+            rail_px: 8.0,
+            bar_level: 60.0,
+            gap_level: 170.0,
+        }
+    }
+}
+
+/// A `width` x `height` railing (see [`GratingStyle`]), anti-aliased by 4x4 supersampling.
+/// Exactly periodic: seamless on the canvas when `width` is a multiple of `period_x_px` and
+/// `height` of `period_y_px`.
+pub fn grating(width: usize, height: usize, style: &GratingStyle) -> ImageF32 {
+    let px = style.period_x_px.max(2) as f64;
+    let py = style.period_y_px.max(2) as f64;
+    const SS: usize = 4;
+    let mut data = Vec::with_capacity(width * height);
+    for y in 0..height {
+        for x in 0..width {
+            let mut sum = 0.0;
+            for sy in 0..SS {
+                let fy = y as f64 - 0.5 + (sy as f64 + 0.5) / SS as f64;
+                let v = fy.rem_euclid(py);
+                let on_rail = v < style.rail_px;
+                for sx in 0..SS {
+                    let fx = x as f64 - 0.5 + (sx as f64 + 0.5) / SS as f64;
+                    let u = fx.rem_euclid(px);
+                    sum += if on_rail || u < style.bar_px {
+                        style.bar_level
+                    } else {
+                        style.gap_level
+                    };
+                }
+            }
+            data.push((sum / (SS * SS) as f64) as f32);
+        }
+    }
+    ImageF32::from_vec(width, height, data).unwrap_or_default()
+}
+
 /// The astronaut photograph (NASA, public domain), 512x512, 8-bit grey scale.
 pub fn astronaut() -> Result<ImageF32, SynthError> {
     decode_grey(
@@ -314,6 +376,22 @@ mod tests {
         // Shading makes bricks differ.
         let shaded = bricks(64, 64, 1, &BrickStyle::default());
         assert_ne!(shaded.get(8, 8), shaded.get(40, 8));
+    }
+
+    #[test]
+    fn grating_is_exactly_periodic() {
+        let st = GratingStyle::default();
+        let g = grating(64, 96, &st);
+        for y in 0..48 {
+            for x in 0..48 {
+                assert!((g.get(x, y) - g.get(x + 16, y + 48)).abs() < 1e-4);
+            }
+        }
+        let (lo, hi) = range(&g);
+        assert!(
+            (lo - 60.0).abs() < 1.0 && (hi - 170.0).abs() < 1.0,
+            "{lo}..{hi}"
+        );
     }
 
     #[test]
