@@ -267,6 +267,12 @@ pub struct TargetTracker {
     /// ROI of frame 0, smoothed, for the cross-check.
     xcheck_tmpl: ImageF32,
     min_eig: f32,
+    /// Displacements at which the region looks like itself in frame 0 (a periodic texture:
+    /// bars, bricks, a grid), with the mean loss of window correlation there (`1 - ZNCC`),
+    /// which is what tells the true position from its alias.
+    aliases: Vec<Alias>,
+    /// Extra reach of the current region so that every alias can be compared, px.
+    alias_reach: i64,
     // Motion state.
     frame_no: u64,
     motion: MotionModel,
@@ -542,6 +548,8 @@ impl TargetTracker {
             roi.w as usize,
             roi.h as usize,
         );
+        let (aliases, alias_reach) =
+            find_aliases(frame0, roi, &points, &reference, &xcheck_tmpl, params);
         let n = points.len();
         Ok(Self {
             roi,
@@ -555,6 +563,8 @@ impl TargetTracker {
             search_level,
             xcheck_tmpl,
             min_eig,
+            aliases,
+            alias_reach,
             frame_no: 0,
             motion: MotionModel::default(),
             cur: Region::default(),
@@ -690,7 +700,45 @@ impl TargetTracker {
                 quality,
             });
         }
-        let mut status = if good(&best, &self.params) {
+        // A periodic texture: make sure no other period matches better, and that this one
+        // is clearly told from the others.
+        let mut ambiguous = false;
+        if !self.aliases.is_empty() {
+            for _ in 0..2 {
+                match self.alias_verdict(frame, &best) {
+                    AliasVerdict::Clear => break,
+                    AliasVerdict::Ambiguous => {
+                        ambiguous = true;
+                        break;
+                    }
+                    AliasVerdict::Better(lag) => {
+                        let a = self.attempt(frame, (best.dx + lag.0, best.dy + lag.1), 0);
+                        if a.inliers == 0 || a.zncc < self.params.min_zncc {
+                            ambiguous = true;
+                            break;
+                        }
+                        best = a;
+                        std::mem::swap(&mut self.best_results, &mut self.results);
+                        quality.inliers = best.inliers;
+                        quality.zncc = best.zncc;
+                        quality.residual = best.rms;
+                        quality.spread_px = best.spread;
+                        ambiguous = true;
+                    }
+                }
+            }
+            if ambiguous {
+                // One more look after a correction: clear now means the correction held.
+                ambiguous = !matches!(self.alias_verdict(frame, &best), AliasVerdict::Clear);
+            }
+        }
+        // The points scatter around their mean by `spread`; the mean of `n` of them is then
+        // uncertain by about `spread / sqrt(n)`. Three of those beyond `OK_ERROR_PX` is no
+        // longer a value to trust without a second look (noise at dusk, a shadow's edge or
+        // motion blur inside some windows).
+        let std_error = best.spread as f64 / (best.inliers.max(1) as f64).sqrt();
+        let precise = 3.0 * std_error <= OK_ERROR_PX;
+        let mut status = if good(&best, &self.params) && !ambiguous && precise {
             Status::Ok
         } else {
             Status::Suspect
@@ -729,7 +777,7 @@ impl TargetTracker {
             .filter_map(|(l, t)| t.as_ref().map(|t| (t.half as i64) << l))
             .max()
             .unwrap_or(0);
-        let margin = round_up(max_half + s * (3 + REACH_LEVEL_PX), s);
+        let margin = round_up(max_half + s * (3 + REACH_LEVEL_PX) + self.alias_reach, s);
         let shift_x = (start.0 / s as f64).round() as i64 * s;
         let shift_y = (start.1 / s as f64).round() as i64 * s;
         let cx = self.roi.x as i64 + shift_x - margin;
@@ -866,6 +914,65 @@ impl TargetTracker {
         let mut a = combine(&mut self.results, p.inlier_px as f64, &mut self.sort_buf);
         a.levels = top as u32;
         a
+    }
+
+    /// Compares the windows at `best` with the same windows one alias lag away. The region
+    /// is prepared afresh around `best` (one LK pass, which starts at the answer).
+    fn alias_verdict(&mut self, frame: &Frame, best: &Attempt) -> AliasVerdict {
+        let d = (best.dx, best.dy);
+        let _ = self.attempt(frame, d, 0);
+        let p = &self.params;
+        let off = LevelOffset {
+            x: (self.reference.ox - self.cur.ox) as f64,
+            y: (self.reference.oy - self.cur.oy) as f64,
+        };
+        let mut verdict = AliasVerdict::Clear;
+        let mut worst = f64::MAX;
+        for &(lag, gap0) in &self.aliases {
+            let (mut sum_here, mut sum_there, mut n) = (0.0f64, 0.0f64, 0usize);
+            for (pt, r) in self.points.iter().zip(&self.best_results) {
+                if !r.usable {
+                    continue;
+                }
+                let Some(tm) = pt.levels[0].as_ref() else {
+                    continue;
+                };
+                let cur = &self.cur.coeffs[0];
+                let here = lk::zncc_at(tm, cur, p.interp, off, (r.dx, r.dy), &mut self.scratch);
+                let there = lk::zncc_at(
+                    tm,
+                    cur,
+                    p.interp,
+                    off,
+                    (r.dx + lag.0, r.dy + lag.1),
+                    &mut self.scratch,
+                );
+                if let (Some(h), Some(t)) = (here, there) {
+                    sum_here += h.0 as f64;
+                    sum_there += t.0 as f64;
+                    n += 1;
+                }
+            }
+            if n == 0 {
+                // Cannot compare: no verdict against this alias.
+                continue;
+            }
+            let (zh, zt) = (sum_here / n as f64, sum_there / n as f64);
+            // In frame 0 the alias scored `1 - gap0`; noise and blur scale both scores by
+            // about the same factor, so the separation expected now is `gap0 * zh`. Less
+            // than half of it cannot be told from noise.
+            let margin = 0.5 * gap0 * zh.max(0.0);
+            let sep = zh - zt;
+            if sep < -margin {
+                if sep < worst {
+                    worst = sep;
+                    verdict = AliasVerdict::Better(lag);
+                }
+            } else if sep < margin && !matches!(verdict, AliasVerdict::Better(_)) {
+                verdict = AliasVerdict::Ambiguous;
+            }
+        }
+        verdict
     }
 
     /// Candidate displacements from a ZNCC template search around `centre` (frame px), best
@@ -1062,6 +1169,97 @@ impl TargetTracker {
             z,
         ))
     }
+}
+
+/// An alias lag (px) and the mean loss of window correlation there in frame 0.
+type Alias = ((f64, f64), f64);
+
+/// What the alias check says about a result on a periodic texture.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum AliasVerdict {
+    /// No alias comes close.
+    Clear,
+    /// An alias matches about as well: the period cannot be told.
+    Ambiguous,
+    /// The result is one period off: this lag matches clearly better.
+    Better((f64, f64)),
+}
+
+/// An ok sample's error should stay below this, px: a sample whose points disagree so much
+/// that three standard errors of their mean exceed it is suspect.
+const OK_ERROR_PX: f64 = 0.1;
+
+/// Largest alias lag looked for, px: beyond it, the motion between frames that would be
+/// needed to slip by one period is caught by the prediction and the search anyway.
+const ALIAS_RADIUS_PX: i64 = 48;
+
+/// The lags (px) at which the region matches frame 0 itself with a ZNCC of at least
+/// `min_zncc` (a periodic texture), each with the mean loss of window correlation there in
+/// frame 0, and the reach the current region needs to compare them.
+fn find_aliases(
+    frame0: &Frame,
+    roi: Roi,
+    points: &[TrackPoint],
+    reference: &Region,
+    tmpl: &ImageF32,
+    p: &TrackParams,
+) -> (Vec<Alias>, i64) {
+    let r = (roi.w.min(roi.h) as i64).min(ALIAS_RADIUS_PX);
+    let mut reg = Region::default();
+    let (ox, oy) = (roi.x as i64 - r, roi.y as i64 - r);
+    let (w, h) = (
+        roi.w as usize + 2 * r as usize,
+        roi.h as usize + 2 * r as usize,
+    );
+    reg.prepare(frame0, ox, oy, w, h, 0, p, false);
+    let mut map = ScoreMap::default();
+    let stride = if tmpl.width() * tmpl.height() > 2500 {
+        2
+    } else {
+        1
+    };
+    score_map(
+        reg.pyr.level(0),
+        tmpl,
+        Score::Zncc,
+        0,
+        0,
+        2 * r,
+        2 * r,
+        stride,
+        &mut map,
+    );
+    let mut scratch = LkScratch::default();
+    let off = LevelOffset { x: 0.0, y: 0.0 };
+    let mut out: Vec<Alias> = Vec::new();
+    for m in map.peaks(9, 3) {
+        let lag = (m.x - r as f64, m.y - r as f64);
+        if lag.0.hypot(lag.1) < 3.0 || m.score < p.min_zncc {
+            continue;
+        }
+        let (mut loss, mut n) = (0.0f64, 0usize);
+        for pt in points {
+            let Some(tm) = pt.levels[0].as_ref() else {
+                continue;
+            };
+            let d = (lag.0, lag.1);
+            if let Some((z, _)) =
+                lk::zncc_at(tm, &reference.coeffs[0], p.interp, off, d, &mut scratch)
+            {
+                loss += 1.0 - z as f64;
+                n += 1;
+            }
+        }
+        if 2 * n >= points.len() && n > 0 {
+            out.push((lag, (loss / n as f64).max(0.0)));
+        }
+    }
+    let reach = out
+        .iter()
+        .map(|(l, _)| l.0.abs().max(l.1.abs()).ceil() as i64 + 2)
+        .max()
+        .unwrap_or(0);
+    (out, reach)
 }
 
 /// Robust combination of point results: windows with an outstanding residual are dropped, then
