@@ -989,8 +989,8 @@ fn shadow_sweep(scale: Scale) -> Result<Sequence, SynthError> {
     let pos_px: Vec<f64> = (0..len)
         .map(|k| {
             let u = 1.0 - (k as f64 - half).abs() / half;
-            // Frame 0 is unshadowed; the edge enters at once.
-            lo + (hi - lo) * u
+            // Frame 0 is unshadowed (the edge beyond the far corner); it sweeps in and back.
+            hi - (hi - lo) * u
         })
         .collect();
     let speed = 2.0 * (hi - lo) / (len - 1) as f64;

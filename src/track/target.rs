@@ -273,6 +273,8 @@ pub struct TargetTracker {
     aliases: Vec<Alias>,
     /// Extra reach of the current region so that every alias can be compared, px.
     alias_reach: i64,
+    /// Pixels in a typical (median) full-resolution window.
+    win_px: f64,
     // Motion state.
     frame_no: u64,
     motion: MotionModel,
@@ -550,6 +552,15 @@ impl TargetTracker {
         );
         let (aliases, alias_reach) =
             find_aliases(frame0, roi, &points, &reference, &xcheck_tmpl, params);
+        let mut sizes: Vec<f64> = points
+            .iter()
+            .filter_map(|p| {
+                p.levels[0]
+                    .as_ref()
+                    .map(|t| ((2 * t.half + 1) as f64).powi(2))
+            })
+            .collect();
+        let win_px = median(&mut sizes).max(1.0);
         let n = points.len();
         Ok(Self {
             roi,
@@ -565,6 +576,7 @@ impl TargetTracker {
             min_eig,
             aliases,
             alias_reach,
+            win_px,
             frame_no: 0,
             motion: MotionModel::default(),
             cur: Region::default(),
@@ -671,7 +683,21 @@ impl TargetTracker {
         // Status.
         let share = best.share(npts);
         // Fewer than a quarter of the points agreeing is no measurement at all.
-        let lost = best.inliers == 0 || share < 0.25 || best.zncc < self.params.min_zncc;
+        // A region that would lie mostly outside the frame was not seen: whatever matched
+        // there is the frame's padding.
+        let inside = {
+            let (fw, fh) = (frame.width() as f64, frame.height() as f64);
+            let x0 = self.roi.x as f64 + best.dx;
+            let y0 = self.roi.y as f64 + best.dy;
+            let ix = (x0 + self.roi.w as f64).min(fw) - x0.max(0.0);
+            let iy = (y0 + self.roi.h as f64).min(fh) - y0.max(0.0);
+            ix.max(0.0) * iy.max(0.0) / (self.roi.w as f64 * self.roi.h as f64)
+        };
+        let lost = best.inliers == 0
+            || share < 0.25
+            || best.zncc < self.params.min_zncc
+            || inside.is_nan()
+            || inside < 0.5;
         let mut quality = Quality {
             inliers: best.inliers,
             points: npts as u32,
@@ -736,7 +762,13 @@ impl TargetTracker {
         // uncertain by about `spread / sqrt(n)`. Three of those beyond `OK_ERROR_PX` is no
         // longer a value to trust without a second look (noise at dusk, a shadow's edge or
         // motion blur inside some windows).
-        let std_error = best.spread as f64 / (best.inliers.max(1) as f64).sqrt();
+        // The scatter says little with few points, so the model's own figure counts too: a
+        // window of `m` pixels with residual `r` and smallest gradient eigenvalue `l` per pixel
+        // is uncertain by `r / sqrt(m l)` along its weakest direction (the LK covariance).
+        // Model errors (clipping, blur, compression) raise the residual, and with it this.
+        let n_in = best.inliers.max(1) as f64;
+        let model_se = best.rms as f64 / (self.win_px * self.min_eig.max(1e-6) as f64).sqrt();
+        let std_error = (best.spread as f64).max(model_se) / n_in.sqrt();
         let precise = 3.0 * std_error <= OK_ERROR_PX;
         let mut status = if good(&best, &self.params) && !ambiguous && precise {
             Status::Ok
@@ -1716,6 +1748,59 @@ mod tests {
             let frames = two((dx, dy), 1.0);
             let (rms, _, ok, _) = run(&frames, ROI, &TrackParams::default());
             proptest::prop_assert!(rms < 0.005 && ok == 1.0, "({dx}, {dy}): {rms}");
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may panic on failure.
+mod field_conditions {
+    use crate::synth::{build, Scale};
+    use crate::track::{Status, TrackParams, Tracker};
+
+    /// Tracks the Small version of `name` with the defaults: (largest error of an ok sample,
+    /// share of ok samples), fully occluded samples left out.
+    fn run(name: &str) -> (f64, f64) {
+        let seq = build(name, Scale::Small).unwrap();
+        let frames: Vec<_> = seq.frames().collect();
+        let p = TrackParams::default();
+        let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+        let (mut worst, mut ok, mut n) = (0.0f64, 0usize, 0usize);
+        for (k, f) in frames.iter().enumerate().skip(1) {
+            for s in tr.track(f).unwrap() {
+                if seq.occluded(k, s.target) {
+                    continue;
+                }
+                n += 1;
+                if s.status == Status::Ok {
+                    let (tx, ty) = seq.truth(k, s.target);
+                    worst = worst.max((s.dx_px - tx).hypot(s.dy_px - ty));
+                    ok += 1;
+                }
+            }
+        }
+        (worst, ok as f64 / n.max(1) as f64)
+    }
+
+    /// The failure users cannot forgive is an ok sample that is wrong: on every one of these
+    /// conditions each ok sample is within 0.1 px of the truth. The floors on the ok share
+    /// are about two thirds of what the tracker achieves at Small scale (40x40 px regions, so
+    /// few points), so that a change that flags far more than it needs to fails too.
+    #[test]
+    fn ok_samples_are_right_under_field_conditions() {
+        for (name, floor) in [
+            // Half a period and more between frames: the ambiguous samples are suspect.
+            ("grating-fast", 0.2),
+            // Occluders over up to 70 % of the target.
+            ("partial-occlusion", 0.3),
+            // Gain x0.5..x2 with clipping and gamma jumps.
+            ("exposure-steps", 0.1),
+            // JPEG and noise: the small region's windows are too noisy to be ok at all.
+            ("jpeg-noise", 0.0),
+        ] {
+            let (worst, share) = run(name);
+            assert!(worst <= 0.1, "{name}: an ok sample is {worst:.3} px off");
+            assert!(share >= floor, "{name}: only {:.1} % ok", 100.0 * share);
         }
     }
 }
