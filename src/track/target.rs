@@ -267,6 +267,14 @@ pub struct TargetTracker {
     /// ROI of frame 0, smoothed, for the cross-check.
     xcheck_tmpl: ImageF32,
     min_eig: f32,
+    /// Displacements at which the region looks like itself in frame 0 (a periodic texture:
+    /// bars, bricks, a grid), with the mean loss of window correlation there (`1 - ZNCC`),
+    /// which is what tells the true position from its alias.
+    aliases: Vec<Alias>,
+    /// Extra reach of the current region so that every alias can be compared, px.
+    alias_reach: i64,
+    /// Pixels in a typical (median) full-resolution window.
+    win_px: f64,
     // Motion state.
     frame_no: u64,
     motion: MotionModel,
@@ -542,6 +550,17 @@ impl TargetTracker {
             roi.w as usize,
             roi.h as usize,
         );
+        let (aliases, alias_reach) =
+            find_aliases(frame0, roi, &points, &reference, &xcheck_tmpl, params);
+        let mut sizes: Vec<f64> = points
+            .iter()
+            .filter_map(|p| {
+                p.levels[0]
+                    .as_ref()
+                    .map(|t| ((2 * t.half + 1) as f64).powi(2))
+            })
+            .collect();
+        let win_px = median(&mut sizes).max(1.0);
         let n = points.len();
         Ok(Self {
             roi,
@@ -555,6 +574,9 @@ impl TargetTracker {
             search_level,
             xcheck_tmpl,
             min_eig,
+            aliases,
+            alias_reach,
+            win_px,
             frame_no: 0,
             motion: MotionModel::default(),
             cur: Region::default(),
@@ -661,7 +683,21 @@ impl TargetTracker {
         // Status.
         let share = best.share(npts);
         // Fewer than a quarter of the points agreeing is no measurement at all.
-        let lost = best.inliers == 0 || share < 0.25 || best.zncc < self.params.min_zncc;
+        // A region that would lie mostly outside the frame was not seen: whatever matched
+        // there is the frame's padding.
+        let inside = {
+            let (fw, fh) = (frame.width() as f64, frame.height() as f64);
+            let x0 = self.roi.x as f64 + best.dx;
+            let y0 = self.roi.y as f64 + best.dy;
+            let ix = (x0 + self.roi.w as f64).min(fw) - x0.max(0.0);
+            let iy = (y0 + self.roi.h as f64).min(fh) - y0.max(0.0);
+            ix.max(0.0) * iy.max(0.0) / (self.roi.w as f64 * self.roi.h as f64)
+        };
+        let lost = best.inliers == 0
+            || share < 0.25
+            || best.zncc < self.params.min_zncc
+            || inside.is_nan()
+            || inside < 0.5;
         let mut quality = Quality {
             inliers: best.inliers,
             points: npts as u32,
@@ -690,7 +726,51 @@ impl TargetTracker {
                 quality,
             });
         }
-        let mut status = if good(&best, &self.params) {
+        // A periodic texture: make sure no other period matches better, and that this one
+        // is clearly told from the others.
+        let mut ambiguous = false;
+        if !self.aliases.is_empty() {
+            for _ in 0..2 {
+                match self.alias_verdict(frame, &best) {
+                    AliasVerdict::Clear => break,
+                    AliasVerdict::Ambiguous => {
+                        ambiguous = true;
+                        break;
+                    }
+                    AliasVerdict::Better(lag) => {
+                        let a = self.attempt(frame, (best.dx + lag.0, best.dy + lag.1), 0);
+                        if a.inliers == 0 || a.zncc < self.params.min_zncc {
+                            ambiguous = true;
+                            break;
+                        }
+                        best = a;
+                        std::mem::swap(&mut self.best_results, &mut self.results);
+                        quality.inliers = best.inliers;
+                        quality.zncc = best.zncc;
+                        quality.residual = best.rms;
+                        quality.spread_px = best.spread;
+                        ambiguous = true;
+                    }
+                }
+            }
+            if ambiguous {
+                // One more look after a correction: clear now means the correction held.
+                ambiguous = !matches!(self.alias_verdict(frame, &best), AliasVerdict::Clear);
+            }
+        }
+        // The points scatter around their mean by `spread`; the mean of `n` of them is then
+        // uncertain by about `spread / sqrt(n)`. Three of those beyond `OK_ERROR_PX` is no
+        // longer a value to trust without a second look (noise at dusk, a shadow's edge or
+        // motion blur inside some windows).
+        // The scatter says little with few points, so the model's own figure counts too: a
+        // window of `m` pixels with residual `r` and smallest gradient eigenvalue `l` per pixel
+        // is uncertain by `r / sqrt(m l)` along its weakest direction (the LK covariance).
+        // Model errors (clipping, blur, compression) raise the residual, and with it this.
+        let n_in = best.inliers.max(1) as f64;
+        let model_se = best.rms as f64 / (self.win_px * self.min_eig.max(1e-6) as f64).sqrt();
+        let std_error = (best.spread as f64).max(model_se) / n_in.sqrt();
+        let precise = 3.0 * std_error <= OK_ERROR_PX;
+        let mut status = if good(&best, &self.params) && !ambiguous && precise {
             Status::Ok
         } else {
             Status::Suspect
@@ -729,7 +809,7 @@ impl TargetTracker {
             .filter_map(|(l, t)| t.as_ref().map(|t| (t.half as i64) << l))
             .max()
             .unwrap_or(0);
-        let margin = round_up(max_half + s * (3 + REACH_LEVEL_PX), s);
+        let margin = round_up(max_half + s * (3 + REACH_LEVEL_PX) + self.alias_reach, s);
         let shift_x = (start.0 / s as f64).round() as i64 * s;
         let shift_y = (start.1 / s as f64).round() as i64 * s;
         let cx = self.roi.x as i64 + shift_x - margin;
@@ -866,6 +946,65 @@ impl TargetTracker {
         let mut a = combine(&mut self.results, p.inlier_px as f64, &mut self.sort_buf);
         a.levels = top as u32;
         a
+    }
+
+    /// Compares the windows at `best` with the same windows one alias lag away. The region
+    /// is prepared afresh around `best` (one LK pass, which starts at the answer).
+    fn alias_verdict(&mut self, frame: &Frame, best: &Attempt) -> AliasVerdict {
+        let d = (best.dx, best.dy);
+        let _ = self.attempt(frame, d, 0);
+        let p = &self.params;
+        let off = LevelOffset {
+            x: (self.reference.ox - self.cur.ox) as f64,
+            y: (self.reference.oy - self.cur.oy) as f64,
+        };
+        let mut verdict = AliasVerdict::Clear;
+        let mut worst = f64::MAX;
+        for &(lag, gap0) in &self.aliases {
+            let (mut sum_here, mut sum_there, mut n) = (0.0f64, 0.0f64, 0usize);
+            for (pt, r) in self.points.iter().zip(&self.best_results) {
+                if !r.usable {
+                    continue;
+                }
+                let Some(tm) = pt.levels[0].as_ref() else {
+                    continue;
+                };
+                let cur = &self.cur.coeffs[0];
+                let here = lk::zncc_at(tm, cur, p.interp, off, (r.dx, r.dy), &mut self.scratch);
+                let there = lk::zncc_at(
+                    tm,
+                    cur,
+                    p.interp,
+                    off,
+                    (r.dx + lag.0, r.dy + lag.1),
+                    &mut self.scratch,
+                );
+                if let (Some(h), Some(t)) = (here, there) {
+                    sum_here += h.0 as f64;
+                    sum_there += t.0 as f64;
+                    n += 1;
+                }
+            }
+            if n == 0 {
+                // Cannot compare: no verdict against this alias.
+                continue;
+            }
+            let (zh, zt) = (sum_here / n as f64, sum_there / n as f64);
+            // In frame 0 the alias scored `1 - gap0`; noise and blur scale both scores by
+            // about the same factor, so the separation expected now is `gap0 * zh`. Less
+            // than half of it cannot be told from noise.
+            let margin = 0.5 * gap0 * zh.max(0.0);
+            let sep = zh - zt;
+            if sep < -margin {
+                if sep < worst {
+                    worst = sep;
+                    verdict = AliasVerdict::Better(lag);
+                }
+            } else if sep < margin && !matches!(verdict, AliasVerdict::Better(_)) {
+                verdict = AliasVerdict::Ambiguous;
+            }
+        }
+        verdict
     }
 
     /// Candidate displacements from a ZNCC template search around `centre` (frame px), best
@@ -1062,6 +1201,97 @@ impl TargetTracker {
             z,
         ))
     }
+}
+
+/// An alias lag (px) and the mean loss of window correlation there in frame 0.
+type Alias = ((f64, f64), f64);
+
+/// What the alias check says about a result on a periodic texture.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum AliasVerdict {
+    /// No alias comes close.
+    Clear,
+    /// An alias matches about as well: the period cannot be told.
+    Ambiguous,
+    /// The result is one period off: this lag matches clearly better.
+    Better((f64, f64)),
+}
+
+/// An ok sample's error should stay below this, px: a sample whose points disagree so much
+/// that three standard errors of their mean exceed it is suspect.
+const OK_ERROR_PX: f64 = 0.1;
+
+/// Largest alias lag looked for, px: beyond it, the motion between frames that would be
+/// needed to slip by one period is caught by the prediction and the search anyway.
+const ALIAS_RADIUS_PX: i64 = 48;
+
+/// The lags (px) at which the region matches frame 0 itself with a ZNCC of at least
+/// `min_zncc` (a periodic texture), each with the mean loss of window correlation there in
+/// frame 0, and the reach the current region needs to compare them.
+fn find_aliases(
+    frame0: &Frame,
+    roi: Roi,
+    points: &[TrackPoint],
+    reference: &Region,
+    tmpl: &ImageF32,
+    p: &TrackParams,
+) -> (Vec<Alias>, i64) {
+    let r = (roi.w.min(roi.h) as i64).min(ALIAS_RADIUS_PX);
+    let mut reg = Region::default();
+    let (ox, oy) = (roi.x as i64 - r, roi.y as i64 - r);
+    let (w, h) = (
+        roi.w as usize + 2 * r as usize,
+        roi.h as usize + 2 * r as usize,
+    );
+    reg.prepare(frame0, ox, oy, w, h, 0, p, false);
+    let mut map = ScoreMap::default();
+    let stride = if tmpl.width() * tmpl.height() > 2500 {
+        2
+    } else {
+        1
+    };
+    score_map(
+        reg.pyr.level(0),
+        tmpl,
+        Score::Zncc,
+        0,
+        0,
+        2 * r,
+        2 * r,
+        stride,
+        &mut map,
+    );
+    let mut scratch = LkScratch::default();
+    let off = LevelOffset { x: 0.0, y: 0.0 };
+    let mut out: Vec<Alias> = Vec::new();
+    for m in map.peaks(9, 3) {
+        let lag = (m.x - r as f64, m.y - r as f64);
+        if lag.0.hypot(lag.1) < 3.0 || m.score < p.min_zncc {
+            continue;
+        }
+        let (mut loss, mut n) = (0.0f64, 0usize);
+        for pt in points {
+            let Some(tm) = pt.levels[0].as_ref() else {
+                continue;
+            };
+            let d = (lag.0, lag.1);
+            if let Some((z, _)) =
+                lk::zncc_at(tm, &reference.coeffs[0], p.interp, off, d, &mut scratch)
+            {
+                loss += 1.0 - z as f64;
+                n += 1;
+            }
+        }
+        if 2 * n >= points.len() && n > 0 {
+            out.push((lag, (loss / n as f64).max(0.0)));
+        }
+    }
+    let reach = out
+        .iter()
+        .map(|(l, _)| l.0.abs().max(l.1.abs()).ceil() as i64 + 2)
+        .max()
+        .unwrap_or(0);
+    (out, reach)
 }
 
 /// Robust combination of point results: windows with an outstanding residual are dropped, then
@@ -1518,6 +1748,59 @@ mod tests {
             let frames = two((dx, dy), 1.0);
             let (rms, _, ok, _) = run(&frames, ROI, &TrackParams::default());
             proptest::prop_assert!(rms < 0.005 && ok == 1.0, "({dx}, {dy}): {rms}");
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may panic on failure.
+mod field_conditions {
+    use crate::synth::{build, Scale};
+    use crate::track::{Status, TrackParams, Tracker};
+
+    /// Tracks the Small version of `name` with the defaults: (largest error of an ok sample,
+    /// share of ok samples), fully occluded samples left out.
+    fn run(name: &str) -> (f64, f64) {
+        let seq = build(name, Scale::Small).unwrap();
+        let frames: Vec<_> = seq.frames().collect();
+        let p = TrackParams::default();
+        let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+        let (mut worst, mut ok, mut n) = (0.0f64, 0usize, 0usize);
+        for (k, f) in frames.iter().enumerate().skip(1) {
+            for s in tr.track(f).unwrap() {
+                if seq.occluded(k, s.target) {
+                    continue;
+                }
+                n += 1;
+                if s.status == Status::Ok {
+                    let (tx, ty) = seq.truth(k, s.target);
+                    worst = worst.max((s.dx_px - tx).hypot(s.dy_px - ty));
+                    ok += 1;
+                }
+            }
+        }
+        (worst, ok as f64 / n.max(1) as f64)
+    }
+
+    /// The failure users cannot forgive is an ok sample that is wrong: on every one of these
+    /// conditions each ok sample is within 0.1 px of the truth. The floors on the ok share
+    /// are about two thirds of what the tracker achieves at Small scale (40x40 px regions, so
+    /// few points), so that a change that flags far more than it needs to fails too.
+    #[test]
+    fn ok_samples_are_right_under_field_conditions() {
+        for (name, floor) in [
+            // Half a period and more between frames: the ambiguous samples are suspect.
+            ("grating-fast", 0.2),
+            // Occluders over up to 70 % of the target.
+            ("partial-occlusion", 0.3),
+            // Gain x0.5..x2 with clipping and gamma jumps.
+            ("exposure-steps", 0.1),
+            // JPEG and noise: the small region's windows are too noisy to be ok at all.
+            ("jpeg-noise", 0.0),
+        ] {
+            let (worst, share) = run(name);
+            assert!(worst <= 0.1, "{name}: an ok sample is {worst:.3} px off");
+            assert!(share >= floor, "{name}: only {:.1} % ok", 100.0 * share);
         }
     }
 }
