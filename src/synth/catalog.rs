@@ -681,9 +681,23 @@ fn shake_path(len: usize, fps: f64, seed: u64, amplitude_px: f64) -> Vec<(f64, f
     xs.into_iter().zip(ys).collect()
 }
 
-fn shake(scale: Scale) -> Result<Sequence, SynthError> {
-    let name = "shake";
-    // (w, h, frames, object core, motion amplitudes x/y, reference region)
+/// What `shake` and `shake-rotate` share: sizes (w, h, frames, object core, reference
+/// region), the target's own motion (x = ax sin(2 pi 0.8 Hz t), y = ay sin(2 pi 1.2 Hz t),
+/// amplitudes returned too) and the camera's shake path, seeded from `name`, at 60 fps.
+struct ShakeLayout {
+    w: usize,
+    h: usize,
+    len: usize,
+    core: (i64, i64, usize, usize),
+    amp: (f64, f64),
+    reference: Roi,
+    fps: f64,
+    seed: u64,
+    truth: Vec<(f64, f64)>,
+    camera: Vec<(f64, f64)>,
+}
+
+fn shake_layout(name: &str, scale: Scale) -> ShakeLayout {
     let (w, h, len, core, (ax, ay), reference) = match scale {
         Scale::Small => (
             128,
@@ -718,6 +732,34 @@ fn shake(scale: Scale) -> Result<Sequence, SynthError> {
         .map(|t| (ax * (TAU * 0.8 * t).sin(), ay * (TAU * 1.2 * t).sin()))
         .collect();
     let camera = shake_path(len, fps, seed ^ 2, 3.0);
+    ShakeLayout {
+        w,
+        h,
+        len,
+        core,
+        amp: (ax, ay),
+        reference,
+        fps,
+        seed,
+        truth,
+        camera,
+    }
+}
+
+fn shake(scale: Scale) -> Result<Sequence, SynthError> {
+    let name = "shake";
+    let ShakeLayout {
+        w,
+        h,
+        len,
+        core,
+        amp: (ax, ay),
+        reference,
+        fps,
+        seed,
+        truth,
+        camera,
+    } = shake_layout(name, scale);
     let obj_path: Vec<(f64, f64)> = truth
         .iter()
         .zip(&camera)
@@ -1460,40 +1502,18 @@ fn partial_occlusion(scale: Scale) -> Result<Sequence, SynthError> {
 
 fn shake_rotate(scale: Scale) -> Result<Sequence, SynthError> {
     let name = "shake-rotate";
-    let (w, h, len, core, (ax, ay), reference) = match scale {
-        Scale::Small => (
-            128,
-            96,
-            60,
-            (16, 28, 40, 40),
-            (3.0, 8.0),
-            Roi {
-                x: 84,
-                y: 32,
-                w: 32,
-                h: 32,
-            },
-        ),
-        Scale::Full => (
-            320,
-            240,
-            300,
-            (56, 76, 88, 88),
-            (6.0, 15.0),
-            Roi {
-                x: 216,
-                y: 88,
-                w: 64,
-                h: 64,
-            },
-        ),
-    };
-    let fps = 60.0;
-    let seed = seed_of(name);
-    let truth: Vec<(f64, f64)> = times(len, fps)
-        .map(|t| (ax * (TAU * 0.8 * t).sin(), ay * (TAU * 1.2 * t).sin()))
-        .collect();
-    let camera = shake_path(len, fps, seed ^ 2, 3.0);
+    let ShakeLayout {
+        w,
+        h,
+        len,
+        core,
+        amp: (ax, ay),
+        reference,
+        fps,
+        seed,
+        truth,
+        camera,
+    } = shake_layout(name, scale);
     // Roll and zoom: the same kind of shake, scaled to peaks of 0.5 degree and 0.3 %.
     let rz = shake_path(len, fps, seed ^ 4, 1.0);
     let (mr, mz) = max_abs(&rz);
