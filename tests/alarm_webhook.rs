@@ -5,16 +5,15 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod child;
 mod receiver;
 
 use std::collections::HashMap;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use receiver::Receiver;
 
-const BIN: &str = env!("CARGO_BIN_EXE_dispwatch");
 const PATIENCE: Duration = Duration::from_secs(60);
 
 fn config(url: &str, storage: &Path) -> String {
@@ -70,19 +69,6 @@ max_s = 0.2
     )
 }
 
-fn spawn(cfg: &Path) -> Child {
-    Command::new(BIN)
-        .args(["run", "--config"])
-        .arg(cfg)
-        .env("RUST_LOG", "warn")
-        .env_remove("NOTIFY_SOCKET")
-        .env_remove("STATE_DIRECTORY")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap()
-}
-
 /// Idempotency keys waiting in the outbox file.
 fn outbox_keys(storage: &Path) -> Vec<String> {
     let path = storage.join("alarms.sqlite");
@@ -121,7 +107,7 @@ async fn undelivered_alerts_survive_sigkill_and_arrive_once_after_restart() {
     let cfg = dir.path().join("it.toml");
     std::fs::write(&cfg, config(&rx.url(), &storage)).unwrap();
 
-    let mut child = spawn(&cfg);
+    let mut child = child::spawn(&[], &cfg);
     let t0 = Instant::now();
     // Transitions committed and at least one delivery tried (and refused with 500).
     while outbox_keys(&storage).len() < 4 || rx.got().is_empty() {
@@ -136,7 +122,7 @@ async fn undelivered_alerts_survive_sigkill_and_arrive_once_after_restart() {
     assert!(rx.accepted().is_empty());
 
     rx.set(200);
-    let mut child = spawn(&cfg);
+    let mut child = child::spawn(&[], &cfg);
     let t0 = Instant::now();
     loop {
         let got = accepted_keys(&rx);

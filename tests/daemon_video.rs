@@ -2,6 +2,8 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod child;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
@@ -9,21 +11,6 @@ use std::time::Duration;
 use dispwatch::capture::VideoFrames;
 use dispwatch::config::Config;
 use dispwatch::pipeline::{self, StreamItem};
-
-fn have_ffmpeg() -> bool {
-    let ok = |p: &str| {
-        Command::new(p)
-            .arg("-version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if ok("ffmpeg") && ok("ffprobe") {
-        true
-    } else {
-        eprintln!("skipped: ffmpeg/ffprobe not installed (apt-get install ffmpeg)");
-        false
-    }
-}
 
 fn pixel(i: u32, x: u32, y: u32) -> u8 {
     ((x * 3 + y * 5 + i * 17) % 251) as u8
@@ -50,7 +37,7 @@ fn make_video(dir: &Path, n: u32) -> PathBuf {
 
 #[test]
 fn video_frames_decode_exactly_with_the_rate() {
-    if !have_ffmpeg() {
+    if !child::have_ffmpeg() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -68,7 +55,7 @@ fn video_frames_decode_exactly_with_the_rate() {
 
 #[test]
 fn a_killed_decoder_and_a_broken_file_are_errors_naming_ffmpeg() {
-    if !have_ffmpeg() {
+    if !child::have_ffmpeg() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -90,7 +77,7 @@ fn a_killed_decoder_and_a_broken_file_are_errors_naming_ffmpeg() {
 
 #[test]
 fn the_daemon_replays_a_video_at_its_rate_clock() {
-    if !have_ffmpeg() {
+    if !child::have_ffmpeg() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

@@ -10,6 +10,8 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod child;
+
 mod frames;
 
 use std::path::{Path, PathBuf};
@@ -373,21 +375,6 @@ async fn only_invalid_frames_for_the_stall_timeout_mark_the_source_down() {
     assert!(h.shutdown(PATIENCE).await.clean);
 }
 
-fn have_ffmpeg() -> bool {
-    let ok = |p: &str| {
-        std::process::Command::new(p)
-            .arg("-version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if ok("ffmpeg") && ok("ffprobe") {
-        true
-    } else {
-        eprintln!("skipped: ffmpeg/ffprobe not installed (apt-get install ffmpeg)");
-        false
-    }
-}
-
 /// A lossless 20 fps video of the scene, 1 s long.
 fn make_video(dir: &Path, cfg: &Config) -> PathBuf {
     let frames = dir.join("src");
@@ -475,7 +462,7 @@ async fn saw_within(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replayed_video_whose_ffmpeg_is_killed_or_whose_file_is_truncated_recovers() {
     let _serial = SERIAL.lock().await;
-    if !have_ffmpeg() {
+    if !child::have_ffmpeg() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

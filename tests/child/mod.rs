@@ -104,3 +104,19 @@ pub async fn wait_health(
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
+
+/// True when ffmpeg and ffprobe run; otherwise says the test is skipped and why.
+pub fn have_ffmpeg() -> bool {
+    let ok = |p: &str| {
+        Command::new(p)
+            .arg("-version")
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if ok("ffmpeg") && ok("ffprobe") {
+        true
+    } else {
+        eprintln!("skipped: ffmpeg/ffprobe not installed (apt-get install ffmpeg)");
+        false
+    }
+}
