@@ -27,6 +27,8 @@ pub mod config;
 pub mod mqtt;
 pub mod pipeline;
 pub mod plot;
+pub mod secret;
+pub mod section;
 pub mod store;
 pub mod synth;
 pub mod track;

@@ -255,7 +255,7 @@ async fn soak_at_4x_real_time_with_injected_faults() {
             }
             10 => mode.store(MODE_OK, Ordering::SeqCst),
             13 => {
-                let mut new = handle.config();
+                let mut new = (*handle.settings()).clone();
                 window_px = if window_px == 21 { 25 } else { 21 };
                 new.tracker.window_px = Some(window_px);
                 let report = handle.reload(new).unwrap();

@@ -25,7 +25,8 @@ use std::path::PathBuf;
 
 use serde::Deserialize;
 
-use crate::config::Secret;
+use crate::secret::Secret;
+use crate::section::{Checked, Problem};
 
 /// What a rule measures.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Deserialize)]
@@ -229,8 +230,8 @@ impl LevelConfig {
         .collect()
     }
 
-    /// The thresholds for `kind`, or `(key, message)` (keys relative to the level).
-    pub fn thresholds(&self, kind: RuleKind, scaled: bool) -> Result<Thresholds, (String, String)> {
+    /// The thresholds for `kind`, or the problem (its key relative to the level).
+    pub fn thresholds(&self, kind: RuleKind, scaled: bool) -> Result<Thresholds, Problem> {
         let families: &[(&str, &str, &'static str, bool)] = match kind {
             RuleKind::Abs | RuleKind::Component | RuleKind::PeakToPeak => &[
                 ("trigger_mm", "clear_mm", "mm", false),
@@ -256,7 +257,7 @@ impl LevelConfig {
             .filter(|k| !k.is_empty())
             .collect();
         if let Some((k, _)) = set.iter().find(|(k, _)| !allowed.contains(k)) {
-            return Err((
+            return Err(Problem::new(
                 (*k).to_string(),
                 format!(
                     "not a key of a {} rule, expected {}",
@@ -267,7 +268,7 @@ impl LevelConfig {
         }
         let get = |k: &str| set.iter().find(|(n, _)| *n == k).map(|(_, v)| *v);
         let Some(&(tk, ck, unit, in_px)) = families.iter().find(|f| get(f.0).is_some()) else {
-            return Err((
+            return Err(Problem::new(
                 families[0].0.to_string(),
                 format!(
                     "missing, expected {} (for a {} rule)",
@@ -281,7 +282,7 @@ impl LevelConfig {
             ));
         };
         if unit.starts_with("mm") && !scaled {
-            return Err((
+            return Err(Problem::new(
                 tk.to_string(),
                 "needs [scale] mm_per_px (or _x and _y) to compare mm, or use the _px key"
                     .to_string(),
@@ -289,20 +290,20 @@ impl LevelConfig {
         }
         let trigger = get(tk).unwrap_or(0.0);
         if !trigger.is_finite() || trigger.abs() > 1e9 {
-            return Err((
+            return Err(Problem::new(
                 tk.to_string(),
                 format!("{trigger} is not a finite threshold"),
             ));
         }
         let signed = kind == RuleKind::Component;
         if !signed && trigger <= 0.0 {
-            return Err((
+            return Err(Problem::new(
                 tk.to_string(),
                 format!("{trigger} is out of range, expected a value above 0 {unit}"),
             ));
         }
         if signed && trigger == 0.0 {
-            return Err((
+            return Err(Problem::new(
                 tk.to_string(),
                 "0 is out of range, expected a value above or below 0 (the sign gives the direction)"
                     .to_string(),
@@ -312,7 +313,7 @@ impl LevelConfig {
             0.0
         } else {
             let Some(c) = get(ck) else {
-                return Err((
+                return Err(Problem::new(
                     ck.to_string(),
                     format!("missing, expected a clear threshold beside {tk}"),
                 ));
@@ -333,7 +334,7 @@ impl LevelConfig {
                 } else {
                     format!("above {trigger} to 0 {unit} ({tk})")
                 };
-                return Err((
+                return Err(Problem::new(
                     ck.to_string(),
                     format!("{clear} is out of range, expected {range}"),
                 ));
@@ -362,15 +363,8 @@ fn name_problem(name: &str) -> Option<String> {
         })
 }
 
-fn range(key: String, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), (String, String)> {
-    if v.is_finite() && (lo..=hi).contains(&v) {
-        Ok(())
-    } else {
-        Err((
-            key,
-            format!("{v} is out of range, expected {lo} to {hi}{unit}"),
-        ))
-    }
+fn range(key: String, v: f64, lo: f64, hi: f64, unit: &str) -> Checked {
+    crate::section::range(&key, v, lo, hi, unit)
 }
 
 /// Checks every rule, webhook and the outbox against the targets and the scale.
@@ -381,15 +375,15 @@ pub fn check(
     targets: &[String],
     scaled: bool,
     has_reference: bool,
-) -> Result<(), (String, String)> {
+) -> Checked {
     for (i, r) in rules.iter().enumerate() {
         let at = |k: &str| format!("alarm[{i}].{k}");
         if let Some(why) = name_problem(&r.id) {
-            return Err((at("id"), why));
+            return Err(Problem::new(at("id"), why));
         }
         match (&r.target, r.kind.needs_target()) {
             (None, true) => {
-                return Err((
+                return Err(Problem::new(
                     at("target"),
                     format!(
                         "missing, a {} rule needs target = \"<name>\"",
@@ -398,7 +392,7 @@ pub fn check(
                 ))
             }
             (Some(_), false) => {
-                return Err((
+                return Err(Problem::new(
                     at("target"),
                     format!(
                         "a {} rule watches the {}, expected no target",
@@ -408,7 +402,7 @@ pub fn check(
                 ))
             }
             (Some(t), true) if !targets.contains(t) => {
-                return Err((
+                return Err(Problem::new(
                     at("target"),
                     format!("no [[target]] is named '{t}', expected one of {targets:?}"),
                 ))
@@ -420,7 +414,7 @@ pub fn check(
             .iter()
             .any(|o| o.id == r.id && subject(o) == subject(r))
         {
-            return Err((
+            return Err(Problem::new(
                 at("id"),
                 format!(
                     "id '{}' is used twice for '{}', expected unique ids",
@@ -430,19 +424,21 @@ pub fn check(
             ));
         }
         if r.kind == RuleKind::ReferenceMotion && !has_reference {
-            return Err((
+            return Err(Problem::new(
                 at("kind"),
-                "reference_motion needs reference_roi = [x, y, w, h] at the top of the config"
-                    .into(),
+                "reference_motion needs reference_roi = [x, y, w, h] at the top of the config",
             ));
         }
         match (r.kind, r.component) {
             (RuleKind::Component, None) => {
-                return Err((at("component"), "missing, expected \"dx\" or \"dy\"".into()))
+                return Err(Problem::new(
+                    at("component"),
+                    "missing, expected \"dx\" or \"dy\"",
+                ))
             }
             (RuleKind::Component | RuleKind::PeakToPeak, _) | (_, None) => {}
             (k, Some(_)) => {
-                return Err((
+                return Err(Problem::new(
                     at("component"),
                     format!("a {} rule has no component, expected none", k.name()),
                 ))
@@ -450,14 +446,17 @@ pub fn check(
         }
         match (r.kind, r.window_s) {
             (RuleKind::PeakToPeak, None) => {
-                return Err((at("window_s"), "missing, expected 0.1 to 3600 s".into()))
+                return Err(Problem::new(
+                    at("window_s"),
+                    "missing, expected 0.1 to 3600 s",
+                ))
             }
             (RuleKind::PeakToPeak | RuleKind::Rate | RuleKind::FrameDrop, Some(w)) => {
                 range(at("window_s"), w, 0.1, 3600.0, " s")?
             }
             (_, None) => {}
             (k, Some(_)) => {
-                return Err((
+                return Err(Problem::new(
                     at("window_s"),
                     format!("a {} rule has no window, expected none", k.name()),
                 ))
@@ -466,10 +465,9 @@ pub fn check(
         range(at("fire_hold_s"), r.fire_hold_s, 0.0, 86_400.0, " s")?;
         range(at("clear_hold_s"), r.clear_hold_s, 0.0, 86_400.0, " s")?;
         if r.warning.is_none() && r.alarm.is_none() {
-            return Err((
+            return Err(Problem::new(
                 at("alarm"),
-                "missing, expected a warning and/or an alarm level, e.g. alarm = { trigger_mm = 5.0, clear_mm = 4.0 }"
-                    .into(),
+                "missing, expected a warning and/or an alarm level, e.g. alarm = { trigger_mm = 5.0, clear_mm = 4.0 }",
             ));
         }
         let mut found = Vec::new();
@@ -477,19 +475,19 @@ pub fn check(
             if let Some(l) = lvl {
                 let t = l
                     .thresholds(r.kind, scaled)
-                    .map_err(|(k, m)| (at(&format!("{name}.{k}")), m))?;
+                    .map_err(|p| Problem::new(at(&format!("{name}.{}", p.key)), p.message))?;
                 found.push(t);
             }
         }
         if let [w, a] = found[..] {
             if w.unit != a.unit || w.trigger.signum() != a.trigger.signum() {
-                return Err((
+                return Err(Problem::new(
                     at("alarm"),
-                    "warning and alarm must use the same unit and direction".into(),
+                    "warning and alarm must use the same unit and direction",
                 ));
             }
             if w.trigger.abs() > a.trigger.abs() {
-                return Err((
+                return Err(Problem::new(
                     at("warning"),
                     format!(
                         "warning triggers at {} {}, beyond the alarm's {}: expected warning nearer to zero",
@@ -502,17 +500,17 @@ pub fn check(
     for (i, w) in webhooks.iter().enumerate() {
         let at = |k: &str| format!("webhook[{i}].{k}");
         if let Some(why) = name_problem(&w.name) {
-            return Err((at("name"), why));
+            return Err(Problem::new(at("name"), why));
         }
         if webhooks[..i].iter().any(|o| o.name == w.name) {
-            return Err((
+            return Err(Problem::new(
                 at("name"),
                 format!("name '{}' is used twice, expected unique names", w.name),
             ));
         }
         let scheme_ok = w.url.starts_with("http://") || w.url.starts_with("https://");
         if !scheme_ok || w.url.len() < 10 {
-            return Err((
+            return Err(Problem::new(
                 at("url"),
                 format!("'{}' is not an http:// or https:// URL", w.url),
             ));
@@ -520,13 +518,13 @@ pub fn check(
         range(at("timeout_s"), w.timeout_s, 0.05, 600.0, " s")?;
         range(at("group_window_s"), w.group_window_s, 0.0, 3600.0, " s")?;
         if w.secret.is_some() && w.secret_file.is_some() {
-            return Err((
+            return Err(Problem::new(
                 at("secret_file"),
-                "give either secret or secret_file, not both".into(),
+                "give either secret or secret_file, not both",
             ));
         }
         if w.secret.as_ref().is_some_and(|s| s.expose().is_empty()) {
-            return Err((at("secret"), "expected a non-empty secret".into()));
+            return Err(Problem::new(at("secret"), "expected a non-empty secret"));
         }
     }
     range(

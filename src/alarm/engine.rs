@@ -208,7 +208,7 @@ impl Engine {
                 let Some(cfg) = cfg else { continue };
                 let t = cfg
                     .thresholds(r.kind, scale.is_some())
-                    .map_err(|(k, m)| err(format!("{}.{k}: {m}", level.name())))?;
+                    .map_err(|p| err(format!("{}.{}: {}", level.name(), p.key, p.message)))?;
                 unit = t.unit;
                 in_px = t.in_px || kind_unit_is_px(t.unit);
                 levels.push(LevelSlot {

@@ -40,7 +40,7 @@ use super::config::WebhookConfig;
 use super::fingerprint::hex;
 use super::sink::DeliveryFuture;
 use super::{Delivery, Sink, Transition};
-use crate::config::Secret;
+use crate::secret::Secret;
 
 /// Why a webhook sink cannot be built.
 #[derive(Debug, thiserror::Error)]

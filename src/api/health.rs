@@ -72,7 +72,6 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
         } else {
             "ok"
         };
-    let cfg = h.config();
     let stats = state.stream_stats();
     let store = state.store().map(|s| s.stats());
     // A failing disk does not stop monitoring, but it is not "ok" either.
@@ -96,7 +95,7 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
         }),
         None => json!({
             "state": "memory",
-            "path": cfg.storage.path,
+            "path": state.storage_path(),
             "history_samples_per_target": state.history().capacity(),
         }),
     };

@@ -17,6 +17,7 @@ mod listener;
 mod metrics;
 mod openapi;
 pub mod query;
+pub mod settings;
 mod snapshot;
 mod stream;
 mod targets;
@@ -37,10 +38,11 @@ pub use error::ApiError;
 pub use history::{downsample, History, HistoryPoint};
 pub use listener::CappedListener;
 pub use openapi::document as openapi_document;
+pub use settings::ServerSection;
 
 use crate::alarm::AlarmsHandle;
-use crate::config::{Secret, ServerSection};
 use crate::pipeline::Handle;
+use crate::secret::Secret;
 
 /// Samples kept per target for `/history` (10 minutes at 60 samples/s).
 pub const HISTORY_CAPACITY: usize = 36_000;
@@ -90,6 +92,8 @@ struct Shared {
     alarms: std::sync::OnceLock<AlarmsHandle>,
     /// The history on disk, when one is attached ([`ApiState::with_store`]).
     store: std::sync::OnceLock<crate::store::StoreHandle>,
+    /// `[storage] path` as configured, shown by health when no store is attached.
+    storage_path: std::sync::OnceLock<std::path::PathBuf>,
 }
 
 /// What the handlers share; cheap to clone.
@@ -119,6 +123,7 @@ impl ApiState {
                 mqtt: std::sync::OnceLock::new(),
                 alarms: std::sync::OnceLock::new(),
                 store: std::sync::OnceLock::new(),
+                storage_path: std::sync::OnceLock::new(),
             }),
         }
     }
@@ -132,6 +137,19 @@ impl ApiState {
 
     pub(crate) fn alarms(&self) -> Option<&AlarmsHandle> {
         self.inner.alarms.get()
+    }
+
+    /// Shows `[storage] path` in health when no store is attached (storage disabled or
+    /// failed to open). Only the first call takes effect.
+    pub fn with_storage_path(self, path: Option<std::path::PathBuf>) -> Self {
+        if let Some(p) = path {
+            let _ = self.inner.storage_path.set(p);
+        }
+        self
+    }
+
+    pub(crate) fn storage_path(&self) -> Option<&std::path::PathBuf> {
+        self.inner.storage_path.get()
     }
 
     /// Serves history from `store` (the in-memory window stays as the fallback) and shows

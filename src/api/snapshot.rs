@@ -73,7 +73,7 @@ pub(crate) fn render(state: &ApiState) -> Option<RgbImage> {
     let h = state.handle();
     let frame = h.latest_frame().borrow().clone()?;
     let batch = h.latest().borrow().clone();
-    let cfg = h.config();
+    let cfg = h.settings();
     let mut img = to_rgb(&frame.frame);
     if let Some(r) = cfg.reference_roi {
         rect(

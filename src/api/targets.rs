@@ -12,7 +12,7 @@ use super::ApiState;
 use super::query::history_params;
 
 fn units(state: &ApiState) -> (&'static str, Option<(f64, f64)>) {
-    match state.handle().config().scale.factors() {
+    match state.handle().settings().scale.factors() {
         Some(f) => ("mm", Some(f)),
         None => ("px", None),
     }
@@ -34,7 +34,7 @@ fn latest_of(state: &ApiState, i: usize) -> Value {
 }
 
 pub(crate) async fn list(State(state): State<ApiState>) -> Json<Value> {
-    let cfg = state.handle().config();
+    let cfg = state.handle().settings();
     let (unit, scale) = units(&state);
     let targets: Vec<Value> = cfg
         .targets

@@ -1,10 +1,12 @@
-//! What a source is asked to do: the `[source]` section of the config (parsed by
-//! [`crate::config`], which re-exports these types). Kept here so the arrows point one way:
-//! config uses capture, capture never uses config.
+//! What a source is asked to do: the `[source]` section of the config, checked here
+//! ([`SourceConfig::check`]); `config` parses it and re-exports these types. Kept here so the
+//! arrows point one way: config uses capture, capture never uses config.
 
 use std::path::PathBuf;
 
 use serde::Deserialize;
+
+use crate::section::{range, Checked, Problem};
 
 /// How fast a replayed or generated source delivers frames.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
@@ -45,6 +47,69 @@ impl SourceConfig {
             SourceConfig::Synthetic(s) => Some((s.width_px, s.height_px)),
             SourceConfig::V4l2(v) => Some((v.width_px, v.height_px)),
             SourceConfig::Replay(_) => None,
+        }
+    }
+
+    /// Every range of `[source]` that needs no other section (`amplitude_mm` needs `[scale]`:
+    /// `config` checks it).
+    pub fn check(&self) -> Checked {
+        match self {
+            SourceConfig::Synthetic(s) => {
+                range("source.width_px", s.width_px as f64, 16.0, 8192.0, " px")?;
+                range("source.height_px", s.height_px as f64, 16.0, 8192.0, " px")?;
+                range("source.fps", s.fps, 0.1, 10000.0, " frames/s")?;
+                range("source.amplitude_px", s.amplitude_px, 0.0, 100.0, " px")?;
+                range(
+                    "source.frequency_hz",
+                    s.frequency_hz,
+                    0.0,
+                    s.fps / 2.0,
+                    " Hz (0 to fps/2)",
+                )?;
+                range(
+                    "source.direction_deg",
+                    s.direction_deg,
+                    -360.0,
+                    360.0,
+                    " degrees",
+                )?;
+                range(
+                    "source.phase_step_deg",
+                    s.phase_step_deg,
+                    -360.0,
+                    360.0,
+                    " degrees",
+                )?;
+                range("source.shake_px", s.shake_px, 0.0, 50.0, " px")?;
+                range(
+                    "source.noise_sigma",
+                    s.noise_sigma,
+                    0.0,
+                    64.0,
+                    " grey levels",
+                )
+            }
+            SourceConfig::Replay(r) => {
+                if r.path.as_os_str().is_empty() {
+                    return Err(Problem::new(
+                        "source.path",
+                        "expected a folder or video file",
+                    ));
+                }
+                match r.fps {
+                    Some(f) => range("source.fps", f, 0.1, 10000.0, " frames/s"),
+                    None => Ok(()),
+                }
+            }
+            SourceConfig::V4l2(v) => {
+                range("source.width_px", v.width_px as f64, 16.0, 8192.0, " px")?;
+                range("source.height_px", v.height_px as f64, 16.0, 8192.0, " px")?;
+                range("source.fps", v.fps, 0.1, 1000.0, " frames/s")?;
+                range("source.buffers", v.buffers as f64, 2.0, 32.0, "")?;
+                crate::capture::pixel_format::FormatChoice::parse(&v.pixel_format)
+                    .map(|_| ())
+                    .map_err(|e| Problem::new("source.pixel_format", e))
+            }
         }
     }
 }

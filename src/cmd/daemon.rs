@@ -65,6 +65,9 @@ pub struct CheckConfigArgs {
 pub enum DaemonError {
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// A section's value that can only be checked at start (a token file).
+    #[error("config {0}")]
+    Setting(#[from] crate::section::Problem),
     #[error(transparent)]
     Pipeline(#[from] PipelineError),
     #[error("[mqtt] {0}")]
@@ -86,7 +89,10 @@ impl DaemonError {
     pub fn exit_code(&self) -> i32 {
         match self {
             // Every MQTT start error is a config problem (unreadable or bad file, bad key).
-            DaemonError::Config(_) | DaemonError::Webhook(_) | DaemonError::Mqtt(_) => 78,
+            DaemonError::Config(_)
+            | DaemonError::Setting(_)
+            | DaemonError::Webhook(_)
+            | DaemonError::Mqtt(_) => 78,
             _ => 1,
         }
     }

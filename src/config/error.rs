@@ -22,6 +22,17 @@ pub enum ConfigError {
 }
 
 impl ConfigError {
+    /// A section's problem, located in `text` (the problem's own span, else its key's line).
+    pub fn from_problem(p: crate::section::Problem, text: &str, origin: &str) -> Self {
+        let span = p.span.or_else(|| locate(text, &KeyPath::parse(&p.key)));
+        ConfigError::Invalid {
+            origin: origin.to_string(),
+            line: span.map(|s| line_of(text, s.start)),
+            key: p.key,
+            message: p.message,
+        }
+    }
+
     /// The dotted key path of an `Invalid` error.
     pub fn key(&self) -> Option<&str> {
         match self {
@@ -147,6 +158,45 @@ pub fn locate(text: &str, path: &KeyPath) -> Option<Range<usize>> {
     best
 }
 
+/// The entry of the table at `table` whose value serde described as `unexpected` (the part
+/// of an `invalid type: ...` / `invalid value: ...` message before `, expected`), with the
+/// span of its key. Internally tagged tables (`[source]`) are buffered by serde, so its
+/// errors carry only the table's span: this finds the key to name.
+pub fn entry_with_value(
+    text: &str,
+    table: &KeyPath,
+    unexpected: &str,
+) -> Option<(String, Range<usize>)> {
+    let doc = toml_edit::ImDocument::parse(text).ok()?;
+    let mut item = doc.as_item();
+    for seg in &table.0 {
+        item = match seg {
+            Seg::Key(k) => item.get(k.as_str())?,
+            Seg::Index(i) => item.get(*i)?,
+        };
+    }
+    let t = item.as_table_like()?;
+    let matches = |v: &toml_edit::Item| -> bool {
+        let Some(v) = v.as_value() else {
+            return false;
+        };
+        match v {
+            toml_edit::Value::String(s) => unexpected == format!("string {:?}", s.value()),
+            toml_edit::Value::Integer(n) => unexpected == format!("integer `{}`", n.value()),
+            toml_edit::Value::Float(f) => unexpected
+                .strip_prefix("floating point `")
+                .is_some_and(|r| r.trim_end_matches('`').parse::<f64>().ok() == Some(*f.value())),
+            toml_edit::Value::Boolean(b) => unexpected == format!("boolean `{}`", b.value()),
+            toml_edit::Value::Array(_) => unexpected == "sequence",
+            toml_edit::Value::InlineTable(_) => unexpected == "map",
+            toml_edit::Value::Datetime(_) => false,
+        }
+    };
+    let (k, _) = t.iter().find(|(_, v)| matches(v))?;
+    let span = t.key(k).and_then(|key| key.span())?;
+    Some((k.to_string(), span))
+}
+
 /// Key path of the innermost table or key whose span contains `at` (used to name the key of a
 /// serde error, which only carries a span).
 pub fn key_at(text: &str, at: Range<usize>) -> KeyPath {
@@ -249,6 +299,17 @@ mod tests {
         // A missing key falls back to its table.
         let span = locate(DOC, &KeyPath::parse("target[1].nope")).unwrap();
         assert_eq!(line_of(DOC, span.start), 7);
+    }
+
+    #[test]
+    fn a_bad_value_names_its_entry() {
+        let doc = "[s]\nkind = \"x\"\nfps = \"thirty\"\nn = -1\n";
+        let (k, span) = entry_with_value(doc, &KeyPath::parse("s"), "string \"thirty\"").unwrap();
+        assert_eq!(k, "fps");
+        assert_eq!(line_of(doc, span.start), 3);
+        let (k, _) = entry_with_value(doc, &KeyPath::parse("s"), "integer `-1`").unwrap();
+        assert_eq!(k, "n");
+        assert!(entry_with_value(doc, &KeyPath::parse("s"), "string \"none\"").is_none());
     }
 
     #[test]

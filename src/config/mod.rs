@@ -1,29 +1,42 @@
-//! The daemon's TOML config: source, targets, tracker parameters, scale, pipeline, server,
-//! storage, alarm rules, webhooks and the alarm outbox.
+//! The daemon's TOML config: one struct of sections, each owned and checked by the module that
+//! reads it (`[source]` capture, `[pipeline]` `[tracker]` `[scale]` `[[target]]` pipeline,
+//! `[server]` api, `[storage]` store, `[[alarm]]` `[[webhook]]` `[outbox]` alarm, `[mqtt]`
+//! mqtt). This module parses, keeps the spans, and checks only the rules that cross sections
+//! (a region fits the frame, target names against MQTT topic levels and the health rules,
+//! `_mm` keys need a scale, alarm targets exist).
 //!
-//! Unknown keys are errors. Every error names the file, the key, the line and what was
-//! expected ([`ConfigError`]); `main` turns it into exit code 78. The demo config is embedded
-//! ([`Config::demo`]) so `dispwatch demo` needs no file.
+//! Unknown keys are errors. Every error names the file, the innermost key, its line and what
+//! was expected ([`ConfigError`]); `main` turns it into exit code 78. The demo config is
+//! embedded ([`Config::demo`]) so `dispwatch demo` needs no file.
 
 mod error;
 
-use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::Deserialize;
 
+pub use crate::alarm::config::{OutboxConfig, RuleConfig, WebhookConfig};
+pub use crate::api::settings::ServerSection;
 pub use crate::capture::settings::{Pace, ReplayConfig, SourceConfig, SyntheticConfig, V4l2Config};
+pub use crate::mqtt::MqttSection;
+pub use crate::pipeline::settings::{
+    DropPolicy, PipelineSection, ScaleSection, Settings, TargetConfig, TrackerSection,
+};
+pub use crate::secret::Secret;
+pub use crate::section::Problem;
+pub use crate::store::settings::StorageSection;
 pub use error::{ConfigError, KeyPath, Seg};
 
-use crate::track::{Roi, TrackError, TrackParams};
+use crate::pipeline::settings::roi_of;
+use crate::track::{Roi, TrackParams};
 
 /// The text of `config/demo.toml`, compiled in.
 pub const DEMO_TOML: &str = include_str!("../../config/demo.toml");
 
-/// A whole config file, checked.
 /// Target names that alarm transitions of the health rules use (`Transition::target`).
 const RESERVED_TARGET_NAMES: [&str; 3] = ["source", "reference", "unit"];
 
+/// A whole config file, checked.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
@@ -50,367 +63,35 @@ pub struct Config {
     pub storage: StorageSection,
     /// `[[alarm]]` rules (see [`crate::alarm::config`]).
     #[serde(default, rename = "alarm")]
-    pub alarms: Vec<crate::alarm::config::RuleConfig>,
+    pub alarms: Vec<RuleConfig>,
     /// `[[webhook]]` receivers of alarm transitions.
     #[serde(default, rename = "webhook")]
-    pub webhooks: Vec<crate::alarm::config::WebhookConfig>,
+    pub webhooks: Vec<WebhookConfig>,
     /// `[outbox]`: bound and retry backoff of undelivered alarm transitions.
     #[serde(default)]
-    pub outbox: crate::alarm::config::OutboxConfig,
+    pub outbox: OutboxConfig,
     /// `[mqtt]`: samples, alarms and status to a broker; absent = no MQTT output.
     #[serde(default)]
-    pub mqtt: Option<crate::mqtt::MqttSection>,
+    pub mqtt: Option<MqttSection>,
 }
 
-/// One `[[target]]`.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TargetConfig {
-    /// Unique, non-empty name (used in samples, logs and the API).
-    pub name: String,
-    /// Region of interest `[x, y, w, h]`, px in the frame.
-    pub roi: [u32; 4],
-}
-
-impl TargetConfig {
-    /// The region as the tracker's type.
-    pub fn roi(&self) -> Roi {
-        roi_of(self.roi)
-    }
-}
-
-fn roi_of(r: [u32; 4]) -> Roi {
-    Roi {
-        x: r[0],
-        y: r[1],
-        w: r[2],
-        h: r[3],
-    }
-}
-
-/// `[tracker]`: every key maps onto the [`TrackParams`] field of the same name; missing keys
-/// keep the default.
-#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrackerSection {
-    pub method: Option<String>,
-    pub gradient: Option<String>,
-    pub interp: Option<String>,
-    pub features: Option<String>,
-    pub smooth_sigma_px: Option<f32>,
-    pub window_px: Option<u32>,
-    pub max_levels: Option<u32>,
-    pub max_points: Option<u32>,
-    pub min_distance_px: Option<f32>,
-    pub harris_k: Option<f32>,
-    pub tolerance_px: Option<f32>,
-    pub max_iterations: Option<u32>,
-    pub min_zncc: Option<f32>,
-    pub ok_zncc: Option<f32>,
-    pub inlier_px: Option<f32>,
-    pub min_inlier_share: Option<f32>,
-    pub fb_max_px: Option<f32>,
-    pub search_radius_px: Option<u32>,
-    pub crosscheck_px: Option<f32>,
-}
-
-impl TrackerSection {
-    /// The parameters, or the key that is wrong and why.
-    pub fn params(&self) -> Result<TrackParams, (String, String)> {
-        fn named<T: std::str::FromStr<Err = String>>(
-            v: &Option<String>,
-            key: &str,
-            slot: &mut T,
-        ) -> Result<(), (String, String)> {
-            if let Some(s) = v {
-                *slot = s
-                    .parse()
-                    .map_err(|e: String| (format!("tracker.{key}"), e))?;
-            }
-            Ok(())
-        }
-        let mut p = TrackParams::default();
-        named(&self.method, "method", &mut p.method)?;
-        named(&self.gradient, "gradient", &mut p.gradient)?;
-        named(&self.interp, "interp", &mut p.interp)?;
-        named(&self.features, "features", &mut p.features)?;
-        macro_rules! copy {
-            ($($f:ident),+) => { $(if let Some(v) = self.$f { p.$f = v; })+ };
-        }
-        copy!(
-            smooth_sigma_px,
-            window_px,
-            max_levels,
-            max_points,
-            min_distance_px,
-            harris_k,
-            tolerance_px,
-            max_iterations,
-            min_zncc,
-            ok_zncc,
-            inlier_px,
-            min_inlier_share,
-            fb_max_px,
-            search_radius_px,
-            crosscheck_px
-        );
-        p.validate().map_err(|e| match e {
-            TrackError::BadParam {
-                name,
-                value,
-                expected,
-            } => (
-                format!("tracker.{name}"),
-                format!("{value} is out of range, expected {expected}"),
-            ),
-            other => ("tracker".to_string(), other.to_string()),
-        })?;
-        Ok(p)
-    }
-}
-
-/// `[scale]`: pixel to millimetre factors (SF = Z/f = D/d, from the calibration).
-#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ScaleSection {
-    /// Both axes, mm/px (when the per-axis keys are not given).
-    pub mm_per_px: Option<f64>,
-    /// Horizontal, mm/px.
-    pub mm_per_px_x: Option<f64>,
-    /// Vertical, mm/px.
-    pub mm_per_px_y: Option<f64>,
-}
-
-impl ScaleSection {
-    /// `(x, y)` mm/px, or `None` when no scale is configured (samples then carry px only).
-    pub fn factors(&self) -> Option<(f64, f64)> {
-        let x = self.mm_per_px_x.or(self.mm_per_px)?;
-        let y = self.mm_per_px_y.or(self.mm_per_px)?;
-        Some((x, y))
-    }
-}
-
-/// What the ring buffer does when the tracker falls behind.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum DropPolicy {
-    /// Evict the oldest waiting frame (a live camera: stay current, count the drop).
-    #[default]
-    DropOldest,
-    /// Make the source wait (replays that must track every frame).
-    Block,
-}
-
-impl DropPolicy {
-    /// The config spelling.
-    pub fn name(self) -> &'static str {
-        match self {
-            DropPolicy::DropOldest => "drop-oldest",
-            DropPolicy::Block => "block",
+/// What the pipeline reads of a checked config.
+impl From<&Config> for Settings {
+    fn from(c: &Config) -> Self {
+        Settings {
+            source: c.source.clone(),
+            targets: c.targets.clone(),
+            reference_roi: c.reference_roi,
+            tracker: c.tracker.clone(),
+            scale: c.scale.clone(),
+            pipeline: c.pipeline.clone(),
         }
     }
 }
 
-/// `[pipeline]`.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PipelineSection {
-    /// Frames the ring buffer holds between capture and tracker (1 to 1024).
-    pub ring_capacity: usize,
-    /// `drop-oldest` or `block`.
-    pub drop_policy: DropPolicy,
-    /// Sample batches the broadcast keeps for slow subscribers (1 to 65536).
-    pub broadcast_capacity: usize,
-    /// A source that delivers no frame for this long is marked down and reopened, s.
-    pub stall_timeout_s: f64,
-    /// First retry delay after a source failure, s (doubles each failure).
-    pub retry_initial_s: f64,
-    /// Cap of the retry delay, s.
-    pub retry_max_s: f64,
-    /// Choose feature points again when a target has been lost this many frames in a row
-    /// (0 = never). The displacement carries on from the target's last good value.
-    pub reselect_after_lost_frames: u32,
-    /// How long shutdown waits for the threads, s, before the process exits anyway.
-    pub shutdown_deadline_s: f64,
-    /// `SCHED_FIFO` priority of the capture and tracker threads, 1 to 99, or 0 for the
-    /// default scheduler. Keeps the latency tail short on a busy unit; needs CAP_SYS_NICE
-    /// or `LimitRTPRIO=` (see `systemd/dispwatch.service`).
-    pub realtime_priority: u8,
-}
-
-impl Default for PipelineSection {
-    fn default() -> Self {
-        Self {
-            ring_capacity: 8,
-            drop_policy: DropPolicy::DropOldest,
-            broadcast_capacity: 1024,
-            stall_timeout_s: 5.0,
-            retry_initial_s: 0.5,
-            retry_max_s: 30.0,
-            reselect_after_lost_frames: 0,
-            shutdown_deadline_s: 5.0,
-            realtime_priority: 0,
-        }
-    }
-}
-
-/// A secret from the config (the API token). Its `Debug` never shows the value, so logging
-/// a config does not leak it.
-#[derive(Clone, PartialEq, Eq, Deserialize)]
-#[serde(transparent)]
-pub struct Secret(String);
-
-impl Secret {
-    /// Wraps a value (tests, and tokens read from a file).
-    pub fn new(value: impl Into<String>) -> Self {
-        Self(value.into())
-    }
-
-    /// The value itself; compare it in constant time and never log it.
-    pub fn expose(&self) -> &str {
-        &self.0
-    }
-}
-
-impl std::fmt::Debug for Secret {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("Secret(***)")
-    }
-}
-
-/// `[server]`: the HTTP API.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ServerSection {
-    /// Address of the HTTP API (127.0.0.1 by default; binding elsewhere is a choice).
-    pub listen: SocketAddr,
-    /// Bearer token every endpoint but health requires; none = no authentication.
-    pub token: Option<Secret>,
-    /// File holding the token (first line, trimmed), e.g. a systemd credential
-    /// (`$CREDENTIALS_DIRECTORY/dispwatch-token`). Not together with `token`.
-    pub token_file: Option<PathBuf>,
-    /// Open HTTP connections at most (1 to 65536); more wait to be accepted.
-    pub max_connections: usize,
-    /// WebSocket stream clients at most (1 to 4096); more get 503.
-    pub max_ws_clients: usize,
-    /// Time a request may take before it gets 503, s (WebSocket streams are not bound by it).
-    pub request_timeout_s: f64,
-    /// Time a client has to send a request's whole head (request line and headers), s; a
-    /// client that trickles or sends nothing is disconnected then (0.1 to 3600).
-    pub header_read_timeout_s: f64,
-    /// A stream client behind (lagging) longer than this is closed, s.
-    pub ws_max_behind_s: f64,
-    /// Kernel send buffer per connection, bytes (4096 to 16777216): what a client that stops
-    /// reading can hide before it counts as behind.
-    pub send_buffer_bytes: u32,
-    /// Origins allowed by CORS (`https://host:port`, or `*`); empty = CORS off.
-    pub cors_origins: Vec<String>,
-}
-
-impl Default for ServerSection {
-    fn default() -> Self {
-        Self {
-            listen: SocketAddr::from(([127, 0, 0, 1], 8080)),
-            token: None,
-            token_file: None,
-            max_connections: 256,
-            max_ws_clients: 32,
-            request_timeout_s: 10.0,
-            header_read_timeout_s: 10.0,
-            ws_max_behind_s: 5.0,
-            send_buffer_bytes: 128 * 1024,
-            cors_origins: Vec::new(),
-        }
-    }
-}
-
-impl ServerSection {
-    /// The token in effect: `token`, or the first line of `token_file`; `None` without either.
-    pub fn load_token(&self) -> Result<Option<Secret>, ConfigError> {
-        if let Some(t) = &self.token {
-            return Ok(Some(t.clone()));
-        }
-        let Some(path) = &self.token_file else {
-            return Ok(None);
-        };
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Unreadable {
-            path: path.clone(),
-            reason: e.to_string(),
-        })?;
-        let token = text.lines().next().unwrap_or("").trim();
-        if token.is_empty() {
-            return Err(ConfigError::Unreadable {
-                path: path.clone(),
-                reason: "the token file is empty".into(),
-            });
-        }
-        Ok(Some(Secret::new(token)))
-    }
-}
-
-/// `[storage]`: the history on disk (`history.sqlite` in `path`).
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct StorageSection {
-    /// Folder for history and state. Default: `$STATE_DIRECTORY` (set by systemd's
-    /// StateDirectory=), else `/var/lib/dispwatch`. A leading `$TMPDIR` is the system temp
-    /// folder (the demo uses `$TMPDIR/dispwatch-demo`).
-    pub path: Option<PathBuf>,
-    /// Keep samples on disk; `false` keeps only the in-memory window of the API.
-    pub enabled: bool,
-    /// Raw samples are kept this long, days (then only their minute rollups).
-    pub raw_retention_days: f64,
-    /// Minute rollups and alarm transitions are kept this long, days.
-    pub rollup_retention_days: f64,
-    /// Samples are committed at least this often, ms: a killed process loses at most this
-    /// much (or `batch_max_samples`).
-    pub batch_ms: u64,
-    /// Samples are committed as soon as this many wait.
-    pub batch_max_samples: usize,
-    /// Sample batches (frames) queued between the stream and the writer; more are dropped
-    /// and counted.
-    pub channel_capacity: usize,
-    /// Samples kept in memory while the disk is full or failing (about 200 bytes each);
-    /// beyond, the oldest are dropped and counted.
-    pub backlog_max_samples: usize,
-    /// A failing disk is tried again this often, s.
-    pub retry_s: f64,
-}
-
-impl Default for StorageSection {
-    fn default() -> Self {
-        Self {
-            path: None,
-            enabled: true,
-            raw_retention_days: 7.0,
-            rollup_retention_days: 3650.0,
-            batch_ms: 100,
-            batch_max_samples: 1000,
-            channel_capacity: 4096,
-            backlog_max_samples: 500_000,
-            retry_s: 5.0,
-        }
-    }
-}
-
-impl StorageSection {
-    /// The folder in effect (see `path`).
-    pub fn dir(&self) -> PathBuf {
-        match &self.path {
-            Some(p) => match p.strip_prefix("$TMPDIR") {
-                Ok(rest) => std::env::temp_dir().join(rest),
-                Err(_) => p.clone(),
-            },
-            None => std::env::var_os("STATE_DIRECTORY")
-                .filter(|v| !v.is_empty())
-                // systemd passes a colon-separated list when there are several.
-                .and_then(|v| {
-                    v.to_str()
-                        .and_then(|s| s.split(':').next())
-                        .map(PathBuf::from)
-                })
-                .unwrap_or_else(|| PathBuf::from("/var/lib/dispwatch")),
-        }
+impl From<Config> for Settings {
+    fn from(c: Config) -> Self {
+        Settings::from(&c)
     }
 }
 
@@ -451,17 +132,14 @@ impl Config {
     /// Parses and checks config text; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let cfg: Config = toml::from_str(text).map_err(|e| from_toml(text, origin, &e))?;
-        cfg.check().map_err(|(key, message)| {
-            let path = KeyPath::parse(&key);
-            let line = error::locate(text, &path).map(|s| error::line_of(text, s.start));
-            ConfigError::Invalid {
-                origin: origin.to_string(),
-                key,
-                line,
-                message,
-            }
-        })?;
+        cfg.check()
+            .map_err(|p| ConfigError::from_problem(p, text, origin))?;
         Ok(cfg)
+    }
+
+    /// What the pipeline reads of this config.
+    pub fn pipeline_settings(&self) -> Settings {
+        Settings::from(self)
     }
 
     /// The tracker parameters (checked by [`Config::parse`]).
@@ -486,88 +164,84 @@ impl Config {
         self.reference_roi.map(roi_of)
     }
 
-    /// Every range and cross-field rule; the error is `(key path, message)`.
-    fn check(&self) -> Result<(), (String, String)> {
-        fn range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), (String, String)> {
-            if v.is_finite() && (lo..=hi).contains(&v) {
-                Ok(())
-            } else {
-                Err((
-                    key.to_string(),
-                    format!("{v} is out of range, expected {lo} to {hi}{unit}"),
-                ))
+    /// The keys of sections outside the pipeline that differ between `self` and `new`: a
+    /// reload (SIGHUP) cannot apply them, they take effect at the next start.
+    pub fn restart_only_changes(&self, new: &Config) -> Vec<&'static str> {
+        let mut keys = Vec::new();
+        if self.server != new.server {
+            keys.push("server");
+        }
+        if self.storage != new.storage {
+            keys.push("storage");
+        }
+        if self.mqtt != new.mqtt {
+            keys.push("mqtt");
+        }
+        if self.alarms != new.alarms || self.webhooks != new.webhooks || self.outbox != new.outbox {
+            keys.push("alarm");
+        }
+        keys
+    }
+
+    /// Each section's own check first (so an error names the innermost key, e.g.
+    /// `source.width_px` rather than a region that no longer fits), then the rules that
+    /// cross sections.
+    fn check(&self) -> Result<(), Problem> {
+        if let Some(u) = &self.unit {
+            if let Some(why) = unit_name_problem(u) {
+                return Err(Problem::new("unit", why));
             }
         }
-        self.tracker.params()?;
+        self.source.check()?;
+        self.tracker.check()?;
+        self.scale.check()?;
+        self.pipeline.check()?;
+        self.server.check()?;
+        self.storage.check()?;
         if let Some(m) = &self.mqtt {
             m.check()?;
         }
-        if let Some(u) = &self.unit {
-            if let Some(why) = unit_name_problem(u) {
-                return Err(("unit".into(), why));
-            }
-        }
-        for (key, v) in [
-            ("scale.mm_per_px", self.scale.mm_per_px),
-            ("scale.mm_per_px_x", self.scale.mm_per_px_x),
-            ("scale.mm_per_px_y", self.scale.mm_per_px_y),
-        ] {
-            if let Some(v) = v {
-                if !(v.is_finite() && v > 0.0 && v <= 1e6) {
-                    return Err((
-                        key.into(),
-                        format!("{v} is out of range, expected a positive mm/px factor"),
-                    ));
-                }
-            }
-        }
+        self.check_targets()?;
+        self.check_source_scale()?;
+        crate::alarm::config::check(
+            &self.alarms,
+            &self.webhooks,
+            &self.outbox,
+            &self
+                .targets
+                .iter()
+                .map(|t| t.name.clone())
+                .collect::<Vec<_>>(),
+            self.scale.factors().is_some(),
+            self.reference_roi.is_some(),
+        )
+    }
+
+    /// Targets against each other, the health rules' names, MQTT topic levels and the frame.
+    fn check_targets(&self) -> Result<(), Problem> {
         if self.targets.is_empty() {
-            return Err((
-                "target".into(),
-                "no [[target]] given, expected at least one (name = \"...\", roi = [x, y, w, h])"
-                    .into(),
+            return Err(Problem::new(
+                "target",
+                "no [[target]] given, expected at least one (name = \"...\", roi = [x, y, w, h])",
             ));
         }
         if self.targets.len() > 256 {
-            return Err(("target".into(), "more than 256 targets".into()));
+            return Err(Problem::new("target", "more than 256 targets"));
         }
-        let size = self.source.frame_size();
-        let check_roi = |key: String, r: [u32; 4]| -> Result<(), (String, String)> {
-            if r[2] < 8 || r[3] < 8 {
-                return Err((
-                    key,
-                    format!(
-                        "region {:?} is too small, expected width and height of at least 8 px",
-                        r
-                    ),
-                ));
-            }
-            if let Some((w, h)) = size {
-                if !roi_of(r).fits(w as usize, h as usize) {
-                    return Err((
-                        key,
-                        format!("region {r:?} does not fit in the {w}x{h} frame of [source]"),
-                    ));
-                }
-            }
-            Ok(())
-        };
         for (i, t) in self.targets.iter().enumerate() {
+            let key = format!("target[{i}].name");
             if t.name.trim().is_empty() {
-                return Err((
-                    format!("target[{i}].name"),
-                    "expected a non-empty name".into(),
-                ));
+                return Err(Problem::new(key, "expected a non-empty name"));
             }
             if self.targets[..i].iter().any(|o| o.name == t.name) {
-                return Err((
-                    format!("target[{i}].name"),
+                return Err(Problem::new(
+                    key,
                     format!("name '{}' is used twice, expected unique names", t.name),
                 ));
             }
             if RESERVED_TARGET_NAMES.contains(&t.name.as_str()) {
-                return Err((
-                    format!("target[{i}].name"),
+                return Err(Problem::new(
+                    key,
                     format!(
                         "'{}' names the health rules' transitions (source, reference, unit), expected another name",
                         t.name
@@ -580,8 +254,8 @@ impl Config {
                     .iter()
                     .find(|o| crate::mqtt::topics::level(&o.name) == level)
                 {
-                    return Err((
-                        format!("target[{i}].name"),
+                    return Err(Problem::new(
+                        key,
                         format!(
                             "'{}' and '{}' share the MQTT topic level '{level}' ('/', '+', '#' become '_'), expected names that differ there",
                             o.name, t.name
@@ -589,245 +263,54 @@ impl Config {
                     ));
                 }
             }
-            check_roi(format!("target[{i}].roi"), t.roi)?;
+            self.check_roi(format!("target[{i}].roi"), t.roi)?;
         }
         if let Some(r) = self.reference_roi {
-            check_roi("reference_roi".into(), r)?;
+            self.check_roi("reference_roi".into(), r)?;
         }
-        crate::alarm::config::check(
-            &self.alarms,
-            &self.webhooks,
-            &self.outbox,
-            &self
-                .targets
-                .iter()
-                .map(|t| t.name.clone())
-                .collect::<Vec<_>>(),
-            self.scale.factors().is_some(),
-            self.reference_roi.is_some(),
-        )?;
-        let p = &self.pipeline;
-        range(
-            "pipeline.ring_capacity",
-            p.ring_capacity as f64,
-            1.0,
-            1024.0,
-            " frames",
-        )?;
-        range(
-            "pipeline.broadcast_capacity",
-            p.broadcast_capacity as f64,
-            1.0,
-            65536.0,
-            " batches",
-        )?;
-        range(
-            "pipeline.realtime_priority",
-            p.realtime_priority as f64,
-            0.0,
-            crate::pipeline::priority::MAX_REALTIME_PRIORITY as f64,
-            " (0 = default scheduler)",
-        )?;
-        range(
-            "pipeline.stall_timeout_s",
-            p.stall_timeout_s,
-            0.01,
-            3600.0,
-            " s",
-        )?;
-        range(
-            "pipeline.retry_initial_s",
-            p.retry_initial_s,
-            0.001,
-            3600.0,
-            " s",
-        )?;
-        range(
-            "pipeline.retry_max_s",
-            p.retry_max_s,
-            p.retry_initial_s,
-            3600.0,
-            " s",
-        )?;
-        range(
-            "pipeline.shutdown_deadline_s",
-            p.shutdown_deadline_s,
-            0.1,
-            300.0,
-            " s",
-        )?;
-        let srv = &self.server;
-        if srv.token.is_some() && srv.token_file.is_some() {
-            return Err((
-                "server.token_file".into(),
-                "give either token or token_file, not both".into(),
+        Ok(())
+    }
+
+    /// A region is large enough to track and fits the frame `[source]` gives.
+    fn check_roi(&self, key: String, r: [u32; 4]) -> Result<(), Problem> {
+        if r[2] < 8 || r[3] < 8 {
+            return Err(Problem::new(
+                key,
+                format!("region {r:?} is too small, expected width and height of at least 8 px"),
             ));
         }
-        if srv
-            .token
-            .as_ref()
-            .is_some_and(|t| t.expose().trim().is_empty())
-        {
-            return Err(("server.token".into(), "expected a non-empty token".into()));
-        }
-        range(
-            "server.max_connections",
-            srv.max_connections as f64,
-            1.0,
-            65536.0,
-            " connections",
-        )?;
-        range(
-            "server.max_ws_clients",
-            srv.max_ws_clients as f64,
-            1.0,
-            4096.0,
-            " clients",
-        )?;
-        range(
-            "server.request_timeout_s",
-            srv.request_timeout_s,
-            0.1,
-            3600.0,
-            " s",
-        )?;
-        range(
-            "server.header_read_timeout_s",
-            srv.header_read_timeout_s,
-            0.1,
-            3600.0,
-            " s",
-        )?;
-        range(
-            "server.send_buffer_bytes",
-            f64::from(srv.send_buffer_bytes),
-            4096.0,
-            16_777_216.0,
-            " bytes",
-        )?;
-        range(
-            "server.ws_max_behind_s",
-            srv.ws_max_behind_s,
-            0.1,
-            3600.0,
-            " s",
-        )?;
-        let st = &self.storage;
-        if st.path.as_ref().is_some_and(|p| p.as_os_str().is_empty()) {
-            return Err((
-                "storage.path".into(),
-                "expected a folder, got an empty path".into(),
-            ));
-        }
-        range(
-            "storage.raw_retention_days",
-            st.raw_retention_days,
-            0.001,
-            36500.0,
-            " days",
-        )?;
-        range(
-            "storage.rollup_retention_days",
-            st.rollup_retention_days,
-            st.raw_retention_days,
-            36500.0,
-            " days (at least raw_retention_days)",
-        )?;
-        range("storage.batch_ms", st.batch_ms as f64, 1.0, 10_000.0, " ms")?;
-        range(
-            "storage.batch_max_samples",
-            st.batch_max_samples as f64,
-            1.0,
-            1_000_000.0,
-            " samples",
-        )?;
-        range(
-            "storage.channel_capacity",
-            st.channel_capacity as f64,
-            1.0,
-            1_048_576.0,
-            " batches",
-        )?;
-        range(
-            "storage.backlog_max_samples",
-            st.backlog_max_samples as f64,
-            1000.0,
-            100_000_000.0,
-            " samples",
-        )?;
-        range("storage.retry_s", st.retry_s, 0.01, 3600.0, " s")?;
-        match &self.source {
-            SourceConfig::Synthetic(s) => {
-                range("source.width_px", s.width_px as f64, 16.0, 8192.0, " px")?;
-                range("source.height_px", s.height_px as f64, 16.0, 8192.0, " px")?;
-                range("source.fps", s.fps, 0.1, 10000.0, " frames/s")?;
-                range("source.amplitude_px", s.amplitude_px, 0.0, 100.0, " px")?;
-                if let Some(a) = s.amplitude_mm {
-                    let Some((sx, sy)) = self.scale.factors() else {
-                        return Err((
-                            "source.amplitude_mm".into(),
-                            "needs [scale] mm_per_px (or _x and _y), or use amplitude_px".into(),
-                        ));
-                    };
-                    range(
-                        "source.amplitude_mm",
-                        a / sx.min(sy),
-                        0.0,
-                        100.0,
-                        " px after scaling",
-                    )?;
-                }
-                range(
-                    "source.frequency_hz",
-                    s.frequency_hz,
-                    0.0,
-                    s.fps / 2.0,
-                    " Hz (0 to fps/2)",
-                )?;
-                range(
-                    "source.direction_deg",
-                    s.direction_deg,
-                    -360.0,
-                    360.0,
-                    " degrees",
-                )?;
-                range(
-                    "source.phase_step_deg",
-                    s.phase_step_deg,
-                    -360.0,
-                    360.0,
-                    " degrees",
-                )?;
-                range("source.shake_px", s.shake_px, 0.0, 50.0, " px")?;
-                range(
-                    "source.noise_sigma",
-                    s.noise_sigma,
-                    0.0,
-                    64.0,
-                    " grey levels",
-                )?;
-            }
-            SourceConfig::Replay(r) => {
-                if r.path.as_os_str().is_empty() {
-                    return Err((
-                        "source.path".into(),
-                        "expected a folder or video file".into(),
-                    ));
-                }
-                if let Some(f) = r.fps {
-                    range("source.fps", f, 0.1, 10000.0, " frames/s")?;
-                }
-            }
-            SourceConfig::V4l2(v) => {
-                range("source.width_px", v.width_px as f64, 16.0, 8192.0, " px")?;
-                range("source.height_px", v.height_px as f64, 16.0, 8192.0, " px")?;
-                range("source.fps", v.fps, 0.1, 1000.0, " frames/s")?;
-                range("source.buffers", v.buffers as f64, 2.0, 32.0, "")?;
-                crate::capture::pixel_format::FormatChoice::parse(&v.pixel_format)
-                    .map_err(|e| ("source.pixel_format".to_string(), e))?;
+        if let Some((w, h)) = self.source.frame_size() {
+            if !roi_of(r).fits(w as usize, h as usize) {
+                return Err(Problem::new(
+                    key,
+                    format!("region {r:?} does not fit in the {w}x{h} frame of [source]"),
+                ));
             }
         }
         Ok(())
+    }
+
+    /// A synthetic amplitude in mm needs `[scale]`, and is bounded in px after scaling.
+    fn check_source_scale(&self) -> Result<(), Problem> {
+        let SourceConfig::Synthetic(s) = &self.source else {
+            return Ok(());
+        };
+        let Some(a) = s.amplitude_mm else {
+            return Ok(());
+        };
+        let Some((sx, sy)) = self.scale.factors() else {
+            return Err(Problem::new(
+                "source.amplitude_mm",
+                "needs [scale] mm_per_px (or _x and _y), or use amplitude_px",
+            ));
+        };
+        crate::section::range(
+            "source.amplitude_mm",
+            a / sx.min(sy),
+            0.0,
+            100.0,
+            " px after scaling",
+        )
     }
 }
 
@@ -860,6 +343,23 @@ fn from_toml(text: &str, origin: &str, e: &toml::de::Error) -> ConfigError {
                 }
                 key = full;
             }
+        }
+    }
+    // A bad value inside an internally tagged table (`[source]`) comes with the table's span
+    // only: name the entry that holds the value serde complains about.
+    for marker in ["invalid type: ", "invalid value: "] {
+        let Some(rest) = message.strip_prefix(marker) else {
+            continue;
+        };
+        let unexpected = rest.split(", expected").next().unwrap_or(rest);
+        let table = KeyPath::parse(&key);
+        if let Some((entry, span)) = error::entry_with_value(text, &table, unexpected) {
+            key = if key.is_empty() {
+                entry
+            } else {
+                format!("{key}.{entry}")
+            };
+            line = Some(error::line_of(text, span.start));
         }
     }
     ConfigError::Invalid {
@@ -984,6 +484,30 @@ roi = [100, 100, 64, 64]
         assert_eq!(e.line(), Some(3), "{e}");
         let e = err(&format!("{BASE}\n[pipeline]\ndrop_policy = \"newest\"\n"));
         assert!(e.to_string().contains("drop-oldest"), "{e}");
+    }
+
+    /// Issue #21 item 7: every error names the innermost key and its own line.
+    #[test]
+    fn a_bad_source_value_is_reported_at_its_own_key_and_line() {
+        let e = err(&BASE.replace("height_px = 480", "height_px = 480\nfps = \"thirty\""));
+        assert_eq!(e.key(), Some("source.fps"), "{e}");
+        assert_eq!(e.line(), Some(6), "{e}");
+        assert!(e.to_string().contains("\"thirty\""), "{e}");
+        // The same in an array of tables and for a number of the wrong sign.
+        let e = err(&BASE.replace("name = \"a\"", "name = -1"));
+        assert_eq!(e.line(), Some(8), "{e}");
+        assert_eq!(e.key(), Some("target[0].name"), "{e}");
+    }
+
+    #[test]
+    fn a_frame_size_out_of_range_names_the_size_not_a_region() {
+        let e = err(&BASE.replace("width_px = 640", "width_px = 0"));
+        assert_eq!(e.key(), Some("source.width_px"), "{e}");
+        assert_eq!(e.line(), Some(4), "{e}");
+        assert!(e.to_string().contains("16 to 8192 px"), "{e}");
+        let e = err(&BASE.replace("height_px = 480", "height_px = 9000"));
+        assert_eq!(e.key(), Some("source.height_px"), "{e}");
+        assert_eq!(e.line(), Some(5), "{e}");
     }
 
     #[test]

@@ -10,7 +10,8 @@ use serde::Deserialize;
 
 use super::error::MqttError;
 use super::topics;
-use crate::config::Secret;
+use crate::secret::Secret;
+use crate::section::{Checked, Problem};
 
 /// `[mqtt]`.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -168,21 +169,12 @@ impl std::fmt::Display for BrokerUrl {
     }
 }
 
-type Checked = Result<(), (String, String)>;
-
 fn range(key: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Checked {
-    if v.is_finite() && (lo..=hi).contains(&v) {
-        Ok(())
-    } else {
-        Err((
-            format!("mqtt.{key}"),
-            format!("{v} is out of range, expected {lo} to {hi}{unit}"),
-        ))
-    }
+    crate::section::range(&format!("mqtt.{key}"), v, lo, hi, unit)
 }
 
 fn bad(key: &str, message: impl Into<String>) -> Checked {
-    Err((format!("mqtt.{key}"), message.into()))
+    Err(Problem::new(format!("mqtt.{key}"), message))
 }
 
 impl MqttSection {
@@ -201,7 +193,7 @@ impl MqttSection {
             .unwrap_or_else(|| format!("dispwatch-{unit}"))
     }
 
-    /// Every range and cross-field rule; the error is `(key path, message)`.
+    /// Every range and cross-field rule of `[mqtt]`.
     pub fn check(&self) -> Checked {
         let url = match BrokerUrl::parse(&self.url) {
             Ok(u) => u,

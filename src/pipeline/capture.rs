@@ -14,8 +14,8 @@ use super::ring::{Pushed, Ring};
 use super::stop::StopSignal;
 use super::validate::FrameCheck;
 use crate::capture::backoff::Backoff;
+use crate::capture::settings::Pace;
 use crate::capture::{CapturedFrame, FrameSource, SourceError};
-use crate::config::Pace;
 use crate::track::Frame;
 
 /// Whether frames are coming.

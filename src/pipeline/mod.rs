@@ -17,6 +17,7 @@ pub mod priority;
 mod ring;
 mod sample;
 pub mod service;
+pub mod settings;
 mod stop;
 mod validate;
 mod worker;
@@ -34,11 +35,11 @@ pub use capture::{SourceState, SourceStatus};
 pub use fanout::{LatestFrame, StreamItem, Subscriber};
 pub use ring::{Popped, Pushed, Ring, RingCounters};
 pub use sample::{Sample, SampleBatch, SampleQuality};
+pub use settings::{DropPolicy, PipelineSection, Settings};
 pub use validate::InvalidFrame;
 pub use worker::frame_digest;
 
 use crate::capture::FrameSource;
-use crate::config::Config;
 use capture::{Capture, CaptureOptions, RingFrame};
 use fanout::Fanout;
 use stop::StopSignal;
@@ -123,7 +124,8 @@ struct Inner {
     worker_stop: StopSignal,
     capture: Mutex<Option<CaptureThread>>,
     worker: Mutex<Option<JoinHandle<()>>>,
-    config: Mutex<Config>,
+    /// What the pipeline runs with now (replaced whole by a reload; readers clone the Arc).
+    settings: Mutex<Arc<Settings>>,
     next_index: Arc<AtomicU64>,
     invalid: Arc<AtomicU64>,
 }
@@ -138,7 +140,7 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-fn capture_options(cfg: &Config) -> CaptureOptions {
+fn capture_options(cfg: &Settings) -> CaptureOptions {
     CaptureOptions {
         stall_timeout: Duration::from_secs_f64(cfg.pipeline.stall_timeout_s),
         retry_initial: Duration::from_secs_f64(cfg.pipeline.retry_initial_s),
@@ -147,20 +149,22 @@ fn capture_options(cfg: &Config) -> CaptureOptions {
     }
 }
 
-/// The source the config names (not opened yet).
-pub fn open_source(cfg: &Config) -> Box<dyn FrameSource> {
+/// The source the settings name (not opened yet). Takes a `&Config` too.
+pub fn open_source(cfg: impl Into<Settings>) -> Box<dyn FrameSource> {
+    let cfg: Settings = cfg.into();
     let rois: Vec<_> = cfg.targets.iter().map(|t| t.roi()).collect();
     crate::capture::open_source(&cfg.source, &rois, cfg.reference(), cfg.scale.factors())
 }
 
 /// Starts the pipeline on the source the config names.
-pub fn start(cfg: &Config) -> Result<Handle, PipelineError> {
-    start_with(cfg, open_source(cfg), PipelineOptions::default())
+pub fn start(cfg: impl Into<Settings>) -> Result<Handle, PipelineError> {
+    let cfg: Settings = cfg.into();
+    start_with(&cfg, open_source(&cfg), PipelineOptions::default())
 }
 
 /// Starts the pipeline on a given source (tests, benchmarks, in-memory replays).
 pub fn start_with(
-    cfg: &Config,
+    cfg: impl Into<Settings>,
     source: Box<dyn FrameSource>,
     opts: PipelineOptions,
 ) -> Result<Handle, PipelineError> {
@@ -190,11 +194,12 @@ impl Prepared {
 
 /// Builds the pipeline and starts the tracker thread; [`Prepared::start`] starts capture.
 pub fn prepare(
-    cfg: &Config,
+    cfg: impl Into<Settings>,
     source: Box<dyn FrameSource>,
     opts: PipelineOptions,
 ) -> Result<Prepared, PipelineError> {
-    let setup = TrackSetup::from_config(cfg);
+    let cfg: Settings = cfg.into();
+    let setup = TrackSetup::from_settings(&cfg);
     let ring = Arc::new(Ring::new(
         cfg.pipeline.ring_capacity,
         cfg.pipeline.drop_policy,
@@ -234,7 +239,7 @@ pub fn prepare(
             worker_stop,
             capture: Mutex::new(None),
             worker: Mutex::new(Some(worker)),
-            config: Mutex::new(cfg.clone()),
+            settings: Mutex::new(Arc::new(cfg.clone())),
             next_index: Arc::new(AtomicU64::new(0)),
             invalid: Arc::new(AtomicU64::new(0)),
         }),
@@ -242,7 +247,7 @@ pub fn prepare(
     Ok(Prepared {
         handle,
         source,
-        capture: capture_options(cfg),
+        capture: capture_options(&cfg),
     })
 }
 
@@ -306,16 +311,16 @@ impl Handle {
 
     /// Target names, in order.
     pub fn targets(&self) -> Vec<String> {
-        lock(&self.inner.config)
+        lock(&self.inner.settings)
             .targets
             .iter()
             .map(|t| t.name.clone())
             .collect()
     }
 
-    /// The config in effect (after reloads).
-    pub fn config(&self) -> Config {
-        lock(&self.inner.config).clone()
+    /// The settings in effect (after reloads): a shared snapshot, cheap to take per request.
+    pub fn settings(&self) -> Arc<Settings> {
+        lock(&self.inner.settings).clone()
     }
 
     /// The stream of batches from now on.
@@ -365,10 +370,12 @@ impl Handle {
     /// Applies a new config: targets, tracker parameters, scale and reselection take effect
     /// on the next frame (feature points are chosen again; unchanged targets carry on from
     /// their last displacement); the source is reopened only when `[source]` changed.
-    /// Ring, stream and server settings are reported in `needs_restart`. A restarted source
-    /// is the one the new config names (also for a pipeline started on a custom source).
-    pub fn reload(&self, new: Config) -> Result<ReloadReport, PipelineError> {
-        let old = self.config();
+    /// Ring, stream and priority keys are reported in `needs_restart` (the daemon adds the
+    /// sections outside the pipeline). A restarted source is the one the new settings name
+    /// (also for a pipeline started on a custom source). Takes a `&Config` too.
+    pub fn reload(&self, new: impl Into<Settings>) -> Result<ReloadReport, PipelineError> {
+        let new: Settings = new.into();
+        let old = self.settings();
         let mut report = ReloadReport::default();
         let p = (&old.pipeline, &new.pipeline);
         if p.0.ring_capacity != p.1.ring_capacity {
@@ -380,20 +387,8 @@ impl Handle {
         if p.0.broadcast_capacity != p.1.broadcast_capacity {
             report.needs_restart.push("pipeline.broadcast_capacity");
         }
-        if old.server != new.server {
-            report.needs_restart.push("server");
-        }
-        if old.storage != new.storage {
-            report.needs_restart.push("storage");
-        }
-        if old.mqtt != new.mqtt {
-            report.needs_restart.push("mqtt");
-        }
-        if old.alarms != new.alarms || old.webhooks != new.webhooks || old.outbox != new.outbox {
-            report.needs_restart.push("alarm");
-        }
-        let setup = TrackSetup::from_config(&new);
-        if setup != TrackSetup::from_config(&old) {
+        let setup = TrackSetup::from_settings(&new);
+        if setup != TrackSetup::from_settings(&old) {
             self.inner.fanout.set_targets(&setup.names);
             // The worker only ends at shutdown; a send error then is harmless.
             let _ = lock(&self.inner.commands).send(WorkerCommand::Setup(setup));
@@ -409,7 +404,7 @@ impl Handle {
         if old.pipeline.realtime_priority != new.pipeline.realtime_priority {
             report.needs_restart.push("pipeline.realtime_priority");
         }
-        *lock(&self.inner.config) = new.clone();
+        *lock(&self.inner.settings) = Arc::new(new.clone());
         if restart_source {
             if let Some(old) = lock(&self.inner.capture).take() {
                 old.stop.stop();

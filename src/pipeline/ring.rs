@@ -8,7 +8,7 @@ use std::collections::VecDeque;
 use std::sync::{Condvar, Mutex, MutexGuard};
 use std::time::Duration;
 
-use crate::config::DropPolicy;
+use super::settings::DropPolicy;
 
 /// What a push did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

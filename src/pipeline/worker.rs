@@ -12,8 +12,8 @@ use super::capture::RingFrame;
 use super::fanout::Fanout;
 use super::ring::{Popped, Ring};
 use super::sample::{Sample, SampleBatch};
+use super::settings::Settings;
 use super::stop::StopSignal;
-use crate::config::Config;
 use crate::track::{Roi, Status, TrackParams, Tracker, TrackerSample};
 
 /// How long the worker waits for a frame before beating anyway.
@@ -32,7 +32,7 @@ pub(crate) struct TrackSetup {
 }
 
 impl TrackSetup {
-    pub(crate) fn from_config(cfg: &Config) -> Self {
+    pub(crate) fn from_settings(cfg: &Settings) -> Self {
         Self {
             names: cfg
                 .targets

@@ -24,6 +24,7 @@ pub mod export;
 pub mod query;
 pub mod retention;
 pub mod schema;
+pub mod settings;
 mod writer;
 
 use std::path::{Path, PathBuf};
@@ -37,9 +38,9 @@ use serde::Serialize;
 
 pub use error::StoreError;
 pub use query::{History, RawPoint, RollupPoint};
+pub use settings::StorageSection;
 
 use crate::alarm::Transition;
-use crate::config::StorageSection;
 use crate::pipeline::{Handle, SampleBatch, StreamItem};
 use writer::{Msg, Writer, WriterConfig};
 

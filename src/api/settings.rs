@@ -1,0 +1,173 @@
+//! `[server]`: the HTTP API's section of the config, checked here.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use serde::Deserialize;
+
+use crate::secret::Secret;
+use crate::section::{range, Checked, Problem};
+
+/// `[server]`: the HTTP API.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerSection {
+    /// Address of the HTTP API (127.0.0.1 by default; binding elsewhere is a choice).
+    pub listen: SocketAddr,
+    /// Bearer token every endpoint but health requires; none = no authentication.
+    pub token: Option<Secret>,
+    /// File holding the token (first line, trimmed), e.g. a systemd credential
+    /// (`$CREDENTIALS_DIRECTORY/dispwatch-token`). Not together with `token`.
+    pub token_file: Option<PathBuf>,
+    /// Open HTTP connections at most (1 to 65536); more wait to be accepted.
+    pub max_connections: usize,
+    /// WebSocket stream clients at most (1 to 4096); more get 503.
+    pub max_ws_clients: usize,
+    /// Time a request may take before it gets 503, s (WebSocket streams are not bound by it).
+    pub request_timeout_s: f64,
+    /// Time a client has to send a request's whole head (request line and headers), s; a
+    /// client that trickles or sends nothing is disconnected then (0.1 to 3600).
+    pub header_read_timeout_s: f64,
+    /// A stream client behind (lagging) longer than this is closed, s.
+    pub ws_max_behind_s: f64,
+    /// Kernel send buffer per connection, bytes (4096 to 16777216): what a client that stops
+    /// reading can hide before it counts as behind.
+    pub send_buffer_bytes: u32,
+    /// Origins allowed by CORS (`https://host:port`, or `*`); empty = CORS off.
+    pub cors_origins: Vec<String>,
+}
+
+impl Default for ServerSection {
+    fn default() -> Self {
+        Self {
+            listen: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            token: None,
+            token_file: None,
+            max_connections: 256,
+            max_ws_clients: 32,
+            request_timeout_s: 10.0,
+            header_read_timeout_s: 10.0,
+            ws_max_behind_s: 5.0,
+            send_buffer_bytes: 128 * 1024,
+            cors_origins: Vec::new(),
+        }
+    }
+}
+
+impl ServerSection {
+    /// The token in effect: `token`, or the first line of `token_file`; `None` without either.
+    /// A file that cannot be read or is empty is a problem at `server.token_file`.
+    pub fn load_token(&self) -> Result<Option<Secret>, Problem> {
+        if let Some(t) = &self.token {
+            return Ok(Some(t.clone()));
+        }
+        let Some(path) = &self.token_file else {
+            return Ok(None);
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            Problem::new(
+                "server.token_file",
+                format!("cannot read {}: {e}", path.display()),
+            )
+        })?;
+        let token = text.lines().next().unwrap_or("").trim();
+        if token.is_empty() {
+            return Err(Problem::new(
+                "server.token_file",
+                format!("{}: the token file is empty", path.display()),
+            ));
+        }
+        Ok(Some(Secret::new(token)))
+    }
+
+    /// Every range and the token keys of `[server]` (the file itself is read at start).
+    pub fn check(&self) -> Checked {
+        if self.token.is_some() && self.token_file.is_some() {
+            return Err(Problem::new(
+                "server.token_file",
+                "give either token or token_file, not both",
+            ));
+        }
+        if self
+            .token
+            .as_ref()
+            .is_some_and(|t| t.expose().trim().is_empty())
+        {
+            return Err(Problem::new("server.token", "expected a non-empty token"));
+        }
+        range(
+            "server.max_connections",
+            self.max_connections as f64,
+            1.0,
+            65536.0,
+            " connections",
+        )?;
+        range(
+            "server.max_ws_clients",
+            self.max_ws_clients as f64,
+            1.0,
+            4096.0,
+            " clients",
+        )?;
+        range(
+            "server.request_timeout_s",
+            self.request_timeout_s,
+            0.1,
+            3600.0,
+            " s",
+        )?;
+        range(
+            "server.header_read_timeout_s",
+            self.header_read_timeout_s,
+            0.1,
+            3600.0,
+            " s",
+        )?;
+        range(
+            "server.send_buffer_bytes",
+            f64::from(self.send_buffer_bytes),
+            4096.0,
+            16_777_216.0,
+            " bytes",
+        )?;
+        range(
+            "server.ws_max_behind_s",
+            self.ws_max_behind_s,
+            0.1,
+            3600.0,
+            " s",
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn token_file_is_read_and_its_problems_name_the_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("tok");
+        std::fs::write(&f, "  from-file  \nignored\n").unwrap();
+        let s = ServerSection {
+            token_file: Some(f.clone()),
+            ..Default::default()
+        };
+        assert_eq!(s.load_token().unwrap().unwrap().expose(), "from-file");
+        assert!(ServerSection::default().load_token().unwrap().is_none());
+        std::fs::write(&f, "\n").unwrap();
+        let e = s.load_token().unwrap_err();
+        assert_eq!(e.key, "server.token_file");
+        assert!(e.message.contains("empty"), "{e}");
+        let gone = ServerSection {
+            token_file: Some(dir.path().join("missing")),
+            ..Default::default()
+        };
+        assert_eq!(gone.load_token().unwrap_err().key, "server.token_file");
+        let zero = ServerSection {
+            max_connections: 0,
+            ..Default::default()
+        };
+        assert_eq!(zero.check().unwrap_err().key, "server.max_connections");
+    }
+}

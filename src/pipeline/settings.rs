@@ -1,0 +1,355 @@
+//! What the pipeline is asked to do: the `[pipeline]` section (ring, drop policy, retries,
+//! shutdown deadline, thread priority) and the sections it tracks with (`[[target]]`,
+//! `reference_roi`, `[tracker]`, `[scale]`), each checking itself. [`Settings`] gathers
+//! exactly what the pipeline reads, so it never sees the whole config (`config` builds one
+//! from a checked file).
+
+use serde::Deserialize;
+
+use super::priority::MAX_REALTIME_PRIORITY;
+use crate::capture::settings::SourceConfig;
+use crate::section::{range, Checked, Problem};
+use crate::track::{Roi, TrackError, TrackParams};
+
+/// What the ring buffer does when the tracker falls behind.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DropPolicy {
+    /// Evict the oldest waiting frame (a live camera: stay current, count the drop).
+    #[default]
+    DropOldest,
+    /// Make the source wait (replays that must track every frame).
+    Block,
+}
+
+impl DropPolicy {
+    /// The config spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            DropPolicy::DropOldest => "drop-oldest",
+            DropPolicy::Block => "block",
+        }
+    }
+}
+
+/// `[pipeline]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineSection {
+    /// Frames the ring buffer holds between capture and tracker (1 to 1024).
+    pub ring_capacity: usize,
+    /// `drop-oldest` or `block`.
+    pub drop_policy: DropPolicy,
+    /// Sample batches the broadcast keeps for slow subscribers (1 to 65536).
+    pub broadcast_capacity: usize,
+    /// A source that delivers no frame for this long is marked down and reopened, s.
+    pub stall_timeout_s: f64,
+    /// First retry delay after a source failure, s (doubles each failure).
+    pub retry_initial_s: f64,
+    /// Cap of the retry delay, s.
+    pub retry_max_s: f64,
+    /// Choose feature points again when a target has been lost this many frames in a row
+    /// (0 = never). The displacement carries on from the target's last good value.
+    pub reselect_after_lost_frames: u32,
+    /// How long shutdown waits for the threads, s, before the process exits anyway. The
+    /// daemon uses it as the deadline of its whole shutdown.
+    pub shutdown_deadline_s: f64,
+    /// `SCHED_FIFO` priority of the capture and tracker threads, 1 to 99, or 0 for the
+    /// default scheduler. Keeps the latency tail short on a busy unit; needs CAP_SYS_NICE
+    /// or `LimitRTPRIO=` (see `systemd/dispwatch.service`).
+    pub realtime_priority: u8,
+}
+
+impl Default for PipelineSection {
+    fn default() -> Self {
+        Self {
+            ring_capacity: 8,
+            drop_policy: DropPolicy::DropOldest,
+            broadcast_capacity: 1024,
+            stall_timeout_s: 5.0,
+            retry_initial_s: 0.5,
+            retry_max_s: 30.0,
+            reselect_after_lost_frames: 0,
+            shutdown_deadline_s: 5.0,
+            realtime_priority: 0,
+        }
+    }
+}
+
+impl PipelineSection {
+    /// Every range of `[pipeline]`.
+    pub fn check(&self) -> Checked {
+        range(
+            "pipeline.ring_capacity",
+            self.ring_capacity as f64,
+            1.0,
+            1024.0,
+            " frames",
+        )?;
+        range(
+            "pipeline.broadcast_capacity",
+            self.broadcast_capacity as f64,
+            1.0,
+            65536.0,
+            " batches",
+        )?;
+        range(
+            "pipeline.realtime_priority",
+            f64::from(self.realtime_priority),
+            0.0,
+            f64::from(MAX_REALTIME_PRIORITY),
+            " (0 = default scheduler)",
+        )?;
+        range(
+            "pipeline.stall_timeout_s",
+            self.stall_timeout_s,
+            0.01,
+            3600.0,
+            " s",
+        )?;
+        range(
+            "pipeline.retry_initial_s",
+            self.retry_initial_s,
+            0.001,
+            3600.0,
+            " s",
+        )?;
+        range(
+            "pipeline.retry_max_s",
+            self.retry_max_s,
+            self.retry_initial_s,
+            3600.0,
+            " s",
+        )?;
+        range(
+            "pipeline.shutdown_deadline_s",
+            self.shutdown_deadline_s,
+            0.1,
+            300.0,
+            " s",
+        )
+    }
+}
+
+/// One `[[target]]`.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetConfig {
+    /// Unique, non-empty name (used in samples, logs and the API).
+    pub name: String,
+    /// Region of interest `[x, y, w, h]`, px in the frame.
+    pub roi: [u32; 4],
+}
+
+impl TargetConfig {
+    /// The region as the tracker's type.
+    pub fn roi(&self) -> Roi {
+        roi_of(self.roi)
+    }
+}
+
+/// `[x, y, w, h]` as the tracker's type.
+pub fn roi_of(r: [u32; 4]) -> Roi {
+    Roi {
+        x: r[0],
+        y: r[1],
+        w: r[2],
+        h: r[3],
+    }
+}
+
+/// `[tracker]`: every key maps onto the [`TrackParams`] field of the same name; missing keys
+/// keep the default.
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackerSection {
+    pub method: Option<String>,
+    pub gradient: Option<String>,
+    pub interp: Option<String>,
+    pub features: Option<String>,
+    pub smooth_sigma_px: Option<f32>,
+    pub window_px: Option<u32>,
+    pub max_levels: Option<u32>,
+    pub max_points: Option<u32>,
+    pub min_distance_px: Option<f32>,
+    pub harris_k: Option<f32>,
+    pub tolerance_px: Option<f32>,
+    pub max_iterations: Option<u32>,
+    pub min_zncc: Option<f32>,
+    pub ok_zncc: Option<f32>,
+    pub inlier_px: Option<f32>,
+    pub min_inlier_share: Option<f32>,
+    pub fb_max_px: Option<f32>,
+    pub search_radius_px: Option<u32>,
+    pub crosscheck_px: Option<f32>,
+}
+
+impl TrackerSection {
+    /// The parameters, or the key that is wrong and why.
+    pub fn params(&self) -> Result<TrackParams, Problem> {
+        fn named<T: std::str::FromStr<Err = String>>(
+            v: &Option<String>,
+            key: &str,
+            slot: &mut T,
+        ) -> Checked {
+            if let Some(s) = v {
+                *slot = s
+                    .parse()
+                    .map_err(|e: String| Problem::new(format!("tracker.{key}"), e))?;
+            }
+            Ok(())
+        }
+        let mut p = TrackParams::default();
+        named(&self.method, "method", &mut p.method)?;
+        named(&self.gradient, "gradient", &mut p.gradient)?;
+        named(&self.interp, "interp", &mut p.interp)?;
+        named(&self.features, "features", &mut p.features)?;
+        macro_rules! copy {
+            ($($f:ident),+) => { $(if let Some(v) = self.$f { p.$f = v; })+ };
+        }
+        copy!(
+            smooth_sigma_px,
+            window_px,
+            max_levels,
+            max_points,
+            min_distance_px,
+            harris_k,
+            tolerance_px,
+            max_iterations,
+            min_zncc,
+            ok_zncc,
+            inlier_px,
+            min_inlier_share,
+            fb_max_px,
+            search_radius_px,
+            crosscheck_px
+        );
+        p.validate().map_err(|e| match e {
+            TrackError::BadParam {
+                name,
+                value,
+                expected,
+            } => Problem::new(
+                format!("tracker.{name}"),
+                format!("{value} is out of range, expected {expected}"),
+            ),
+            other => Problem::new("tracker", other.to_string()),
+        })?;
+        Ok(p)
+    }
+
+    /// Every key of `[tracker]` and their combination.
+    pub fn check(&self) -> Checked {
+        self.params().map(|_| ())
+    }
+}
+
+/// `[scale]`: pixel to millimetre factors (SF = Z/f = D/d, from the calibration).
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScaleSection {
+    /// Both axes, mm/px (when the per-axis keys are not given).
+    pub mm_per_px: Option<f64>,
+    /// Horizontal, mm/px.
+    pub mm_per_px_x: Option<f64>,
+    /// Vertical, mm/px.
+    pub mm_per_px_y: Option<f64>,
+}
+
+impl ScaleSection {
+    /// `(x, y)` mm/px, or `None` when no scale is configured (samples then carry px only).
+    pub fn factors(&self) -> Option<(f64, f64)> {
+        let x = self.mm_per_px_x.or(self.mm_per_px)?;
+        let y = self.mm_per_px_y.or(self.mm_per_px)?;
+        Some((x, y))
+    }
+
+    /// Every factor given is a positive, finite mm/px.
+    pub fn check(&self) -> Checked {
+        for (key, v) in [
+            ("scale.mm_per_px", self.mm_per_px),
+            ("scale.mm_per_px_x", self.mm_per_px_x),
+            ("scale.mm_per_px_y", self.mm_per_px_y),
+        ] {
+            if let Some(v) = v {
+                if !(v.is_finite() && v > 0.0 && v <= 1e6) {
+                    return Err(Problem::new(
+                        key,
+                        format!("{v} is out of range, expected a positive mm/px factor"),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Everything the pipeline reads: where frames come from, what to track in them and how, and
+/// its own section. Built from a checked config (`From<&Config>` in `config`), so the pipeline
+/// assumes the checks passed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Settings {
+    /// `[source]`.
+    pub source: SourceConfig,
+    /// `[[target]]` entries, in order (the sample's `target` index).
+    pub targets: Vec<TargetConfig>,
+    /// Region whose motion is the camera's (shake compensation), `[x, y, w, h]` px.
+    pub reference_roi: Option<[u32; 4]>,
+    /// `[tracker]`, checked.
+    pub tracker: TrackerSection,
+    /// `[scale]`.
+    pub scale: ScaleSection,
+    /// `[pipeline]`.
+    pub pipeline: PipelineSection,
+}
+
+impl Settings {
+    /// The tracker parameters (defaults if `[tracker]` was not checked and is wrong).
+    pub fn track_params(&self) -> TrackParams {
+        self.tracker.params().unwrap_or_default()
+    }
+
+    /// The reference region, if any.
+    pub fn reference(&self) -> Option<Roi> {
+        self.reference_roi.map(roi_of)
+    }
+
+    /// The target names, in order.
+    pub fn target_names(&self) -> Vec<String> {
+        self.targets.iter().map(|t| t.name.clone()).collect()
+    }
+}
+
+impl From<&Settings> for Settings {
+    fn from(s: &Settings) -> Self {
+        s.clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sections_check_their_own_ranges() {
+        assert!(PipelineSection::default().check().is_ok());
+        let p = PipelineSection {
+            retry_initial_s: 2.0,
+            retry_max_s: 1.0,
+            ..Default::default()
+        };
+        assert_eq!(p.check().unwrap_err().key, "pipeline.retry_max_s");
+        let s = ScaleSection {
+            mm_per_px_y: Some(-1.0),
+            ..Default::default()
+        };
+        assert_eq!(s.check().unwrap_err().key, "scale.mm_per_px_y");
+        let t = TrackerSection {
+            window_px: Some(3),
+            ..Default::default()
+        };
+        let e = t.check().unwrap_err();
+        assert_eq!(e.key, "tracker.window_px");
+        assert!(e.message.contains("5 to 101"), "{e}");
+    }
+}
