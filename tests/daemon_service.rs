@@ -9,8 +9,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use dispwatch::config::Config;
+use dispwatch::daemon::service::{self, Control, ServiceOptions};
 use dispwatch::pipeline::notify::Notifier;
-use dispwatch::pipeline::service::{self, Control, ServiceOptions};
 use dispwatch::pipeline::Handle;
 use tokio::sync::mpsc;
 

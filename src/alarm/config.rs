@@ -367,6 +367,22 @@ fn range(key: String, v: f64, lo: f64, hi: f64, unit: &str) -> Checked {
     crate::section::range(&key, v, lo, hi, unit)
 }
 
+/// What the alarm service reads: its own sections plus the scale and the unit's name
+/// (`config` builds it from a checked file).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AlarmSettings {
+    /// `[[alarm]]` rules.
+    pub alarms: Vec<RuleConfig>,
+    /// `[[webhook]]` receivers.
+    pub webhooks: Vec<WebhookConfig>,
+    /// `[outbox]`.
+    pub outbox: OutboxConfig,
+    /// `[scale]` factors `(x, y)` mm/px, when configured.
+    pub scale: Option<(f64, f64)>,
+    /// This unit's name (in every transition).
+    pub unit: String,
+}
+
 /// Checks every rule, webhook and the outbox against the targets and the scale.
 pub fn check(
     rules: &[RuleConfig],

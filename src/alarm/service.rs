@@ -12,7 +12,7 @@
 //! goes on with the oldest batch still kept. It owns its own single-threaded runtime, so
 //! the outbox's fsync never stalls an async worker.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -20,13 +20,12 @@ use std::time::Duration;
 use serde::Serialize;
 use tokio::sync::{broadcast, watch, Notify};
 
-use super::config::WebhookConfig;
+use super::config::{AlarmSettings, WebhookConfig};
 use super::delivery::{self, DeliveryOptions, SinkStats, SinkStatus};
 use super::engine::{Engine, EngineError, FrameReading, Observation, Recent, RuleStatus};
 use super::outbox::{Outbox, OutboxStatus};
 use super::webhook::{WebhookError, WebhookSink};
 use super::{Sink, Transition};
-use crate::config::Config;
 use crate::pipeline::{Handle, SourceState, StreamItem};
 
 /// Transitions kept for `GET /api/v1/alarms`.
@@ -44,11 +43,6 @@ pub enum AlarmError {
     Webhook(#[from] WebhookError),
     #[error("cannot start the alarm thread: {0}")]
     Thread(String),
-}
-
-/// The storage folder the outbox shares with the history store ([`crate::config::StorageSection::dir`]).
-pub fn storage_dir(cfg: &Config) -> PathBuf {
-    cfg.storage.dir()
 }
 
 /// The `[[webhook]]` sinks of a config (secrets read now, so a bad `secret_file` is found
@@ -123,19 +117,22 @@ fn run_id() -> String {
 
 impl AlarmsHandle {
     /// Starts evaluation of `cfg`'s rules over `pipeline` and one delivery task per sink
+    /// (takes a `&Config`; the daemon passes the storage folder, `[storage]`'s, as `storage`)
     /// (webhooks from [`webhook_sinks`], plus any other sink such as MQTT), with the outbox in
     /// `storage`. Must be called inside a Tokio runtime (the delivery tasks run on it).
     pub fn start(
-        cfg: &Config,
+        cfg: impl Into<AlarmSettings>,
         pipeline: &Handle,
         sinks: Vec<Arc<dyn Sink>>,
         storage: &Path,
     ) -> Result<Self, AlarmError> {
+        let cfg: AlarmSettings = cfg.into();
+        let cfg = &cfg;
         let engine = Engine::new(
             &cfg.alarms,
             &pipeline.targets(),
-            cfg.scale.factors(),
-            &cfg.unit_name(),
+            cfg.scale,
+            &cfg.unit,
             &run_id(),
         )?;
         let outbox = Arc::new(if sinks.is_empty() {
@@ -155,7 +152,7 @@ impl AlarmsHandle {
     }
 
     fn start_with(
-        cfg: &Config,
+        cfg: &AlarmSettings,
         engine: Engine,
         pipeline: &Handle,
         sinks: Vec<Arc<dyn Sink>>,

@@ -2,18 +2,12 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
-use std::time::Duration;
 
 use tokio::sync::mpsc;
 
-use crate::alarm::AlarmsHandle;
-use crate::api::{self, ApiState};
 use crate::config::{Config, ConfigError};
-use crate::mqtt::{MqttError, MqttOutput};
+use crate::daemon::service::{self, Control, ServiceOptions};
 use crate::pipeline::notify::{watchdog_from_env, Notifier};
-use crate::pipeline::service::{self, Control, ServiceOptions};
-use crate::pipeline::PipelineError;
 
 /// Log output format.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
@@ -60,43 +54,7 @@ pub struct CheckConfigArgs {
     pub file: PathBuf,
 }
 
-/// What stops the daemon commands. `main` exits with [`DaemonError::exit_code`].
-#[derive(Debug, thiserror::Error)]
-pub enum DaemonError {
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    /// A section's value that can only be checked at start (a token file).
-    #[error("config {0}")]
-    Setting(#[from] crate::section::Problem),
-    #[error(transparent)]
-    Pipeline(#[from] PipelineError),
-    #[error("[mqtt] {0}")]
-    Mqtt(#[from] MqttError),
-    #[error("cannot listen on {addr}: {reason}")]
-    Listen { addr: SocketAddr, reason: String },
-    #[error(transparent)]
-    Webhook(#[from] crate::alarm::webhook::WebhookError),
-    #[error("cannot install the {signal} handler: {reason}")]
-    Signal {
-        signal: &'static str,
-        reason: String,
-    },
-}
-
-impl DaemonError {
-    /// 78 (EX_CONFIG) for a bad config, so systemd's RestartPreventExitStatus=78 does not
-    /// loop on it; 1 otherwise.
-    pub fn exit_code(&self) -> i32 {
-        match self {
-            // Every MQTT start error is a config problem (unreadable or bad file, bad key).
-            DaemonError::Config(_)
-            | DaemonError::Setting(_)
-            | DaemonError::Webhook(_)
-            | DaemonError::Mqtt(_) => 78,
-            _ => 1,
-        }
-    }
-}
+pub use crate::daemon::DaemonError;
 
 /// Validates the file; prints a summary on success.
 pub fn check_config(args: &CheckConfigArgs) -> Result<(), ConfigError> {
@@ -153,145 +111,21 @@ fn signals() -> Result<mpsc::Receiver<Control>, DaemonError> {
     Ok(rx)
 }
 
-/// How long the HTTP server may take to close its connections after the pipeline stopped.
-const HTTP_SHUTDOWN_DEADLINE: Duration = Duration::from_secs(2);
-
-/// How long shutdown waits for the broker to acknowledge the offline status.
-const MQTT_SHUTDOWN_DEADLINE: Duration = Duration::from_secs(2);
-
-/// Starts the MQTT output when `[mqtt]` is configured. Its files (password, CA, client
-/// certificate) are read now, so a bad one stops the start as a config error; a broker that
-/// is down does not: it is retried in the background. The alarm outbox registers
-/// [`MqttOutput::sink`] (id `mqtt`) from the returned output.
-pub fn start_mqtt(cfg: &Config) -> Result<Option<Arc<MqttOutput>>, DaemonError> {
-    let Some(section) = &cfg.mqtt else {
-        return Ok(None);
-    };
-    Ok(Some(Arc::new(MqttOutput::start(
-        section,
-        &cfg.unit_name(),
-    )?)))
-}
-
+/// The whole daemon on `cfg` until SIGINT or SIGTERM (SIGHUP reloads `config_path`).
 async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result<(), DaemonError> {
     let control = signals()?;
-    // Token and address are checked before the pipeline starts: a bad one is a config error.
-    let token = cfg.server.load_token()?;
-    let addr = cfg.server.listen;
-    let listener = tokio::net::TcpListener::bind(addr)
-        .await
-        .map_err(|e| DaemonError::Listen {
-            addr,
-            reason: e.to_string(),
-        })?;
-    let local = listener.local_addr().unwrap_or(addr);
-    tracing::info!(listen = %local, auth = token.is_some(), "HTTP API and dashboard at http://{local}/");
-    let mqtt = start_mqtt(&cfg)?;
-    // Webhook secrets are read now: a bad secret_file is a config error, like the token.
-    let mut sinks = crate::alarm::service::webhook_sinks(&cfg.webhooks)?;
-    if let Some(m) = &mqtt {
-        sinks.push(Arc::new(m.sink()));
-    }
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server_task = Arc::new(Mutex::new(None));
-    let alarms_slot: Arc<Mutex<Option<AlarmsHandle>>> = Arc::new(Mutex::new(None));
-    let store_slot = Arc::new(Mutex::new(None));
-    let on_start = {
-        let server = cfg.server.clone();
-        let slot = server_task.clone();
-        let mqtt = mqtt.clone();
-        let alarm_cfg = cfg.clone();
-        let alarms_out = alarms_slot.clone();
-        let storage = cfg.storage.clone();
-        let store_slot = store_slot.clone();
-        move |handle: crate::pipeline::Handle| {
-            let mut state = ApiState::new(handle.clone(), &server, token);
-            if let Some(m) = &mqtt {
-                m.follow(handle.clone());
-                state.set_mqtt(m.handle());
-            }
-            if let Some(store) = crate::store::start_for_daemon(&storage, &handle) {
-                state = state.with_store(store.clone());
-                *store_slot.lock().unwrap_or_else(|p| p.into_inner()) = Some(store);
-            }
-            let alarm_dir = crate::alarm::service::storage_dir(&alarm_cfg);
-            match AlarmsHandle::start(&alarm_cfg, &handle, sinks, &alarm_dir) {
-                Ok(a) => {
-                    if let Some(store) = state.store().cloned() {
-                        record_transitions(&a, store);
-                    }
-                    state = state.with_alarms(a.clone());
-                    *alarms_out.lock().unwrap_or_else(|p| p.into_inner()) = Some(a);
-                }
-                Err(e) => tracing::error!(error = %e, "alarms not started"),
-            }
-            let task = tokio::spawn(async move {
-                let stop = async move {
-                    let _ = stop_rx.await;
-                };
-                if let Err(e) = api::serve(listener, state, stop).await {
-                    tracing::error!(error = %e, "HTTP server failed");
-                }
-            });
-            *slot.lock().unwrap_or_else(|p| p.into_inner()) = Some(task);
-        }
-    };
+    // The address is bound before anything starts: a taken port is the first error.
+    let listener = crate::daemon::bind(cfg.server.listen).await?;
     let opts = ServiceOptions {
         config_path,
         notifier: Notifier::from_env(),
         watchdog: watchdog_from_env(),
         print_status: print,
-        on_start: Some(Box::new(on_start)),
+        listener: Some(listener),
         ..Default::default()
     };
-    let deadline = Duration::from_secs_f64(cfg.pipeline.shutdown_deadline_s);
-    let result = service::run(cfg, opts, control).await;
-    let alarms = alarms_slot.lock().unwrap_or_else(|p| p.into_inner()).take();
-    if let Some(a) = alarms {
-        // Undelivered alerts stay in the outbox for the next start.
-        a.shutdown(HTTP_SHUTDOWN_DEADLINE).await;
-    }
-    if let Some(m) = &mqtt {
-        m.shutdown(MQTT_SHUTDOWN_DEADLINE).await;
-    }
-    let store = store_slot.lock().unwrap_or_else(|p| p.into_inner()).take();
-    if let Some(store) = store {
-        // The pipeline has stopped: commit the last batch and close the file.
-        let closed = tokio::task::spawn_blocking(move || store.close(deadline)).await;
-        if !matches!(closed, Ok(true)) {
-            tracing::warn!("the history store did not close within the deadline");
-        }
-    }
-    let _ = stop_tx.send(());
-    let task = server_task.lock().unwrap_or_else(|p| p.into_inner()).take();
-    if let Some(task) = task {
-        if tokio::time::timeout(HTTP_SHUTDOWN_DEADLINE, task)
-            .await
-            .is_err()
-        {
-            tracing::warn!("HTTP connections did not close within the deadline; exiting anyway");
-        }
-    }
-    result?;
+    service::run(cfg, opts, control).await?;
     Ok(())
-}
-
-/// Every alarm transition also goes to the history store (beside the samples it explains).
-/// The outbox, not this copy, is what delivery relies on.
-fn record_transitions(alarms: &AlarmsHandle, store: crate::store::StoreHandle) {
-    let mut rx = alarms.subscribe_transitions();
-    tokio::spawn(async move {
-        use tokio::sync::broadcast::error::RecvError;
-        loop {
-            match rx.recv().await {
-                Ok(t) => store.record_transition(&t),
-                Err(RecvError::Lagged(n)) => {
-                    tracing::warn!(missed = n, "history store missed alarm transitions")
-                }
-                Err(RecvError::Closed) => break,
-            }
-        }
-    });
 }
 
 /// `dispwatch run --config FILE`.

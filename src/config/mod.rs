@@ -15,7 +15,7 @@ use std::path::Path;
 
 use serde::Deserialize;
 
-pub use crate::alarm::config::{OutboxConfig, RuleConfig, WebhookConfig};
+pub use crate::alarm::config::{AlarmSettings, OutboxConfig, RuleConfig, WebhookConfig};
 pub use crate::api::settings::ServerSection;
 pub use crate::capture::settings::{Pace, ReplayConfig, SourceConfig, SyntheticConfig, V4l2Config};
 pub use crate::mqtt::MqttSection;
@@ -92,6 +92,19 @@ impl From<&Config> for Settings {
 impl From<Config> for Settings {
     fn from(c: Config) -> Self {
         Settings::from(&c)
+    }
+}
+
+/// What the alarm service reads of a checked config.
+impl From<&Config> for AlarmSettings {
+    fn from(c: &Config) -> Self {
+        AlarmSettings {
+            alarms: c.alarms.clone(),
+            webhooks: c.webhooks.clone(),
+            outbox: c.outbox.clone(),
+            scale: c.scale.factors(),
+            unit: c.unit_name(),
+        }
     }
 }
 

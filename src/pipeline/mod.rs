@@ -16,7 +16,6 @@ pub mod notify;
 pub mod priority;
 mod ring;
 mod sample;
-pub mod service;
 pub mod settings;
 mod stop;
 mod validate;

@@ -1,6 +1,7 @@
-//! The service around the pipeline: readiness and watchdog notifications, config reload,
-//! the once-a-second status lines, and shutdown within a deadline. Signals are turned into
-//! [`Control`] messages by the caller (`dispwatch run`), so tests drive it directly.
+//! The service around the daemon: readiness and watchdog notifications, config reload,
+//! the once-a-second status lines, and the stop. Signals are turned into [`Control`]
+//! messages by the caller (`dispwatch run`), so tests drive it directly. Every task here
+//! selects on the daemon's stop token.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -8,12 +9,11 @@ use std::time::Duration;
 
 use tokio::sync::mpsc;
 
-use super::notify::Notifier;
-use super::{
-    open_source, start_with, Handle, PipelineError, PipelineOptions, ShutdownReport, SourceState,
-};
+use super::{Daemon, DaemonError, Parts, StopToken};
 use crate::capture::FrameSource;
 use crate::config::Config;
+use crate::pipeline::notify::Notifier;
+use crate::pipeline::{Handle, PipelineOptions, ShutdownReport, SourceState};
 
 /// What the service is told to do.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -42,8 +42,11 @@ pub struct ServiceOptions {
     pub pipeline: PipelineOptions,
     /// Use this source instead of the config's (tests).
     pub source: Option<Box<dyn FrameSource>>,
-    /// Called once the pipeline runs (tests, and the HTTP server once it lands).
+    /// Called once the pipeline runs (tests).
     pub on_start: Option<Box<dyn FnOnce(Handle) + Send>>,
+    /// The API's listener: with it the whole daemon runs (store, alarms, MQTT, API); without
+    /// it only the pipeline (see [`Parts::listener`]).
+    pub listener: Option<tokio::net::TcpListener>,
 }
 
 fn status_line(h: &Handle) -> String {
@@ -98,27 +101,30 @@ pub fn target_lines(h: &Handle) -> Vec<String> {
         .collect()
 }
 
-/// Runs the daemon until `Control::Shutdown` (or the control channel closes).
+/// Runs the daemon until `Control::Shutdown` (or the control channel closes), then stops it
+/// in order within `[pipeline] shutdown_deadline_s` (see [`Daemon::stop`]).
 pub async fn run(
     cfg: Config,
     mut opts: ServiceOptions,
     mut control: mpsc::Receiver<Control>,
-) -> Result<ShutdownReport, PipelineError> {
-    let deadline = Duration::from_secs_f64(cfg.pipeline.shutdown_deadline_s);
-    let source = opts.source.take().unwrap_or_else(|| open_source(&cfg));
-    tracing::info!(source = %source.describe(), targets = cfg.targets.len(),
-        ring = cfg.pipeline.ring_capacity, policy = cfg.pipeline.drop_policy.name(), "starting");
-    let handle = start_with(&cfg, source, std::mem::take(&mut opts.pipeline))?;
+) -> Result<ShutdownReport, DaemonError> {
+    let parts = Parts {
+        listener: opts.listener.take(),
+        source: opts.source.take(),
+        pipeline: std::mem::take(&mut opts.pipeline),
+    };
+    let mut daemon = Daemon::start(&cfg, parts).await?;
+    let handle = daemon.pipeline().clone();
     if let Some(f) = opts.on_start.take() {
         f(handle.clone());
     }
     let notifier = opts.notifier.take().map(std::sync::Arc::new);
-    let mut tasks = Vec::new();
+    let stop = daemon.stop_token();
 
     // READY=1 once the source is open or known down; then STATUS= on every state change.
     if let Some(n) = notifier.clone() {
         let h = handle.clone();
-        tasks.push(tokio::spawn(async move {
+        daemon.adopt(until_stop(stop.clone(), async move {
             let mut rx = h.watch_source();
             let _ = rx.wait_for(|s| s.state != SourceState::Starting).await;
             n.ready(&status_line(&h));
@@ -137,7 +143,7 @@ pub async fn run(
     // systemd restarts a hung daemon. A lost camera keeps the loop beating.
     if let (Some(n), Some(period)) = (notifier.clone(), opts.watchdog) {
         let h = handle.clone();
-        tasks.push(tokio::spawn(async move {
+        daemon.adopt(until_stop(stop.clone(), async move {
             let mut tick = tokio::time::interval(period / 2);
             tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             let mut last = None;
@@ -160,7 +166,7 @@ pub async fn run(
     if opts.print_status {
         let h = handle.clone();
         let every = opts.status_every.unwrap_or(Duration::from_secs(1));
-        tasks.push(tokio::spawn(async move {
+        daemon.adopt(until_stop(stop.clone(), async move {
             let mut tick = tokio::time::interval(every);
             tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
             loop {
@@ -176,6 +182,7 @@ pub async fn run(
         }));
     }
 
+    let mut running = cfg;
     while let Some(cmd) = control.recv().await {
         match cmd {
             Control::Shutdown => break,
@@ -191,21 +198,11 @@ pub async fn run(
                             n.status(&format!("reload refused: {e}"));
                         }
                     }
-                    // Reopening a source joins its thread: keep that off the async workers.
-                    Ok(new) => match tokio::task::spawn_blocking({
-                        let h = handle.clone();
-                        move || h.reload(new)
-                    })
-                    .await
-                    .unwrap_or_else(|e| {
-                        Err(PipelineError::Thread {
-                            thread: "reload",
-                            reason: e.to_string(),
-                        })
-                    }) {
+                    Ok(new) => match daemon.reload(&running, &new).await {
                         Ok(r) => {
                             tracing::info!(source_restarted = r.source_restarted,
                                 needs_restart = ?r.needs_restart, "config reloaded");
+                            running = new;
                         }
                         Err(e) => tracing::error!(error = %e, "reload failed"),
                     },
@@ -217,22 +214,36 @@ pub async fn run(
     if let Some(n) = &notifier {
         n.stopping();
     }
-    tracing::info!(deadline_s = deadline.as_secs_f64(), "stopping");
-    let report = handle.shutdown(deadline).await;
-    for t in tasks {
-        t.abort();
-    }
-    let c = report.counters;
     tracing::info!(
-        clean = report.clean,
+        deadline_s = running.pipeline.shutdown_deadline_s,
+        "stopping"
+    );
+    let report = daemon.stop().await;
+    let c = report.pipeline.counters;
+    tracing::info!(
+        clean = report.pipeline.clean,
         produced = c.produced,
         tracked = c.tracked,
         dropped = c.dropped,
         lagged = c.lagged,
+        elapsed_s = report.elapsed.as_secs_f64(),
         "stopped"
     );
-    if !report.clean {
-        tracing::warn!("threads did not stop within the deadline; exiting anyway");
+    if !report.late.is_empty() {
+        tracing::warn!(late = ?report.late, "parts did not stop within the deadline; exiting anyway");
     }
-    Ok(report)
+    Ok(report.pipeline)
+}
+
+/// Runs `task` until it ends or the daemon stops.
+fn until_stop(
+    stop: StopToken,
+    task: impl std::future::Future<Output = ()> + Send + 'static,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        tokio::select! {
+            () = task => {}
+            () = stop.stopped() => {}
+        }
+    })
 }
