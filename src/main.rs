@@ -4,11 +4,14 @@
 
 use std::process::ExitCode;
 
+use anyhow::Context;
 use clap::{Parser, Subcommand};
 
 use dispwatch::cmd;
 use dispwatch::cmd::daemon::{self, LogFormat};
 
+/// Exit code for a bad config (sysexits EX_CONFIG).
+const EXIT_CONFIG: u8 = 78;
 /// Exit code for bad input data (sysexits EX_DATAERR).
 const EXIT_DATAERR: u8 = 65;
 /// Exit code for a failure of the system (sysexits EX_IOERR).
@@ -92,118 +95,118 @@ fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
         .build()?)
 }
 
-/// Runs a daemon command on a fresh runtime and maps its error to an exit code.
-fn service<F>(format: LogFormat, run: impl FnOnce() -> F) -> ExitCode
+/// The command that failed, as context of its error (`dispwatch calibrate: ...`).
+#[derive(Debug)]
+struct Failed(&'static str);
+
+impl std::fmt::Display for Failed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.0)
+    }
+}
+
+/// Runs a daemon command on a fresh runtime.
+fn service<F>(format: LogFormat, run: impl FnOnce() -> F) -> anyhow::Result<()>
 where
     F: std::future::Future<Output = Result<(), daemon::DaemonError>>,
 {
     init_tracing(format);
-    let rt = match runtime() {
-        Ok(rt) => rt,
-        Err(e) => {
-            eprintln!("dispwatch: cannot start the runtime: {e:#}");
-            return ExitCode::FAILURE;
+    let rt = runtime().context(Failed("cannot start the runtime"))?;
+    Ok(rt.block_on(run())?)
+}
+
+/// Every command; its error carries the type [`exit_code`] maps.
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::CheckConfig(a) => {
+            daemon::check_config(&a).map_err(daemon::DaemonError::from)?;
         }
-    };
-    match rt.block_on(run()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("dispwatch: {e}");
-            ExitCode::from(u8::try_from(e.exit_code()).unwrap_or(1))
+        Command::Run(a) => service(a.log_format, || daemon::run(a))?,
+        Command::Demo(a) => service(a.log_format, || daemon::demo(a))?,
+        Command::Calibrate(args) => {
+            print!(
+                "{}",
+                cmd::calibrate::run(&args).context(Failed("calibrate"))?
+            );
+        }
+        Command::Generate(args) => {
+            print!("{}", cmd::generate::run(&args).context(Failed("generate"))?);
+        }
+        Command::Bench { what } => match what {
+            BenchWhat::Accuracy { scale, only } => {
+                let table = cmd::bench_accuracy::run(scale, only.as_deref())
+                    .context(Failed("bench accuracy"))?;
+                print!("{table}");
+            }
+            BenchWhat::Store { quick } => {
+                print!(
+                    "{}",
+                    cmd::bench_store::run(quick).context(Failed("bench store"))?
+                );
+            }
+            BenchWhat::Speed { quick } => print!("{}", cmd::bench_speed::run(quick)),
+        },
+        Command::Export(args) => {
+            let rows = cmd::export::run(&args).context(Failed("export"))?;
+            eprintln!("dispwatch: {rows} rows exported");
+        }
+        Command::Analyze(args) => {
+            let (frames, targets) = cmd::analyze::run(&args).context(Failed("analyze"))?;
+            if !args.quiet {
+                eprintln!("dispwatch: {frames} frames, {targets} targets tracked");
+            }
         }
     }
+    Ok(())
+}
+
+/// The exit code of an error, by its type: 78 for a bad config (every daemon error says
+/// which it is), 65 for bad input data, 74 for output that cannot be written, 1 otherwise.
+fn exit_code(e: &anyhow::Error) -> u8 {
+    let code = if let Some(d) = e.downcast_ref::<daemon::DaemonError>() {
+        u8::try_from(d.exit_code()).unwrap_or(1)
+    } else if e.downcast_ref::<dispwatch::config::ConfigError>().is_some() {
+        EXIT_CONFIG
+    } else if e.downcast_ref::<dispwatch::calib::CalibError>().is_some()
+        || e.downcast_ref::<cmd::generate::GenerateError>().is_some()
+        || e.downcast_ref::<dispwatch::synth::SynthError>().is_some()
+    {
+        EXIT_DATAERR
+    } else if e.downcast_ref::<dispwatch::store::StoreError>().is_some() {
+        EXIT_IOERR
+    } else if let Some(x) = e.downcast_ref::<cmd::export::ExportError>() {
+        if x.is_input_error() {
+            EXIT_DATAERR
+        } else {
+            EXIT_IOERR
+        }
+    } else if let Some(x) = e.downcast_ref::<cmd::analyze::AnalyzeError>() {
+        if x.is_input_error() {
+            EXIT_DATAERR
+        } else {
+            EXIT_IOERR
+        }
+    } else {
+        1
+    };
+    code.max(1)
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    match cli.command {
-        Command::CheckConfig(a) => match daemon::check_config(&a) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                let e: daemon::DaemonError = e.into();
-                eprintln!("dispwatch: {e}");
-                ExitCode::from(u8::try_from(e.exit_code()).unwrap_or(1))
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // `dispwatch calibrate: <why>` for a command's error, `dispwatch: <why>` for the
+            // daemon's (whose messages name the file and key themselves). Only the error's
+            // own message: its sources are already in it.
+            match e.downcast_ref::<Failed>() {
+                Some(cmd) => match e.chain().nth(1) {
+                    Some(why) => eprintln!("dispwatch {cmd}: {why}"),
+                    None => eprintln!("dispwatch {cmd}"),
+                },
+                None => eprintln!("dispwatch: {e}"),
             }
-        },
-        Command::Run(a) => service(a.log_format, || daemon::run(a)),
-        Command::Demo(a) => service(a.log_format, || daemon::demo(a)),
-        Command::Calibrate(args) => match cmd::calibrate::run(&args) {
-            Ok(text) => {
-                print!("{text}");
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("dispwatch calibrate: {e}");
-                ExitCode::from(EXIT_DATAERR)
-            }
-        },
-        Command::Generate(args) => match cmd::generate::run(&args) {
-            Ok(text) => {
-                print!("{text}");
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("dispwatch generate: {e}");
-                ExitCode::from(EXIT_DATAERR)
-            }
-        },
-        Command::Bench { what } => match what {
-            BenchWhat::Accuracy { scale, only } => {
-                match cmd::bench_accuracy::run(scale, only.as_deref()) {
-                    Ok(table) => {
-                        print!("{table}");
-                        ExitCode::SUCCESS
-                    }
-                    Err(e) => {
-                        eprintln!("dispwatch bench accuracy: {e}");
-                        ExitCode::from(EXIT_DATAERR)
-                    }
-                }
-            }
-            BenchWhat::Store { quick } => match cmd::bench_store::run(quick) {
-                Ok(table) => {
-                    print!("{table}");
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("dispwatch bench store: {e}");
-                    ExitCode::from(EXIT_IOERR)
-                }
-            },
-            BenchWhat::Speed { quick } => {
-                print!("{}", cmd::bench_speed::run(quick));
-                ExitCode::SUCCESS
-            }
-        },
-        Command::Export(args) => match cmd::export::run(&args) {
-            Ok(rows) => {
-                eprintln!("dispwatch: {rows} rows exported");
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("dispwatch export: {e}");
-                ExitCode::from(if e.is_input_error() {
-                    EXIT_DATAERR
-                } else {
-                    EXIT_IOERR
-                })
-            }
-        },
-        Command::Analyze(args) => match cmd::analyze::run(&args) {
-            Ok((frames, targets)) => {
-                if !args.quiet {
-                    eprintln!("dispwatch: {frames} frames, {targets} targets tracked");
-                }
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("dispwatch analyze: {e}");
-                ExitCode::from(if e.is_input_error() {
-                    EXIT_DATAERR
-                } else {
-                    EXIT_IOERR
-                })
-            }
-        },
+            ExitCode::from(exit_code(&e))
+        }
     }
 }
