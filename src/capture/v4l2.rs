@@ -10,6 +10,9 @@ use super::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
 
 #[cfg(feature = "v4l2")]
 mod device;
+// The device's decisions, behind a seam: compiled and tested in every build.
+#[cfg_attr(not(feature = "v4l2"), allow(dead_code))]
+mod driver;
 
 #[cfg(feature = "v4l2")]
 pub use device::V4l2Source;
@@ -51,21 +54,32 @@ impl FrameSource for Unavailable {
     fn close(&mut self) {}
 }
 
-/// Device nodes `/dev/video*` present on this machine, sorted.
+/// Device nodes `/dev/video*` present on this machine, in number order.
 pub fn video_devices() -> Vec<std::path::PathBuf> {
-    let mut v: Vec<_> = std::fs::read_dir("/dev")
+    video_devices_in(std::path::Path::new("/dev"))
+}
+
+/// The `video<N>` entries of `dir`, in number order (`video2` before `video10`); other
+/// names (`vbi0`, `media0`, `video`, `videodev`) are left out. An unreadable `dir` has none.
+fn video_devices_in(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let number = |p: &std::path::Path| -> Option<u32> {
+        let digits = p.file_name()?.to_str()?.strip_prefix("video")?;
+        // `parse` alone would take "+1".
+        if digits.bytes().all(|b| b.is_ascii_digit()) {
+            digits.parse().ok()
+        } else {
+            None
+        }
+    };
+    let mut v: Vec<(u32, std::path::PathBuf)> = std::fs::read_dir(dir)
         .map(|d| {
             d.filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    p.file_name()
-                        .and_then(|n| n.to_str())
-                        .is_some_and(|n| n.starts_with("video"))
-                })
+                .filter_map(|p| number(&p).map(|n| (n, p)))
                 .collect()
         })
         .unwrap_or_default();
     v.sort();
-    v
+    v.into_iter().map(|(_, p)| p).collect()
 }
 
 #[cfg(test)]
@@ -73,10 +87,19 @@ mod tests {
     use super::*;
 
     #[test]
-    fn device_listing_only_names_video_nodes() {
-        assert!(video_devices()
-            .iter()
-            .all(|p| p.to_string_lossy().starts_with("/dev/video")));
+    fn device_listing_names_only_video_nodes_in_number_order() {
+        let dir = tempfile::tempdir().unwrap();
+        for n in [
+            "video10", "video2", "video0", "vbi0", "media0", "video", "videodev", "video+1",
+        ] {
+            std::fs::write(dir.path().join(n), "").unwrap();
+        }
+        let got = video_devices_in(dir.path());
+        let want: Vec<_> = ["video0", "video2", "video10"]
+            .map(|n| dir.path().join(n))
+            .into();
+        assert_eq!(got, want);
+        assert!(video_devices_in(&dir.path().join("missing")).is_empty());
     }
 
     #[test]

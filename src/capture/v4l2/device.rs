@@ -1,8 +1,8 @@
-//! The V4L2 device: format negotiation, memory-mapped streaming, driver timestamps.
+//! The V4L2 device: the `v4l` crate behind the [`FormatControl`] and [`BufferQueue`] seams of
+//! [`super::driver`], which makes every decision (format negotiation, damaged buffers, stalls,
+//! a lost camera) and is tested without a device. This file only opens, maps and closes.
 
-use std::io::ErrorKind;
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::Arc;
 use std::time::Duration;
 
 use v4l::buffer::{Flags, Type};
@@ -12,20 +12,12 @@ use v4l::video::capture::Parameters;
 use v4l::video::Capture;
 use v4l::{Device, FourCC};
 
-use crate::capture::pixel_format::{to_frame, FormatChoice, PixelFormat};
+use super::driver::{
+    io_reason, negotiate, read_frame, BufferMeta, BufferQueue, DriverFormat, FormatControl,
+    Negotiated,
+};
 use crate::capture::settings::{Pace, V4l2Config};
 use crate::capture::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
-
-/// Frames in a row that may fail to convert (a corrupt MJPEG frame now and then is normal)
-/// before the camera is reported down.
-const MAX_BAD_FRAMES: u32 = 10;
-
-struct Negotiated {
-    format: PixelFormat,
-    width: usize,
-    height: usize,
-    stride: usize,
-}
 
 /// A V4L2 camera streaming through memory-mapped buffers.
 pub struct V4l2Source {
@@ -54,14 +46,51 @@ impl V4l2Source {
     }
 }
 
-fn io_reason(e: &std::io::Error) -> String {
-    match e.kind() {
-        ErrorKind::NotFound => "no such device (unplugged?)".into(),
-        ErrorKind::PermissionDenied => {
-            format!("{e} (the service user needs the `video` group)")
-        }
-        _ if e.raw_os_error() == Some(19) => "device gone (ENODEV: unplugged?)".into(),
-        _ => e.to_string(),
+/// The device's format ioctls. A request starts from the current format, so the fields the
+/// seam does not carry (field order, colorspace) stay as the driver had them.
+struct DeviceFormats<'a>(&'a Device);
+
+impl FormatControl for DeviceFormats<'_> {
+    fn offered(&mut self) -> std::io::Result<Vec<[u8; 4]>> {
+        Ok(self
+            .0
+            .enum_formats()?
+            .iter()
+            .map(|d| d.fourcc.repr)
+            .collect())
+    }
+
+    fn set_format(&mut self, want: DriverFormat) -> std::io::Result<DriverFormat> {
+        let mut f = self.0.format()?;
+        f.width = want.width_px;
+        f.height = want.height_px;
+        f.fourcc = FourCC::new(&want.fourcc);
+        let got = self.0.set_format(&f)?;
+        Ok(DriverFormat {
+            fourcc: got.fourcc.repr,
+            width_px: got.width,
+            height_px: got.height,
+            stride: got.stride,
+        })
+    }
+}
+
+/// The memory-mapped stream's dequeue.
+struct MmapQueue<'a, 'b>(&'a mut Stream<'b>);
+
+impl BufferQueue for MmapQueue<'_, '_> {
+    fn dequeue(&mut self, timeout: Duration) -> std::io::Result<(&[u8], BufferMeta)> {
+        self.0.set_timeout(timeout);
+        let (buf, meta) = self.0.next()?;
+        Ok((
+            buf,
+            BufferMeta {
+                error: meta.flags.contains(Flags::ERROR),
+                bytes_used: meta.bytesused,
+                sequence: meta.sequence,
+                timestamp_s: meta.timestamp.sec as f64 + meta.timestamp.usec as f64 * 1e-6,
+            },
+        ))
     }
 }
 
@@ -72,35 +101,19 @@ impl FrameSource for V4l2Source {
 
     fn open(&mut self) -> Result<SourceInfo, SourceError> {
         self.close();
-        let choice = FormatChoice::parse(&self.cfg.pixel_format).map_err(|e| self.open_err(e))?;
         let dev = Device::with_path(&self.cfg.device).map_err(|e| self.open_err(io_reason(&e)))?;
-        let offered: Vec<[u8; 4]> = dev
-            .enum_formats()
-            .map_err(|e| self.open_err(format!("listing formats: {}", io_reason(&e))))?
-            .iter()
-            .map(|d| d.fourcc.repr)
-            .collect();
-        let format = choice.choose(&offered).map_err(|e| self.open_err(e))?;
-        let mut want = dev
-            .format()
-            .map_err(|e| self.open_err(format!("reading the format: {}", io_reason(&e))))?;
-        want.width = self.cfg.width_px;
-        want.height = self.cfg.height_px;
-        want.fourcc = FourCC::new(&format.fourcc());
-        let got = dev
-            .set_format(&want)
-            .map_err(|e| self.open_err(format!("setting {format}: {}", io_reason(&e))))?;
-        if got.fourcc.repr != format.fourcc() {
-            return Err(self.open_err(format!(
-                "asked for {format}, the driver chose {}",
-                String::from_utf8_lossy(&got.fourcc.repr)
-            )));
-        }
-        if (got.width, got.height) != (self.cfg.width_px, self.cfg.height_px) {
+        let n = negotiate(
+            &mut DeviceFormats(&dev),
+            &self.cfg.pixel_format,
+            self.cfg.width_px,
+            self.cfg.height_px,
+        )
+        .map_err(|e| self.open_err(e))?;
+        if n.size_changed {
             tracing::warn!(
                 device = %self.cfg.device.display(),
                 asked = %format!("{}x{}", self.cfg.width_px, self.cfg.height_px),
-                got = %format!("{}x{}", got.width, got.height),
+                got = %format!("{}x{}", n.width, n.height),
                 "camera chose another frame size"
             );
         }
@@ -110,18 +123,13 @@ impl FrameSource for V4l2Source {
         }
         let stream = Stream::with_buffers(&dev, Type::VideoCapture, self.cfg.buffers)
             .map_err(|e| self.open_err(format!("mapping buffers: {}", io_reason(&e))))?;
-        self.negotiated = Some(Negotiated {
-            format,
-            width: got.width as usize,
-            height: got.height as usize,
-            stride: got.stride as usize,
-        });
+        tracing::info!(device = %self.cfg.device.display(), format = %n.format, width = n.width, height = n.height, "camera opened");
+        self.negotiated = Some(n);
         self.stream = Some(stream);
         self.device = Some(dev);
-        tracing::info!(device = %self.cfg.device.display(), %format, width = got.width, height = got.height, "camera opened");
         Ok(SourceInfo {
-            width: got.width as usize,
-            height: got.height as usize,
+            width: n.width,
+            height: n.height,
             fps: Some(self.cfg.fps),
             // The device paces itself.
             pace: Pace::Fast,
@@ -136,58 +144,7 @@ impl FrameSource for V4l2Source {
                 reason: "not opened".into(),
             });
         };
-        stream.set_timeout(timeout);
-        let mut bad = 0;
-        loop {
-            let (buf, meta) = match stream.next() {
-                Ok(x) => x,
-                Err(e) if e.kind() == ErrorKind::TimedOut => {
-                    return Err(SourceError::Stalled {
-                        what,
-                        seconds: timeout.as_secs_f64(),
-                    })
-                }
-                Err(e) => {
-                    return Err(SourceError::Read {
-                        what,
-                        reason: io_reason(&e),
-                    })
-                }
-            };
-            if meta.flags.contains(Flags::ERROR) {
-                // The driver says the buffer is damaged (a USB transfer error, a torn frame).
-                bad += 1;
-                tracing::debug!(%what, sequence = meta.sequence, "skipping a frame the driver marked damaged");
-                if bad >= MAX_BAD_FRAMES {
-                    return Err(SourceError::Read {
-                        what,
-                        reason: format!("{bad} frames in a row marked damaged by the driver (V4L2_BUF_FLAG_ERROR)"),
-                    });
-                }
-                continue;
-            }
-            let used = match meta.bytesused as usize {
-                0 => buf,
-                u => &buf[..u.min(buf.len())],
-            };
-            match to_frame(n.format, n.width, n.height, n.stride, used) {
-                Ok(frame) => {
-                    let source_time_s =
-                        meta.timestamp.sec as f64 + meta.timestamp.usec as f64 * 1e-6;
-                    return Ok(Some(CapturedFrame {
-                        frame: Arc::new(frame),
-                        source_time_s,
-                    }));
-                }
-                Err(reason) => {
-                    bad += 1;
-                    tracing::debug!(%what, %reason, "skipping a frame that does not convert");
-                    if bad >= MAX_BAD_FRAMES {
-                        return Err(SourceError::Read { what, reason });
-                    }
-                }
-            }
-        }
+        read_frame(&mut MmapQueue(stream), n, &what, timeout).map(Some)
     }
 
     fn close(&mut self) {
