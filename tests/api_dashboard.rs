@@ -1,9 +1,12 @@
 //! The dashboard in a real headless Chromium (Debian's `chromium`): the page loads, the
 //! plots receive samples over the WebSocket (the page writes its sample count into
 //! `#sample-count`), and a screenshot is taken (`$CARGO_TARGET_TMPDIR/dashboard.png`).
-//! Skips itself, with a message, when `/usr/bin/chromium` is absent.
+//! Needs `chromium`: without it the test fails when `CI` is set and prints
+//! `SKIPPED: <test> needs chromium` otherwise (see `child::require_tool`).
 
 #![allow(clippy::unwrap_used)]
+
+mod child;
 
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -14,7 +17,7 @@ use dispwatch::config::Config;
 use dispwatch::pipeline;
 use tokio::net::TcpListener;
 
-const CHROMIUM: &str = "/usr/bin/chromium";
+const CHROMIUM: &str = "chromium";
 const TOKEN: &str = "dash-token";
 /// Each browser run is killed after this long.
 const BROWSER_LIMIT: Duration = Duration::from_secs(25);
@@ -66,8 +69,7 @@ fn element_text<'a>(dom: &'a str, id: &str) -> Option<&'a str> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_plots_live_samples_in_chromium() {
-    if !Path::new(CHROMIUM).exists() {
-        eprintln!("skipped: {CHROMIUM} not found (apt-get install chromium)");
+    if !child::require_tool(CHROMIUM) {
         return;
     }
     let text = format!(

@@ -1,9 +1,13 @@
-//! A real V4L2 camera, when there is one: skipped, with a message, when /dev/video* is
-//! absent (as on CI and these build machines). The format conversion and failure paths are
-//! tested without a device in `capture::pixel_format` and through the `FrameSource` trait.
+//! A real V4L2 camera, when there is one: skipped, with a `SKIPPED:` line, when /dev/video* is
+//! absent (as on CI and these build machines; a camera is hardware, so CI does not fail on
+//! it). `.ci/run` runs this file with `--features v4l2`. The format conversion, negotiation,
+//! buffer and reconnect decisions are tested without a device in `capture::pixel_format` and
+//! `capture::v4l2::driver` (through its `FormatControl` and `BufferQueue` seams).
 
 #![cfg(feature = "v4l2")]
 #![allow(clippy::unwrap_used)]
+
+mod child;
 
 use std::time::Duration;
 
@@ -14,7 +18,7 @@ use dispwatch::config::V4l2Config;
 #[test]
 fn a_real_camera_delivers_grey_frames_with_driver_timestamps() {
     let Some(dev) = video_devices().into_iter().next() else {
-        eprintln!("skipped: no /dev/video* device on this machine");
+        child::skipped("needs a /dev/video* camera");
         return;
     };
     let mut src = V4l2Source::new(V4l2Config {
@@ -26,10 +30,10 @@ fn a_real_camera_delivers_grey_frames_with_driver_timestamps() {
     let info = match src.open() {
         Ok(i) => i,
         Err(e) => {
-            eprintln!(
-                "skipped: {} cannot be opened as a capture device: {e}",
+            child::skipped(&format!(
+                "needs a camera: {} cannot be opened as a capture device: {e}",
                 dev.display()
-            );
+            ));
             return;
         }
     };

@@ -37,7 +37,7 @@ fn make_video(dir: &Path, n: u32) -> PathBuf {
 
 #[test]
 fn video_frames_decode_exactly_with_the_rate() {
-    if !child::have_ffmpeg() {
+    if !child::require_tools(&["ffmpeg", "ffprobe"]) {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -55,7 +55,7 @@ fn video_frames_decode_exactly_with_the_rate() {
 
 #[test]
 fn a_killed_decoder_and_a_broken_file_are_errors_naming_ffmpeg() {
-    if !child::have_ffmpeg() {
+    if !child::require_tools(&["ffmpeg", "ffprobe"]) {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -77,7 +77,7 @@ fn a_killed_decoder_and_a_broken_file_are_errors_naming_ffmpeg() {
 
 #[test]
 fn the_daemon_replays_a_video_at_its_rate_clock() {
-    if !child::have_ffmpeg() {
+    if !child::require_tools(&["ffmpeg", "ffprobe"]) {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

@@ -3,10 +3,12 @@
 //! decimation, the retained status, the last will when the daemon is killed, a broker that is
 //! down when the daemon starts, and the alarm sink across a broker restart.
 //!
-//! Every test prints a message and passes when `mosquitto` is not installed (`.ci/run`
-//! installs it).
+//! Every test needs `mosquitto` (and the TLS one `openssl`): without it a test fails when `CI`
+//! is set and prints `SKIPPED: <test> needs mosquitto` otherwise (`.ci/run` installs both).
 
 #![allow(clippy::unwrap_used)]
+
+mod child;
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -19,37 +21,21 @@ use dispwatch::mqtt::MqttOutput;
 use rumqttc::{AsyncClient, Event, Incoming, MqttOptions, QoS};
 use tokio::sync::{mpsc, watch};
 
-const BIN: &str = env!("CARGO_BIN_EXE_dispwatch");
 /// Bound for things that happen within milliseconds; never a timing assertion.
 const PATIENCE: Duration = Duration::from_secs(20);
 
-fn mosquitto() -> Option<PathBuf> {
-    ["/usr/sbin/mosquitto", "/usr/bin/mosquitto"]
-        .iter()
-        .map(PathBuf::from)
-        .find(|p| p.exists())
-}
-
+/// The broker executable, or returns from the test (see [`child::require_tool`]: a failure
+/// under `CI`, a printed skip otherwise).
 macro_rules! require_mosquitto {
     () => {
-        match mosquitto() {
+        match child::require_tool("mosquitto")
+            .then(|| child::tool_path("mosquitto"))
+            .flatten()
+        {
             Some(p) => p,
-            None => {
-                eprintln!(
-                    "skipped: mosquitto is not installed (apt-get install mosquitto; .ci/run does)"
-                );
-                return;
-            }
+            None => return,
         }
     };
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// One Mosquitto process; killed on drop.
@@ -243,7 +229,7 @@ async fn wait_connected(out: &MqttOutput, want: bool) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn samples_arrive_at_the_decimated_rate_and_the_status_is_retained() {
     let exe = require_mosquitto!();
-    let port = free_port();
+    let port = child::free_port().port();
     let _broker = Broker::start(exe, port);
     let mut samples = subscribe(port, "site/pier-1/+/sample").await;
     let cfg = config(port, "sample_rate_hz = 10.0\nstatus_interval_s = 1.0\n");
@@ -343,10 +329,10 @@ fn write_daemon_config(dir: &Path, port: u16) -> PathBuf {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_down_broker_does_not_stop_the_daemon_and_the_last_will_fires_when_it_is_killed() {
     let exe = require_mosquitto!();
-    let port = free_port();
+    let port = child::free_port().port();
     let dir = tempfile::tempdir().unwrap();
     let cfg = write_daemon_config(dir.path(), port);
-    let mut child = Command::new(BIN)
+    let mut child = Command::new(child::BIN)
         .args(["run", "--config"])
         .arg(&cfg)
         .stdout(Stdio::null())
@@ -416,7 +402,7 @@ fn transition(i: u32) -> Transition {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_sink_delivers_on_puback_retries_while_down_and_loses_nothing_across_a_restart() {
     let exe = require_mosquitto!();
-    let port = free_port();
+    let port = child::free_port().port();
     let mut broker = Broker::start(exe, port);
     let mut alarms = subscribe(port, "site/pier-1/+/alarm").await;
     let cfg = config(port, "ack_timeout_s = 2.0\n");
@@ -478,7 +464,7 @@ async fn the_sink_delivers_on_puback_retries_while_down_and_loses_nothing_across
     out.shutdown(Duration::from_secs(5)).await;
 }
 
-/// Runs `openssl` with `args` in `dir`; false when it is missing or fails.
+/// Runs `openssl` with `args` in `dir`; false when it fails.
 fn openssl(dir: &Path, args: &[&str]) -> bool {
     Command::new("openssl")
         .args(args)
@@ -549,12 +535,15 @@ fn make_certs(dir: &Path) -> Option<()> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn alarms_go_over_tls_with_rustls_on_ring() {
     let exe = require_mosquitto!();
-    let certs = tempfile::tempdir().unwrap();
-    if make_certs(certs.path()).is_none() {
-        eprintln!("skipped: the openssl command is not available to make test certificates");
+    if !child::require_tool("openssl") {
         return;
     }
-    let (plain, tls) = (free_port(), free_port());
+    let certs = tempfile::tempdir().unwrap();
+    assert!(
+        make_certs(certs.path()).is_some(),
+        "openssl is installed but could not make the test certificates"
+    );
+    let (plain, tls) = (child::free_port().port(), child::free_port().port());
     let d = certs.path().display();
     let conf = format!(
         "allow_anonymous true\npersistence false\nlistener {plain} 127.0.0.1\n\

@@ -72,8 +72,7 @@ async fn wait_health(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_disk_degrades_storage_only_and_recovers_by_itself() {
-    if Command::new("prlimit").arg("--version").output().is_err() {
-        eprintln!("skipped: prlimit (util-linux) is not installed");
+    if !child::require_tool("prlimit") {
         return;
     }
     let rx = Receiver::start(200).await;

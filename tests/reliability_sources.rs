@@ -462,7 +462,7 @@ async fn saw_within(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replayed_video_whose_ffmpeg_is_killed_or_whose_file_is_truncated_recovers() {
     let _serial = SERIAL.lock().await;
-    if !child::have_ffmpeg() {
+    if !child::require_tools(&["ffmpeg", "ffprobe"]) {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

@@ -2,7 +2,7 @@
 #![allow(dead_code, clippy::unwrap_used)]
 
 use std::net::SocketAddr;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
@@ -105,18 +105,67 @@ pub async fn wait_health(
     }
 }
 
-/// True when ffmpeg and ffprobe run; otherwise says the test is skipped and why.
-pub fn have_ffmpeg() -> bool {
-    let ok = |p: &str| {
-        Command::new(p)
-            .arg("-version")
-            .output()
-            .is_ok_and(|o| o.status.success())
-    };
-    if ok("ffmpeg") && ok("ffprobe") {
-        true
-    } else {
-        eprintln!("skipped: ffmpeg/ffprobe not installed (apt-get install ffmpeg)");
-        false
+/// The Debian package that provides `tool` (what `.ci/run` installs).
+fn package_of(tool: &str) -> &str {
+    match tool {
+        "ffprobe" => "ffmpeg",
+        "promtool" => "prometheus",
+        "prlimit" => "util-linux",
+        other => other,
     }
+}
+
+/// Where `tool` is installed: the first executable file of that name on `PATH`, then in
+/// `/usr/sbin` and `/sbin` (mosquitto lives there and is not always on a user's `PATH`).
+pub fn tool_path(tool: &str) -> Option<PathBuf> {
+    use std::os::unix::fs::PermissionsExt;
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    std::env::split_paths(&path)
+        .chain(["/usr/sbin", "/sbin"].map(PathBuf::from))
+        .map(|d| d.join(tool))
+        .find(|p| {
+            p.metadata()
+                .is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
+        })
+}
+
+/// The running test's name (libtest names each test's thread after it).
+fn test_name() -> String {
+    match std::thread::current().name() {
+        Some(n) if n != "main" => n.to_string(),
+        _ => "this test".to_string(),
+    }
+}
+
+/// The one gate for tests that need a system tool (ffmpeg, chromium, mosquitto, openssl,
+/// promtool, prlimit, ...). True when `tool` is installed. When it is not: panics if the `CI`
+/// environment variable is set (CI installs every tool, so a missing one is a broken CI, not a
+/// skip), and otherwise prints `SKIPPED: <test> needs <tool>` and returns false, so the caller
+/// returns early. The line is written past libtest's output capture, so a plain `cargo test`
+/// shows it, and `cargo test 2>&1 | grep SKIPPED` lists every skip.
+pub fn require_tool(tool: &str) -> bool {
+    if tool_path(tool).is_some() {
+        return true;
+    }
+    let pkg = package_of(tool);
+    if std::env::var_os("CI").is_some() {
+        let test = test_name();
+        panic!("{test} needs {tool}, which is not installed, and CI is set (apt-get install {pkg}; .ci/run does)");
+    }
+    skipped(&format!("needs {tool} (apt-get install {pkg})"));
+    false
+}
+
+/// Prints `SKIPPED: <test> <why>` for a test that returns without testing (a missing tool
+/// through [`require_tool`]; hardware such as a camera, which CI does not have, directly).
+pub fn skipped(why: &str) {
+    // Straight to the process's stderr: libtest captures `eprintln!` of passing tests, and a
+    // skip must show in a plain `cargo test`.
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "SKIPPED: {} {why}", test_name());
+}
+
+/// [`require_tool`] for every tool in `tools` (all are checked, so one run names them all).
+pub fn require_tools(tools: &[&str]) -> bool {
+    tools.iter().fold(true, |ok, t| require_tool(t) & ok)
 }
