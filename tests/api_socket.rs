@@ -5,57 +5,48 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod api_server;
+mod config_toml;
+
 use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use dispwatch::api::{self, ApiState};
+use api_server::ApiServer;
+use config_toml::ConfigToml;
+use dispwatch::api::ApiState;
 use dispwatch::config::Config;
 use dispwatch::pipeline::{self, Handle};
 use futures_util::StreamExt;
 use serde_json::Value;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::{TcpListener, TcpSocket, TcpStream};
-use tokio::sync::oneshot;
+use tokio::net::{TcpSocket, TcpStream};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
 use tokio_tungstenite::tungstenite::{Error as WsError, Message};
 
 const TOKEN: &str = "s3cret-token";
 
-fn scene(fps: f64, server: &str) -> Config {
-    let text = format!(
-        r#"
-[source]
-kind = "synthetic"
-width_px = 320
-height_px = 240
-fps = {fps}
-pace = "realtime"
-[scale]
-mm_per_px = 0.5
-[[target]]
-name = "span-1"
-roi = [40, 60, 48, 48]
-[[target]]
-name = "span-2"
-roi = [160, 60, 48, 48]
-[pipeline]
-broadcast_capacity = 16
-[server]
-token = "{TOKEN}"
-{server}
-"#
-    );
-    Config::parse(&text, "test").unwrap()
+/// The scene of these tests; callers add `[server]` keys and parse it with [`parse`].
+fn scene(fps: f64) -> ConfigToml {
+    ConfigToml::synthetic(320, 240)
+        .realtime(fps)
+        .mm_per_px(0.5)
+        .target("span-1", [40, 60, 48, 48])
+        .target("span-2", [160, 60, 48, 48])
+        .set("pipeline", "broadcast_capacity", 16)
+        .set("server", "token", TOKEN)
+}
+
+fn parse(c: ConfigToml) -> Config {
+    Config::parse(&c.text(), "test").unwrap()
 }
 
 struct Server {
     addr: SocketAddr,
     handle: Handle,
     state: ApiState,
-    stop: Option<oneshot::Sender<()>>,
-    task: tokio::task::JoinHandle<std::io::Result<()>>,
+    api: ApiServer,
 }
 
 async fn start(cfg: &Config) -> Server {
@@ -65,18 +56,12 @@ async fn start(cfg: &Config) -> Server {
         &cfg.server,
         cfg.server.load_token().unwrap(),
     );
-    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let (tx, rx) = oneshot::channel::<()>();
-    let task = tokio::spawn(api::serve(listener, state.clone(), async move {
-        let _ = rx.await;
-    }));
+    let api = ApiServer::start(state.clone()).await;
     Server {
-        addr,
+        addr: api.addr,
         handle,
         state,
-        stop: Some(tx),
-        task,
+        api,
     }
 }
 
@@ -168,7 +153,7 @@ async fn collect_for(ws: &mut Ws, d: Duration) -> Vec<Value> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stream_auth_and_a_slow_client() {
-    let cfg = scene(300.0, "ws_max_behind_s = 2.0");
+    let cfg = parse(scene(300.0).set("server", "ws_max_behind_s", 2.0));
     let mut srv = start(&cfg).await;
     let addr = srv.addr;
 
@@ -321,7 +306,7 @@ async fn stream_auth_and_a_slow_client() {
 
     // Shutdown closes the remaining stream with 1001 and ends the server.
     next_json(&mut fast).await.unwrap();
-    let _ = srv.stop.take().unwrap().send(());
+    srv.api.begin_stop();
     let mut code = None;
     while let Ok(Some(m)) = tokio::time::timeout(Duration::from_secs(5), fast.next()).await {
         if let Ok(Message::Close(f)) = m {
@@ -331,17 +316,17 @@ async fn stream_auth_and_a_slow_client() {
     }
     assert_eq!(code, Some(CloseCode::Away));
     drop(fast);
-    tokio::time::timeout(Duration::from_secs(5), srv.task)
-        .await
-        .unwrap()
-        .unwrap()
-        .unwrap();
+    srv.api.stop(Duration::from_secs(5)).await;
     srv.handle.shutdown(Duration::from_secs(5)).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stream_clients_and_connections_are_capped() {
-    let cfg = scene(30.0, "max_ws_clients = 1\nmax_connections = 3");
+    let cfg = parse(scene(30.0).set("server", "max_ws_clients", 1).set(
+        "server",
+        "max_connections",
+        3,
+    ));
     let srv = start(&cfg).await;
     let addr = srv.addr;
     let mut first = ws_connect(addr, "", Some(TOKEN)).await.unwrap();

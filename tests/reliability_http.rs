@@ -8,54 +8,46 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod api_server;
+mod config_toml;
+
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use dispwatch::api::{self, ApiState};
+use api_server::ApiServer;
+use config_toml::ConfigToml;
+use dispwatch::api::ApiState;
 use dispwatch::config::Config;
 use dispwatch::pipeline::{self, Handle};
 use futures_util::StreamExt;
 use serde_json::Value;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::{TcpListener, TcpSocket, TcpStream};
-use tokio::sync::oneshot;
+use tokio::net::{TcpSocket, TcpStream};
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::{Error as WsError, Message};
 
 /// Generous bound for things that happen within a second or two; never a timing assertion.
 const PATIENCE: Duration = Duration::from_secs(30);
 
-fn scene(fps: f64, server: &str) -> Config {
-    let text = format!(
-        r#"
-[source]
-kind = "synthetic"
-width_px = 160
-height_px = 120
-fps = {fps}
-pace = "realtime"
-[[target]]
-name = "a"
-roi = [20, 20, 40, 40]
-[[target]]
-name = "b"
-roi = [90, 50, 40, 40]
-[pipeline]
-broadcast_capacity = 256
-[server]
-{server}
-"#
-    );
-    Config::parse(&text, "test").unwrap()
+/// The scene of these tests; callers add `[server]` keys and parse it with [`parse`].
+fn scene(fps: f64) -> ConfigToml {
+    ConfigToml::synthetic(160, 120)
+        .realtime(fps)
+        .target("a", [20, 20, 40, 40])
+        .target("b", [90, 50, 40, 40])
+        .set("pipeline", "broadcast_capacity", 256)
+}
+
+fn parse(c: ConfigToml) -> Config {
+    Config::parse(&c.text(), "test").unwrap()
 }
 
 struct Server {
     addr: SocketAddr,
     handle: Handle,
-    stop: Option<oneshot::Sender<()>>,
-    task: tokio::task::JoinHandle<std::io::Result<()>>,
+    api: ApiServer,
 }
 
 async fn start(cfg: &Config) -> Server {
@@ -65,28 +57,17 @@ async fn start(cfg: &Config) -> Server {
         &cfg.server,
         cfg.server.load_token().unwrap(),
     );
-    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let (tx, rx) = oneshot::channel::<()>();
-    let task = tokio::spawn(api::serve(listener, state, async move {
-        let _ = rx.await;
-    }));
+    let api = ApiServer::start(state).await;
     Server {
-        addr,
+        addr: api.addr,
         handle,
-        stop: Some(tx),
-        task,
+        api,
     }
 }
 
 impl Server {
-    async fn stop(mut self) {
-        let _ = self.stop.take().unwrap().send(());
-        tokio::time::timeout(PATIENCE, self.task)
-            .await
-            .expect("graceful shutdown ends")
-            .unwrap()
-            .unwrap();
+    async fn stop(self) {
+        self.api.stop(PATIENCE).await;
         self.handle.shutdown(PATIENCE).await;
     }
 }
@@ -119,7 +100,7 @@ async fn get(addr: SocketAddr, path: &str) -> (u16, Value) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_oversized_body_gets_413_and_the_server_carries_on() {
-    let srv = start(&scene(20.0, "")).await;
+    let srv = start(&parse(scene(20.0))).await;
     for method in ["POST", "PUT", "GET"] {
         let mut req = format!(
             "{method} /api/v1/targets HTTP/1.1\r\nHost: t\r\nContent-Type: application/json\r\n\
@@ -185,9 +166,10 @@ async fn trickle(addr: SocketAddr, gap: Duration, give_up: Duration) -> Option<D
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn clients_that_trickle_headers_are_cut_off_and_cannot_hold_the_slots() {
-    let srv = start(&scene(
-        20.0,
-        "header_read_timeout_s = 1.0\nmax_connections = 4",
+    let srv = start(&parse(
+        scene(20.0)
+            .set("server", "header_read_timeout_s", 1.0)
+            .set("server", "max_connections", 4),
     ))
     .await;
     let took = trickle(
@@ -228,7 +210,7 @@ async fn clients_that_trickle_headers_are_cut_off_and_cannot_hold_the_slots() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_query_parameters_get_400_naming_the_parameter() {
-    let srv = start(&scene(20.0, "")).await;
+    let srv = start(&parse(scene(20.0))).await;
     let cases = [
         ("from=abc", "from", "'abc'"),
         ("to=12.5", "to", "whole number"),
@@ -329,9 +311,12 @@ async fn metric(addr: SocketAddr, name: &str) -> f64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_hundred_stream_clients_with_one_stalled() {
-    let srv = start(&scene(
-        20.0,
-        "max_ws_clients = 256\nmax_connections = 512\nws_max_behind_s = 1.0\nsend_buffer_bytes = 4096",
+    let srv = start(&parse(
+        scene(20.0)
+            .set("server", "max_ws_clients", 256)
+            .set("server", "max_connections", 512)
+            .set("server", "ws_max_behind_s", 1.0)
+            .set("server", "send_buffer_bytes", 4096),
     ))
     .await;
     let rss0 = rss_bytes();
