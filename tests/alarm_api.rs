@@ -4,33 +4,33 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod config_toml;
+
 use std::time::{Duration, Instant};
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
+use config_toml::ConfigToml;
 use dispwatch::alarm::AlarmsHandle;
 use dispwatch::api::{self, ApiState};
 use dispwatch::config::Config;
 use tower::ServiceExt;
 
-const CFG: &str = r#"
-[source]
-kind = "synthetic"
-width_px = 320
-height_px = 240
-fps = 30.0
-pace = "realtime"
-amplitude_px = 2.0
-frequency_hz = 1.0
-direction_deg = 90.0
-[scale]
-mm_per_px = 0.5
-[[target]]
-name = "span-1"
-roi = [100, 80, 64, 64]
-[server]
-listen = "127.0.0.1:0"
+/// A 1 mm sine (2 px at 0.5 mm/px) on one target, with the alarm rules `ALARMS`.
+fn config() -> Config {
+    let text = ConfigToml::synthetic(320, 240)
+        .realtime(30.0)
+        .sine(2.0, 1.0)
+        .source("direction_deg", 90.0)
+        .mm_per_px(0.5)
+        .target("span-1", [100, 80, 64, 64])
+        .listen("127.0.0.1:0")
+        .raw(ALARMS)
+        .text();
+    Config::parse(&text, "t").unwrap()
+}
 
+const ALARMS: &str = r#"
 [[alarm]]
 id = "deflection"
 kind = "abs"
@@ -59,7 +59,7 @@ async fn get(app: &axum::Router, path: &str) -> (StatusCode, String) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn alarm_states_transitions_health_and_metrics() {
-    let cfg = Config::parse(CFG, "t").unwrap();
+    let cfg = config();
     let h = dispwatch::pipeline::start(&cfg).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let alarms = AlarmsHandle::start(&cfg, &h, Vec::new(), dir.path()).unwrap();

@@ -6,16 +6,19 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod api_server;
 mod child;
+mod config_toml;
 
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use dispwatch::api::{self, ApiState};
+use api_server::ApiServer;
+use config_toml::ConfigToml;
+use dispwatch::api::ApiState;
 use dispwatch::config::Config;
 use dispwatch::pipeline;
-use tokio::net::TcpListener;
 
 const CHROMIUM: &str = "chromium";
 const TOKEN: &str = "dash-token";
@@ -72,28 +75,14 @@ async fn dashboard_plots_live_samples_in_chromium() {
     if !child::require_tool(CHROMIUM) {
         return;
     }
-    let text = format!(
-        r#"
-[source]
-kind = "synthetic"
-width_px = 640
-height_px = 360
-fps = 60.0
-pace = "realtime"
-amplitude_px = 3.0
-frequency_hz = 1.0
-[scale]
-mm_per_px = 0.5
-[[target]]
-name = "span-1"
-roi = [80, 120, 96, 96]
-[[target]]
-name = "span-2"
-roi = [320, 120, 96, 96]
-[server]
-token = "{TOKEN}"
-"#
-    );
+    let text = ConfigToml::synthetic(640, 360)
+        .realtime(60.0)
+        .sine(3.0, 1.0)
+        .mm_per_px(0.5)
+        .target("span-1", [80, 120, 96, 96])
+        .target("span-2", [320, 120, 96, 96])
+        .set("server", "token", TOKEN)
+        .text();
     let cfg = Config::parse(&text, "dashboard").unwrap();
     let handle = pipeline::start(&cfg).unwrap();
     let state = ApiState::new(
@@ -101,12 +90,8 @@ token = "{TOKEN}"
         &cfg.server,
         cfg.server.load_token().unwrap(),
     );
-    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(api::serve(listener, state, async move {
-        let _ = stop_rx.await;
-    }));
+    let server = ApiServer::start(state).await;
+    let addr = server.addr;
     let url = format!("http://{addr}/?token={TOKEN}");
 
     let dom = tokio::task::spawn_blocking({
@@ -138,7 +123,6 @@ token = "{TOKEN}"
         shot.display()
     );
 
-    let _ = stop_tx.send(());
-    let _ = tokio::time::timeout(Duration::from_secs(5), server).await;
+    server.stop(Duration::from_secs(5)).await;
     handle.shutdown(Duration::from_secs(5)).await;
 }

@@ -3,37 +3,35 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod config_toml;
+
 use std::time::Duration;
 
 use axum::body::Body;
 use axum::http::{header, Request, StatusCode};
 use axum::Router;
+use config_toml::ConfigToml;
 use dispwatch::api::{self, ApiState, ROUTES};
 use dispwatch::config::{Config, Secret};
 use dispwatch::pipeline::{self, Handle};
 use serde_json::Value;
 use tower::ServiceExt;
 
-const SCENE: &str = r#"
-reference_roi = [240, 180, 64, 48]
-[source]
-kind = "synthetic"
-width_px = 320
-height_px = 240
-fps = 200.0
-pace = "realtime"
-[scale]
-mm_per_px = 0.5
-[[target]]
-name = "span-1"
-roi = [40, 60, 48, 48]
-[[target]]
-name = "span-2"
-roi = [160, 60, 48, 48]
-"#;
+/// Two targets and a reference region on the synthetic scene, with the source `source`.
+fn scene_with(source: ConfigToml) -> ConfigToml {
+    source
+        .reference([240, 180, 64, 48])
+        .mm_per_px(0.5)
+        .target("span-1", [40, 60, 48, 48])
+        .target("span-2", [160, 60, 48, 48])
+}
 
-fn config(extra_server: &str) -> Config {
-    Config::parse(&format!("{SCENE}\n[server]\n{extra_server}\n"), "test").unwrap()
+fn scene() -> ConfigToml {
+    scene_with(ConfigToml::synthetic(320, 240).realtime(200.0))
+}
+
+fn config(c: ConfigToml) -> Config {
+    Config::parse(&c.text(), "test").unwrap()
 }
 
 async fn started(cfg: &Config) -> Handle {
@@ -88,7 +86,7 @@ async fn get_json(app: &Router, uri: &str, auth: Option<&str>) -> (StatusCode, V
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn rest_endpoints_answer_json() {
-    let cfg = config("");
+    let cfg = config(scene());
     let h = started(&cfg).await;
     let app = router(&h, &cfg);
 
@@ -199,7 +197,7 @@ async fn rest_endpoints_answer_json() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_are_prometheus_text() {
-    let cfg = config("");
+    let cfg = config(scene());
     let h = started(&cfg).await;
     let app = router(&h, &cfg);
     let (s, hd, body) = get(&app, "/metrics", None).await;
@@ -239,7 +237,7 @@ async fn metrics_are_prometheus_text() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn snapshot_draws_targets_on_the_frame() {
-    let cfg = config("");
+    let cfg = config(scene());
     let h = started(&cfg).await;
     let app = router(&h, &cfg);
     let (s, hd, body) = get(&app, "/api/v1/snapshot.png", None).await;
@@ -264,11 +262,9 @@ async fn snapshot_draws_targets_on_the_frame() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_dead_source_is_down_and_has_no_snapshot() {
-    let text = SCENE.replace(
-        "kind = \"synthetic\"\nwidth_px = 320\nheight_px = 240\nfps = 200.0\npace = \"realtime\"",
-        "kind = \"replay\"\npath = \"/nonexistent/dispwatch-frames\"",
-    );
-    let cfg = Config::parse(&text, "dead").unwrap();
+    let cfg = config(scene_with(ConfigToml::replay(std::path::Path::new(
+        "/nonexistent/dispwatch-frames",
+    ))));
     let h = pipeline::start(&cfg).unwrap();
     let mut rx = h.watch_source();
     tokio::time::timeout(
@@ -295,7 +291,7 @@ async fn a_dead_source_is_down_and_has_no_snapshot() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn token_guards_everything_but_health() {
-    let cfg = config("token = \"correct horse\"");
+    let cfg = config(scene().set("server", "token", "correct horse"));
     let h = started(&cfg).await;
     let app = router(&h, &cfg);
     let (s, _) = get_json(&app, "/api/v1/health", None).await;
@@ -336,7 +332,7 @@ async fn token_guards_everything_but_health() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cors_is_off_unless_configured() {
-    let cfg = config("");
+    let cfg = config(scene());
     let h = started(&cfg).await;
     let app = router(&h, &cfg);
     let req = Request::get("/api/v1/targets")
@@ -349,7 +345,11 @@ async fn cors_is_off_unless_configured() {
         .get(header::ACCESS_CONTROL_ALLOW_ORIGIN)
         .is_none());
 
-    let cfg = config("cors_origins = [\"http://dash.local\"]\ntoken = \"t\"");
+    let cfg = config(
+        scene()
+            .set("server", "cors_origins", ["http://dash.local"])
+            .set("server", "token", "t"),
+    );
     let app = router(&h, &cfg);
     let pre = Request::options("/api/v1/targets")
         .header(header::ORIGIN, "http://dash.local")
@@ -378,7 +378,7 @@ async fn cors_is_off_unless_configured() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_route_is_documented_and_served() {
-    let cfg = config("");
+    let cfg = config(scene());
     let h = started(&cfg).await;
     let app = router(&h, &cfg);
     let (s, doc) = get_json(&app, "/api/v1/openapi.json", None).await;

@@ -11,9 +11,9 @@
 //!     .text();
 //! ```
 //!
-//! Sections come out in a fixed order (`[source]`, `[scale]`, `[[target]]`s, `[reference]`, then
-//! the other tables in the order first set, then raw text), keys in the order set; setting a key
-//! again replaces its value.
+//! Top-level keys come first, then `[source]`, `[scale]`, the `[[target]]`s, the other tables in
+//! the order first set, then raw text; keys in the order set (setting a key again replaces its
+//! value).
 
 #![allow(dead_code)]
 
@@ -89,6 +89,13 @@ macro_rules! integer_values {
 }
 integer_values!(i32, i64, u16, u32, u64, usize);
 
+impl<T: TomlValue, const N: usize> TomlValue for [T; N] {
+    fn toml(&self) -> String {
+        let items: Vec<String> = self.iter().map(|v| v.toml()).collect();
+        format!("[{}]", items.join(", "))
+    }
+}
+
 /// A region `[x, y, w, h]` in px.
 pub type Roi = [u32; 4];
 
@@ -104,7 +111,6 @@ pub struct ConfigToml {
     /// `(table, keys)`, `[source]` first.
     tables: Vec<(String, Vec<(String, String)>)>,
     targets: Vec<(String, Roi)>,
-    reference: Option<Roi>,
     raw: Vec<String>,
 }
 
@@ -181,10 +187,9 @@ impl ConfigToml {
         self
     }
 
-    /// `[reference] roi`.
-    pub fn reference(mut self, roi: Roi) -> Self {
-        self.reference = Some(roi);
-        self
+    /// `reference_roi` (top level): a fixed part of the scene whose motion is subtracted.
+    pub fn reference(self, roi: Roi) -> Self {
+        self.top("reference_roi", roi)
     }
 
     /// `[server] listen`.
@@ -226,9 +231,6 @@ impl ConfigToml {
                 name.as_str().toml(),
                 roi_toml(*roi)
             ));
-        }
-        if let Some(r) = self.reference {
-            out.push_str(&format!("\n[reference]\nroi = {}\n", roi_toml(r)));
         }
         for (name, _) in &self.tables {
             if name != "source" && name != "scale" {
