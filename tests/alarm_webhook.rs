@@ -6,55 +6,48 @@
 #![allow(clippy::unwrap_used)]
 
 mod child;
+mod config_toml;
 mod receiver;
 
 use std::collections::HashMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use config_toml::ConfigToml;
 use receiver::Receiver;
 
 const PATIENCE: Duration = Duration::from_secs(60);
 
 fn config(url: &str, storage: &Path) -> String {
-    format!(
-        r#"
-unit = "it-unit"
-
-[source]
-kind = "synthetic"
-width_px = 320
-height_px = 240
-fps = 30.0
-pace = "realtime"
-amplitude_px = 2.0
-frequency_hz = 1.0
-direction_deg = 90.0
-noise_sigma = 1.0
-seed = 3
-
-[scale]
-mm_per_px = 0.5
-
-[[target]]
-name = "span-1"
-roi = [100, 80, 64, 64]
-
-[server]
-listen = "127.0.0.1:0"
-
-[storage]
-path = "{}"
-
-# The 1 mm sine passes 0.5 mm twice a second: a firing and a resolve each time.
+    // The 1 mm sine passes 0.5 mm twice a second: a firing and a resolve each time.
+    ConfigToml::synthetic(320, 240)
+        .top("unit", "it-unit")
+        .realtime(30.0)
+        .sine(2.0, 1.0)
+        .source("direction_deg", 90.0)
+        .source("noise_sigma", 1.0)
+        .source("seed", 3)
+        .mm_per_px(0.5)
+        .target("span-1", [100, 80, 64, 64])
+        .listen("127.0.0.1:0")
+        .storage(storage)
+        .raw(
+            r#"
 [[alarm]]
 id = "deflection"
 kind = "abs"
 target = "span-1"
-warning = {{ trigger_mm = 0.5, clear_mm = 0.3 }}
+warning = { trigger_mm = 0.5, clear_mm = 0.3 }
 fire_hold_s = 0.05
 clear_hold_s = 0.05
+"#,
+        )
+        .raw(&WEBHOOK.replace("{url}", url))
+        .text()
+}
 
+/// The webhook, signed, and a fast-retrying outbox.
+const WEBHOOK: &str = r#"
 [[webhook]]
 name = "ops"
 url = "{url}"
@@ -64,10 +57,7 @@ secret = "it-secret"
 [outbox]
 initial_s = 0.05
 max_s = 0.2
-"#,
-        storage.display()
-    )
-}
+"#;
 
 /// Idempotency keys waiting in the outbox file.
 fn outbox_keys(storage: &Path) -> Vec<String> {

@@ -7,6 +7,7 @@
 #![allow(clippy::unwrap_used)]
 
 mod child;
+mod config_toml;
 mod receiver;
 
 use std::collections::{BTreeSet, HashMap};
@@ -15,6 +16,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use child::{free_port, spawn, tracked};
+use config_toml::ConfigToml;
 use receiver::Receiver;
 use rusqlite::{Connection, OpenFlags};
 
@@ -25,50 +27,28 @@ const TARGETS: usize = 4;
 const BATCH_MS: f64 = 100.0;
 
 fn config(url: &str, storage: &Path, listen: SocketAddr) -> String {
-    let targets: String = (0..TARGETS)
-        .map(|i| {
-            format!(
-                "[[target]]\nname = \"t{i}\"\nroi = [{}, {}, 64, 64]\n",
-                40 + 140 * (i % 2),
-                40 + 120 * (i / 2)
-            )
-        })
-        .collect();
-    format!(
-        r#"
-unit = "kill-unit"
-
-[source]
-kind = "synthetic"
-width_px = 320
-height_px = 280
-fps = {FPS}
-pace = "realtime"
-amplitude_px = 2.0
-frequency_hz = 2.0
-direction_deg = 90.0
-noise_sigma = 1.0
-seed = 5
-
-[scale]
-mm_per_px = 0.5
-
-{targets}
-# Block: every frame is tracked, so every frame index must be in the history.
-[pipeline]
-drop_policy = "block"
-
-[server]
-listen = "{listen}"
-
-[storage]
-path = "{}"
-batch_ms = {BATCH_MS}
-
-# The 1 mm sine passes 0.5 mm four times a second: a firing and a resolve each time.
-"#,
-        storage.display()
-    ) + &child::fast_alarm_toml("t0", url)
+    let mut c = ConfigToml::synthetic(320, 280)
+        .top("unit", "kill-unit")
+        .realtime(FPS)
+        .sine(2.0, 2.0)
+        .source("direction_deg", 90.0)
+        .source("noise_sigma", 1.0)
+        .source("seed", 5)
+        .mm_per_px(0.5);
+    for i in 0..TARGETS as u32 {
+        c = c.target(
+            &format!("t{i}"),
+            [40 + 140 * (i % 2), 40 + 120 * (i / 2), 64, 64],
+        );
+    }
+    // Block: every frame is tracked, so every frame index must be in the history. The 1 mm
+    // sine passes 0.5 mm four times a second: a firing and a resolve each time.
+    c.set("pipeline", "drop_policy", "block")
+        .listen(listen)
+        .storage(storage)
+        .set("storage", "batch_ms", BATCH_MS as u64)
+        .raw(&child::fast_alarm_toml("t0", url))
+        .text()
 }
 
 fn open_ro(path: &Path) -> Connection {

@@ -5,6 +5,9 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod config_toml;
+
+use config_toml::ConfigToml;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -13,39 +16,19 @@ use rusqlite::Connection;
 const BIN: &str = env!("CARGO_BIN_EXE_dispwatch");
 
 fn config(dir: &std::path::Path) -> String {
-    format!(
-        r#"
-[source]
-kind = "synthetic"
-width_px = 320
-height_px = 240
-fps = 200.0
-pace = "fast"
-amplitude_px = 1.0
-frequency_hz = 2.0
-noise_sigma = 1.0
-seed = 3
-
-[[target]]
-name = "left"
-roi = [40, 80, 64, 64]
-
-[[target]]
-name = "right"
-roi = [200, 80, 64, 64]
-
-[pipeline]
-drop_policy = "block"
-
-[server]
-listen = "127.0.0.1:0"
-
-[storage]
-path = "{}"
-batch_ms = 50
-"#,
-        dir.display()
-    )
+    ConfigToml::synthetic(320, 240)
+        .source("fps", 200.0)
+        .fast()
+        .sine(1.0, 2.0)
+        .source("noise_sigma", 1.0)
+        .source("seed", 3)
+        .target("left", [40, 80, 64, 64])
+        .target("right", [200, 80, 64, 64])
+        .set("pipeline", "drop_policy", "block")
+        .listen("127.0.0.1:0")
+        .storage(dir)
+        .set("storage", "batch_ms", 50)
+        .text()
 }
 
 /// Samples of `run` per target, or None while the file is not readable yet.

@@ -4,10 +4,13 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod config_toml;
+
 use std::time::{Duration, Instant};
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
+use config_toml::ConfigToml;
 use dispwatch::api::{self, ApiState};
 use dispwatch::config::Config;
 use dispwatch::pipeline::{self, StreamItem};
@@ -15,24 +18,17 @@ use dispwatch::store::{self, StoreOptions, StoreState, HISTORY_FILE};
 use serde_json::Value;
 use tower::ServiceExt;
 
-const SCENE: &str = r#"
-[source]
-kind = "synthetic"
-width_px = 320
-height_px = 240
-fps = 120.0
-pace = "realtime"
-[scale]
-mm_per_px = 0.5
-[[target]]
-name = "span-1"
-roi = [40, 60, 48, 48]
-[[target]]
-name = "span-2"
-roi = [160, 60, 48, 48]
-[pipeline]
-drop_policy = "block"
-"#;
+/// Two targets at 120 frames/s, every frame tracked.
+fn scene() -> Config {
+    let text = ConfigToml::synthetic(320, 240)
+        .realtime(120.0)
+        .mm_per_px(0.5)
+        .target("span-1", [40, 60, 48, 48])
+        .target("span-2", [160, 60, 48, 48])
+        .set("pipeline", "drop_policy", "block")
+        .text();
+    Config::parse(&text, "test").unwrap()
+}
 
 fn wait_until(what: &str, mut f: impl FnMut() -> bool) {
     let t0 = Instant::now();
@@ -45,7 +41,7 @@ fn wait_until(what: &str, mut f: impl FnMut() -> bool) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_full_disk_degrades_the_store_not_the_stream_and_writing_resumes() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = Config::parse(SCENE, "test").unwrap();
+    let cfg = scene();
     let handle = pipeline::start(&cfg).unwrap();
     let mut o = StoreOptions::new(dir.path().join(HISTORY_FILE));
     o.retry = Duration::from_millis(50);
