@@ -16,6 +16,7 @@
 //! ```
 
 mod catalog;
+mod frame_hashes;
 pub mod rng;
 pub mod scene;
 mod sequence;
