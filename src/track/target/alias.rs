@@ -1,0 +1,158 @@
+//! Alias handling: on a periodic texture (bars, bricks, a grid) the region also matches itself
+//! one period away; these are found in frame 0 and every result is checked against them.
+
+use super::attempt::Attempt;
+use super::reference::TrackPoint;
+use super::region::Region;
+use super::TargetTracker;
+use crate::track::image::ImageF32;
+use crate::track::lk::{self, LevelOffset, LkScratch};
+use crate::track::template::{score_map, Score, ScoreMap};
+use crate::track::{Frame, Roi, TrackParams};
+/// An alias lag (px) and the mean loss of window correlation there in frame 0.
+pub(super) type Alias = ((f64, f64), f64);
+
+/// What the alias check says about a result on a periodic texture.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) enum AliasVerdict {
+    /// No alias comes close.
+    Clear,
+    /// An alias matches about as well: the period cannot be told.
+    Ambiguous,
+    /// The result is one period off: this lag matches clearly better.
+    Better((f64, f64)),
+}
+
+/// Largest alias lag looked for, px: beyond it, the motion between frames that would be
+/// needed to slip by one period is caught by the prediction and the search anyway.
+const ALIAS_RADIUS_PX: i64 = 48;
+
+/// The lags (px) at which the region matches frame 0 itself with a ZNCC of at least
+/// `min_zncc` (a periodic texture), each with the mean loss of window correlation there in
+/// frame 0, and the reach the current region needs to compare them.
+pub(super) fn find_aliases(
+    frame0: &Frame,
+    roi: Roi,
+    points: &[TrackPoint],
+    reference: &Region,
+    tmpl: &ImageF32,
+    p: &TrackParams,
+) -> (Vec<Alias>, i64) {
+    let r = (roi.w.min(roi.h) as i64).min(ALIAS_RADIUS_PX);
+    let mut reg = Region::default();
+    let (ox, oy) = (roi.x as i64 - r, roi.y as i64 - r);
+    let (w, h) = (
+        roi.w as usize + 2 * r as usize,
+        roi.h as usize + 2 * r as usize,
+    );
+    reg.prepare(frame0, ox, oy, w, h, 0, p, false);
+    let mut map = ScoreMap::default();
+    let stride = if tmpl.width() * tmpl.height() > 2500 {
+        2
+    } else {
+        1
+    };
+    score_map(
+        reg.pyr.level(0),
+        tmpl,
+        Score::Zncc,
+        0,
+        0,
+        2 * r,
+        2 * r,
+        stride,
+        &mut map,
+    );
+    let mut scratch = LkScratch::default();
+    let off = LevelOffset { x: 0.0, y: 0.0 };
+    let mut out: Vec<Alias> = Vec::new();
+    for m in map.peaks(9, 3) {
+        let lag = (m.x - r as f64, m.y - r as f64);
+        if lag.0.hypot(lag.1) < 3.0 || m.score < p.min_zncc {
+            continue;
+        }
+        let (mut loss, mut n) = (0.0f64, 0usize);
+        for pt in points {
+            let Some(tm) = pt.levels[0].as_ref() else {
+                continue;
+            };
+            let d = (lag.0, lag.1);
+            if let Some((z, _)) =
+                lk::zncc_at(tm, &reference.coeffs[0], p.interp, off, d, &mut scratch)
+            {
+                loss += 1.0 - z as f64;
+                n += 1;
+            }
+        }
+        if 2 * n >= points.len() && n > 0 {
+            out.push((lag, (loss / n as f64).max(0.0)));
+        }
+    }
+    let reach = out
+        .iter()
+        .map(|(l, _)| l.0.abs().max(l.1.abs()).ceil() as i64 + 2)
+        .max()
+        .unwrap_or(0);
+    (out, reach)
+}
+
+impl TargetTracker {
+    /// Compares the windows at `best` with the same windows one alias lag away. The region
+    /// is prepared afresh around `best` (one LK pass, which starts at the answer).
+    pub(super) fn alias_verdict(&mut self, frame: &Frame, best: &Attempt) -> AliasVerdict {
+        let d = (best.dx, best.dy);
+        let _ = self.attempt(frame, d, 0);
+        let p = &self.params;
+        let off = LevelOffset {
+            x: (self.reference.ox - self.cur.ox) as f64,
+            y: (self.reference.oy - self.cur.oy) as f64,
+        };
+        let mut verdict = AliasVerdict::Clear;
+        let mut worst = f64::MAX;
+        for &(lag, gap0) in &self.aliases {
+            let (mut sum_here, mut sum_there, mut n) = (0.0f64, 0.0f64, 0usize);
+            for (pt, r) in self.points.iter().zip(&self.best_results) {
+                if !r.usable {
+                    continue;
+                }
+                let Some(tm) = pt.levels[0].as_ref() else {
+                    continue;
+                };
+                let cur = &self.cur.coeffs[0];
+                let here = lk::zncc_at(tm, cur, p.interp, off, (r.dx, r.dy), &mut self.scratch);
+                let there = lk::zncc_at(
+                    tm,
+                    cur,
+                    p.interp,
+                    off,
+                    (r.dx + lag.0, r.dy + lag.1),
+                    &mut self.scratch,
+                );
+                if let (Some(h), Some(t)) = (here, there) {
+                    sum_here += h.0 as f64;
+                    sum_there += t.0 as f64;
+                    n += 1;
+                }
+            }
+            if n == 0 {
+                // Cannot compare: no verdict against this alias.
+                continue;
+            }
+            let (zh, zt) = (sum_here / n as f64, sum_there / n as f64);
+            // In frame 0 the alias scored `1 - gap0`; noise and blur scale both scores by
+            // about the same factor, so the separation expected now is `gap0 * zh`. Less
+            // than half of it cannot be told from noise.
+            let margin = 0.5 * gap0 * zh.max(0.0);
+            let sep = zh - zt;
+            if sep < -margin {
+                if sep < worst {
+                    worst = sep;
+                    verdict = AliasVerdict::Better(lag);
+                }
+            } else if sep < margin && !matches!(verdict, AliasVerdict::Better(_)) {
+                verdict = AliasVerdict::Ambiguous;
+            }
+        }
+        verdict
+    }
+}

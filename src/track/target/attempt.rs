@@ -1,0 +1,300 @@
+//! One attempt (every point solved by LK from one start) and the robust combination of its
+//! points into one displacement.
+
+use super::region::round_up;
+use super::TargetTracker;
+use crate::track::lk::{self, LevelOffset};
+use crate::track::{Frame, Method};
+/// One point's result in one attempt.
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct PointResult {
+    pub(super) dx: f64,
+    pub(super) dy: f64,
+    pub(super) zncc: f32,
+    pub(super) rms: f32,
+    /// Forward-backward error, px (NaN when the check is off).
+    pub(super) fb: f32,
+    pub(super) usable: bool,
+}
+
+/// The combined result of one attempt from one starting point.
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct Attempt {
+    pub(super) dx: f64,
+    pub(super) dy: f64,
+    pub(super) inliers: u32,
+    pub(super) zncc: f32,
+    pub(super) rms: f32,
+    pub(super) fb: f32,
+    pub(super) spread: f32,
+    pub(super) levels: u32,
+}
+
+impl Attempt {
+    pub(super) fn share(&self, points: usize) -> f32 {
+        self.inliers as f32 / points.max(1) as f32
+    }
+    /// Ranking of attempts: more agreeing points and better correlation win.
+    pub(super) fn merit(&self, points: usize) -> f32 {
+        self.share(points) * self.zncc.max(0.0)
+    }
+}
+
+/// Extra reach of the current region beyond the windows, in level pixels.
+const REACH_LEVEL_PX: i64 = 4;
+
+impl TargetTracker {
+    /// One attempt: every point solved from `start` (frame px) using levels `0..=top`.
+    /// Per-point results land in `self.results`.
+    pub(super) fn attempt(&mut self, frame: &Frame, start: (f64, f64), top: usize) -> Attempt {
+        let p = &self.params;
+        let top = match p.method {
+            Method::Lk | Method::Warp => 0,
+            _ => top.min(self.lmax),
+        };
+        let s = 1i64 << top;
+        let max_half = self
+            .points
+            .iter()
+            .flat_map(|pt| pt.levels.iter().take(top + 1).enumerate())
+            .filter_map(|(l, t)| t.as_ref().map(|t| (t.half as i64) << l))
+            .max()
+            .unwrap_or(0);
+        let margin = round_up(max_half + s * (3 + REACH_LEVEL_PX) + self.alias_reach, s);
+        let shift_x = (start.0 / s as f64).round() as i64 * s;
+        let shift_y = (start.1 / s as f64).round() as i64 * s;
+        let cx = self.roi.x as i64 + shift_x - margin;
+        let cy = self.roi.y as i64 + shift_y - margin;
+        let w = round_up(self.roi.w as i64 + 2 * margin, s) as usize;
+        let h = round_up(self.roi.h as i64 + 2 * margin, s) as usize;
+        self.cur.prepare(frame, cx, cy, w, h, top, p, true);
+
+        self.results.clear();
+        let (ref_ox, ref_oy) = (self.reference.ox, self.reference.oy);
+        for pt in &self.points {
+            let mut d = start;
+            let mut ok = true;
+            for l in (0..=top).rev() {
+                let Some(tm) = pt.levels[l].as_ref() else {
+                    continue;
+                };
+                let sc = (1i64 << l) as f64;
+                let off = LevelOffset {
+                    x: ((ref_ox - cx) >> l) as f64,
+                    y: ((ref_oy - cy) >> l) as f64,
+                };
+                let mut dl = (d.0 / sc, d.1 / sc);
+                let cur = &self.cur.coeffs[l];
+                let out = match p.method {
+                    Method::Lk | Method::Pyramid => lk::solve_once(
+                        tm,
+                        cur,
+                        p.interp,
+                        p.gradient,
+                        off,
+                        &mut dl,
+                        &mut self.scratch,
+                    ),
+                    _ => {
+                        let tol = if l == 0 {
+                            p.tolerance_px as f64
+                        } else {
+                            0.02f64.max(p.tolerance_px as f64)
+                        };
+                        lk::solve_iterative(
+                            tm,
+                            cur,
+                            p.interp,
+                            off,
+                            &mut dl,
+                            p.max_iterations,
+                            tol,
+                            &mut self.scratch,
+                        )
+                    }
+                };
+                if !out.valid {
+                    if l == 0 {
+                        ok = false;
+                        break;
+                    }
+                    // A coarse level that ran off keeps the estimate it started from.
+                    continue;
+                }
+                let moved = ((dl.0 - d.0 / sc).powi(2) + (dl.1 - d.1 / sc).powi(2)).sqrt();
+                if l > 0 && moved > tm.half as f64 {
+                    // Further than its own window: the coarse level locked onto something
+                    // else (background, another period); trust the finer levels instead.
+                    continue;
+                }
+                d = (dl.0 * sc, dl.1 * sc);
+            }
+            let mut r = PointResult {
+                dx: d.0,
+                dy: d.1,
+                ..Default::default()
+            };
+            if ok {
+                if let Some(tm) = pt.levels[0].as_ref() {
+                    let off = LevelOffset {
+                        x: (ref_ox - cx) as f64,
+                        y: (ref_oy - cy) as f64,
+                    };
+                    if let Some((z, rms)) =
+                        lk::zncc_at(tm, &self.cur.coeffs[0], p.interp, off, d, &mut self.scratch)
+                    {
+                        r.zncc = z;
+                        r.rms = rms;
+                        r.usable = z >= p.min_zncc;
+                    }
+                    r.fb = f32::NAN;
+                }
+            }
+            self.results.push(r);
+        }
+        if p.fb_max_px > 0.0 {
+            // The forward-backward check runs on the windows that look questionable: a
+            // residual above the crowd's or a correlation below `ok_zncc` (occluder edges,
+            // reflections, a wrong lock). Clean windows pass it anyway, so skipping them
+            // keeps the check nearly free on ordinary frames.
+            self.sort_buf.clear();
+            self.sort_buf.extend(
+                self.results
+                    .iter()
+                    .filter(|r| r.usable)
+                    .map(|r| r.rms as f64),
+            );
+            let rms_med = median(&mut self.sort_buf);
+            let off = LevelOffset {
+                x: (ref_ox - cx) as f64,
+                y: (ref_oy - cy) as f64,
+            };
+            for (pt, r) in self.points.iter().zip(self.results.iter_mut()) {
+                let questionable = (r.rms as f64) > 1.25 * rms_med + 0.2 || r.zncc < p.ok_zncc;
+                if !r.usable || !questionable {
+                    continue;
+                }
+                let Some(tm) = pt.levels[0].as_ref() else {
+                    continue;
+                };
+                let fb = lk::forward_backward(
+                    tm,
+                    &self.cur.coeffs[0],
+                    &self.reference.coeffs[0],
+                    p.interp,
+                    off,
+                    (r.dx, r.dy),
+                    start,
+                    // A check against a 0.3 px limit needs no finer answer.
+                    p.max_iterations.min(10),
+                    0.01,
+                    &mut self.scratch,
+                );
+                r.fb = fb.map_or(f32::INFINITY, |v| v as f32);
+                r.usable = r.fb <= p.fb_max_px;
+            }
+        }
+        let mut a = combine(&mut self.results, p.inlier_px as f64, &mut self.sort_buf);
+        a.levels = top as u32;
+        a
+    }
+}
+
+/// Robust combination of point results: windows with an outstanding residual are dropped, then
+/// median consensus, inliers within three robust standard deviations (at least 0.05 px, at most
+/// `inlier_px`), mean of the inliers. Marks non-inliers unusable.
+pub(super) fn combine(results: &mut [PointResult], inlier_px: f64, buf: &mut Vec<f64>) -> Attempt {
+    let usable = results.iter().filter(|r| r.usable).count();
+    if usable == 0 {
+        return Attempt::default();
+    }
+    // A window whose photometric residual stands out (an occluder's edge, a reflection) is
+    // biased even when it still correlates: drop it before the consensus.
+    buf.clear();
+    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.rms as f64));
+    let rms_med = median(buf);
+    if usable >= 3 {
+        for r in results.iter_mut() {
+            if r.usable && r.rms as f64 > 3.0 * rms_med + 0.5 {
+                r.usable = false;
+            }
+        }
+    }
+    buf.clear();
+    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.dx));
+    let mx = median(buf);
+    buf.clear();
+    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.dy));
+    let my = median(buf);
+    buf.clear();
+    buf.extend(
+        results
+            .iter()
+            .filter(|r| r.usable)
+            .map(|r| ((r.dx - mx).powi(2) + (r.dy - my).powi(2)).sqrt()),
+    );
+    // For a 2-D Gaussian spread the median distance is 1.18 sigma: 2.5 times it is 3 sigma.
+    let med_dist = median(buf);
+    let thresh = (2.5 * med_dist).clamp(0.05, inlier_px);
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0u32);
+    for r in results.iter_mut() {
+        if r.usable && ((r.dx - mx).powi(2) + (r.dy - my).powi(2)).sqrt() <= thresh {
+            sx += r.dx;
+            sy += r.dy;
+            n += 1;
+        } else {
+            r.usable = false;
+        }
+    }
+    if n == 0 {
+        return Attempt::default();
+    }
+    let (dx, dy) = (sx / n as f64, sy / n as f64);
+    buf.clear();
+    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.zncc as f64));
+    let zncc = median(buf) as f32;
+    buf.clear();
+    buf.extend(results.iter().filter(|r| r.usable).map(|r| r.rms as f64));
+    let rms = median(buf) as f32;
+    buf.clear();
+    buf.extend(
+        results
+            .iter()
+            .filter(|r| r.usable)
+            .map(|r| ((r.dx - dx).powi(2) + (r.dy - dy).powi(2)).sqrt()),
+    );
+    let spread = (1.4826 * median(buf)) as f32;
+    buf.clear();
+    // Over the windows that were checked (only questionable ones are); 0 when none needed it.
+    buf.extend(
+        results
+            .iter()
+            .filter(|r| r.usable && r.fb.is_finite())
+            .map(|r| r.fb as f64),
+    );
+    let fb = median(buf) as f32;
+    Attempt {
+        dx,
+        dy,
+        inliers: n,
+        zncc,
+        rms,
+        fb,
+        spread,
+        levels: 0,
+    }
+}
+
+/// Median of `v` (reordered); 0 for an empty slice.
+pub(super) fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}

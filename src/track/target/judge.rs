@@ -1,0 +1,208 @@
+//! The verdict on one sample: ok, suspect or lost. One pure function ([`judge`]) holds the
+//! rules, in the order the README's "Judge" and "Report" steps give them: a target that was
+//! not seen is lost; a seen one is ok only when its points agree, its period is certain, its
+//! mean is precise and the template cross-check does not dispute it; otherwise it is suspect.
+
+use super::Status;
+use crate::track::TrackParams;
+
+/// An ok sample's error should stay below this, px: a sample whose points disagree so much
+/// that three standard errors of their mean exceed it is suspect.
+const OK_ERROR_PX: f64 = 0.1;
+/// Fewer than this share of the points agreeing is no measurement at all.
+const MIN_SEEN_SHARE: f32 = 0.25;
+/// A region that would lie less than this share inside the frame was not seen: whatever
+/// matched there is the frame's padding.
+const MIN_INSIDE_SHARE: f64 = 0.5;
+
+/// What the escalation ladder's best attempt saw, before the alias check corrects it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct Sighting {
+    /// Points kept as inliers.
+    pub inliers: u32,
+    /// Inliers as a share of the target's points.
+    pub share: f32,
+    /// Median ZNCC of the inliers' windows.
+    pub zncc: f32,
+    /// Share of the region inside the frame at the result (NaN when the result is not finite).
+    pub inside: f64,
+}
+
+impl Sighting {
+    /// No trustworthy value: no inliers, too few of them, windows that do not correlate, or a
+    /// region mostly outside the frame.
+    pub(super) fn is_lost(&self, p: &TrackParams) -> bool {
+        self.inliers == 0
+            || self.share < MIN_SEEN_SHARE
+            || self.zncc < p.min_zncc
+            || self.inside.is_nan()
+            || self.inside < MIN_INSIDE_SHARE
+    }
+}
+
+/// Everything the verdict reads about one sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct Evidence {
+    /// Whether the target was seen at all.
+    pub seen: Sighting,
+    /// Share of agreeing points of the final result (after an alias correction).
+    pub share: f32,
+    /// Median window ZNCC of the final result.
+    pub zncc: f32,
+    /// On a periodic texture, another period matches about as well (or a correction was
+    /// needed and did not hold).
+    pub period_ambiguous: bool,
+    /// Standard error of the mean displacement, px.
+    pub std_error_px: f64,
+    /// Distance to the ZNCC template cross-check, px; `None` when the check is off or the
+    /// prepared region does not cover the result (no verdict).
+    pub crosscheck_px: Option<f64>,
+}
+
+/// The points agree: enough inliers, and their windows correlate well enough to be ok. Below
+/// this the escalation ladder tries its next step.
+pub(super) fn agrees(share: f32, zncc: f32, p: &TrackParams) -> bool {
+    share >= p.min_inlier_share && zncc >= p.ok_zncc
+}
+
+/// Ok, suspect or lost.
+pub(super) fn judge(e: &Evidence, p: &TrackParams) -> Status {
+    if e.seen.is_lost(p) {
+        return Status::Lost;
+    }
+    let agreeing = agrees(e.share, e.zncc, p);
+    let precise = 3.0 * e.std_error_px <= OK_ERROR_PX;
+    let disputed = e.crosscheck_px.is_some_and(|d| d > p.crosscheck_px as f64);
+    if agreeing && !e.period_ambiguous && precise && !disputed {
+        Status::Ok
+    } else {
+        Status::Suspect
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn p() -> TrackParams {
+        TrackParams::default()
+    }
+
+    /// A clean sample: every default threshold passed with room.
+    fn clean() -> Evidence {
+        let p = p();
+        Evidence {
+            seen: Sighting {
+                inliers: 10,
+                share: 1.0,
+                zncc: 0.99,
+                inside: 1.0,
+            },
+            share: 1.0,
+            zncc: 0.99,
+            period_ambiguous: false,
+            std_error_px: 0.01,
+            crosscheck_px: Some(0.5 * p.crosscheck_px as f64),
+        }
+    }
+
+    #[test]
+    fn a_clean_sample_is_ok_and_without_a_crosscheck_too() {
+        assert_eq!(judge(&clean(), &p()), Status::Ok);
+        let e = Evidence {
+            crosscheck_px: None,
+            ..clean()
+        };
+        assert_eq!(judge(&e, &p()), Status::Ok);
+    }
+
+    #[test]
+    fn not_seen_is_lost_whatever_else_holds() {
+        let p = p();
+        let seen = clean().seen;
+        for s in [
+            Sighting { inliers: 0, ..seen },
+            Sighting {
+                share: MIN_SEEN_SHARE - 0.01,
+                ..seen
+            },
+            Sighting {
+                zncc: p.min_zncc - 0.01,
+                ..seen
+            },
+            Sighting {
+                inside: MIN_INSIDE_SHARE - 0.01,
+                ..seen
+            },
+            Sighting {
+                inside: f64::NAN,
+                ..seen
+            },
+        ] {
+            let e = Evidence { seen: s, ..clean() };
+            assert_eq!(judge(&e, &p), Status::Lost, "{s:?}");
+            assert!(s.is_lost(&p));
+        }
+        // At the limits it is still seen.
+        let s = Sighting {
+            share: MIN_SEEN_SHARE,
+            zncc: p.min_zncc,
+            inside: MIN_INSIDE_SHARE,
+            ..seen
+        };
+        assert!(!s.is_lost(&p));
+    }
+
+    #[test]
+    fn each_doubt_makes_a_seen_sample_suspect() {
+        let p = p();
+        let doubts = [
+            Evidence {
+                share: p.min_inlier_share - 0.01,
+                ..clean()
+            },
+            Evidence {
+                zncc: p.ok_zncc - 0.01,
+                ..clean()
+            },
+            Evidence {
+                period_ambiguous: true,
+                ..clean()
+            },
+            Evidence {
+                std_error_px: OK_ERROR_PX / 3.0 + 1e-3,
+                ..clean()
+            },
+            Evidence {
+                std_error_px: f64::NAN,
+                ..clean()
+            },
+            Evidence {
+                crosscheck_px: Some(p.crosscheck_px as f64 + 0.01),
+                ..clean()
+            },
+        ];
+        for e in doubts {
+            assert_eq!(judge(&e, &p), Status::Suspect, "{e:?}");
+        }
+    }
+
+    #[test]
+    fn the_limits_themselves_are_ok() {
+        let p = p();
+        let e = Evidence {
+            share: p.min_inlier_share,
+            zncc: p.ok_zncc,
+            std_error_px: 0.99 * OK_ERROR_PX / 3.0,
+            crosscheck_px: Some(p.crosscheck_px as f64),
+            ..clean()
+        };
+        assert_eq!(judge(&e, &p), Status::Ok);
+        // A cross-check distance that is not a number disputes nothing (as before the split).
+        let e = Evidence {
+            crosscheck_px: Some(f64::NAN),
+            ..clean()
+        };
+        assert_eq!(judge(&e, &p), Status::Ok);
+    }
+}

@@ -1,0 +1,191 @@
+//! The escalation ladder: one frame of one target, from the prediction through ever wider
+//! attempts to the judged measurement.
+
+use super::alias::AliasVerdict;
+use super::attempt::Attempt;
+use super::judge::{agrees, judge, Evidence, Sighting};
+use super::{Measurement, Quality, Status, TargetTracker};
+use crate::track::{Frame, Method, TrackError, TrackParams};
+/// Basin of attraction assumed per level, level px: how far off a start may be at a level.
+const BASIN_LEVEL_PX: f64 = 2.5;
+
+impl TargetTracker {
+    /// Tracks one frame (same size as frame 0; [`super::Tracker`] checks that).
+    pub fn track(&mut self, frame: &Frame) -> Result<Measurement, TrackError> {
+        self.frame_no += 1;
+        let pr = self.motion.predict(self.frame_no);
+        let pred = pr.d;
+        let hold = pr.hold;
+
+        if matches!(self.params.method, Method::Template | Method::TemplateSsd) {
+            return Ok(self.track_template(frame, &pr));
+        }
+
+        // Start with the fewest pyramid levels the recent motion calls for (after a loss,
+        // none: most structures are where they were), and escalate only if that fails, so a
+        // periodic texture is not exposed to coarse levels where it aliases.
+        let l_use = if pr.gap == 1 {
+            let mut l = 0usize;
+            while l < self.lmax && BASIN_LEVEL_PX * (1u64 << l) as f64 <= pr.uncertainty_px {
+                l += 1;
+            }
+            l
+        } else {
+            0
+        };
+
+        let npts = self.points.len();
+        let good = |a: &Attempt, p: &TrackParams| agrees(a.share(npts), a.zncc, p);
+        let mut best = self.attempt(frame, pred, l_use);
+        std::mem::swap(&mut self.best_results, &mut self.results);
+        let mut reacquired = false;
+        let consider = |this: &mut Self, a: Attempt, best: &mut Attempt| {
+            if a.merit(npts) > best.merit(npts) + 1e-6 {
+                *best = a;
+                std::mem::swap(&mut this.best_results, &mut this.results);
+                true
+            } else {
+                false
+            }
+        };
+        if !good(&best, &self.params) && l_use < self.lmax {
+            let a = self.attempt(frame, pred, self.lmax);
+            consider(self, a, &mut best);
+        }
+        let differs = (hold.0 - pred.0).abs() + (hold.1 - pred.1).abs() > 0.5;
+        if !good(&best, &self.params) && differs {
+            let a = self.attempt(frame, hold, self.lmax);
+            consider(self, a, &mut best);
+        }
+        if !good(&best, &self.params) && self.params.reacquire && self.params.search_radius_px > 0 {
+            // The longer a target has been lost, the further it may have gone.
+            let grow = pr.gap.clamp(1, 4) as u32;
+            let cands = self.search_candidates(frame, pred, self.params.search_radius_px * grow);
+            for c in cands {
+                let a = self.attempt(frame, c, self.lmax);
+                if consider(self, a, &mut best) {
+                    reacquired = true;
+                }
+                if good(&best, &self.params) {
+                    break;
+                }
+            }
+        }
+
+        // Judge what was found.
+        let seen = Sighting {
+            inliers: best.inliers,
+            share: best.share(npts),
+            zncc: best.zncc,
+            inside: self.inside_share(frame, &best),
+        };
+        let mut quality = Quality {
+            inliers: best.inliers,
+            points: npts as u32,
+            zncc: best.zncc,
+            residual: best.rms,
+            min_eig: self.min_eig,
+            fb_error_px: if best.inliers == 0 || self.params.fb_max_px <= 0.0 {
+                f32::NAN
+            } else {
+                best.fb
+            },
+            crosscheck_px: f32::NAN,
+            spread_px: best.spread,
+            levels: best.levels,
+            reacquired,
+        };
+        self.current_xy.clear();
+        for (p, r) in self.points.iter().zip(&self.best_results) {
+            self.current_xy.push((p.x + r.dx, p.y + r.dy, r.usable));
+        }
+        if seen.is_lost(&self.params) {
+            return Ok(Measurement {
+                dx_px: pred.0,
+                dy_px: pred.1,
+                status: Status::Lost,
+                quality,
+            });
+        }
+        // A periodic texture: make sure no other period matches better, and that this one
+        // is clearly told from the others.
+        let mut ambiguous = false;
+        if !self.aliases.is_empty() {
+            for _ in 0..2 {
+                match self.alias_verdict(frame, &best) {
+                    AliasVerdict::Clear => break,
+                    AliasVerdict::Ambiguous => {
+                        ambiguous = true;
+                        break;
+                    }
+                    AliasVerdict::Better(lag) => {
+                        let a = self.attempt(frame, (best.dx + lag.0, best.dy + lag.1), 0);
+                        if a.inliers == 0 || a.zncc < self.params.min_zncc {
+                            ambiguous = true;
+                            break;
+                        }
+                        best = a;
+                        std::mem::swap(&mut self.best_results, &mut self.results);
+                        quality.inliers = best.inliers;
+                        quality.zncc = best.zncc;
+                        quality.residual = best.rms;
+                        quality.spread_px = best.spread;
+                        ambiguous = true;
+                    }
+                }
+            }
+            if ambiguous {
+                // One more look after a correction: clear now means the correction held.
+                ambiguous = !matches!(self.alias_verdict(frame, &best), AliasVerdict::Clear);
+            }
+        }
+        // The points scatter around their mean by `spread`; the mean of `n` of them is then
+        // uncertain by about `spread / sqrt(n)`. Three of those beyond `OK_ERROR_PX` is no
+        // longer a value to trust without a second look (noise at dusk, a shadow's edge or
+        // motion blur inside some windows).
+        // The scatter says little with few points, so the model's own figure counts too: a
+        // window of `m` pixels with residual `r` and smallest gradient eigenvalue `l` per pixel
+        // is uncertain by `r / sqrt(m l)` along its weakest direction (the LK covariance).
+        // Model errors (clipping, blur, compression) raise the residual, and with it this.
+        let n_in = best.inliers.max(1) as f64;
+        let model_se = best.rms as f64 / (self.win_px * self.min_eig.max(1e-6) as f64).sqrt();
+        let std_error = (best.spread as f64).max(model_se) / n_in.sqrt();
+        // `None` (the region of the last attempt does not cover the result) is no verdict.
+        let crosscheck_px = if self.params.crosscheck_px > 0.0 {
+            self.crosscheck(best.dx, best.dy)
+        } else {
+            None
+        };
+        if let Some(d) = crosscheck_px {
+            quality.crosscheck_px = d as f32;
+        }
+        let status = judge(
+            &Evidence {
+                seen,
+                share: best.share(npts),
+                zncc: best.zncc,
+                period_ambiguous: ambiguous,
+                std_error_px: std_error,
+                crosscheck_px,
+            },
+            &self.params,
+        );
+        self.motion.accept(self.frame_no, (best.dx, best.dy));
+        Ok(Measurement {
+            dx_px: best.dx,
+            dy_px: best.dy,
+            status,
+            quality,
+        })
+    }
+
+    /// Share of the region inside the frame at the attempt's result (NaN when not finite).
+    fn inside_share(&self, frame: &Frame, a: &Attempt) -> f64 {
+        let (fw, fh) = (frame.width() as f64, frame.height() as f64);
+        let x0 = self.roi.x as f64 + a.dx;
+        let y0 = self.roi.y as f64 + a.dy;
+        let ix = (x0 + self.roi.w as f64).min(fw) - x0.max(0.0);
+        let iy = (y0 + self.roi.h as f64).min(fh) - y0.max(0.0);
+        ix.max(0.0) * iy.max(0.0) / (self.roi.w as f64 * self.roi.h as f64)
+    }
+}

@@ -1,0 +1,120 @@
+//! One region of interest -> one displacement per frame.
+//!
+//! A target keeps the windows of its feature points from the reference frame (frame 0) at every
+//! pyramid level, and tracks each new frame against them, so errors never accumulate (no drift).
+//!
+//! Per frame:
+//! 1. Predict the displacement from the motion so far ([`super::motion`]: hold, constant
+//!    velocity or constant acceleration, whichever has predicted best lately), so that large
+//!    steps per frame (a free fall past 100 px/frame) start within reach of the solver.
+//! 2. Choose how many pyramid levels are needed from how wrong recent predictions were: with
+//!    smooth motion the solver works at full resolution only, where a periodic texture (bricks,
+//!    a grid) cannot alias; coarse levels are used only when the motion is erratic or the
+//!    full-resolution attempt fails.
+//! 3. Read only the region around the predicted position from the frame, smooth it, build its
+//!    pyramid and spline coefficients (buffers reused: the cost does not grow with the frame),
+//!    and run the chosen LK solver for every point from the prediction.
+//! 4. Combine the points robustly: median consensus, inliers within `inlier_px` (or 3 robust
+//!    standard deviations), then the mean of the inliers.
+//! 5. Judge the result (inlier share, ZNCC of the windows). If it is poor, escalate: all pyramid
+//!    levels, then the prediction without velocity, then a template search (ZNCC) in a wide
+//!    radius, each candidate refined by LK; keep the best.
+//! 6. Report ok / suspect / lost with quality figures; a lost target reports the prediction and
+//!    is searched for again in the next frame.
+//!
+//! One file an idea: [`measurement`] (what a sample says), `region` (a prepared region of a
+//! frame), `reference` (choosing points and windows in frame 0), `ladder` (the steps above for
+//! one frame), `attempt` (one LK attempt and the robust combination), `judge` (ok / suspect /
+//! lost, one pure function), `alias` (periodic textures) and `search` (whole-region template
+//! matching: the search fallback, the cross-check, the template-only methods).
+
+mod alias;
+mod attempt;
+mod judge;
+mod ladder;
+pub mod measurement;
+mod reference;
+mod region;
+mod search;
+
+#[cfg(test)]
+mod field_conditions;
+#[cfg(test)]
+mod tests;
+
+pub use measurement::{Measurement, Quality, Status};
+
+use super::image::ImageF32;
+use super::lk::LkScratch;
+use super::motion::MotionModel;
+use super::template::ScoreMap;
+use super::{Roi, TrackParams};
+use alias::Alias;
+use attempt::PointResult;
+use reference::TrackPoint;
+use region::Region;
+
+/// Tracks one region of interest against the reference frame.
+pub struct TargetTracker {
+    roi: Roi,
+    params: TrackParams,
+    lmax: usize,
+    points: Vec<TrackPoint>,
+    reference: Region,
+    ref_w: usize,
+    ref_h: usize,
+    /// ROI of frame 0 at the search level, and that level.
+    search_tmpl: ImageF32,
+    search_level: usize,
+    /// ROI of frame 0, smoothed, for the cross-check.
+    xcheck_tmpl: ImageF32,
+    min_eig: f32,
+    /// Displacements at which the region looks like itself in frame 0 (a periodic texture:
+    /// bars, bricks, a grid), with the mean loss of window correlation there (`1 - ZNCC`),
+    /// which is what tells the true position from its alias.
+    aliases: Vec<Alias>,
+    /// Extra reach of the current region so that every alias can be compared, px.
+    alias_reach: i64,
+    /// Pixels in a typical (median) full-resolution window.
+    win_px: f64,
+    // Motion state.
+    frame_no: u64,
+    motion: MotionModel,
+    // Reused buffers.
+    cur: Region,
+    search: Region,
+    map: ScoreMap,
+    scratch: LkScratch,
+    results: Vec<PointResult>,
+    best_results: Vec<PointResult>,
+    sort_buf: Vec<f64>,
+    current_xy: Vec<(f64, f64, bool)>,
+}
+
+impl TargetTracker {
+    /// The region in frame 0.
+    pub fn roi(&self) -> Roi {
+        self.roi
+    }
+
+    /// The parameters this target was built with.
+    pub fn params(&self) -> &TrackParams {
+        &self.params
+    }
+
+    /// Feature points (window centres) in frame 0 coordinates.
+    pub fn points(&self) -> Vec<(f64, f64)> {
+        self.points.iter().map(|p| (p.x, p.y)).collect()
+    }
+
+    /// Where each point was found in the last frame (frame coordinates) and whether it was an
+    /// inlier; for drawing overlays.
+    pub fn current_points(&self) -> &[(f64, f64, bool)] {
+        &self.current_xy
+    }
+
+    /// Size of the reference region kept per level-0 pixel count (for memory accounting).
+    pub fn reference_size(&self) -> (usize, usize) {
+        (self.ref_w, self.ref_h)
+    }
+}

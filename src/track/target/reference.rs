@@ -1,0 +1,352 @@
+//! Reference setup: choosing a target's feature points in frame 0, their windows at every
+//! pyramid level, and the templates the search, the cross-check and the alias check need.
+
+use super::alias::find_aliases;
+use super::attempt::median;
+use super::region::{channel_count, crop, round_up, Region};
+use super::TargetTracker;
+use crate::track::centroid;
+use crate::track::corners::{self, CornerParams};
+use crate::track::filter::gradient;
+use crate::track::image::ImageF32;
+use crate::track::lk::{LevelTemplate, LkScratch};
+use crate::track::motion::MotionModel;
+use crate::track::template::ScoreMap;
+use crate::track::{FeatureKind, Frame, Gradient, Method, Roi, TrackError, TrackParams};
+/// A feature point: its position in frame 0 and its reference windows per level.
+#[derive(Clone, Debug)]
+pub(super) struct TrackPoint {
+    pub(super) x: f64,
+    pub(super) y: f64,
+    pub(super) levels: Vec<Option<LevelTemplate>>,
+}
+
+/// A target's windows must have at least this mean smallest eigenvalue (grey²/px²) to count as
+/// textured; below it, noise dominates the gradients.
+const MIN_TEXTURE: f32 = 0.5;
+
+impl TargetTracker {
+    /// Chooses the feature points of `roi` in `frame0` and stores their reference windows.
+    /// Errors when the region does not fit, is too small, or has no usable texture.
+    pub fn new(frame0: &Frame, roi: Roi, params: &TrackParams) -> Result<Self, TrackError> {
+        params.validate()?;
+        if !roi.fits(frame0.width(), frame0.height()) {
+            return Err(TrackError::RoiOutside {
+                roi,
+                width: frame0.width(),
+                height: frame0.height(),
+            });
+        }
+        if roi.w < 7 || roi.h < 7 {
+            return Err(TrackError::RoiTooSmall { roi, min_px: 7 });
+        }
+        let lmax = match params.method {
+            Method::Lk | Method::Warp => 0,
+            _ => params.max_levels as usize,
+        };
+        let scale = 1i64 << lmax;
+        // The window shrinks to fit a small region.
+        let half = params
+            .half_window()
+            .min((roi.w.min(roi.h) as usize - 1) / 2)
+            .max(3);
+        // Windows keep clear of the region's edge by the smoothing kernel's reach when there is
+        // room, so that the background around a target does not bleed into them.
+        let edge = (3.0 * params.smooth_sigma_px).ceil() as usize + 1;
+        // (Only where room for about three windows across remains.)
+        let edge = if (roi.w.min(roi.h) as usize) > 2 * (half + edge) + 2 * half {
+            edge
+        } else {
+            0
+        };
+        let inset = half + edge;
+
+        // Point selection runs on the smoothed region itself.
+        let mut sel = Region::default();
+        let (sx0, sy0) = (roi.x as i64, roi.y as i64);
+        sel.prepare(
+            frame0,
+            sx0,
+            sy0,
+            roi.w as usize,
+            roi.h as usize,
+            0,
+            params,
+            false,
+        );
+        let roi_img = sel.pyr.level(0).clone();
+        let mut cands: Vec<(f64, f64, f32, usize)> = Vec::new(); // x, y (frame), score, half
+        match params.features {
+            FeatureKind::Centroid => {
+                if let Some(b) = centroid::segment(&roi_img) {
+                    let (x0, y0, x1, y1) = b.bbox;
+                    let obj_half = ((x1 - x0).max(y1 - y0) / 2 + 2).max(half);
+                    let obj_half = obj_half.min((roi.w.min(roi.h) as usize - 1) / 2).max(3);
+                    cands.push((b.x + sx0 as f64, b.y + sy0 as f64, 1.0, obj_half));
+                }
+            }
+            FeatureKind::Grid => {
+                let step = params.min_distance_px.max(4.0) as usize;
+                push_grid(&mut cands, roi, inset, step, half);
+            }
+            kind => {
+                let area = roi.w as f32 * roi.h as f32;
+                // Spread the points over the region: no closer than an even share of its area.
+                let spread = (area / params.max_points as f32).sqrt() * 0.6;
+                let cp = CornerParams {
+                    harris_k: params.harris_k,
+                    min_distance_px: params.min_distance_px.max(spread),
+                    max_corners: (params.max_points as usize * 4).max(16),
+                    border_px: inset,
+                    ..CornerParams::default()
+                };
+                for c in corners::detect(&roi_img, kind, &cp) {
+                    cands.push((c.x + sx0 as f64, c.y + sy0 as f64, c.score, half));
+                }
+                if cands.len() < params.max_points as usize {
+                    // Few corners (a smooth or periodic region): fill with grid windows, which
+                    // are kept only if textured enough below.
+                    let step = (2 * half + 1).max(params.min_distance_px as usize);
+                    push_grid(&mut cands, roi, inset, step, half);
+                }
+            }
+        }
+
+        // Reference region: the ROI with room for the largest window at the top level.
+        let max_half = cands.iter().map(|c| c.3).max().unwrap_or(half) as i64;
+        let margin = scale * (max_half + 3);
+        let (ox, oy) = (roi.x as i64 - margin, roi.y as i64 - margin);
+        let ref_w = round_up(roi.w as i64 + 2 * margin, scale) as usize;
+        let ref_h = round_up(roi.h as i64 + 2 * margin, scale) as usize;
+        let mut reference = Region::default();
+        // Coefficients kept for the forward-backward check, which tracks back into frame 0.
+        reference.prepare(frame0, ox, oy, ref_w, ref_h, lmax, params, true);
+        let nch = channel_count(params);
+        let (mut grads_x, mut grads_y) = (Vec::new(), Vec::new());
+        for l in 0..=lmax {
+            let (mut gx, mut gy) = (Vec::new(), Vec::new());
+            for ch in 0..nch {
+                let (mut a, mut b) = (ImageF32::default(), ImageF32::default());
+                let op = if params.gradient == Gradient::SobelSecond {
+                    Gradient::Sobel
+                } else {
+                    params.gradient
+                };
+                gradient(
+                    &reference.channels[l][ch],
+                    op,
+                    &mut reference.tmp,
+                    &mut a,
+                    &mut b,
+                );
+                gx.push(a);
+                gy.push(b);
+            }
+            grads_x.push(gx);
+            grads_y.push(gy);
+        }
+
+        // Snap each candidate to the level grid, build its windows, score its texture.
+        let mut scored: Vec<(f32, TrackPoint)> = Vec::new();
+        for (x, y, score, chalf) in cands {
+            let (rx, ry) = (x - ox as f64, y - oy as f64);
+            let snap = |v: f64, lo: f64, hi: f64| {
+                let s = scale as f64;
+                let mut q = (v / s).round() * s;
+                if q < lo {
+                    q += s;
+                }
+                if q > hi {
+                    q -= s;
+                }
+                q
+            };
+            let keep = if params.features == FeatureKind::Centroid {
+                chalf
+            } else {
+                chalf + edge
+            } as f64;
+            let lo_x = (roi.x as i64 - ox) as f64 + keep;
+            let hi_x = (roi.x as i64 + roi.w as i64 - 1 - ox) as f64 - keep;
+            let lo_y = (roi.y as i64 - oy) as f64 + keep;
+            let hi_y = (roi.y as i64 + roi.h as i64 - 1 - oy) as f64 - keep;
+            let (qx, qy) = (snap(rx, lo_x, hi_x), snap(ry, lo_y, hi_y));
+            if qx < 0.0 || qy < 0.0 {
+                continue;
+            }
+            let (qx, qy) = (qx as usize, qy as usize);
+            // Windows at coarse levels shrink so that they stay on the target: a level-3
+            // window of 21 px would cover 168 px of the frame, mostly background.
+            let dist0 = [
+                qx as f64 - (roi.x as i64 - ox) as f64,
+                (roi.x as i64 + roi.w as i64 - 1 - ox) as f64 - qx as f64,
+                qy as f64 - (roi.y as i64 - oy) as f64,
+                (roi.y as i64 + roi.h as i64 - 1 - oy) as f64 - qy as f64,
+            ]
+            .into_iter()
+            .fold(f64::MAX, f64::min)
+            .max(0.0) as usize;
+            let mut levels = Vec::with_capacity(lmax + 1);
+            for l in 0..=lmax {
+                let lh = (dist0 >> l).clamp(3, chalf.max(3));
+                let t = LevelTemplate::build(
+                    qx >> l,
+                    qy >> l,
+                    lh,
+                    &reference.channels[l],
+                    &grads_x[l],
+                    &grads_y[l],
+                );
+                // A coarse level whose window has no texture left would only mislead.
+                let floor = if nch > 1 {
+                    MIN_TEXTURE * 0.05
+                } else {
+                    MIN_TEXTURE
+                } * 0.25;
+                levels.push(t.filter(|t| l == 0 || t.min_eig / nch as f32 >= floor));
+            }
+            let Some(t0) = levels[0].as_ref() else {
+                continue;
+            };
+            let texture = t0.min_eig / nch as f32;
+            // The derivative channels of `sobel2` have second-derivative gradients, an order
+            // of magnitude weaker than intensity gradients.
+            let floor = if nch > 1 {
+                MIN_TEXTURE * 0.05
+            } else {
+                MIN_TEXTURE
+            };
+            if texture < floor {
+                continue;
+            }
+            let rank = if score > 0.0 { score } else { texture };
+            scored.push((
+                rank,
+                TrackPoint {
+                    x: qx as f64 + ox as f64,
+                    y: qy as f64 + oy as f64,
+                    levels,
+                },
+            ));
+        }
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut points: Vec<TrackPoint> = Vec::new();
+        let md = (params.min_distance_px as f64).min(2.0 * half as f64);
+        for (_, p) in scored {
+            if points.len() >= params.max_points as usize {
+                break;
+            }
+            if points
+                .iter()
+                .all(|q| (q.x - p.x).abs().max((q.y - p.y).abs()) >= md.max(scale as f64 * 0.5))
+            {
+                points.push(p);
+            }
+        }
+        if points.is_empty() {
+            return Err(TrackError::NoTexture { roi });
+        }
+        let mut eigs: Vec<f64> = points
+            .iter()
+            .filter_map(|p| p.levels[0].as_ref().map(|t| t.min_eig as f64))
+            .collect();
+        let min_eig = median(&mut eigs) as f32;
+
+        // Templates for the search (coarse) and the cross-check (full resolution).
+        let mut search_level = 0usize;
+        while search_level < lmax.max(2) && (roi.w.min(roi.h) as usize >> (search_level + 1)) >= 12
+        {
+            search_level += 1;
+        }
+        let search_level = search_level.min(lmax.max(2));
+        let mut sref = Region::default();
+        let ss = 1i64 << search_level;
+        let sm = ss * 2;
+        sref.prepare(
+            frame0,
+            roi.x as i64 - sm,
+            roi.y as i64 - sm,
+            round_up(roi.w as i64 + 2 * sm, ss) as usize,
+            round_up(roi.h as i64 + 2 * sm, ss) as usize,
+            search_level,
+            params,
+            false,
+        );
+        let search_tmpl = crop(
+            sref.pyr.level(search_level),
+            2,
+            2,
+            (roi.w as usize >> search_level).max(1),
+            (roi.h as usize >> search_level).max(1),
+        );
+        let xcheck_tmpl = crop(
+            reference.pyr.level(0),
+            (roi.x as i64 - ox) as usize,
+            (roi.y as i64 - oy) as usize,
+            roi.w as usize,
+            roi.h as usize,
+        );
+        let (aliases, alias_reach) =
+            find_aliases(frame0, roi, &points, &reference, &xcheck_tmpl, params);
+        let mut sizes: Vec<f64> = points
+            .iter()
+            .filter_map(|p| {
+                p.levels[0]
+                    .as_ref()
+                    .map(|t| ((2 * t.half + 1) as f64).powi(2))
+            })
+            .collect();
+        let win_px = median(&mut sizes).max(1.0);
+        let n = points.len();
+        Ok(Self {
+            roi,
+            params: params.clone(),
+            lmax,
+            points,
+            reference,
+            ref_w,
+            ref_h,
+            search_tmpl,
+            search_level,
+            xcheck_tmpl,
+            min_eig,
+            aliases,
+            alias_reach,
+            win_px,
+            frame_no: 0,
+            motion: MotionModel::default(),
+            cur: Region::default(),
+            search: Region::default(),
+            map: ScoreMap::default(),
+            scratch: LkScratch::default(),
+            results: Vec::with_capacity(n),
+            best_results: Vec::with_capacity(n),
+            sort_buf: Vec::with_capacity(n),
+            current_xy: Vec::with_capacity(n),
+        })
+    }
+}
+
+/// Candidate window centres (frame px, score 0) on a grid of `step` px, `inset` px inside `roi`.
+fn push_grid(
+    cands: &mut Vec<(f64, f64, f32, usize)>,
+    roi: Roi,
+    inset: usize,
+    step: usize,
+    half: usize,
+) {
+    let mut y = inset;
+    while y + inset < roi.h as usize {
+        let mut x = inset;
+        while x + inset < roi.w as usize {
+            cands.push((
+                (roi.x as usize + x) as f64,
+                (roi.y as usize + y) as f64,
+                0.0,
+                half,
+            ));
+            x += step;
+        }
+        y += step;
+    }
+}

@@ -1,0 +1,204 @@
+//! Whole-region template matching: the search fallback (ZNCC peaks in a wide radius), the
+//! cross-check of an LK result, and the template-only methods (`template`, `template-ssd`).
+
+use super::region::round_up;
+use super::{Measurement, Quality, Status, TargetTracker};
+use crate::track::motion::Prediction;
+use crate::track::template::{score_map, Score, ScoreMap};
+use crate::track::{Frame, Method};
+impl TargetTracker {
+    /// Candidate displacements from a ZNCC template search around `centre` (frame px), best
+    /// first.
+    pub(super) fn search_candidates(
+        &mut self,
+        frame: &Frame,
+        centre: (f64, f64),
+        radius_px: u32,
+    ) -> Vec<(f64, f64)> {
+        let ls = self.search_level;
+        let s = 1i64 << ls;
+        // Never wider than the frame itself.
+        let r = (radius_px as i64).min(frame.width().max(frame.height()) as i64);
+        let (cx, cy) = (centre.0.round() as i64, centre.1.round() as i64);
+        let ox = self.roi.x as i64 + cx - r;
+        let oy = self.roi.y as i64 + cy - r;
+        let w = round_up(self.roi.w as i64 + 2 * r, s) as usize;
+        let h = round_up(self.roi.h as i64 + 2 * r, s) as usize;
+        self.search
+            .prepare(frame, ox, oy, w, h, ls, &self.params, false);
+        let img = self.search.pyr.level(ls);
+        let stride = if self.search_tmpl.width() * self.search_tmpl.height() > 2500 {
+            2
+        } else {
+            1
+        };
+        score_map(
+            img,
+            &self.search_tmpl,
+            Score::Zncc,
+            0,
+            0,
+            img.width() as i64,
+            img.height() as i64,
+            stride,
+            &mut self.map,
+        );
+        let sep = (self.search_tmpl.width().min(self.search_tmpl.height()) / 3).max(2);
+        self.map
+            .peaks(3, sep)
+            .into_iter()
+            .filter(|m| m.score > 0.3)
+            .map(|m| {
+                (
+                    (ox as f64 + m.x * s as f64) - self.roi.x as f64,
+                    (oy as f64 + m.y * s as f64) - self.roi.y as f64,
+                )
+            })
+            .collect()
+    }
+
+    /// ZNCC template match of the whole region around the LK result; returns the distance
+    /// between the two, px, or `None` when the region left the prepared area.
+    pub(super) fn crosscheck(&mut self, dx: f64, dy: f64) -> Option<f64> {
+        let img = self.cur.pyr.level(0);
+        let px = (self.roi.x as f64 + dx - self.cur.ox as f64).round() as i64;
+        let py = (self.roi.y as f64 + dy - self.cur.oy as f64).round() as i64;
+        // About a thousand template samples: plenty to check a result to a fraction of a px.
+        let area = self.xcheck_tmpl.width() * self.xcheck_tmpl.height();
+        let stride = ((area as f64 / 1000.0).sqrt().floor() as usize).max(1);
+        score_map(
+            img,
+            &self.xcheck_tmpl,
+            Score::Zncc,
+            px - 2,
+            py - 2,
+            px + 2,
+            py + 2,
+            stride,
+            &mut self.map,
+        );
+        let m = self.map.best()?;
+        let tx = m.x + self.cur.ox as f64 - self.roi.x as f64;
+        let ty = m.y + self.cur.oy as f64 - self.roi.y as f64;
+        Some(((tx - dx).powi(2) + (ty - dy).powi(2)).sqrt())
+    }
+
+    /// The `template` method: ZNCC matching of the whole region, no LK.
+    pub(super) fn track_template(&mut self, frame: &Frame, pr: &Prediction) -> Measurement {
+        let pred = pr.d;
+        let full = self.params.search_radius_px.max(4) as f64;
+        let r = if pr.gap == 1 {
+            (pr.uncertainty_px * 2.0 + 4.0).min(full) as i64
+        } else {
+            full.min(16.0) as i64
+        };
+        let mut found = self.template_match(frame, pred, r);
+        let mut reacquired = false;
+        if found.is_none_or(|m| m.2 < self.params.ok_zncc) && self.params.reacquire {
+            let grow = pr.gap.clamp(1, 4) as u32;
+            let radius = self.params.search_radius_px * grow;
+            for c in self.search_candidates(frame, pred, radius) {
+                let m = self.template_match(frame, c, 4);
+                if let Some(m) = m {
+                    if found.is_none_or(|f| m.2 > f.2) {
+                        found = Some(m);
+                        reacquired = true;
+                    }
+                }
+            }
+        }
+        let quality = Quality {
+            points: 1,
+            fb_error_px: f32::NAN,
+            crosscheck_px: f32::NAN,
+            min_eig: self.min_eig,
+            ..Default::default()
+        };
+        match found {
+            Some((dx, dy, score)) if score >= self.params.min_zncc => {
+                self.motion.accept(self.frame_no, (dx, dy));
+                Measurement {
+                    dx_px: dx,
+                    dy_px: dy,
+                    status: if score >= self.params.ok_zncc {
+                        Status::Ok
+                    } else {
+                        Status::Suspect
+                    },
+                    quality: Quality {
+                        inliers: 1,
+                        zncc: score,
+                        reacquired,
+                        ..quality
+                    },
+                }
+            }
+            other => Measurement {
+                dx_px: pred.0,
+                dy_px: pred.1,
+                status: Status::Lost,
+                quality: Quality {
+                    zncc: other.map(|m| m.2).unwrap_or(f32::NAN),
+                    ..quality
+                },
+            },
+        }
+    }
+    /// Sub-pixel template match (ZNCC, or SSD for `template-ssd`) of the whole region within
+    /// `r` px of `centre`: (dx, dy, ZNCC at the match).
+    fn template_match(
+        &mut self,
+        frame: &Frame,
+        centre: (f64, f64),
+        r: i64,
+    ) -> Option<(f64, f64, f32)> {
+        let (sx, sy) = (centre.0.round() as i64, centre.1.round() as i64);
+        let ox = self.roi.x as i64 + sx - r - 2;
+        let oy = self.roi.y as i64 + sy - r - 2;
+        let w = (self.roi.w as i64 + 2 * r + 4) as usize;
+        let h = (self.roi.h as i64 + 2 * r + 4) as usize;
+        self.cur
+            .prepare(frame, ox, oy, w, h, 0, &self.params, false);
+        let score = if self.params.method == Method::TemplateSsd {
+            Score::Ssd
+        } else {
+            Score::Zncc
+        };
+        let img = self.cur.pyr.level(0);
+        score_map(
+            img,
+            &self.xcheck_tmpl,
+            score,
+            0,
+            0,
+            w as i64,
+            h as i64,
+            1,
+            &mut self.map,
+        );
+        let m = self.map.best()?;
+        let mut z = m.score;
+        if score == Score::Ssd {
+            // Judge an SSD match by its correlation, which is comparable across scenes.
+            let (ix, iy) = (m.x.round() as i64, m.y.round() as i64);
+            let mut one = ScoreMap::default();
+            score_map(
+                img,
+                &self.xcheck_tmpl,
+                Score::Zncc,
+                ix,
+                iy,
+                ix,
+                iy,
+                1,
+                &mut one,
+            );
+            z = one.scores.first().copied().unwrap_or(-1.0);
+        }
+        Some((
+            ox as f64 + m.x - self.roi.x as f64,
+            oy as f64 + m.y - self.roi.y as f64,
+            z,
+        ))
+    }
+}
