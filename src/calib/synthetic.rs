@@ -9,6 +9,7 @@ use nalgebra::{Matrix3, Vector3};
 use super::checkerboard::{gaussian_blur, BoardSize};
 use super::homography::map_point;
 use super::Distortion;
+use crate::track::rng::SplitMix64;
 use crate::track::ImageF32;
 
 /// Everything that defines a render.
@@ -151,13 +152,13 @@ impl BoardRender {
             img = gaussian_blur(&img, self.blur_sigma_px);
         }
         let (g0, g1) = self.gain_left_right;
-        let mut rng = XorShift(self.noise_seed.max(1));
+        let mut rng = SplitMix64::new(self.noise_seed);
         for y in 0..self.height {
             for x in 0..self.width {
                 let gain = g0 + (g1 - g0) * x as f64 / self.width.max(1) as f64;
                 let mut v = img.get(x, y) as f64 * gain;
                 if self.noise_std > 0.0 {
-                    v += self.noise_std * rng.gaussian();
+                    v += self.noise_std * rng.normal_pair().0;
                 }
                 img.set(x, y, v.clamp(0.0, 255.0) as f32);
             }
@@ -200,30 +201,12 @@ pub fn board_homography(
     to_image * proj * to_centre
 }
 
-/// xorshift64* with Box–Muller: a small deterministic generator, good enough for test noise.
-struct XorShift(u64);
-
-impl XorShift {
-    fn next_f64(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        let v = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D);
-        ((v >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-
-    fn gaussian(&mut self) -> f64 {
-        let (u1, u2) = (self.next_f64(), self.next_f64());
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-}
-
 /// An image of pure Gaussian noise around mid grey (for negative tests).
 pub fn noise_image(width: usize, height: usize, std: f64, seed: u64) -> ImageF32 {
-    let mut rng = XorShift(seed.max(1));
+    let mut rng = SplitMix64::new(seed);
     let mut img = ImageF32::new(width, height);
     for v in img.data_mut() {
-        *v = (128.0 + std * rng.gaussian()).clamp(0.0, 255.0) as f32;
+        *v = (128.0 + std * rng.normal_pair().0).clamp(0.0, 255.0) as f32;
     }
     img
 }

@@ -16,6 +16,7 @@ use std::time::Duration;
 
 use super::settings::SyntheticConfig;
 use super::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
+use crate::track::rng::SplitMix64;
 use crate::track::{Frame, Roi};
 
 /// Length of the noise table (prime, so its period does not line up with rows).
@@ -110,11 +111,11 @@ impl SyntheticScene {
             })
             .collect();
         let noise = if cfg.noise_sigma > 0.0 {
-            let mut s = cfg.seed ^ 0x9e37_79b9_7f4a_7c15;
+            let mut g = SplitMix64::new(cfg.seed ^ 0x9e37_79b9_7f4a_7c15);
             (0..NOISE_LEN)
                 .map(|_| {
                     // Irwin–Hall: the sum of 12 uniforms minus 6 is close to N(0, 1).
-                    let z: f64 = (0..12).map(|_| unit(&mut s)).sum::<f64>() - 6.0;
+                    let z: f64 = (0..12).map(|_| g.next_f64()).sum::<f64>() - 6.0;
                     (z * cfg.noise_sigma).round() as i16
                 })
                 .collect()
@@ -198,8 +199,8 @@ impl SyntheticScene {
             render_patch(&self.patches[i], d, &mut self.tmp, &mut data, w);
         }
         if !self.noise.is_empty() {
-            let mut s = self.seed ^ index.wrapping_mul(0x2545_f491_4f6c_dd1d);
-            let mut off = (splitmix(&mut s) % NOISE_LEN as u64) as usize;
+            let mut g = SplitMix64::new(self.seed ^ index.wrapping_mul(0x2545_f491_4f6c_dd1d));
+            let mut off = (g.next_u64() % NOISE_LEN as u64) as usize;
             for chunk in data.chunks_mut(NOISE_LEN) {
                 let mut k = off;
                 for p in chunk.iter_mut() {
@@ -261,21 +262,10 @@ fn render_patch(p: &Patch, d: (f64, f64), tmp: &mut Vec<f32>, out: &mut [u8], ou
     }
 }
 
-fn splitmix(s: &mut u64) -> u64 {
-    *s = s.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    let mut z = *s;
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
-
-fn unit(s: &mut u64) -> f64 {
-    (splitmix(s) >> 11) as f64 / (1u64 << 53) as f64
-}
-
+/// The value of lattice point `(ix, iy)`: the first draw of its own stream.
 fn lattice(ix: i64, iy: i64, seed: u64) -> f32 {
-    let mut s = seed ^ (ix as u64).wrapping_mul(0x517c_c1b7_2722_0a95) ^ (iy as u64) << 32;
-    unit(&mut s) as f32
+    let s = seed ^ (ix as u64).wrapping_mul(0x517c_c1b7_2722_0a95) ^ (iy as u64) << 32;
+    SplitMix64::new(s).next_f64() as f32
 }
 
 /// Smooth value noise in [0, 1]: octaves of `(cell_px, weight)`, smoothstep-interpolated.

@@ -5,7 +5,10 @@
 //! shift theorem ([`spectrum`]), composited as layers with feathered masks ([`scene`]),
 //! optionally scaled by a brightness gain and given Gaussian noise, then quantised. Each named
 //! sequence ([`names`], [`build`]) carries its target regions and the exact truth displacement
-//! of every target at every frame ([`Sequence`]).
+//! of every target at every frame ([`Sequence`]). The sequences are recipes (`catalog`, one
+//! file a theme) written in a small scene vocabulary (`recipe`: a photo scene, a moving or
+//! still background, objects, occluders, shake, light, noise, JPEG); `frame_hashes` keeps
+//! every Small sequence bit for bit.
 //!
 //! ```
 //! use dispwatch::synth::{build, Scale};
@@ -17,7 +20,9 @@
 
 mod catalog;
 mod frame_hashes;
-pub mod rng;
+mod recipe;
+/// The PRNG, kept in `track` (the lowest layer) so that every generator shares it.
+pub use crate::track::rng;
 pub mod scene;
 mod sequence;
 pub mod spectrum;
@@ -270,16 +275,7 @@ mod tests {
     /// `(dx, dy)`.
     fn resampled_mismatch(s: &Sequence, k: usize, t: usize, dx: f64, dy: f64) -> f64 {
         let (f0, fk) = (s.frame_f32(0), s.frame_f32(k));
-        let lanczos = |x: f64| {
-            if x.abs() < 1e-12 {
-                1.0
-            } else if x.abs() >= 3.0 {
-                0.0
-            } else {
-                let p = std::f64::consts::PI * x;
-                3.0 * p.sin() * (p / 3.0).sin() / (p * p)
-            }
-        };
+        let lanczos = sequence::lanczos3;
         let sample = |x: f64, y: f64| {
             let (ix, iy) = (x.floor() as i64, y.floor() as i64);
             let (mut v, mut wsum) = (0.0, 0.0);

@@ -387,16 +387,7 @@ fn warp_similarity(
     rot: f64,
     zoom: f64,
 ) -> ImageF32 {
-    let lanczos = |x: f64| {
-        if x.abs() < 1e-12 {
-            1.0
-        } else if x.abs() >= 3.0 {
-            0.0
-        } else {
-            let p = std::f64::consts::PI * x;
-            3.0 * p.sin() * (p / 3.0).sin() / (p * p)
-        }
-    };
+    let lanczos = lanczos3;
     let (cx, cy) = ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0);
     let (c, s) = (rot.cos() / zoom, rot.sin() / zoom);
     let (sw, sh) = (src.width() as i64, src.height() as i64);
@@ -447,4 +438,16 @@ fn jpeg_round_trip(f: &Frame, q: u8) -> Option<Frame> {
         return None;
     }
     Frame::from_u8(f.width(), f.height(), img.into_raw()).ok()
+}
+
+/// The Lanczos-3 kernel.
+pub(super) fn lanczos3(x: f64) -> f64 {
+    if x.abs() < 1e-12 {
+        1.0
+    } else if x.abs() >= 3.0 {
+        0.0
+    } else {
+        let p = std::f64::consts::PI * x;
+        3.0 * p.sin() * (p / 3.0).sin() / (p * p)
+    }
 }

@@ -180,7 +180,7 @@ impl Spectrum {
 #[allow(clippy::unwrap_used)] // Tests may panic on failure.
 mod tests {
     use super::*;
-    use crate::synth::rng::SplitMix64;
+    use crate::track::rng::SplitMix64;
 
     fn random_image(w: usize, h: usize, seed: u64) -> ImageF32 {
         let mut g = SplitMix64::new(seed);

@@ -9,7 +9,9 @@
 //! [`corners`] (Harris, Shi–Tomasi), [`centroid`] (Otsu + connected components), [`lk`] (the
 //! Lucas–Kanade solvers), [`template`] (SSD / ZNCC matching), [`target`] (one region of
 //! interest -> one displacement per frame), and [`Tracker`] (many targets plus an optional
-//! reference region that removes camera shake).
+//! reference region that removes camera shake). [`rng`] (SplitMix64) serves every generated image
+//! (`synth`, the demo source, rendered checkerboards); [`testscene`] makes the core's own test
+//! and benchmark scenes.
 
 pub mod centroid;
 pub mod corners;
@@ -20,6 +22,7 @@ pub mod lk;
 pub mod motion;
 pub mod params;
 pub mod pyramid;
+pub mod rng;
 pub mod target;
 pub mod template;
 pub mod testscene;

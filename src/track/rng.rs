@@ -1,5 +1,6 @@
-//! A tiny deterministic PRNG (SplitMix64) so synthetic sequences are reproducible bit for bit
-//! on every platform, without the `rand` crate.
+//! The one PRNG of the crate (SplitMix64), so every generated image (the synthetic sequences,
+//! the test scenes, the demo source, rendered checkerboards) is reproducible bit for bit on
+//! every platform, without the `rand` crate. Pure: the state is the caller's.
 
 /// SplitMix64 (Steele, Lea, Flood 2014): 64-bit state, passes BigCrush, trivially seedable.
 #[derive(Clone, Debug)]
