@@ -137,6 +137,29 @@ pub fn bricks(width: usize, height: usize, seed: u64, style: &BrickStyle) -> Ima
     // Coverage of the mortar along one axis at coordinate `u` within a pitch `p`: the joint is
     // centred on the pitch boundary, `mortar_px` wide.
     let half = 0.5 * style.mortar_px;
+    supersampled(width, height, |fx, fy| {
+        let row = (fy / bh).floor() as i64;
+        let v = fy - row as f64 * bh;
+        let off = if row.rem_euclid(2) == 1 {
+            0.5 * bw
+        } else {
+            0.0
+        };
+        let fx = fx + off;
+        let col = (fx / bw).floor() as i64;
+        let u = fx - col as f64 * bw;
+        let in_mortar = u.min(bw - u) < half || v.min(bh - v) < half;
+        if in_mortar {
+            style.mortar_level
+        } else {
+            style.brick_level + shade(row, col)
+        }
+    })
+}
+
+/// A `width` x `height` image of `value(x, y)` averaged over 4x4 samples per pixel (pixel
+/// `(x, y)` covers `x - 0.5 .. x + 0.5`), which anti-aliases hard edges.
+fn supersampled(width: usize, height: usize, value: impl Fn(f64, f64) -> f64) -> ImageF32 {
     const SS: usize = 4;
     let mut data = Vec::with_capacity(width * height);
     for y in 0..height {
@@ -144,28 +167,15 @@ pub fn bricks(width: usize, height: usize, seed: u64, style: &BrickStyle) -> Ima
             let mut sum = 0.0;
             for sy in 0..SS {
                 let fy = y as f64 - 0.5 + (sy as f64 + 0.5) / SS as f64;
-                let row = (fy / bh).floor() as i64;
-                let v = fy - row as f64 * bh;
-                let off = if row.rem_euclid(2) == 1 {
-                    0.5 * bw
-                } else {
-                    0.0
-                };
                 for sx in 0..SS {
-                    let fx = x as f64 - 0.5 + (sx as f64 + 0.5) / SS as f64 + off;
-                    let col = (fx / bw).floor() as i64;
-                    let u = fx - col as f64 * bw;
-                    let in_mortar = u.min(bw - u) < half || v.min(bh - v) < half;
-                    sum += if in_mortar {
-                        style.mortar_level
-                    } else {
-                        style.brick_level + shade(row, col)
-                    };
+                    let fx = x as f64 - 0.5 + (sx as f64 + 0.5) / SS as f64;
+                    sum += value(fx, fy);
                 }
             }
             data.push((sum / (SS * SS) as f64) as f32);
         }
     }
+    // Length matches by construction.
     ImageF32::from_vec(width, height, data).unwrap_or_default()
 }
 
@@ -206,29 +216,14 @@ impl Default for GratingStyle {
 pub fn grating(width: usize, height: usize, style: &GratingStyle) -> ImageF32 {
     let px = style.period_x_px.max(2) as f64;
     let py = style.period_y_px.max(2) as f64;
-    const SS: usize = 4;
-    let mut data = Vec::with_capacity(width * height);
-    for y in 0..height {
-        for x in 0..width {
-            let mut sum = 0.0;
-            for sy in 0..SS {
-                let fy = y as f64 - 0.5 + (sy as f64 + 0.5) / SS as f64;
-                let v = fy.rem_euclid(py);
-                let on_rail = v < style.rail_px;
-                for sx in 0..SS {
-                    let fx = x as f64 - 0.5 + (sx as f64 + 0.5) / SS as f64;
-                    let u = fx.rem_euclid(px);
-                    sum += if on_rail || u < style.bar_px {
-                        style.bar_level
-                    } else {
-                        style.gap_level
-                    };
-                }
-            }
-            data.push((sum / (SS * SS) as f64) as f32);
+    supersampled(width, height, |fx, fy| {
+        let on_rail = fy.rem_euclid(py) < style.rail_px;
+        if on_rail || fx.rem_euclid(px) < style.bar_px {
+            style.bar_level
+        } else {
+            style.gap_level
         }
-    }
-    ImageF32::from_vec(width, height, data).unwrap_or_default()
+    })
 }
 
 /// The astronaut photograph (NASA, public domain), 512x512, 8-bit grey scale.
