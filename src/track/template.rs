@@ -7,6 +7,11 @@
 //! The sub-pixel fit is good to roughly 0.05–0.1 px on smooth textures: enough to check the LK
 //! result and to re-acquire a target, not to measure with (that is what LK is for).
 
+use std::sync::Arc;
+
+use rustfft::num_complex::Complex;
+use rustfft::{Fft, FftPlanner};
+
 use super::image::ImageF32;
 
 /// Similarity measure.
@@ -27,7 +32,8 @@ pub struct Match {
     pub score: f32,
 }
 
-/// Scores of every integer placement in a search rectangle; reusable across frames.
+/// Scores of every integer placement in a search rectangle; reusable across frames (it keeps
+/// the FFT plans and buffers of the last size it computed).
 #[derive(Clone, Debug, Default)]
 pub struct ScoreMap {
     /// Leftmost and topmost placement searched.
@@ -38,6 +44,20 @@ pub struct ScoreMap {
     pub ny: usize,
     /// Row-major scores (higher is better: SSD is stored negated).
     pub scores: Vec<f32>,
+    fft: FftScratch,
+}
+
+/// How [`score_map_with`] computes the scores. Both give the same scores to float rounding
+/// (about 1e-5 in ZNCC); they differ only in cost.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Algorithm {
+    /// The cheaper of the two for this template and search (what [`score_map`] does).
+    Auto,
+    /// Template sample by template sample at each placement: cost placements x samples.
+    Direct,
+    /// Cross-correlation by FFT of the searched area, local sums by strided prefix sums: cost
+    /// about area x log(area), whatever the number of placements.
+    Fft,
 }
 
 /// Scores the template `tmpl` at every top-left placement `(x, y)` with `x0 <= x <= x1`,
@@ -45,6 +65,23 @@ pub struct ScoreMap {
 /// subsamples the template's pixels (1 = all) for a faster, coarser score.
 #[allow(clippy::too_many_arguments)]
 pub fn score_map(
+    img: &ImageF32,
+    tmpl: &ImageF32,
+    score: Score,
+    x0: i64,
+    y0: i64,
+    x1: i64,
+    y1: i64,
+    step: usize,
+    map: &mut ScoreMap,
+) {
+    score_map_with(Algorithm::Auto, img, tmpl, score, x0, y0, x1, y1, step, map);
+}
+
+/// [`score_map`] with the algorithm chosen by the caller (tests and benchmarks compare them).
+#[allow(clippy::too_many_arguments)]
+pub fn score_map_with(
+    algorithm: Algorithm,
     img: &ImageF32,
     tmpl: &ImageF32,
     score: Score,
@@ -71,12 +108,57 @@ pub fn score_map(
     map.y0 = y0;
     map.nx = (x1 - x0 + 1) as usize;
     map.ny = (y1 - y0 + 1) as usize;
+    let use_fft = match algorithm {
+        Algorithm::Direct => false,
+        Algorithm::Fft => true,
+        Algorithm::Auto => fft_is_cheaper(map.nx, map.ny, tw as usize, th as usize, step),
+    };
+    if use_fft {
+        score_fft(img, tmpl, score, step, map);
+    } else {
+        score_direct(img, tmpl, score, step, map);
+    }
+}
+
+/// Cost model of the two algorithms, in rough nanoseconds on one core: the direct sum does
+/// three multiply-adds per template sample and placement; the FFT path does a forward and a
+/// (partial) inverse 2-D transform of the padded area plus a few passes over it. Only the
+/// ratio matters, and a factor of two either way costs little near the crossover.
+fn fft_is_cheaper(nx: usize, ny: usize, tw: usize, th: usize, step: usize) -> bool {
+    let samples = tw.div_ceil(step) * th.div_ceil(step);
+    let direct = (nx * ny) as f64 * samples as f64;
+    let (fw, fh) = (fft_len(nx + tw - 1), fft_len(ny + th - 1));
+    let area = (fw * fh) as f64;
+    let fft = area * (1.5 * area.log2() + 20.0);
+    direct > fft
+}
+
+/// The smallest length >= `n` whose only prime factors are 2, 3 and 5 (fast FFT sizes).
+fn fft_len(n: usize) -> usize {
+    let mut m = n.max(1);
+    loop {
+        let mut r = m;
+        for p in [2, 3, 5] {
+            while r % p == 0 {
+                r /= p;
+            }
+        }
+        if r == 1 {
+            return m;
+        }
+        m += 1;
+    }
+}
+
+/// The reference algorithm: every sampled template pixel at every placement.
+fn score_direct(img: &ImageF32, tmpl: &ImageF32, score: Score, step: usize, map: &mut ScoreMap) {
+    let (tw, th) = (tmpl.width(), tmpl.height());
     // Template statistics over the sampled pixels, kept as (offset into a placement, value).
     let iw = img.width();
     let mut offs: Vec<usize> = Vec::new();
     let mut tz: Vec<f32> = Vec::new();
-    for r in (0..th as usize).step_by(step) {
-        for c in (0..tw as usize).step_by(step) {
+    for r in (0..th).step_by(step) {
+        for c in (0..tw).step_by(step) {
             offs.push(r * iw + c);
             tz.push(tmpl.get(c, r));
         }
@@ -86,9 +168,10 @@ pub fn score_map(
     tz.iter_mut().for_each(|v| *v -= tmean);
     let tnorm = tz.iter().map(|&v| (v as f64).powi(2)).sum::<f64>().sqrt();
     let data = img.data();
-    for y in y0..=y1 {
-        for x in x0..=x1 {
-            let base = y as usize * iw + x as usize;
+    let (x0, y0) = (map.x0 as usize, map.y0 as usize);
+    for y in y0..y0 + map.ny {
+        for x in x0..x0 + map.nx {
+            let base = y * iw + x;
             let s = match score {
                 Score::Zncc => {
                     // Values are grey levels: f32 sums over a few thousand samples are exact
@@ -119,6 +202,286 @@ pub fn score_map(
                 }
             };
             map.scores.push(s);
+        }
+    }
+}
+
+/// FFT plans and buffers of [`score_fft`], kept in the [`ScoreMap`] so that a map reused at
+/// the same size plans and allocates nothing.
+#[derive(Default)]
+struct FftScratch {
+    /// (width, height) of the transform the plans are for.
+    size: (usize, usize),
+    plans: Option<FftPlans>,
+    a: Vec<Complex<f64>>,
+    b: Vec<Complex<f64>>,
+    work: Vec<Complex<f64>>,
+    /// Mean-free searched area, its square, and the local sums of both.
+    area: Vec<f64>,
+    area2: Vec<f64>,
+    rows: Vec<f64>,
+    sum1: Vec<f64>,
+    sum2: Vec<f64>,
+}
+
+struct FftPlans {
+    row_fwd: Arc<dyn Fft<f64>>,
+    row_inv: Arc<dyn Fft<f64>>,
+    col_fwd: Arc<dyn Fft<f64>>,
+    col_inv: Arc<dyn Fft<f64>>,
+}
+
+impl Clone for FftScratch {
+    /// Plans and buffers are a cache: a clone starts empty.
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl std::fmt::Debug for FftScratch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FftScratch")
+            .field("size", &self.size)
+            .finish_non_exhaustive()
+    }
+}
+
+impl FftScratch {
+    fn plan(&mut self, fw: usize, fh: usize) -> &FftPlans {
+        if self.size != (fw, fh) {
+            self.plans = None;
+            self.size = (fw, fh);
+        }
+        self.plans.get_or_insert_with(|| {
+            let mut planner = FftPlanner::<f64>::new();
+            FftPlans {
+                row_fwd: planner.plan_fft_forward(fw),
+                row_inv: planner.plan_fft_inverse(fw),
+                col_fwd: planner.plan_fft_forward(fh),
+                col_inv: planner.plan_fft_inverse(fh),
+            }
+        })
+    }
+}
+
+/// The FFT algorithm. With the searched area `J` (mean removed, which changes no score) and
+/// the mean-free sampled template `T` (zero between samples):
+/// `st(x, y) = sum T(c, r) J(x + c, y + r)` is one circular cross-correlation, exact for every
+/// placement because the transform is at least as large as the area (nothing wraps). The
+/// sums of `J` and `J^2` over the sampled lattice under each placement come from prefix sums
+/// with the lattice's stride. Everything is f64: the scores agree with the direct f32 sums to
+/// the latter's rounding.
+fn score_fft(img: &ImageF32, tmpl: &ImageF32, score: Score, step: usize, map: &mut ScoreMap) {
+    let (tw, th) = (tmpl.width(), tmpl.height());
+    let (nx, ny) = (map.nx, map.ny);
+    let (aw, ah) = (nx + tw - 1, ny + th - 1);
+    let (fw, fh) = (fft_len(aw), fft_len(ah));
+    let (x0, y0) = (map.x0 as usize, map.y0 as usize);
+    let (kc, kr) = (tw.div_ceil(step), th.div_ceil(step));
+    let n = (kc * kr) as f64;
+
+    // Template statistics over the sampled pixels, in f64.
+    let mut tsum = 0.0f64;
+    for r in (0..th).step_by(step) {
+        for c in (0..tw).step_by(step) {
+            tsum += tmpl.get(c, r) as f64;
+        }
+    }
+    let tmean = tsum / n;
+    let mut tnorm2 = 0.0f64;
+    for r in (0..th).step_by(step) {
+        for c in (0..tw).step_by(step) {
+            tnorm2 += (tmpl.get(c, r) as f64 - tmean).powi(2);
+        }
+    }
+    let tnorm = tnorm2.sqrt();
+
+    let fs = &mut map.fft;
+    // The searched area, mean removed.
+    let iw = img.width();
+    let data = img.data();
+    let mut asum = 0.0f64;
+    for y in 0..ah {
+        let row = &data[(y0 + y) * iw + x0..(y0 + y) * iw + x0 + aw];
+        asum += row.iter().map(|&v| v as f64).sum::<f64>();
+    }
+    let amean = asum / (aw * ah) as f64;
+    fs.area.clear();
+    fs.area2.clear();
+    for y in 0..ah {
+        let row = &data[(y0 + y) * iw + x0..(y0 + y) * iw + x0 + aw];
+        for &v in row {
+            let j = v as f64 - amean;
+            fs.area.push(j);
+            fs.area2.push(j * j);
+        }
+    }
+    strided_box_sums(
+        &fs.area,
+        aw,
+        ah,
+        step,
+        (kc, kr),
+        (nx, ny),
+        &mut fs.rows,
+        &mut fs.sum1,
+    );
+    strided_box_sums(
+        &fs.area2,
+        aw,
+        ah,
+        step,
+        (kc, kr),
+        (nx, ny),
+        &mut fs.rows,
+        &mut fs.sum2,
+    );
+
+    // One complex transform carries both real signals: area + i * template.
+    let plans = fs.plan(fw, fh);
+    let (row_fwd, row_inv, col_fwd, col_inv) = (
+        plans.row_fwd.clone(),
+        plans.row_inv.clone(),
+        plans.col_fwd.clone(),
+        plans.col_inv.clone(),
+    );
+    let len = fw * fh;
+    fs.a.clear();
+    fs.a.resize(len, Complex::new(0.0, 0.0));
+    for y in 0..ah {
+        for x in 0..aw {
+            fs.a[y * fw + x].re = fs.area[y * aw + x];
+        }
+    }
+    for r in (0..th).step_by(step) {
+        for c in (0..tw).step_by(step) {
+            fs.a[r * fw + c].im = tmpl.get(c, r) as f64 - tmean;
+        }
+    }
+    let scratch_len = [&row_fwd, &row_inv, &col_fwd, &col_inv]
+        .iter()
+        .map(|p| p.get_inplace_scratch_len())
+        .max()
+        .unwrap_or(0);
+    fs.work.resize(scratch_len, Complex::new(0.0, 0.0));
+    // Rows (only the ones holding data: the rest stay zero), then columns.
+    row_fwd.process_with_scratch(&mut fs.a[..ah * fw], &mut fs.work);
+    transpose(&fs.a, fw, fh, &mut fs.b);
+    col_fwd.process_with_scratch(&mut fs.b, &mut fs.work);
+    // b[kx * fh + ky] = Z(kx, ky). Split Z into the two real signals' spectra and form the
+    // correlation's spectrum A * conj(T), still column-major, into a.
+    for kx in 0..fw {
+        let mx = (fw - kx) % fw;
+        for ky in 0..fh {
+            let my = (fh - ky) % fh;
+            let z = fs.b[kx * fh + ky];
+            let zm = fs.b[mx * fh + my].conj();
+            let a = (z + zm) * 0.5;
+            // (z - zm) / 2i
+            let d = (z - zm) * 0.5;
+            let t = Complex::new(d.im, -d.re);
+            fs.a[kx * fh + ky] = a * t.conj();
+        }
+    }
+    // Inverse: columns in full, then only the rows of placements.
+    col_inv.process_with_scratch(&mut fs.a, &mut fs.work);
+    fs.b.clear();
+    fs.b.resize(ny * fw, Complex::new(0.0, 0.0));
+    for y in 0..ny {
+        for kx in 0..fw {
+            fs.b[y * fw + kx] = fs.a[kx * fh + y];
+        }
+    }
+    row_inv.process_with_scratch(&mut fs.b, &mut fs.work);
+
+    let norm = 1.0 / len as f64;
+    // Sum of (t - amean)^2 over the samples, for SSD.
+    let tt = tnorm2 + n * (tmean - amean).powi(2);
+    for y in 0..ny {
+        for x in 0..nx {
+            let st = fs.b[y * fw + x].re * norm;
+            let s1 = fs.sum1[y * nx + x];
+            let s2 = fs.sum2[y * nx + x];
+            let s = match score {
+                Score::Zncc => {
+                    let var = (s2 - s1 * s1 / n).max(0.0);
+                    let den = var.sqrt() * tnorm;
+                    if den < 1e-9 {
+                        -1.0
+                    } else {
+                        (st / den) as f32
+                    }
+                }
+                Score::Ssd => {
+                    // sum (t - v)^2 with t and v both shifted by amean.
+                    let cross = st + (tmean - amean) * s1;
+                    -((tt - 2.0 * cross + s2).max(0.0) / n) as f32
+                }
+            };
+            map.scores.push(s);
+        }
+    }
+}
+
+/// `out[y * nx + x]` = sum of `src` over the lattice `x + step * j, y + step * i`
+/// (`j < kc`, `i < kr`), for `x < nx`, `y < ny`; `src` is `w` x `h`, row-major.
+#[allow(clippy::too_many_arguments)]
+fn strided_box_sums(
+    src: &[f64],
+    w: usize,
+    h: usize,
+    step: usize,
+    (kc, kr): (usize, usize),
+    (nx, ny): (usize, usize),
+    rows: &mut Vec<f64>,
+    out: &mut Vec<f64>,
+) {
+    // Along x: prefix sums with stride `step` in place of one, per row.
+    let reach_x = step * (kc - 1);
+    rows.clear();
+    rows.resize(h * nx, 0.0);
+    let mut prefix = vec![0.0f64; w];
+    for y in 0..h {
+        let line = &src[y * w..(y + 1) * w];
+        for x in 0..w {
+            prefix[x] = line[x] + if x >= step { prefix[x - step] } else { 0.0 };
+        }
+        for x in 0..nx {
+            let hi = prefix[x + reach_x];
+            let lo = if x >= step { prefix[x - step] } else { 0.0 };
+            rows[y * nx + x] = hi - lo;
+        }
+    }
+    // Along y, the same on the row sums.
+    let reach_y = step * (kr - 1);
+    out.clear();
+    out.resize(ny * nx, 0.0);
+    let mut col = vec![0.0f64; h];
+    for x in 0..nx {
+        for y in 0..h {
+            col[y] = rows[y * nx + x] + if y >= step { col[y - step] } else { 0.0 };
+        }
+        for y in 0..ny {
+            let hi = col[y + reach_y];
+            let lo = if y >= step { col[y - step] } else { 0.0 };
+            out[y * nx + x] = hi - lo;
+        }
+    }
+}
+
+/// `dst[x * h + y] = src[y * w + x]`: the transpose of the `w` x `h` row-major `src`.
+fn transpose(src: &[Complex<f64>], w: usize, h: usize, dst: &mut Vec<Complex<f64>>) {
+    dst.clear();
+    dst.resize(w * h, Complex::new(0.0, 0.0));
+    // Blocks keep both sides in cache.
+    const B: usize = 32;
+    for yb in (0..h).step_by(B) {
+        for xb in (0..w).step_by(B) {
+            for y in yb..(yb + B).min(h) {
+                for x in xb..(xb + B).min(w) {
+                    dst[x * h + y] = src[y * w + x];
+                }
+            }
         }
     }
 }
@@ -311,6 +674,260 @@ mod tests {
         assert!((p[0].x - 5.0).abs() < 0.01 && (p[0].y - 7.0).abs() < 0.01);
         for w in p.windows(2) {
             assert!(w[0].score >= w[1].score);
+        }
+    }
+    /// A texture with structure at several scales, a periodic part (so that self-matches have
+    /// several peaks) and a brightness ramp (so that local means and variances vary).
+    fn texture(w: usize, h: usize, period_px: f64, seed: u32) -> ImageF32 {
+        let mut im = ImageF32::new(w, h);
+        let mut state = seed.wrapping_mul(2_654_435_761).max(1);
+        let mut noise = || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            (state % 1000) as f32 / 1000.0
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let (fx, fy) = (x as f64, y as f64);
+                let periodic = (fx * std::f64::consts::TAU / period_px).sin()
+                    * (fy * std::f64::consts::TAU / (period_px * 1.3)).cos();
+                let v = 90.0 + 0.2 * fx + 50.0 * periodic + 25.0 * noise() as f64;
+                im.set(x, y, v as f32);
+            }
+        }
+        im
+    }
+
+    /// ZNCC summed in f64 at one placement: the exact value both algorithms approximate.
+    fn zncc_exact(img: &ImageF32, t: &ImageF32, x: usize, y: usize, step: usize) -> f64 {
+        let mut pairs = Vec::new();
+        for r in (0..t.height()).step_by(step) {
+            for c in (0..t.width()).step_by(step) {
+                pairs.push((t.get(c, r) as f64, img.get(x + c, y + r) as f64));
+            }
+        }
+        let n = pairs.len() as f64;
+        let mt = pairs.iter().map(|p| p.0).sum::<f64>() / n;
+        let mv = pairs.iter().map(|p| p.1).sum::<f64>() / n;
+        let (mut stv, mut stt, mut svv) = (0.0, 0.0, 0.0);
+        for (a, b) in pairs {
+            stv += (a - mt) * (b - mv);
+            stt += (a - mt).powi(2);
+            svv += (b - mv).powi(2);
+        }
+        stv / (stt * svv).sqrt()
+    }
+
+    fn max_diff(a: &ScoreMap, b: &ScoreMap) -> f32 {
+        assert_eq!((a.nx, a.ny, a.x0, a.y0), (b.nx, b.ny, b.x0, b.y0));
+        a.scores
+            .iter()
+            .zip(&b.scores)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn fft_scores_equal_direct_scores() {
+        let cases = [
+            // (image w, h, template x, y, w, h, period, step, search rectangle)
+            (90, 80, 20, 15, 31, 27, 11.0, 1, (0, 0, 90, 80)),
+            (120, 110, 30, 30, 60, 50, 17.0, 2, (0, 0, 120, 110)),
+            (100, 100, 10, 12, 45, 45, 9.0, 3, (5, 7, 40, 33)),
+            (64, 64, 0, 0, 64, 64, 8.0, 1, (-4, -4, 4, 4)),
+        ];
+        for (k, &(w, h, tx, ty, tw, th, period, step, (x0, y0, x1, y1))) in cases.iter().enumerate()
+        {
+            let img = texture(w, h, period, k as u32 + 1);
+            let t = crop(&img, tx, ty, tw, th);
+            for s in [Score::Zncc, Score::Ssd] {
+                let (mut d, mut f) = (ScoreMap::default(), ScoreMap::default());
+                score_map_with(Algorithm::Direct, &img, &t, s, x0, y0, x1, y1, step, &mut d);
+                score_map_with(Algorithm::Fft, &img, &t, s, x0, y0, x1, y1, step, &mut f);
+                assert!(!d.scores.is_empty(), "case {k}");
+                // The direct f32 sums round to about 1e-5 in ZNCC (-1..1) and 0.05 in SSD per
+                // pixel (grey levels squared, up to ~1e4); the FFT's f64 is exact to far less.
+                let tol = if s == Score::Zncc { 1e-4 } else { 0.05 };
+                let e = max_diff(&d, &f);
+                assert!(e < tol, "case {k} {s:?}: max difference {e}");
+                if s == Score::Zncc {
+                    for (i, &v) in f.scores.iter().enumerate().step_by(7) {
+                        let (x, y) = (f.x0 as usize + i % f.nx, f.y0 as usize + i / f.nx);
+                        let exact = zncc_exact(&img, &t, x, y, step);
+                        assert!((v as f64 - exact).abs() < 1e-6, "case {k} ({x}, {y})");
+                    }
+                }
+                // The template's own placement scores a perfect match.
+                let (ix, iy) = (tx as i64 - d.x0, ty as i64 - d.y0);
+                if ix >= 0 && iy >= 0 && (ix as usize) < f.nx && (iy as usize) < f.ny {
+                    let v = f.at(ix as usize, iy as usize);
+                    let perfect = if s == Score::Zncc { 1.0 } else { 0.0 };
+                    assert!((v - perfect).abs() < 1e-4, "case {k} {s:?}: {v}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn fft_peaks_equal_direct_peaks_on_periodic_textures() {
+        // The self-match of a region over +-r lags, as the tracker's alias search does it.
+        for (k, period) in [7.0, 12.0, 19.0, 33.0].into_iter().enumerate() {
+            let (side, r) = (72usize, 24usize);
+            let img = texture(side + 2 * r, side + 2 * r, period, 10 + k as u32);
+            let t = crop(&img, r, r, side, side);
+            let step = 2;
+            let (mut d, mut f) = (ScoreMap::default(), ScoreMap::default());
+            let rr = 2 * r as i64;
+            score_map_with(
+                Algorithm::Direct,
+                &img,
+                &t,
+                Score::Zncc,
+                0,
+                0,
+                rr,
+                rr,
+                step,
+                &mut d,
+            );
+            score_map_with(
+                Algorithm::Fft,
+                &img,
+                &t,
+                Score::Zncc,
+                0,
+                0,
+                rr,
+                rr,
+                step,
+                &mut f,
+            );
+            let (pd, pf) = (d.peaks(9, 3), f.peaks(9, 3));
+            assert!(pd.len() > 1, "period {period}: the texture should alias");
+            assert_eq!(pd.len(), pf.len(), "period {period}");
+            for (a, b) in pd.iter().zip(&pf) {
+                assert!(
+                    (a.x - b.x).abs() < 1e-3 && (a.y - b.y).abs() < 1e-3,
+                    "period {period}: {a:?} vs {b:?}"
+                );
+                assert!((a.score - b.score).abs() < 1e-4, "{a:?} vs {b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn fft_and_direct_agree_on_every_accuracy_sequence() {
+        // Frame 0 of every `bench accuracy` sequence, each region against itself over the alias
+        // lags, smoothed and subsampled as the tracker does: the same peaks above min_zncc.
+        use crate::track::filter::gaussian_blur;
+        let p = crate::track::TrackParams::default();
+        for name in crate::synth::names() {
+            let seq = crate::synth::build(name, crate::synth::Scale::Full).unwrap();
+            let frame0 = seq.frame(0);
+            for roi in seq.rois().iter().chain(seq.reference_roi().iter()) {
+                let r = (roi.w.min(roi.h) as i64).min(48);
+                let (w, h) = (
+                    roi.w as usize + 2 * r as usize,
+                    roi.h as usize + 2 * r as usize,
+                );
+                let (mut raw, mut tmp, mut img) = (
+                    ImageF32::default(),
+                    ImageF32::default(),
+                    ImageF32::default(),
+                );
+                frame0.read_region(roi.x as i64 - r, roi.y as i64 - r, w, h, &mut raw);
+                img.resize(w, h);
+                gaussian_blur(&raw, p.smooth_sigma_px, &mut tmp, &mut img);
+                let t = crop(&img, r as usize, r as usize, roi.w as usize, roi.h as usize);
+                let step = if t.width() * t.height() > 2500 { 2 } else { 1 };
+                let (mut d, mut f) = (ScoreMap::default(), ScoreMap::default());
+                let rr = 2 * r;
+                score_map_with(
+                    Algorithm::Direct,
+                    &img,
+                    &t,
+                    Score::Zncc,
+                    0,
+                    0,
+                    rr,
+                    rr,
+                    step,
+                    &mut d,
+                );
+                score_map_with(
+                    Algorithm::Fft,
+                    &img,
+                    &t,
+                    Score::Zncc,
+                    0,
+                    0,
+                    rr,
+                    rr,
+                    step,
+                    &mut f,
+                );
+                let keep = |m: &Match| {
+                    (m.x - r as f64).hypot(m.y - r as f64) >= 3.0 && m.score >= p.min_zncc
+                };
+                let pd: Vec<Match> = d.peaks(9, 3).into_iter().filter(keep).collect();
+                let pf: Vec<Match> = f.peaks(9, 3).into_iter().filter(keep).collect();
+                assert_eq!(pd.len(), pf.len(), "{name} {roi}: {pd:?} vs {pf:?}");
+                // The same lags to well within the sub-pixel fit's accuracy (0.05 px): on a
+                // flat peak the fit moves by ~0.01 px with the direct sums' rounding.
+                for (a, b) in pd.iter().zip(&pf) {
+                    assert!(
+                        (a.x - b.x).abs() < 0.03 && (a.y - b.y).abs() < 0.03,
+                        "{name} {roi}: {a:?} vs {b:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn auto_picks_direct_for_small_searches_and_fft_for_large_ones() {
+        // A 5x5 cross-check of a 128x128 region with ~1000 samples: direct.
+        assert!(!fft_is_cheaper(5, 5, 128, 128, 4));
+        // The alias search of a 128x128 region: 97x97 lags of 4096 samples.
+        assert!(fft_is_cheaper(97, 97, 128, 128, 2));
+        assert_eq!(fft_len(97), 100);
+        assert_eq!(fft_len(608), 625);
+        assert_eq!(fft_len(1), 1);
+    }
+
+    #[test]
+    fn a_reused_map_gives_the_same_scores_at_a_new_size() {
+        let img = texture(100, 90, 13.0, 5);
+        let (ta, tb) = (crop(&img, 10, 10, 40, 30), crop(&img, 20, 5, 25, 50));
+        let mut reused = ScoreMap::default();
+        for t in [&ta, &tb, &ta] {
+            let mut fresh = ScoreMap::default();
+            score_map_with(
+                Algorithm::Fft,
+                &img,
+                t,
+                Score::Zncc,
+                0,
+                0,
+                99,
+                99,
+                1,
+                &mut reused,
+            );
+            score_map_with(
+                Algorithm::Fft,
+                &img,
+                t,
+                Score::Zncc,
+                0,
+                0,
+                99,
+                99,
+                1,
+                &mut fresh,
+            );
+            assert_eq!(reused.scores, fresh.scores);
         }
     }
 }
