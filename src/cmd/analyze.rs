@@ -272,7 +272,12 @@ fn build_tracker(
     reference_roi: Option<Roi>,
     params: &TrackParams,
 ) -> Result<Tracker, AnalyzeError> {
-    // Build each target alone first, so an error names the region at fault.
+    // One build; only when it fails is each region built alone, to name the one at fault
+    // (building every region twice would double the setup time).
+    let err = match Tracker::new(first, rois, reference_roi, params) {
+        Ok(t) => return Ok(t),
+        Err(e) => e,
+    };
     for (index, roi) in rois.iter().enumerate() {
         crate::track::TargetTracker::new(first, *roi, params).map_err(|source| {
             AnalyzeError::Target {
@@ -286,8 +291,10 @@ fn build_tracker(
         crate::track::TargetTracker::new(first, roi, params)
             .map_err(|source| AnalyzeError::Reference { roi, source })?;
     }
-    Tracker::new(first, rois, reference_roi, params)
-        .map_err(|source| AnalyzeError::Frame { frame: 0, source })
+    Err(AnalyzeError::Frame {
+        frame: 0,
+        source: err,
+    })
 }
 
 /// An opened input: frames with their count and recorded rate when known.
