@@ -1,6 +1,12 @@
 //! The recent history of every target, in memory until the storage issue lands: a task
 //! subscribed to the sample stream keeps the last [`History::capacity`] samples per target,
 //! and queries are downsampled keeping each bucket's extremes, so peaks survive.
+//!
+//! Memory is fixed by `[server] history_samples`: each window is allocated once at exactly
+//! that capacity (a `VecDeque` grown by pushes would double to the next power of two, and
+//! its ring would then walk through, and keep resident, up to twice the configured window:
+//! issue #21), and a kept sample is a compact 56-byte [`Kept`], not the 80-byte
+//! [`HistoryPoint`] the endpoint returns.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::Mutex;
@@ -37,10 +43,52 @@ impl From<&Sample> for HistoryPoint {
     }
 }
 
+/// One sample as kept in a window (56 bytes): a missing mm value is NaN, the status its
+/// enum (a JSON reply has no NaN either: serde_json writes it as `null`).
+#[derive(Clone, Copy, Debug)]
+struct Kept {
+    t_ms: i64,
+    frame_index: u64,
+    dx_px: f64,
+    dy_px: f64,
+    dx_mm: f64,
+    dy_mm: f64,
+    status: crate::track::Status,
+}
+
+impl From<&Sample> for Kept {
+    fn from(s: &Sample) -> Self {
+        Self {
+            t_ms: s.wall_time_ms,
+            frame_index: s.frame_index,
+            dx_px: s.dx_px,
+            dy_px: s.dy_px,
+            dx_mm: s.dx_mm.unwrap_or(f64::NAN),
+            dy_mm: s.dy_mm.unwrap_or(f64::NAN),
+            status: s.status,
+        }
+    }
+}
+
+impl From<&Kept> for HistoryPoint {
+    fn from(k: &Kept) -> Self {
+        let some = |v: f64| (!v.is_nan()).then_some(v);
+        Self {
+            t_ms: k.t_ms,
+            frame_index: k.frame_index,
+            dx_px: k.dx_px,
+            dy_px: k.dy_px,
+            dx_mm: some(k.dx_mm),
+            dy_mm: some(k.dy_mm),
+            status: k.status.name(),
+        }
+    }
+}
+
 /// Bounded per-target windows, keyed by target name.
 pub struct History {
     capacity: usize,
-    windows: Mutex<HashMap<String, VecDeque<HistoryPoint>>>,
+    windows: Mutex<HashMap<String, VecDeque<Kept>>>,
 }
 
 impl History {
@@ -61,12 +109,23 @@ impl History {
         let mut w = self.windows.lock().unwrap_or_else(|p| p.into_inner());
         let q = match w.get_mut(&*s.name) {
             Some(q) => q,
-            None => w.entry(s.name.to_string()).or_default(),
+            // Allocated once at exactly the bound; the pop below keeps it from growing.
+            None => w
+                .entry(s.name.to_string())
+                .or_insert_with(|| VecDeque::with_capacity(self.capacity)),
         };
-        if q.len() == self.capacity {
+        if q.len() >= self.capacity {
             q.pop_front();
         }
-        q.push_back(HistoryPoint::from(s));
+        q.push_back(Kept::from(s));
+    }
+
+    /// Bytes held by the windows' buffers (their allocated capacity, the memory bound).
+    pub fn allocated_bytes(&self) -> usize {
+        let w = self.windows.lock().unwrap_or_else(|p| p.into_inner());
+        w.values()
+            .map(|q| q.capacity() * std::mem::size_of::<Kept>())
+            .sum()
     }
 
     /// The samples of `name` with `from_ms <= t_ms <= to_ms`, at most `max_points` of them.
@@ -93,7 +152,7 @@ impl History {
             .chain(b)
             .skip(start)
             .take(end - start)
-            .copied()
+            .map(HistoryPoint::from)
             .collect();
         drop(w);
         downsample(&run, max_points, |p| (p.dx_px, p.dy_px))
@@ -246,6 +305,40 @@ mod tests {
         );
         assert!(h.query("a", 2000, 3000, 100).is_empty());
         assert!(h.query("nope", i64::MIN, i64::MAX, 100).is_empty());
+    }
+
+    /// Issue #21: the window's memory is the configured bound, not the next power of two
+    /// a growing `VecDeque` doubles to (which its ring then walks through and keeps
+    /// resident), and a kept sample stays compact.
+    #[test]
+    fn window_memory_is_exactly_the_bound() {
+        assert!(std::mem::size_of::<Kept>() <= 56);
+        for cap in [5usize, 100, 36_000] {
+            let h = History::new(cap);
+            for i in 0..(3 * cap as u64) {
+                h.push(&Sample {
+                    frame_index: i,
+                    source_time_s: 0.0,
+                    wall_time_ms: i as i64,
+                    target: 0,
+                    name: "a".into(),
+                    dx_px: 0.0,
+                    dy_px: 0.0,
+                    dx_mm: Some(1.0),
+                    dy_mm: None,
+                    status: crate::track::Status::Ok,
+                    quality: Default::default(),
+                });
+            }
+            assert_eq!(
+                h.allocated_bytes(),
+                cap * std::mem::size_of::<Kept>(),
+                "capacity {cap}"
+            );
+            let last = h.query("a", i64::MIN, i64::MAX, 100_000);
+            assert_eq!(last.len(), cap);
+            assert_eq!((last[0].dx_mm, last[0].dy_mm), (Some(1.0), None));
+        }
     }
 
     proptest::proptest! {

@@ -42,7 +42,8 @@ use crate::alarm::AlarmsHandle;
 use crate::config::{Secret, ServerSection};
 use crate::pipeline::Handle;
 
-/// Samples kept per target for `/history` (10 minutes at 60 samples/s).
+/// Default samples kept per target for `/history` (10 minutes at 60 samples/s); the
+/// window is `[server] history_samples`.
 pub const HISTORY_CAPACITY: usize = 36_000;
 
 /// Largest request body accepted, bytes. No endpoint reads a body yet: a request announcing
@@ -103,7 +104,7 @@ impl ApiState {
     /// [`ServerSection::load_token`]). Must be called inside a Tokio runtime: it starts the
     /// task that keeps the in-memory history.
     pub fn new(handle: Handle, server: &ServerSection, token: Option<Secret>) -> Self {
-        let history = Arc::new(History::new(HISTORY_CAPACITY));
+        let history = Arc::new(History::new(server.history_samples));
         tokio::spawn(history.clone().follow(handle.clone()));
         Self {
             inner: Arc::new(Shared {

@@ -12,6 +12,10 @@ pub const HISTORY_MAX_POINTS: usize = 100_000;
 pub const HISTORY_MIN_POINTS: usize = 4;
 /// Largest `hz` of a stream query, messages/s per target.
 pub const STREAM_MAX_HZ: f64 = 1000.0;
+/// Smallest `hz` of a stream query (one message per target every 1000 s). Below it the
+/// period `1 / hz` is so long that it overflows a `Duration` (`hz` <= about 5e-20 panicked
+/// `Duration::from_secs_f64`): such values are refused like `hz=0`.
+pub const STREAM_MIN_HZ: f64 = 0.001;
 
 /// Longest prefix of a bad value echoed back in an error, characters.
 const ECHO_CHARS: usize = 40;
@@ -160,8 +164,19 @@ pub fn history_params(query: Option<&str>) -> Result<HistoryParams, QueryError> 
 pub struct StreamParams {
     /// Target names asked for; `None` (absent or empty) = all.
     pub targets: Option<Vec<String>>,
-    /// Most messages per second per target, `0 < hz <= 1000`; `None` = every sample.
+    /// Most messages per second per target, [`STREAM_MIN_HZ`] to [`STREAM_MAX_HZ`];
+    /// `None` = every sample.
     pub hz: Option<f64>,
+}
+
+impl StreamParams {
+    /// The shortest time between two messages of one target (`1 / hz`); `None` = every
+    /// sample. Never panics: `hz` was checked to lie in range, and a period that still would
+    /// not fit a `Duration` is treated as "every sample" rather than trusted.
+    pub fn period(&self) -> Option<std::time::Duration> {
+        self.hz
+            .and_then(|hz| std::time::Duration::try_from_secs_f64(1.0 / hz).ok())
+    }
 }
 
 pub fn stream_params(query: Option<&str>) -> Result<StreamParams, QueryError> {
@@ -181,13 +196,15 @@ pub fn stream_params(query: Option<&str>) -> Result<StreamParams, QueryError> {
                     error(
                         "hz",
                         format!(
-                            "hz '{}' is out of range, expected a number 0 < hz <= {STREAM_MAX_HZ}",
+                            "hz '{}' is out of range, expected a number \
+                             {STREAM_MIN_HZ} <= hz <= {STREAM_MAX_HZ}",
                             echo(&v)
                         ),
                     )
                 };
                 let x = v.trim().parse::<f64>().map_err(|_| bad())?;
-                if !(x.is_finite() && x > 0.0 && x <= STREAM_MAX_HZ) {
+                // Written as a positive range check, so NaN fails it too.
+                if !(STREAM_MIN_HZ..=STREAM_MAX_HZ).contains(&x) {
                     return Err(bad());
                 }
                 once(&mut hz, "hz", x)?
@@ -257,12 +274,50 @@ mod tests {
         assert_eq!(p.hz, Some(2.5));
         assert_eq!(stream_params(Some("targets=")).unwrap().targets, None);
         for bad in [
-            "hz=0", "hz=-1", "hz=nan", "hz=inf", "hz=1001", "hz=x", "hz=",
+            "hz=0",
+            "hz=-1",
+            "hz=nan",
+            "hz=inf",
+            "hz=1001",
+            "hz=x",
+            "hz=",
+            "hz=1e-300",
+            "hz=5e-20",
+            "hz=4.9e-324",
+            "hz=-0",
+            "hz=0.0009",
         ] {
             let e = stream_params(Some(bad)).unwrap_err();
             assert_eq!(e.parameter, "hz", "{bad}");
-            assert!(e.message.contains("0 < hz <= 1000"), "{bad}: {e}");
+            assert!(e.message.contains("0.001 <= hz <= 1000"), "{bad}: {e}");
         }
+        let p = stream_params(Some("hz=0.001")).unwrap();
+        assert_eq!(p.period(), Some(std::time::Duration::from_secs(1000)));
+    }
+
+    /// Extreme floats: subnormals, the ends of the f64 range, NaN and infinities, in every
+    /// spelling `str::parse::<f64>` accepts.
+    fn extreme_float() -> impl proptest::strategy::Strategy<Value = String> {
+        use proptest::prelude::*;
+        prop_oneof![
+            Just("4.9e-324".to_string()),
+            Just("2.2250738585072014e-308".to_string()),
+            Just("1e-300".to_string()),
+            Just("-1e-300".to_string()),
+            Just("1e308".to_string()),
+            Just("-1e308".to_string()),
+            Just("1.7976931348623157e308".to_string()),
+            Just("1e309".to_string()),
+            Just("NaN".to_string()),
+            Just("-nan".to_string()),
+            Just("inf".to_string()),
+            Just("-infinity".to_string()),
+            Just("-0".to_string()),
+            proptest::num::f64::ANY.prop_map(|x| format!("{x:e}")),
+            proptest::num::f64::ANY.prop_map(|x| format!("{x}")),
+            (proptest::num::f64::POSITIVE | proptest::num::f64::SUBNORMAL)
+                .prop_map(|x| format!("{x:e}")),
+        ]
     }
 
     proptest::proptest! {
@@ -270,6 +325,34 @@ mod tests {
         fn parsers_never_panic(q in ".{0,200}") {
             let _ = history_params(Some(&q));
             let _ = stream_params(Some(&q));
+        }
+
+        /// Every `hz` is either refused or gives a period that fits a `Duration` (the
+        /// handler turned `1 / hz` into one with `from_secs_f64`, which panicked).
+        #[test]
+        fn stream_hz_extreme_floats_never_panic(v in extreme_float()) {
+            match stream_params(Some(&format!("hz={v}"))) {
+                Ok(p) => {
+                    let hz = p.hz.unwrap();
+                    proptest::prop_assert!((STREAM_MIN_HZ..=STREAM_MAX_HZ).contains(&hz), "{v}");
+                    let period = p.period().unwrap();
+                    proptest::prop_assert!(period >= std::time::Duration::from_millis(1), "{v}");
+                }
+                Err(e) => proptest::prop_assert_eq!(e.parameter, "hz"),
+            }
+        }
+
+        /// `from`/`to`/`max_points` with extreme floats: refused with a message, never a
+        /// panic or a silently truncated integer.
+        #[test]
+        fn history_extreme_floats_are_refused(v in extreme_float()) {
+            for key in ["from", "to", "max_points"] {
+                let r = history_params(Some(&format!("{key}={v}")));
+                if let Ok(p) = r {
+                    // Only integral spellings parse ("-0", "1e308" does not).
+                    proptest::prop_assert!(v.parse::<i64>().is_ok(), "{key}={v} -> {p:?}");
+                }
+            }
         }
     }
 }

@@ -51,6 +51,7 @@ pub(crate) async fn stream(
         Ok(q) => q,
         Err(e) => return ApiError::bad_request(e.message).into_response(),
     };
+    let period = q.period();
     let names = state.handle().targets();
     let filter: Option<Vec<String>> = match q.targets {
         None => None,
@@ -64,7 +65,6 @@ pub(crate) async fn stream(
             Some(wanted)
         }
     };
-    let period = q.hz.map(|hz| Duration::from_secs_f64(1.0 / hz));
     let Ok(slot) = state.ws_slots().clone().try_acquire_owned() else {
         return ApiError::unavailable("too many stream clients, try again later").into_response();
     };

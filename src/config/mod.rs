@@ -305,6 +305,10 @@ pub struct ServerSection {
     pub send_buffer_bytes: u32,
     /// Origins allowed by CORS (`https://host:port`, or `*`); empty = CORS off.
     pub cors_origins: Vec<String>,
+    // ---- issue #21 (branch rel2): bounds and checks owned by src/api -----------------
+    /// Samples kept per target in the API's in-memory history window (100 to 10_000_000;
+    /// about 56 bytes each): 36000 is 20 min at 30 fps.
+    pub history_samples: usize,
 }
 
 impl Default for ServerSection {
@@ -320,6 +324,7 @@ impl Default for ServerSection {
             ws_max_behind_s: 5.0,
             send_buffer_bytes: 128 * 1024,
             cors_origins: Vec::new(),
+            history_samples: 36_000,
         }
     }
 }
@@ -375,6 +380,10 @@ pub struct StorageSection {
     pub backlog_max_samples: usize,
     /// A failing disk is tried again this often, s.
     pub retry_s: f64,
+    // ---- issue #21 (branch rel2): memory bound owned by src/store ----------------------
+    /// SQLite page cache per connection (writer, reader), KiB (64 to 1048576). The cache
+    /// fills as the file grows and stays full: this is resident memory.
+    pub cache_kib: u32,
 }
 
 impl Default for StorageSection {
@@ -389,6 +398,7 @@ impl Default for StorageSection {
             channel_capacity: 4096,
             backlog_max_samples: 500_000,
             retry_s: 5.0,
+            cache_kib: 2048,
         }
     }
 }
@@ -712,6 +722,13 @@ impl Config {
             3600.0,
             " s",
         )?;
+        range(
+            "server.history_samples",
+            srv.history_samples as f64,
+            100.0,
+            10_000_000.0,
+            " samples per target",
+        )?;
         let st = &self.storage;
         if st.path.as_ref().is_some_and(|p| p.as_os_str().is_empty()) {
             return Err((
@@ -756,6 +773,13 @@ impl Config {
             " samples",
         )?;
         range("storage.retry_s", st.retry_s, 0.01, 3600.0, " s")?;
+        range(
+            "storage.cache_kib",
+            f64::from(st.cache_kib),
+            64.0,
+            1_048_576.0,
+            " KiB",
+        )?;
         match &self.source {
             SourceConfig::Synthetic(s) => {
                 range("source.width_px", s.width_px as f64, 16.0, 8192.0, " px")?;

@@ -90,6 +90,8 @@ pub struct StoreOptions {
     pub retention_every: Duration,
     pub policy: retention::Policy,
     pub clock: Clock,
+    /// SQLite page cache per connection, KiB (`[storage] cache_kib`).
+    pub cache_kib: u32,
 }
 
 impl StoreOptions {
@@ -117,6 +119,7 @@ impl StoreOptions {
                 ..Default::default()
             },
             clock: system_clock(),
+            cache_kib: s.cache_kib,
         }
     }
 }
@@ -266,6 +269,7 @@ pub fn start(opts: StoreOptions) -> Result<StoreHandle, StoreError> {
             retention_every: opts.retention_every,
             policy: opts.policy,
             clock: opts.clock.clone(),
+            cache_kib: opts.cache_kib,
         },
         shared.clone(),
         rx,
@@ -449,7 +453,9 @@ impl StoreHandle {
     ) -> Result<T, StoreError> {
         let mut slot = lock(&self.inner.reader);
         if slot.is_none() {
-            *slot = Some(schema::open_ro(&self.inner.opts.path)?);
+            let conn = schema::open_ro(&self.inner.opts.path)?;
+            schema::set_cache_kib(&conn, self.inner.opts.cache_kib)?;
+            *slot = Some(conn);
         }
         let Some(conn) = slot.as_ref() else {
             return Err(StoreError::Stopped);

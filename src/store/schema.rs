@@ -155,11 +155,28 @@ pub fn open_ro(path: &Path) -> Result<Connection, StoreError> {
     Ok(conn)
 }
 
+/// Page cache per connection until [`set_cache_kib`], KiB. SQLite fills its cache as the
+/// file grows and keeps it: at 16 MiB per connection (writer and reader) this was most of
+/// the daemon's resident growth over its first hour (issue #21). Appends touch only the
+/// right edge of the indexes, so 2 MiB (`[storage] cache_kib`) keeps the writer's working
+/// set.
+pub const CACHE_KIB: i64 = 2048;
+
+/// Bounds the page cache of `conn` to `kib` KiB (the cache is resident memory).
+pub fn set_cache_kib(conn: &Connection, kib: u32) -> Result<(), StoreError> {
+    conn.execute_batch(&format!("PRAGMA cache_size = -{kib};"))
+        .map_err(StoreError::sql("set the cache size"))
+}
+
 fn configure(conn: &Connection) -> Result<(), StoreError> {
     conn.busy_timeout(std::time::Duration::from_secs(5))
         .map_err(StoreError::sql("set the busy timeout"))?;
-    conn.execute_batch("PRAGMA temp_store = MEMORY; PRAGMA cache_size = -16384;")
-        .map_err(StoreError::sql("set the cache"))
+    // temp_store stays on disk: a big sort (an export, a rollup catching up) must not grow
+    // the daemon's memory.
+    conn.execute_batch(&format!(
+        "PRAGMA temp_store = FILE; PRAGMA cache_size = -{CACHE_KIB};"
+    ))
+    .map_err(StoreError::sql("set the cache"))
 }
 
 /// The file's schema version (0 for a new, empty file).

@@ -47,6 +47,8 @@ pub(crate) struct WriterConfig {
     pub retention_every: Duration,
     pub policy: Policy,
     pub clock: super::Clock,
+    /// SQLite page cache, KiB.
+    pub cache_kib: u32,
 }
 
 struct Open {
@@ -176,6 +178,7 @@ impl Writer {
         let known_run = self.shared.stats.run.load(Relaxed);
         let opened = (|| {
             let conn = schema::open_rw(&self.cfg.path)?;
+            schema::set_cache_kib(&conn, self.cfg.cache_kib)?;
             // A reopen after a disk error stays in the same run: frame indices go on.
             let run = if known_run > 0 {
                 known_run
