@@ -12,7 +12,12 @@
 //!
 //! When the file cannot be opened (read-only disk, bad permissions) or a write fails, the
 //! outbox keeps entries in memory (same bound) and says so in [`OutboxStatus`]: alarms still
-//! evaluate and deliver, but entries in memory do not survive a restart.
+//! evaluate and deliver, but entries in memory do not survive a restart. Entries in memory
+//! go to the file within the first write that succeeds again (a new transition, a counted
+//! attempt, or the retry of the delivery task reading the queue), whatever the receiver
+//! answers meanwhile, and the status goes back to `disk` with them (issue #21: they stayed
+//! in memory until delivered, so a receiver failing while the disk was full lost them in a
+//! later crash).
 
 use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -181,8 +186,11 @@ impl Outbox {
         let mut dropped = 0;
         if let Some(db) = inner.db.as_mut() {
             let path = self.path.clone().unwrap_or_default();
+            let memory = &inner.memory;
             let r = (|| -> Result<(u64, u64), rusqlite::Error> {
                 let tx = db.transaction()?;
+                // Older entries that could not be written go first, so order is kept.
+                insert_memory(&tx, memory)?;
                 let mut dropped = 0u64;
                 let mut dropped_resolved = 0u64;
                 for sink in sinks {
@@ -218,6 +226,7 @@ impl Outbox {
             match r {
                 Ok((d, dr)) => {
                     inner.last_write_failed = false;
+                    inner.memory.clear();
                     inner.dropped += d;
                     inner.dropped_resolved += dr;
                     return Ok(d);
@@ -256,7 +265,8 @@ impl Outbox {
 
     /// Up to `limit` entries of `sink`, oldest first (disk entries, then memory ones).
     pub fn pending(&self, sink: &str, limit: usize) -> Vec<Entry> {
-        let g = lock(&self.inner);
+        let mut g = lock(&self.inner);
+        g.move_memory_to_disk();
         let mut out = Vec::new();
         if let Some(db) = g.db.as_ref() {
             let r = (|| -> Result<Vec<Entry>, rusqlite::Error> {
@@ -339,6 +349,8 @@ impl Outbox {
                 e.attempts = e.attempts.saturating_add(1);
             }
         }
+        // A failing receiver must not keep entries in memory: try the file again now.
+        g.move_memory_to_disk();
     }
 
     /// Entries waiting for `sink`.
@@ -406,7 +418,68 @@ impl Outbox {
     }
 }
 
+/// Inserts every memory entry (keeping its attempts) into the file, in `tx`.
+fn insert_memory(
+    tx: &rusqlite::Transaction<'_>,
+    memory: &HashMap<String, VecDeque<Entry>>,
+) -> Result<(), rusqlite::Error> {
+    for (sink, q) in memory {
+        for e in q {
+            let body = serde_json::to_string(&e.transition)
+                .map_err(|err| rusqlite::Error::ToSqlConversionFailure(Box::new(err)))?;
+            tx.execute(
+                "INSERT OR IGNORE INTO outbox
+                 (sink, phase, idempotency_key, created_ms, attempts, body)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+                params![
+                    sink,
+                    e.transition.phase.name(),
+                    e.transition.idempotency_key,
+                    e.transition.at_ms,
+                    i64::from(e.attempts),
+                    body
+                ],
+            )?;
+        }
+    }
+    Ok(())
+}
+
 impl Inner {
+    /// Moves the memory entries into the file when it takes a write again (one
+    /// transaction: all or none). An entry whose delivery is in flight under its memory id
+    /// may then be sent twice, under the same idempotency key: at least once, never lost.
+    fn move_memory_to_disk(&mut self) {
+        if self.memory.values().all(VecDeque::is_empty) {
+            self.memory.clear();
+            return;
+        }
+        let Some(db) = self.db.as_mut() else {
+            return;
+        };
+        let memory = &self.memory;
+        let r = (|| -> Result<usize, rusqlite::Error> {
+            let tx = db.transaction()?;
+            insert_memory(&tx, memory)?;
+            tx.commit()?;
+            Ok(memory.values().map(VecDeque::len).sum())
+        })();
+        match r {
+            Ok(n) => {
+                tracing::info!(
+                    entries = n,
+                    "alarm outbox writable again: entries kept in memory are on disk now"
+                );
+                self.memory.clear();
+                self.last_write_failed = false;
+            }
+            Err(e) => {
+                self.last_write_failed = true;
+                tracing::debug!(error = %e, "alarm outbox still not writable");
+            }
+        }
+    }
+
     fn new(db: Option<Connection>, reason: Option<String>) -> Self {
         Self {
             db,
@@ -493,6 +566,57 @@ mod tests {
             let s = o.status();
             assert_eq!((s.dropped, s.dropped_resolved), (3, 2));
         }
+    }
+
+    fn set_query_only(o: &Outbox, on: bool) {
+        let g = lock(&o.inner);
+        let db = g.db.as_ref().unwrap();
+        db.pragma_update(None, "query_only", on).unwrap();
+    }
+
+    /// Issue #21: entries that went to memory while the file refused writes go to the file
+    /// at the first write that works again, even if no delivery ever succeeds, and the
+    /// status follows; after a "crash" (reopening) every entry is there.
+    #[test]
+    fn memory_entries_move_to_disk_once_a_write_succeeds() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let o = Outbox::open(dir.path(), 10);
+            o.push(&["a"], &tr("k1", Phase::Firing)).unwrap();
+            set_query_only(&o, true);
+            o.push(&["a"], &tr("k2", Phase::Resolved)).unwrap();
+            o.push(&["a"], &tr("k3", Phase::Firing)).unwrap();
+            assert_eq!(o.status().state, "memory");
+            // A failed delivery while the file still refuses writes: still in memory.
+            let ids: Vec<i64> = o.pending("a", 10).iter().map(|e| e.id).collect();
+            o.record_attempt(&ids);
+            assert_eq!(o.status().state, "memory");
+            // Space returns; the receiver still fails.
+            set_query_only(&o, false);
+            o.record_attempt(&ids);
+            let s = o.status();
+            assert_eq!((s.state, s.pending), ("disk", 3), "{s:?}");
+            assert!(o.pending("a", 10).iter().all(|e| e.id > 0));
+            // Dropped without delivery: a crash.
+        }
+        let o = Outbox::open(dir.path(), 10);
+        assert_eq!(keys(&o, "a"), ["k1", "k2", "k3"]);
+        let e = o.pending("a", 10);
+        assert_eq!(
+            e.iter().map(|e| e.attempts).collect::<Vec<_>>(),
+            // k1 was on disk all along: its first attempt fell on the refusing file.
+            [1, 2, 2],
+            "attempts counted in memory are kept"
+        );
+
+        // A new transition is the write that succeeds: memory entries go first, in order.
+        let o = Outbox::open(tempfile::tempdir().unwrap().keep().as_path(), 10);
+        set_query_only(&o, true);
+        o.push(&["a"], &tr("m1", Phase::Firing)).unwrap();
+        set_query_only(&o, false);
+        o.push(&["a"], &tr("m2", Phase::Resolved)).unwrap();
+        assert_eq!(o.status().state, "disk");
+        assert_eq!(keys(&o, "a"), ["m1", "m2"]);
     }
 
     #[test]

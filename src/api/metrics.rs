@@ -468,9 +468,10 @@ fn store_metrics(o: &mut Out, s: &crate::store::StoreStats) {
             s.write_errors,
         ),
         (
-            "dispwatch_store_minutes_rolled_up_total",
-            "Target-minutes summarised into rollups.",
-            s.minutes_rolled_up,
+            // Base unit (promtool lint): the target-minutes as seconds (issue #21).
+            "dispwatch_store_rolled_up_seconds_total",
+            "Target time summarised into minute rollups, s (60 per target-minute).",
+            s.minutes_rolled_up.saturating_mul(60),
         ),
         (
             "dispwatch_store_raw_deleted_total",
