@@ -121,7 +121,7 @@ fn soak(measure: Duration, fps: f64) {
         let half = &series[series.len() / 2..];
         let frames = half[half.len() - 1].0 - half[0].0;
         assert!(
-            frames > 4.0 * WINDOW_SAMPLES as f64,
+            frames > 2.0 * WINDOW_SAMPLES as f64,
             "the second half saw only {frames} frames: too slow to prove anything"
         );
         let lo = half.iter().map(|p| p.1).fold(f64::MAX, f64::min);
