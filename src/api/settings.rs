@@ -35,6 +35,9 @@ pub struct ServerSection {
     pub send_buffer_bytes: u32,
     /// Origins allowed by CORS (`https://host:port`, or `*`); empty = CORS off.
     pub cors_origins: Vec<String>,
+    /// Samples kept per target in the API's in-memory history window (100 to 10_000_000;
+    /// about 56 bytes each): 36000 is 20 min at 30 fps.
+    pub history_samples: usize,
 }
 
 impl Default for ServerSection {
@@ -50,6 +53,7 @@ impl Default for ServerSection {
             ws_max_behind_s: 5.0,
             send_buffer_bytes: 128 * 1024,
             cors_origins: Vec::new(),
+            history_samples: 36_000,
         }
     }
 }
@@ -136,6 +140,13 @@ impl ServerSection {
             0.1,
             3600.0,
             " s",
+        )?;
+        range(
+            "server.history_samples",
+            self.history_samples as f64,
+            100.0,
+            10_000_000.0,
+            " samples per target",
         )
     }
 }

@@ -33,6 +33,9 @@ pub struct StorageSection {
     pub backlog_max_samples: usize,
     /// A failing disk is tried again this often, s.
     pub retry_s: f64,
+    /// SQLite page cache per connection (writer, reader), KiB (64 to 1048576). The cache
+    /// fills as the file grows and stays full: this is resident memory.
+    pub cache_kib: u32,
 }
 
 impl Default for StorageSection {
@@ -47,6 +50,7 @@ impl Default for StorageSection {
             channel_capacity: 4096,
             backlog_max_samples: 500_000,
             retry_s: 5.0,
+            cache_kib: 2048,
         }
     }
 }
@@ -121,6 +125,13 @@ impl StorageSection {
             100_000_000.0,
             " samples",
         )?;
-        range("storage.retry_s", self.retry_s, 0.01, 3600.0, " s")
+        range("storage.retry_s", self.retry_s, 0.01, 3600.0, " s")?;
+        range(
+            "storage.cache_kib",
+            f64::from(self.cache_kib),
+            64.0,
+            1_048_576.0,
+            " KiB",
+        )
     }
 }
