@@ -6,6 +6,8 @@
 //!
 //! - [`track`]: the pure numeric core (filters, interpolation, pyramids, corners, centroid,
 //!   Lucas–Kanade solvers, template matching, targets). No clock, no files, no logging.
+//! - [`vibration`]: displacement series -> Welch spectra, modes (frequency, damping,
+//!   uncertainty) and shared modes across targets (pure, beside `track`).
 //! - [`synth`]: test sequences with exactly known motion (pure, deterministic).
 //! - [`calib`]: pixels to millimetres (scale factor, checkerboard, lens distortion).
 //! - [`capture`]: frame sources behind one trait (V4L2, replays, synthetic scene, files).
@@ -30,3 +32,4 @@ pub mod plot;
 pub mod store;
 pub mod synth;
 pub mod track;
+pub mod vibration;

@@ -45,6 +45,8 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("shake-rotate", shake_rotate),
     ("jpeg-noise", jpeg_noise),
     ("dusk", dusk),
+    ("modal-free-decay", super::modal::free_decay_scaled),
+    ("modal-random", super::modal::random_scaled),
 ];
 
 /// FNV-1a of the name: each sequence gets its own fixed seed.

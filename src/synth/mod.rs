@@ -16,6 +16,7 @@
 //! ```
 
 mod catalog;
+pub mod modal;
 pub mod rng;
 pub mod scene;
 mod sequence;
