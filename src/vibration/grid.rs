@@ -118,7 +118,11 @@ pub fn resample(
 ) -> Result<Grid, VibrationError> {
     check_rate(rate_hz)?;
     for (i, w) in obs.windows(2).enumerate() {
-        if !(w[1].time_s >= w[0].time_s) {
+        if w[1]
+            .time_s
+            .partial_cmp(&w[0].time_s)
+            .is_none_or(|o| o.is_lt())
+        {
             return Err(VibrationError::BadInput {
                 reason: format!(
                     "sample {} at {} s comes before sample {} at {} s",

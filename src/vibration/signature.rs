@@ -163,7 +163,7 @@ fn fit_phasor(
         return None;
     }
     let a0 = z[start].norm();
-    if !(a0 > 0.0) {
+    if a0.is_nan() || a0 <= 0.0 {
         return None;
     }
     let end = (start..z.len().min(start + max_len))
@@ -232,7 +232,7 @@ fn fit_phasor(
 /// Weighted least-squares slope of `y` on `t` and its variance (from the weighted residuals).
 fn weighted_slope(t: &[f64], y: &[f64], w: &[f64]) -> Option<(f64, f64)> {
     let sw: f64 = w.iter().sum();
-    if !(sw > 0.0) || t.len() < 3 {
+    if sw.is_nan() || sw <= 0.0 || t.len() < 3 {
         return None;
     }
     let tm = t.iter().zip(w).map(|(a, b)| a * b).sum::<f64>() / sw;
@@ -242,7 +242,7 @@ fn weighted_slope(t: &[f64], y: &[f64], w: &[f64]) -> Option<(f64, f64)> {
         stt += w[i] * (t[i] - tm).powi(2);
         sty += w[i] * (t[i] - tm) * (y[i] - ym);
     }
-    if !(stt > 0.0) {
+    if stt.is_nan() || stt <= 0.0 {
         return None;
     }
     let b = sty / stt;

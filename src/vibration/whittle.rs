@@ -28,7 +28,7 @@ fn model(th: &[f64; 4], f: f64) -> f64 {
 }
 
 fn nll(th: &[f64; 4], f: &[f64], i: &[f64]) -> f64 {
-    if !(th[1] > 0.0) || th[2] > 0.0 || th.iter().any(|v| !v.is_finite()) {
+    if th[1].is_nan() || th[1] <= 0.0 || th[2] > 0.0 || th.iter().any(|v| !v.is_finite()) {
         return f64::INFINITY;
     }
     f.iter()
@@ -41,6 +41,7 @@ fn nll(th: &[f64; 4], f: &[f64], i: &[f64]) -> f64 {
 }
 
 /// Nelder–Mead (standard coefficients) from `x0` with initial steps `step`.
+#[allow(clippy::needless_range_loop)] // Four coordinates side by side read best indexed.
 fn nelder_mead(x0: [f64; 4], step: [f64; 4], f: impl Fn(&[f64; 4]) -> f64) -> [f64; 4] {
     let mut s: Vec<([f64; 4], f64)> = Vec::with_capacity(5);
     s.push((x0, f(&x0)));
