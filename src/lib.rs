@@ -10,8 +10,9 @@
 //! - [`section`]: the [`section::Problem`] every section's `check()` returns (a leaf).
 //! - [`track`]: the pure numeric core (filters, interpolation, pyramids, corners, centroid,
 //!   Lucas–Kanade solvers, template matching, targets). No clock, no files, no logging.
+//! - [`vibration`]: displacement series -> Welch spectra, modes (frequency, damping,
+//!   uncertainty) and shared modes across targets (pure, beside `track`).
 //! - [`synth`]: test sequences with exactly known motion (pure, deterministic).
-//! - `vibration`: (planned) pure analysis of displacement series; uses track only.
 //! - [`calib`]: pixels to millimetres (scale factor, checkerboard, lens distortion).
 //! - [`capture`]: frame sources behind one trait (V4L2, replays, synthetic scene, files);
 //!   owns `[source]`.
@@ -46,3 +47,4 @@ pub mod section;
 pub mod store;
 pub mod synth;
 pub mod track;
+pub mod vibration;

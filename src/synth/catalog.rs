@@ -36,6 +36,8 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("shake-rotate", camera::shake_rotate),
     ("jpeg-noise", light::jpeg_noise),
     ("dusk", light::dusk),
+    ("modal-free-decay", super::modal::free_decay_scaled),
+    ("modal-random", super::modal::random_scaled),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth

@@ -20,6 +20,7 @@
 
 mod catalog;
 mod frame_hashes;
+pub mod modal;
 mod recipe;
 /// The PRNG, kept in `track` (the lowest layer) so that every generator shares it.
 pub use crate::track::rng;
