@@ -107,6 +107,8 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("shake-rotate", 0x602c4ec458c481e1, 0x58cbcbe6dd27fbcf),
     ("jpeg-noise", 0x14908da488acf6bc, 0x18d85915c03a0054),
     ("dusk", 0x7ff737b113657417, 0x99c14b9ef06bae51),
+    ("modal-free-decay", 0x2c30922bf06cb9e1, 0x0f839f826837091d),
+    ("modal-random", 0x26a2a1034d920aff, 0xd6d2e0b34310c48a),
 ];
 
 #[test]
