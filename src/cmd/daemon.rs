@@ -1,13 +1,15 @@
 //! `dispwatch run`, `dispwatch demo` and `dispwatch check-config`.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use tokio::sync::mpsc;
 
 use crate::config::{Config, ConfigError};
 use crate::daemon::service::{self, Control, ServiceOptions};
+use crate::mqtt::MqttError;
 use crate::pipeline::notify::{watchdog_from_env, Notifier};
+use crate::section::Problem;
 
 /// Log output format.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
@@ -56,11 +58,91 @@ pub struct CheckConfigArgs {
 
 pub use crate::daemon::DaemonError;
 
-/// Validates the file; prints a summary on success.
+/// Every file the config names (`server.token_file`, `webhook[i].secret_file`,
+/// `mqtt.password_file` and the MQTT TLS files), read now: one problem per file that cannot
+/// be read, is empty or (TLS) holds no usable PEM, and the number of files read.
+pub fn file_problems(cfg: &Config) -> (Vec<Problem>, usize) {
+    let mut problems = Vec::new();
+    let mut read = 0;
+    if cfg.server.token_file.is_some() {
+        match cfg.server.load_token() {
+            Ok(_) => read += 1,
+            Err(p) => problems.push(p),
+        }
+    }
+    for (i, w) in cfg.webhooks.iter().enumerate() {
+        let Some(path) = &w.secret_file else { continue };
+        match w.load_secret() {
+            Ok(_) => read += 1,
+            Err(e) => problems.push(Problem::new(
+                format!("webhook[{i}].secret_file"),
+                if e.kind() == std::io::ErrorKind::InvalidData {
+                    e.to_string()
+                } else {
+                    format!("cannot read {}: {e}", path.display())
+                },
+            )),
+        }
+    }
+    if let Some(m) = &cfg.mqtt {
+        if m.password_file.is_some() {
+            match m.load_password() {
+                Ok(_) => read += 1,
+                Err(e) => problems.push(mqtt_problem(e)),
+            }
+        }
+        let tls_files = [&m.ca_file, &m.client_cert_file, &m.client_key_file];
+        let n = tls_files.iter().filter(|f| f.is_some()).count();
+        if n > 0 {
+            match crate::mqtt::tls::client_config(m) {
+                Ok(_) => read += n,
+                Err(e) => problems.push(mqtt_problem(e)),
+            }
+        }
+    }
+    (problems, read)
+}
+
+/// An MQTT file error as a problem at its key (the path and reason in the message).
+fn mqtt_problem(e: MqttError) -> Problem {
+    match e {
+        MqttError::File { key, path, reason } => {
+            Problem::new(key, format!("cannot read {}: {reason}", path.display()))
+        }
+        MqttError::Tls { key, path, reason } => {
+            Problem::new(key, format!("{}: {reason}", path.display()))
+        }
+        MqttError::Config { key, reason } => Problem::new(key, reason),
+        other => Problem::new("mqtt", other.to_string()),
+    }
+}
+
+/// The config at `path` with every file it names read: the first problem as an error with
+/// its key and line, the others printed to standard error first (so one run names them all).
+fn load_with_files(path: &Path) -> Result<(Config, usize), ConfigError> {
+    let cfg = Config::load(path)?;
+    let (problems, read) = file_problems(&cfg);
+    if problems.is_empty() {
+        return Ok((cfg, read));
+    }
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let origin = path.display().to_string();
+    let mut errors: Vec<ConfigError> = problems
+        .into_iter()
+        .map(|p| ConfigError::from_problem(p, &text, &origin))
+        .collect();
+    let first = errors.remove(0);
+    for e in &errors {
+        eprintln!("{e}");
+    }
+    Err(first)
+}
+
+/// Validates the file and reads the files it names; prints a summary on success.
 pub fn check_config(args: &CheckConfigArgs) -> Result<(), ConfigError> {
-    let cfg = Config::load(&args.file)?;
+    let (cfg, files_read) = load_with_files(&args.file)?;
     println!(
-        "{}: ok: {} source, {} target(s){}, ring {} ({}), listen {}, {} alarm rule(s), {} webhook(s)",
+        "{}: ok: {} source, {} target(s){}, ring {} ({}), listen {}, {} alarm rule(s), {} webhook(s), {} file(s) read",
         args.file.display(),
         cfg.source.kind(),
         cfg.targets.len(),
@@ -73,7 +155,8 @@ pub fn check_config(args: &CheckConfigArgs) -> Result<(), ConfigError> {
         cfg.pipeline.drop_policy.name(),
         cfg.server.listen,
         cfg.alarms.len(),
-        cfg.webhooks.len()
+        cfg.webhooks.len(),
+        files_read
     );
     Ok(())
 }
@@ -130,7 +213,7 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
 
 /// `dispwatch run --config FILE`.
 pub async fn run(args: RunArgs) -> Result<(), DaemonError> {
-    let cfg = Config::load(&args.config)?;
+    let (cfg, _) = load_with_files(&args.config)?;
     serve(cfg, Some(args.config.clone()), args.print).await
 }
 
