@@ -97,6 +97,7 @@ async fn client(
     let mut last_lag: Option<Instant> = None;
     let mut last_sent: Vec<(String, Instant)> = Vec::new();
     let mut close = None;
+    let mut peer_closed = false;
     while ok {
         let item = match sub.try_recv() {
             Ok(Some(item)) => item,
@@ -108,7 +109,11 @@ async fn client(
                         None => break,
                     },
                     msg = socket.recv() => match msg {
-                        Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break,
+                        Some(Ok(Message::Close(_))) => {
+                            peer_closed = true;
+                            break;
+                        }
+                        None | Some(Err(_)) => break,
                         Some(Ok(_)) => continue,
                     },
                     _ = stop.wait_for(|s| *s) => {
@@ -164,6 +169,12 @@ async fn client(
                 }
             }
         }
+    }
+    if peer_closed {
+        // The reply (the client's own code) was queued on receipt and goes out on the next
+        // read or write; a send would be refused after the peer's close, so read once more
+        // (it flushes the reply, then ends): the client sees its close echoed.
+        let _ = tokio::time::timeout(Duration::from_secs(1), socket.recv()).await;
     }
     if let Some((code, reason)) = close {
         let frame = CloseFrame {
