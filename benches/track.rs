@@ -1,10 +1,14 @@
 //! Criterion benchmarks of the tracker: time per frame with frames already in memory, one
-//! thread, at 1080p and 4K with 16 and 100 points (the same scenes as `dispwatch bench speed`).
+//! thread, at 1080p and 4K with 16 and 100 points (the same scenes as `dispwatch bench speed`);
+//! and target setup (`Tracker::new` on one square region of a textured 1080p frame):
+//! `setup/<side>` as shipped (FFT alias search), `setup_direct/<side>` with the old direct
+//! search forced, for comparison (issue #19).
 
 #![allow(clippy::unwrap_used)]
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
-use dispwatch::cmd::bench_speed::{cases, frames_for};
+use dispwatch::cmd::bench_speed::{cases, frames_for, setup_scene, SETUP_SIDES_PX};
+use dispwatch::track::template::{force_auto_algorithm, Algorithm};
 use dispwatch::track::{TrackParams, Tracker};
 
 fn track(c: &mut Criterion) {
@@ -34,5 +38,25 @@ fn track(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, track);
+fn setup(c: &mut Criterion) {
+    let params = TrackParams::default();
+    for (group_name, algorithm) in [
+        ("setup", Algorithm::Auto),
+        ("setup_direct", Algorithm::Direct),
+    ] {
+        let mut group = c.benchmark_group(group_name);
+        group.sample_size(10);
+        for side in SETUP_SIDES_PX {
+            let (frame, roi) = setup_scene(side);
+            force_auto_algorithm(algorithm);
+            group.bench_function(side.to_string(), |b| {
+                b.iter(|| Tracker::new(&frame, std::slice::from_ref(&roi), None, &params).unwrap())
+            });
+        }
+        group.finish();
+    }
+    force_auto_algorithm(Algorithm::Auto);
+}
+
+criterion_group!(benches, track, setup);
 criterion_main!(benches);

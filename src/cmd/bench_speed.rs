@@ -54,6 +54,32 @@ pub fn cases() -> Vec<SpeedCase> {
     v
 }
 
+/// Sides of the square regions whose target setup is timed (`setup/<side>` in
+/// `benches/track.rs`; issue #19's goals: 128 px in <= 5 ms, 512 px in <= 50 ms).
+pub const SETUP_SIDES_PX: [u32; 3] = [128, 256, 512];
+
+/// A 1080p frame textured around one centred square region of `side_px` (clamped to the
+/// frame), and that region: the input of one target setup (`Tracker::new`).
+pub fn setup_scene(side_px: u32) -> (Frame, Roi) {
+    let (w, h) = (1920usize, 1080usize);
+    let side = side_px.clamp(8, 1000) as usize;
+    let roi = Roi {
+        x: (w / 2 - side / 2) as u32,
+        y: (h / 2 - side / 2) as u32,
+        w: side as u32,
+        h: side as u32,
+    };
+    let margin = 120;
+    let patch = (
+        (roi.x as usize).saturating_sub(margin),
+        (roi.y as usize).saturating_sub(margin),
+        side + 2 * margin,
+        side + 2 * margin,
+    );
+    let tex = Texture::new(11, 48, 0.8);
+    (tex.sparse_frame(w, h, &[patch], 0.0, 0.0), roi)
+}
+
 /// Result of one scenario.
 #[derive(Clone, Debug)]
 pub struct SpeedResult {

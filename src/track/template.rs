@@ -7,6 +7,7 @@
 //! The sub-pixel fit is good to roughly 0.05–0.1 px on smooth textures: enough to check the LK
 //! result and to re-acquire a target, not to measure with (that is what LK is for).
 
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
 
 use rustfft::num_complex::Complex;
@@ -60,6 +61,23 @@ pub enum Algorithm {
     Fft,
 }
 
+/// What [`Algorithm::Auto`] means process-wide: 0 = the cost model, 1 = always direct, 2 =
+/// always FFT. Only benchmarks change it (to time target setup with the old direct search).
+static AUTO_OVERRIDE: AtomicU8 = AtomicU8::new(0);
+
+/// Makes every [`Algorithm::Auto`] search in this process use `algorithm` instead of the cost
+/// model (`Algorithm::Auto` restores the cost model). For benchmarks that compare the old
+/// direct alias search with the FFT one through the public setup path (`Tracker::new`); the
+/// tracker never calls it.
+pub fn force_auto_algorithm(algorithm: Algorithm) {
+    let v = match algorithm {
+        Algorithm::Auto => 0,
+        Algorithm::Direct => 1,
+        Algorithm::Fft => 2,
+    };
+    AUTO_OVERRIDE.store(v, Ordering::Relaxed);
+}
+
 /// Scores the template `tmpl` at every top-left placement `(x, y)` with `x0 <= x <= x1`,
 /// `y0 <= y <= y1` that keeps it inside `img` (placements outside are skipped). `step`
 /// subsamples the template's pixels (1 = all) for a faster, coarser score.
@@ -111,7 +129,11 @@ pub fn score_map_with(
     let use_fft = match algorithm {
         Algorithm::Direct => false,
         Algorithm::Fft => true,
-        Algorithm::Auto => fft_is_cheaper(map.nx, map.ny, tw as usize, th as usize, step),
+        Algorithm::Auto => match AUTO_OVERRIDE.load(Ordering::Relaxed) {
+            1 => false,
+            2 => true,
+            _ => fft_is_cheaper(map.nx, map.ny, tw as usize, th as usize, step),
+        },
     };
     if use_fft {
         score_fft(img, tmpl, score, step, map);
