@@ -9,13 +9,110 @@
 //! [distortion]   # optional
 //! fx = 900.0
 //! # ... fy, cx, cy, k1, k2, p1, p2, k3 (k4, k5, k6 for 8-coefficient calibrations)
+//!
+//!
+//! [plane]       # optional: the structure's plane
+//! # plane millimetres -> undistorted image pixels, row-major
+//! homography = [[1.21, 0.02, 330.0], [-0.01, 1.19, 250.0], [1e-5, 2e-4, 1.0]]
 //! ```
 //!
 //! which `analyze --calibration FILE` and the daemon config accept. Unknown keys are errors.
+//!
+//! With a `[plane]`, every displacement is measured on the structure's plane at the point's own
+//! place: both positions are undistorted and mapped to plane millimetres through the inverse
+//! homography, so a scale that changes across the image (a camera looking at the plane at an
+//! angle) is followed exactly, and x/y are the plane's axes (the board's rows and columns).
+//! Without one, `[scale]` (the local scale where the board was) applies everywhere.
 
 use std::path::Path;
 
+use nalgebra::Matrix3;
+
+use super::homography::map_point;
 use super::{CalibError, Distortion, Scale};
+
+/// The structure's plane: a homography from plane millimetres to undistorted image pixels.
+///
+/// Invariant: finite and invertible (checked when parsed and by [`Plane::new`]).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "RawPlane", into = "RawPlane")]
+pub struct Plane {
+    to_image: Matrix3<f64>,
+    to_plane: Matrix3<f64>,
+}
+
+#[derive(Clone, Copy, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPlane {
+    /// Row-major 3x3, plane mm -> undistorted px.
+    homography: [[f64; 3]; 3],
+}
+
+impl TryFrom<RawPlane> for Plane {
+    type Error = CalibError;
+    fn try_from(r: RawPlane) -> Result<Self, CalibError> {
+        let h = r.homography;
+        Plane::new(Matrix3::new(
+            h[0][0], h[0][1], h[0][2], h[1][0], h[1][1], h[1][2], h[2][0], h[2][1], h[2][2],
+        ))
+    }
+}
+
+impl From<Plane> for RawPlane {
+    fn from(p: Plane) -> Self {
+        let h = p.to_image;
+        RawPlane {
+            homography: [
+                [h[(0, 0)], h[(0, 1)], h[(0, 2)]],
+                [h[(1, 0)], h[(1, 1)], h[(1, 2)]],
+                [h[(2, 0)], h[(2, 1)], h[(2, 2)]],
+            ],
+        }
+    }
+}
+
+impl Plane {
+    /// From the homography plane mm -> undistorted image px; scaled so that `h[(2, 2)] = 1`
+    /// when that is not zero.
+    pub fn new(h: Matrix3<f64>) -> Result<Self, CalibError> {
+        let bad = |reason: &str| CalibError::Degenerate {
+            reason: format!("[plane] homography {reason}"),
+        };
+        if h.iter().any(|v| !v.is_finite()) {
+            return Err(bad("has a value that is not a finite number"));
+        }
+        let h = if h[(2, 2)].abs() > 1e-300 {
+            h / h[(2, 2)]
+        } else {
+            h
+        };
+        let det = h.determinant();
+        let scale = h.fixed_view::<2, 2>(0, 0).norm().powi(2);
+        if !(det.abs() > 1e-12 * scale.max(1e-300)) {
+            return Err(bad("is singular (the plane is seen edge on)"));
+        }
+        let inv = h.try_inverse().ok_or_else(|| bad("is not invertible"))?;
+        Ok(Self {
+            to_image: h,
+            to_plane: inv,
+        })
+    }
+
+    /// Plane mm -> undistorted image px.
+    pub fn homography(&self) -> &Matrix3<f64> {
+        &self.to_image
+    }
+
+    /// The plane point, mm, seen at undistorted pixel `p_px`.
+    pub fn to_plane_mm(&self, p_px: (f64, f64)) -> (f64, f64) {
+        map_point(&self.to_plane, p_px)
+    }
+
+    /// The undistorted pixel where plane point `p_mm` is seen.
+    pub fn to_image_px(&self, p_mm: (f64, f64)) -> (f64, f64) {
+        map_point(&self.to_image, p_mm)
+    }
+}
 
 /// Scale plus optional lens distortion: tracked pixel displacements -> millimetres.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -27,6 +124,10 @@ pub struct Calibration {
     /// (or already rectified) image.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub distortion: Option<Distortion>,
+    /// The structure's plane; when given, displacements are measured on it (see the module
+    /// doc) and `scale` is only the local scale where the board was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plane: Option<Plane>,
 }
 
 impl Calibration {
@@ -35,23 +136,44 @@ impl Calibration {
         Self {
             scale,
             distortion: None,
+            plane: None,
         }
     }
 
     /// The displacement in mm of a point tracked from `ref_point_px` (in the reference frame)
     /// by `disp_px`: both positions are undistorted, subtracted, and the difference is scaled.
-    /// Without distortion this is `disp_px` times the scale.
+    /// Without distortion this is `disp_px` times the scale. With a [`Plane`], both undistorted
+    /// positions are mapped to the plane and the result is in plane millimetres along its axes.
     pub fn displacement_mm(
         &self,
         ref_point_px: (f64, f64),
         disp_px: (f64, f64),
     ) -> Result<(f64, f64), CalibError> {
-        let Some(d) = &self.distortion else {
-            return Ok(self.scale.apply(disp_px));
+        let moved_px = (ref_point_px.0 + disp_px.0, ref_point_px.1 + disp_px.1);
+        let (a, b) = match &self.distortion {
+            Some(d) => (
+                d.undistort_point(ref_point_px)?,
+                d.undistort_point(moved_px)?,
+            ),
+            None if self.plane.is_none() => return Ok(self.scale.apply(disp_px)),
+            None => (ref_point_px, moved_px),
         };
-        let a = d.undistort_point(ref_point_px)?;
-        let b = d.undistort_point((ref_point_px.0 + disp_px.0, ref_point_px.1 + disp_px.1))?;
-        Ok(self.scale.apply((b.0 - a.0, b.1 - a.1)))
+        match &self.plane {
+            Some(plane) => {
+                let (pa, pb) = (plane.to_plane_mm(a), plane.to_plane_mm(b));
+                let d = (pb.0 - pa.0, pb.1 - pa.1);
+                if !(d.0.is_finite() && d.1.is_finite()) {
+                    return Err(CalibError::Degenerate {
+                        reason: format!(
+                            "the point ({:.1}, {:.1}) px lies on the [plane]'s horizon",
+                            ref_point_px.0, ref_point_px.1
+                        ),
+                    });
+                }
+                Ok(d)
+            }
+            None => Ok(self.scale.apply((b.0 - a.0, b.1 - a.1))),
+        }
     }
 
     /// Parses the TOML form; `origin` names the source in errors.
@@ -99,6 +221,16 @@ impl Calibration {
                 s += &format!("{k} = {v:?}\n");
             }
         }
+        if let Some(p) = &self.plane {
+            let h = p.homography();
+            s += "\n# the structure's plane: displacements are measured on it at each target's place\n";
+            s += "[plane]\n# plane mm -> undistorted image px, row-major\nhomography = [";
+            let rows: Vec<String> = (0..3)
+                .map(|r| format!("[{:?}, {:?}, {:?}]", h[(r, 0)], h[(r, 1)], h[(r, 2)]))
+                .collect();
+            s += &rows.join(", ");
+            s += "]\n";
+        }
         s
     }
 
@@ -126,6 +258,7 @@ mod tests {
                 )
                 .unwrap(),
             ),
+            plane: None,
         }
     }
 

@@ -20,13 +20,14 @@ pub mod camera_file;
 pub mod checkerboard;
 pub mod distortion;
 pub mod homography;
+pub mod intrinsics;
 pub mod scale;
 pub mod synthetic;
 
 use std::path::PathBuf;
 
 pub use board_scale::{measure_board, BoardScale, BoardWarning, Spacing};
-pub use calibration::Calibration;
+pub use calibration::{Calibration, Plane};
 pub use checkerboard::{
     detect_checkerboard, detect_checkerboard_frame, BoardSize, Checkerboard, CheckerboardParams,
 };

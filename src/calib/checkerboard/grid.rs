@@ -117,6 +117,11 @@ pub(crate) struct GrownGrid {
 }
 
 impl GrownGrid {
+    /// `(min i, min j, max i, max j)` of the nodes; `None` when empty.
+    pub(crate) fn bounds(&self) -> Option<(i32, i32, i32, i32)> {
+        (!self.nodes.is_empty()).then(|| self.bbox())
+    }
+
     fn bbox(&self) -> (i32, i32, i32, i32) {
         let mut b = (i32::MAX, i32::MAX, i32::MIN, i32::MIN);
         for &(i, j) in self.nodes.keys() {

@@ -18,6 +18,10 @@
 mod grid;
 mod response;
 mod subpix;
+mod window;
+
+/// Least [`window::ring_score`] of a window of a larger grid for it to be taken as the board.
+const RING_MIN_SCORE: f64 = 0.25;
 
 use super::CalibError;
 use crate::track::{Frame, ImageF32};
@@ -166,6 +170,8 @@ pub fn detect_checkerboard(
     let mut largest: (usize, usize, usize) = (0, 0, 0);
     let mut complete: (usize, usize) = (0, 0);
     let mut candidates_seen = 0usize;
+    // Best ring score of a window that was turned down, and the dims of its grid.
+    let mut rejected: (f64, (usize, usize)) = (f64::NEG_INFINITY, (0, 0));
     for &sigma in &params.sigmas_px {
         let smooth = gaussian_blur(img, sigma);
         let resp = response::saddle_response(&smooth);
@@ -239,7 +245,26 @@ pub fn detect_checkerboard(
             if found.is_complete() && gw * gh > complete.0 * complete.1 {
                 complete = (gw, gh);
             }
-            let Some(ordered) = grid::order(&found, cols, rows) else {
+            let exact = found.is_complete() && found.nodes.len() == cols * rows;
+            let mut best: Option<(f64, grid::GrownGrid)> = None;
+            for win in window::windows(&found, cols, rows) {
+                let score = window::ring_score(&smooth, &win).unwrap_or(f64::NEG_INFINITY);
+                if best.as_ref().is_none_or(|b| score > b.0) {
+                    best = Some((score, win));
+                }
+            }
+            let Some((score, win)) = best else {
+                continue;
+            };
+            // A grid of exactly the asked size is the board even where its ring is not seen
+            // (cut by the image edge, or a board printed without margin on a dark ground).
+            if !(exact || score >= RING_MIN_SCORE) {
+                if score > rejected.0 {
+                    rejected = (score, found.dims());
+                }
+                continue;
+            }
+            let Some(ordered) = grid::order(&win, cols, rows) else {
                 continue;
             };
             let corners = refine_all(&refine_base, &gx, &gy, &ordered, size, params);
@@ -250,7 +275,14 @@ pub fn detect_checkerboard(
             });
         }
     }
-    let detail = if complete.0 * complete.1 >= 9 {
+    let detail = if rejected.0 > f64::NEG_INFINITY {
+        format!(
+            " (a grid of {}x{} corners was found, but none of its {cols}x{rows} windows has the \
+             board's outermost squares around it (best ring score {:.2}, needs {RING_MIN_SCORE}): \
+             check the size, counting inner corners, squares minus one)",
+            rejected.1 .0, rejected.1 .1, rejected.0
+        )
+    } else if complete.0 * complete.1 >= 9 {
         format!(
             " (a complete grid of {}x{} inner corners was found instead)",
             complete.0, complete.1
