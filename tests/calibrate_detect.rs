@@ -178,7 +178,7 @@ fn board_near_the_image_corner_where_distortion_is_strongest() {
         540.0,
         700.0,
         (20.0, -25.0, 5.0),
-        (-165.0, -120.0),
+        (-238.0, -182.0),
     );
     let mut r = BoardRender::new(640, 480, size, 25.0, h);
     r.lens = Some(barrel());

@@ -88,7 +88,8 @@ impl Plane {
         };
         let det = h.determinant();
         let scale = h.fixed_view::<2, 2>(0, 0).norm().powi(2);
-        if !(det.abs() > 1e-12 * scale.max(1e-300)) {
+        if det.abs().partial_cmp(&(1e-12 * scale.max(1e-300))) != Some(std::cmp::Ordering::Greater)
+        {
             return Err(bad("is singular (the plane is seen edge on)"));
         }
         let inv = h.try_inverse().ok_or_else(|| bad("is not invertible"))?;

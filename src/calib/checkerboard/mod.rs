@@ -171,7 +171,7 @@ pub fn detect_checkerboard(
     let mut complete: (usize, usize) = (0, 0);
     let mut candidates_seen = 0usize;
     // Best ring score of a window that was turned down, and the dims of its grid.
-    let mut rejected: (f64, (usize, usize)) = (f64::NEG_INFINITY, (0, 0));
+    let mut rejected: (f64, (usize, usize), bool) = (f64::NEG_INFINITY, (0, 0), false);
     for &sigma in &params.sigmas_px {
         let smooth = gaussian_blur(img, sigma);
         let resp = response::saddle_response(&smooth);
@@ -260,7 +260,7 @@ pub fn detect_checkerboard(
             // (cut by the image edge, or a board printed without margin on a dark ground).
             if !(exact || score >= RING_MIN_SCORE) {
                 if score > rejected.0 {
-                    rejected = (score, found.dims());
+                    rejected = (score, found.dims(), found.is_complete());
                 }
                 continue;
             }
@@ -275,22 +275,31 @@ pub fn detect_checkerboard(
             });
         }
     }
+    // Grid sizes are named the way round the board was asked for (11x8 when asked for 9x6).
+    let oriented = |(a, b): (usize, usize)| {
+        if (a >= b) == (cols >= rows) || cols == rows {
+            (a, b)
+        } else {
+            (b, a)
+        }
+    };
     let detail = if rejected.0 > f64::NEG_INFINITY {
+        let (gw, gh) = oriented(rejected.1);
+        let kind = if rejected.2 { "complete grid" } else { "grid" };
         format!(
-            " (a grid of {}x{} corners was found, but none of its {cols}x{rows} windows has the \
-             board's outermost squares around it (best ring score {:.2}, needs {RING_MIN_SCORE}): \
-             check the size, counting inner corners, squares minus one)",
-            rejected.1 .0, rejected.1 .1, rejected.0
+            " (a {kind} of {gw}x{gh} inner corners was found, but none of its {cols}x{rows} \
+             windows has the board's outermost squares around it (best ring score {:.2}, needs \
+             {RING_MIN_SCORE}): check the size, counting inner corners, squares minus one)",
+            rejected.0
         )
     } else if complete.0 * complete.1 >= 9 {
-        format!(
-            " (a complete grid of {}x{} inner corners was found instead)",
-            complete.0, complete.1
-        )
+        let (gw, gh) = oriented(complete);
+        format!(" (a complete grid of {gw}x{gh} inner corners was found instead)")
     } else if largest.2 >= 9 {
+        let (gw, gh) = oriented((largest.0, largest.1));
         format!(
-            " (the largest corner grid found spans {}x{} with {} corners)",
-            largest.0, largest.1, largest.2
+            " (the largest corner grid found spans {gw}x{gh} with {} corners)",
+            largest.2
         )
     } else if candidates_seen == 0 {
         " (no checkerboard-like corner at all in the image)".to_string()

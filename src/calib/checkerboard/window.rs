@@ -120,7 +120,7 @@ pub(crate) fn ring_score(smooth: &ImageF32, win: &GrownGrid) -> Option<f64> {
     let mid = inside.iter().map(|v| v.1).sum::<f64>() / inside.len() as f64;
     let sign_sum: f64 = inside.iter().map(|(s, v)| s * (v - mid)).sum();
     let half_contrast = sign_sum.abs() / inside.len() as f64;
-    if !(half_contrast > 1.0) {
+    if half_contrast.partial_cmp(&1.0) != Some(std::cmp::Ordering::Greater) {
         return None;
     }
     let colour = sign_sum.signum();
