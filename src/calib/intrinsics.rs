@@ -544,7 +544,7 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "known failure: the fitted distortion disagrees with the truth by more than 0.1 px at image point (20, 20), outside the views' coverage"]
+    #[ignore = "known failure: fitted distortion differs from the truth by 0.551 px (bound 0.1) at image point (20, 20), outside the views' coverage (k3 fitted 0.122); intrinsics and k1, p1, p2 pass"]
     fn recovers_known_intrinsics_and_distortion() {
         let obj = board_points_mm(9, 6, 25.0);
         let k = truth();
