@@ -5,7 +5,8 @@
 //!
 //! Test code is exempt (a section's tests parse a whole config; track's tests use synth's
 //! scenes): a trailing `#[cfg(test)] mod tests { .. }` and files declared `#[cfg(test)] mod
-//! x;`. Comments and doc comments are skipped (a doc link is not a dependency).
+//! x;` (also with a `#[path = ".."]` between). Comments and doc comments are skipped (a doc
+//! link is not a dependency).
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -92,6 +93,17 @@ fn test_only_files(files: &[PathBuf]) -> BTreeSet<PathBuf> {
     for f in files {
         let text = std::fs::read_to_string(f).unwrap_or_default();
         let lines: Vec<&str> = text.lines().map(str::trim).collect();
+        for w in lines.windows(3) {
+            // `#[cfg(test)] #[path = "x_tests.rs"] mod tests;`: the file beside this one.
+            if w[0] == "#[cfg(test)]" && w[2].starts_with("mod ") {
+                if let Some(p) = w[1]
+                    .strip_prefix("#[path = \"")
+                    .and_then(|r| r.strip_suffix("\"]"))
+                {
+                    out.insert(f.parent().unwrap_or(Path::new(".")).join(p));
+                }
+            }
+        }
         for w in lines.windows(2) {
             if w[0] == "#[cfg(test)]" {
                 if let Some(name) = w[1].strip_prefix("mod ").and_then(|r| r.strip_suffix(';')) {
