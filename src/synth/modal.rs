@@ -26,6 +26,7 @@ use super::sequence::{BitDepth, Sequence};
 use super::spectrum::Spectrum;
 use super::texture::{self, SpeckleStyle};
 use super::{Scale, SynthError};
+use crate::track::template::fft_len;
 use crate::track::Roi;
 
 /// One mode of a generated sequence.
@@ -122,23 +123,6 @@ pub fn random_path(modes: &[ModeSpec], fps: f64, len: usize, seed: u64) -> Vec<f
     total
 }
 
-/// Smallest multiple of 8 at or above `n` with no prime factor above 5 (fast FFT).
-fn fast_len(n: usize) -> usize {
-    let mut m = n.div_ceil(8) * 8;
-    loop {
-        let mut r = m;
-        for p in [2, 3, 5] {
-            while r % p == 0 {
-                r /= p;
-            }
-        }
-        if r == 1 {
-            return m;
-        }
-        m += 8;
-    }
-}
-
 /// A `side` x `side` frame of speckle moving vertically along `path_y_px`, one centred target
 /// of `side / 2`.
 fn speckle_sequence(
@@ -158,8 +142,8 @@ fn speckle_sequence(
     let path: Vec<(f64, f64)> = path_y_px.iter().map(|&y| (0.0, y)).collect();
     let my = path_y_px.iter().fold(0.0f64, |a, v| a.max(v.abs()));
     let guard = 32;
-    let cw = fast_len(side + 2 * guard);
-    let ch = fast_len(side + 2 * (my.ceil() as usize + guard));
+    let cw = fft_len(side + 2 * guard, 8);
+    let ch = fft_len(side + 2 * (my.ceil() as usize + guard), 8);
     let seed = name.bytes().fold(0xCBF2_9CE4_8422_2325u64, |h, b| {
         (h ^ b as u64).wrapping_mul(0x100_0000_01B3)
     });

@@ -12,6 +12,7 @@ use super::sequence::{BitDepth, Sequence, ShadowEdge};
 use super::spectrum::Spectrum;
 use super::texture::{self, SpeckleStyle};
 use super::{Scale, SynthError};
+use crate::track::template::fft_len;
 use crate::track::{ImageF32, Roi};
 
 /// Extra canvas beyond the largest displacement on every side, px, so that content wrapping
@@ -524,25 +525,6 @@ fn seed_of(name: &str) -> u64 {
     name.bytes().fold(0xCBF2_9CE4_8422_2325, |h, b| {
         (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01B3)
     })
-}
-
-/// Smallest `n >= min_len` that is a multiple of `multiple` and has no prime factor above 5
-/// (fast FFT sizes).
-fn fft_len(min_len: usize, multiple: usize) -> usize {
-    let m = multiple.max(1);
-    let mut n = min_len.div_ceil(m).max(1) * m;
-    loop {
-        let mut r = n;
-        for p in [2, 3, 5] {
-            while r % p == 0 {
-                r /= p;
-            }
-        }
-        if r == 1 {
-            return n;
-        }
-        n += m;
-    }
 }
 
 #[cfg(test)]

@@ -149,26 +149,29 @@ pub fn score_map_with(
 fn fft_is_cheaper(nx: usize, ny: usize, tw: usize, th: usize, step: usize) -> bool {
     let samples = tw.div_ceil(step) * th.div_ceil(step);
     let direct = (nx * ny) as f64 * samples as f64;
-    let (fw, fh) = (fft_len(nx + tw - 1), fft_len(ny + th - 1));
+    let (fw, fh) = (fft_len(nx + tw - 1, 1), fft_len(ny + th - 1, 1));
     let area = (fw * fh) as f64;
     let fft = area * (1.5 * area.log2() + 20.0);
     direct > fft
 }
 
-/// The smallest length >= `n` whose only prime factors are 2, 3 and 5 (fast FFT sizes).
-fn fft_len(n: usize) -> usize {
-    let mut m = n.max(1);
+/// Smallest `n >= min_len` (at least 1) that is a multiple of `multiple` and has no prime
+/// factor above 5: a fast FFT size. Shared by every FFT in the crate (template scores, the
+/// synthetic scenes' Fourier shifts).
+pub fn fft_len(min_len: usize, multiple: usize) -> usize {
+    let m = multiple.max(1);
+    let mut n = min_len.div_ceil(m).max(1) * m;
     loop {
-        let mut r = m;
+        let mut r = n;
         for p in [2, 3, 5] {
             while r % p == 0 {
                 r /= p;
             }
         }
         if r == 1 {
-            return m;
+            return n;
         }
-        m += 1;
+        n += m;
     }
 }
 
@@ -297,7 +300,7 @@ fn score_fft(img: &ImageF32, tmpl: &ImageF32, score: Score, step: usize, map: &m
     let (tw, th) = (tmpl.width(), tmpl.height());
     let (nx, ny) = (map.nx, map.ny);
     let (aw, ah) = (nx + tw - 1, ny + th - 1);
-    let (fw, fh) = (fft_len(aw), fft_len(ah));
+    let (fw, fh) = (fft_len(aw, 1), fft_len(ah, 1));
     let (x0, y0) = (map.x0 as usize, map.y0 as usize);
     let (kc, kr) = (tw.div_ceil(step), th.div_ceil(step));
     let n = (kc * kr) as f64;

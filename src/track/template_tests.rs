@@ -287,9 +287,9 @@ fn auto_picks_direct_for_small_searches_and_fft_for_large_ones() {
     assert!(!fft_is_cheaper(5, 5, 128, 128, 4));
     // The alias search of a 128x128 region: 97x97 lags of 4096 samples.
     assert!(fft_is_cheaper(97, 97, 128, 128, 2));
-    assert_eq!(fft_len(97), 100);
-    assert_eq!(fft_len(608), 625);
-    assert_eq!(fft_len(1), 1);
+    assert_eq!(fft_len(97, 1), 100);
+    assert_eq!(fft_len(608, 1), 625);
+    assert_eq!(fft_len(1, 1), 1);
 }
 
 #[test]
