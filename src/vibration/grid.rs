@@ -189,6 +189,16 @@ pub fn resample(
     Ok(grid)
 }
 
+/// Mean of the samples marked valid; `nv` is their count (at least 1).
+pub(crate) fn valid_mean(x: &[f64], valid: &[bool], nv: usize) -> f64 {
+    x.iter()
+        .zip(valid)
+        .filter(|p| *p.1)
+        .map(|p| p.0)
+        .sum::<f64>()
+        / nv.max(1) as f64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -77,13 +77,7 @@ pub fn fit(
     if nv < 16 {
         return None;
     }
-    let mean = x
-        .iter()
-        .zip(valid)
-        .filter(|p| *p.1)
-        .map(|p| p.0)
-        .sum::<f64>()
-        / nv as f64;
+    let mean = super::grid::valid_mean(x, valid, nv);
     let m = (2 * n).next_power_of_two();
     let mut planner = FftPlanner::<f64>::new();
     let fwd = planner.plan_fft_forward(m);

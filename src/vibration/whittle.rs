@@ -112,13 +112,7 @@ pub fn fit(
     if nv < 32 {
         return None;
     }
-    let mean = x
-        .iter()
-        .zip(valid)
-        .filter(|p| *p.1)
-        .map(|p| p.0)
-        .sum::<f64>()
-        / nv as f64;
+    let mean = super::grid::valid_mean(x, valid, nv);
     let mut buf: Vec<Complex<f64>> = x
         .iter()
         .zip(valid)
