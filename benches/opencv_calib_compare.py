@@ -12,9 +12,10 @@ Without IMAGES it uses OpenCV's sample photographs left01..left14.jpg (9x6 inner
 25 mm squares) from /usr/share/doc/opencv-doc/examples/data (Debian `opencv-doc`; or
 `apt-get download opencv-doc && dpkg -x opencv-doc_*.deb x` and pass --data-dir).
 
-Prints, per image: whether each detector found the board, and the RMS residual of a
-homography fitted to each one's corners after undistorting them with OpenCV's calibration of
-the whole set (the lower, the closer the corners are to a flat board seen through that lens).
+Prints, per image: whether each detector found the board, the RMS residual of a homography
+fitted to each one's corners after undistorting them with OpenCV's calibration of the whole set
+(the lower, the closer the corners are to a flat board seen through that lens), and the RMS
+distance between the two corner sets (dispwatch's `--corners-out` against `cornerSubPix`).
 Then both calibrations (camera matrix, k1 k2 p1 p2 k3, RMS) side by side.
 """
 
@@ -48,12 +49,26 @@ def homography_rms(obj, pts, k, d):
     return float(np.sqrt(np.mean(np.sum((proj - und) ** 2, axis=1))))
 
 
-def dispwatch_single(exe, path, cols, rows, sq, yml):
+def dispwatch_single(exe, path, cols, rows, sq, yml, corners_csv):
+    """dispwatch's homography RMS (after OpenCV's undistortion) and its refined corners."""
+    if os.path.exists(corners_csv):
+        os.remove(corners_csv)
     r = subprocess.run(
         [exe, "calibrate", "--checkerboard", f"{cols}x{rows}", "--square-mm", str(sq),
-         "--distortion", yml, path], capture_output=True, text=True)
+         "--distortion", yml, "--corners-out", corners_csv, path],
+        capture_output=True, text=True)
     m = re.search(r"fit to a flat board: ([0-9.]+) px RMS", r.stdout)
-    return float(m.group(1)) if m else None
+    corners = None
+    if os.path.exists(corners_csv):
+        corners = np.loadtxt(corners_csv, delimiter=",", skiprows=1)[:, 2:4]
+    return (float(m.group(1)) if m else None), corners
+
+
+def corner_distance_rms(a, b):
+    """RMS distance between two detections of one board, each corner of `a` paired with the
+    nearest of `b` (the two detectors may number the board from different corners)."""
+    d = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2))
+    return float(np.sqrt(np.mean(d.min(axis=1) ** 2)))
 
 
 def main():
@@ -86,13 +101,28 @@ def main():
         fs.write("distortion_coefficients", d)
         fs.release()
         print(f"{'image':<14} {'OpenCV found':>12} {'dispwatch found':>15} "
-              f"{'OpenCV H-RMS px':>15} {'dispwatch H-RMS px':>18}")
+              f"{'OpenCV H-RMS px':>15} {'dispwatch H-RMS px':>18} {'corner dist RMS px':>18}")
+        dists, h_ocv, h_ours, ours_all = [], [], [], []
         for p, c in zip(images, found):
             ocv = homography_rms(obj, c, k, d) if c is not None else None
-            ours = dispwatch_single(a.dispwatch, p, cols, rows, a.square_mm, yml)
+            ours, mine = dispwatch_single(
+                a.dispwatch, p, cols, rows, a.square_mm, yml, os.path.join(tmp, "c.csv"))
+            dist = None
+            if mine is not None:
+                ours_all.append(mine.astype(np.float32))
+            if c is not None and mine is not None:
+                dist = corner_distance_rms(mine, c)
+                dists.append(dist)
+                if ours is not None:
+                    h_ocv.append(ocv)
+                    h_ours.append(ours)
             f = lambda v: "-" if v is None else f"{v:.3f}"
             print(f"{os.path.basename(p):<14} {str(c is not None):>12} {str(ours is not None):>15} "
-                  f"{f(ocv):>15} {f(ours):>18}")
+                  f"{f(ocv):>15} {f(ours):>18} {f(dist):>18}")
+        if dists:
+            print(f"found by both: {len(dists)}; corner distance RMS median {np.median(dists):.3f} px, "
+                  f"max {max(dists):.3f} px; homography RMS median OpenCV {np.median(h_ocv):.3f} px, "
+                  f"dispwatch {np.median(h_ours):.3f} px")
         out = os.path.join(tmp, "cam.toml")
         r = subprocess.run(
             [a.dispwatch, "calibrate", "--checkerboard", a.board, "--square-mm",
@@ -102,9 +132,16 @@ def main():
     print(f"  fx {k[0,0]:.2f} fy {k[1,1]:.2f} cx {k[0,2]:.2f} cy {k[1,2]:.2f}")
     print("  k1 k2 p1 p2 k3 = " + " ".join(f"{v:+.5f}" for v in d.ravel()[:5]))
     print(f"  RMS {rms:.3f} px over {sum(ok)} views")
+    if len(ours_all) >= 2:
+        rms2, k2, d2, _, _ = cv2.calibrateCamera(
+            [obj] * len(ours_all), ours_all, size, None, None)
+        print("OpenCV calibrateCamera on dispwatch's corners:")
+        print(f"  fx {k2[0,0]:.2f} fy {k2[1,1]:.2f} cx {k2[0,2]:.2f} cy {k2[1,2]:.2f}")
+        print("  k1 k2 p1 p2 k3 = " + " ".join(f"{v:+.5f}" for v in d2.ravel()[:5]))
+        print(f"  RMS {rms2:.3f} px over {len(ours_all)} views")
     print("dispwatch calibrate:")
     for line in r.stdout.splitlines():
-        if line.startswith(("camera matrix", "distortion", "reprojection")):
+        if line.startswith(("camera matrix", "distortion", "reprojection", "coverage")):
             print("  " + line)
     if r.returncode != 0:
         print("  failed: " + r.stderr.strip())

@@ -171,3 +171,50 @@ fn method_choice_is_checked() {
     assert!(Cli::try_parse_from(["calibrate", "--checkerboard", "9by6"]).is_err());
     assert!(Cli::try_parse_from(["calibrate", "--known-length", "1,2,3"]).is_err());
 }
+
+#[test]
+fn multi_view_reports_coverage_and_writes_the_first_views_corners() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/calib");
+    let tmp = tempfile::tempdir().unwrap();
+    let corners = tmp.path().join("corners.csv");
+    let out = tmp.path().join("cam.toml");
+    let photos: Vec<String> = ["left01.jpg", "left03.jpg", "left08.jpg", "left12.jpg"]
+        .iter()
+        .map(|n| data.join(n).display().to_string())
+        .collect();
+    let mut argv = vec!["--checkerboard", "9x6", "--square-mm", "25"];
+    argv.extend(photos.iter().map(String::as_str));
+    let corners_s = corners.display().to_string();
+    let out_s = out.display().to_string();
+    argv.extend(["--corners-out", &corners_s, "--out", &out_s]);
+    let report = run(&parse(&argv)).unwrap();
+    // Four photographs of a board in the middle of the frame leave the image corners
+    // uncovered: the report says so and what to do.
+    let line = report
+        .lines()
+        .find(|l| l.starts_with("coverage: the boards cover "))
+        .unwrap_or_else(|| panic!("{report}"));
+    assert!(
+        line.contains("extrapolated") && line.contains("near"),
+        "{line}"
+    );
+    let csv = std::fs::read_to_string(&corners).unwrap();
+    let rows: Vec<&str> = csv.lines().collect();
+    assert_eq!(rows[0], "col,row,x_px,y_px");
+    assert_eq!(rows.len(), 1 + 54, "{csv}");
+    assert!(
+        rows[1].starts_with("0,0,") && rows[54].starts_with("8,5,"),
+        "{csv}"
+    );
+    // --corners-out needs a checkerboard.
+    let e = run(&parse(&[
+        "--known-length",
+        "0,0,10,0,5",
+        "--corners-out",
+        "x.csv",
+        "i.png",
+    ]))
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("--corners-out"), "{e}");
+}

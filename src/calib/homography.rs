@@ -47,7 +47,9 @@ pub fn fit_homography(src: &[(f64, f64)], dst: &[(f64, f64)]) -> Result<Matrix3<
     let ts = normalising_transform(src)?;
     let td = normalising_transform(dst)?;
     let n = src.len();
-    let mut a = DMatrix::<f64>::zeros(2 * n, 9);
+    // At least 9 rows, so the SVD has all 9 singular values and the null vector is a row of
+    // V^T even for exactly 4 pairs (8 equations; the padding row is zero).
+    let mut a = DMatrix::<f64>::zeros((2 * n).max(9), 9);
     for (i, (s, d)) in src.iter().zip(dst).enumerate() {
         let ps = ts * Vector3::new(s.0, s.1, 1.0);
         let pd = td * Vector3::new(d.0, d.1, 1.0);
@@ -136,6 +138,24 @@ mod tests {
         let dst: Vec<(f64, f64)> = src.iter().map(|&p| map_point(&h, p)).collect();
         let fit = fit_homography(&src, &dst).unwrap();
         assert!((fit - h).abs().max() < 1e-9 * h.abs().max(), "{fit}");
+    }
+
+    #[test]
+    fn four_pairs_are_enough() {
+        // Four points (the fewest `--plane-point` takes) fix a homography exactly.
+        let h = truth();
+        let src = [
+            (-250.0, -160.0),
+            (250.0, -160.0),
+            (250.0, 160.0),
+            (-250.0, 160.0),
+        ];
+        let dst: Vec<(f64, f64)> = src.iter().map(|&p| map_point(&h, p)).collect();
+        let fit = fit_homography(&src, &dst).unwrap();
+        assert!((fit - h).abs().max() < 1e-9 * h.abs().max(), "{fit}");
+        // Three of them on a line are still refused.
+        let line = [(0.0, 0.0), (1.0, 1.0), (2.0, 2.0), (5.0, 0.0)];
+        assert!(fit_homography(&line, &dst).is_err());
     }
 
     #[test]

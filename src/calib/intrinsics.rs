@@ -72,6 +72,113 @@ pub struct CameraFit {
     pub iterations: usize,
     /// Image size the calibration is for, px.
     pub image_size: (usize, usize),
+    /// How much of the image the boards covered: the fitted distortion is measured there and
+    /// extrapolated elsewhere.
+    pub coverage: Coverage,
+}
+
+/// The part of the image the calibration views covered (each view counts as the convex hull
+/// of its corners). Distortion grows fastest towards the image corners, and a polynomial fitted
+/// on the centre alone can be far off there (k2 and k3 trade off freely): the report says
+/// where the user should add views.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Coverage {
+    /// Fraction of a 32x24 grid of points over the image that lies inside some view, 0..1.
+    pub fraction: f64,
+    /// The image corner regions (outer 15 % of width and height) that no view reaches:
+    /// `top-left`, `top-right`, `bottom-left`, `bottom-right`.
+    pub uncovered_corners: Vec<&'static str>,
+}
+
+impl Coverage {
+    /// Coverage of `views` (image points, px) over an image of `size` px.
+    pub fn of(views: &[Vec<(f64, f64)>], size: (usize, usize)) -> Coverage {
+        let hulls: Vec<Vec<(f64, f64)>> = views.iter().map(|v| convex_hull(v)).collect();
+        let inside = |p: (f64, f64)| hulls.iter().any(|h| hull_contains(h, p));
+        let (w, h) = (size.0 as f64, size.1 as f64);
+        let (nx, ny) = (32usize, 24usize);
+        let grid = |i: usize, n: usize, len: f64| (i as f64 + 0.5) / n as f64 * len;
+        let mut hit = 0usize;
+        for j in 0..ny {
+            for i in 0..nx {
+                hit += usize::from(inside((grid(i, nx, w), grid(j, ny, h))));
+            }
+        }
+        let corner = |fx: [f64; 2], fy: [f64; 2]| {
+            // A corner region is reached when any of its 4x4 sample points is inside a view.
+            (0..4).any(|j| {
+                (0..4).any(|i| {
+                    let u = w * (fx[0] + (fx[1] - fx[0]) * (i as f64 + 0.5) / 4.0);
+                    let v = h * (fy[0] + (fy[1] - fy[0]) * (j as f64 + 0.5) / 4.0);
+                    inside((u, v))
+                })
+            })
+        };
+        let (lo, hi) = ([0.0, 0.15], [0.85, 1.0]);
+        let uncovered_corners = [
+            ("top-left", lo, lo),
+            ("top-right", hi, lo),
+            ("bottom-left", lo, hi),
+            ("bottom-right", hi, hi),
+        ]
+        .into_iter()
+        .filter(|(_, fx, fy)| !corner(*fx, *fy))
+        .map(|(name, _, _)| name)
+        .collect();
+        Coverage {
+            fraction: hit as f64 / (nx * ny) as f64,
+            uncovered_corners,
+        }
+    }
+}
+
+/// Convex hull (counter-clockwise in image coordinates' y-down sense: the sign convention of
+/// [`hull_contains`]) by Andrew's monotone chain; non-finite points are left out.
+fn convex_hull(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let mut p: Vec<(f64, f64)> = points
+        .iter()
+        .copied()
+        .filter(|q| q.0.is_finite() && q.1.is_finite())
+        .collect();
+    p.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    p.dedup();
+    if p.len() < 3 {
+        return p;
+    }
+    let cross = |o: (f64, f64), a: (f64, f64), b: (f64, f64)| {
+        (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0)
+    };
+    let mut hull: Vec<(f64, f64)> = Vec::with_capacity(2 * p.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &(f64, f64)>> = if pass == 0 {
+            Box::new(p.iter())
+        } else {
+            Box::new(p.iter().rev())
+        };
+        for &q in iter {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(q);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+/// Whether `p` lies inside (or on) the convex polygon `hull` from [`convex_hull`].
+fn hull_contains(hull: &[(f64, f64)], p: (f64, f64)) -> bool {
+    if hull.len() < 3 {
+        return false;
+    }
+    (0..hull.len()).all(|i| {
+        let a = hull[i];
+        let b = hull[(i + 1) % hull.len()];
+        (b.0 - a.0) * (p.1 - a.1) - (b.1 - a.1) * (p.0 - a.0) >= 0.0
+    })
 }
 
 /// Number of intrinsic parameters: fx, fy, cx, cy, k1, k2, p1, p2, k3.
@@ -371,6 +478,7 @@ pub fn calibrate_camera(
         poor_views,
         iterations,
         image_size,
+        coverage: Coverage::of(views, image_size),
     })
 }
 
@@ -543,13 +651,18 @@ mod tests {
         ]
     }
 
-    #[test]
-    #[ignore = "known failure: fitted distortion differs from the truth by 0.551 px (bound 0.1) at image point (20, 20), outside the views' coverage (k3 fitted 0.122); intrinsics and k1, p1, p2 pass"]
-    fn recovers_known_intrinsics_and_distortion() {
-        let obj = board_points_mm(9, 6, 25.0);
-        let k = truth();
-        let mut views = views_of(&k, &poses(), &obj);
-        // Deterministic ±0.05 px "noise" keeps the problem honest without a random source.
+    /// Poses that put the board near each image corner, tilted, as a careful user takes them.
+    fn corner_poses() -> Vec<[f64; 6]> {
+        vec![
+            [0.2, -0.2, 0.0, -260.0, -185.0, 620.0],
+            [0.2, 0.2, 0.0, 30.0, -180.0, 620.0],
+            [-0.2, -0.2, -0.05, -255.0, 55.0, 620.0],
+            [-0.2, 0.2, 0.0, 20.0, 45.0, 620.0],
+        ]
+    }
+
+    /// Deterministic ±0.05 px "noise" keeps the problem honest without a random source.
+    fn jitter(views: &mut [Vec<(f64, f64)>]) {
         for (v, view) in views.iter_mut().enumerate() {
             for (i, p) in view.iter_mut().enumerate() {
                 let s = ((v * 131 + i * 17) % 11) as f64 / 10.0 - 0.5;
@@ -558,9 +671,55 @@ mod tests {
                 p.1 += 0.1 * c;
             }
         }
-        let fit =
-            calibrate_camera(&obj, &views, (640, 480), &CameraCalibParams::default()).unwrap();
-        let d = fit.camera;
+    }
+
+    /// How far apart, px, the truth's and the fit's undistorted images of `points` are, once the
+    /// homography between the two is taken out: a different camera matrix with a slightly
+    /// turned pose describes the same rays (it is such a homography), and so does a plane
+    /// calibration on top; what is left is a real difference in the distortion. The
+    /// homography is fitted on `fit_points` (the part of the image under test).
+    fn distortion_errors_px(
+        k: &[f64],
+        d: &Distortion,
+        fit_points: &[(f64, f64)],
+        points: &[(f64, f64)],
+    ) -> Vec<f64> {
+        let t = Distortion::new(
+            [[k[0], 0.0, k[2]], [0.0, k[1], k[3]], [0.0, 0.0, 1.0]],
+            &k[4..],
+        )
+        .unwrap();
+        let und = |m: &Distortion, ps: &[(f64, f64)]| -> Vec<(f64, f64)> {
+            ps.iter().map(|&p| m.undistort_point(p).unwrap()).collect()
+        };
+        let h = super::super::homography::fit_homography(&und(d, fit_points), &und(&t, fit_points))
+            .unwrap();
+        und(d, points)
+            .iter()
+            .zip(und(&t, points))
+            .map(|(&b, a)| {
+                let m = super::super::homography::map_point(&h, b);
+                (m.0 - a.0).hypot(m.1 - a.1)
+            })
+            .collect()
+    }
+
+    /// A grid of points over `[x0, x1] x [y0, y1]`, px.
+    fn grid(x0: f64, x1: f64, y0: f64, y1: f64) -> Vec<(f64, f64)> {
+        (0..13)
+            .flat_map(|j| {
+                (0..17).map(move |i| {
+                    (
+                        x0 + (x1 - x0) * i as f64 / 16.0,
+                        y0 + (y1 - y0) * j as f64 / 12.0,
+                    )
+                })
+            })
+            .collect()
+    }
+
+    fn check_intrinsics(fit: &CameraFit, k: &[f64]) {
+        let d = &fit.camera;
         assert!((d.fx / k[0] - 1.0).abs() < 0.005, "{d:?}");
         assert!((d.fy / k[1] - 1.0).abs() < 0.005, "{d:?}");
         assert!((d.cx - k[2]).abs() < 2.0, "{d:?}");
@@ -572,20 +731,97 @@ mod tests {
         );
         assert!(fit.rms_px < 0.05, "{}", fit.rms_px);
         assert!(fit.poor_views.is_empty());
-        // The distortion the fit describes matches the truth over the image, to 0.1 px.
-        let t = Distortion::new(
-            [[k[0], 0.0, k[2]], [0.0, k[1], k[3]], [0.0, 0.0, 1.0]],
-            &k[4..],
-        )
-        .unwrap();
-        for &(u, v) in &[(20.0, 20.0), (620.0, 30.0), (320.0, 240.0), (600.0, 460.0)] {
-            let a = t.undistort_point((u, v)).unwrap();
-            let b = d.undistort_point((u, v)).unwrap();
-            let (ax, ay) = ((a.0 - k[2]) / k[0], (a.1 - k[3]) / k[1]);
-            let (bx, by) = ((b.0 - d.cx) / d.fx, (b.1 - d.cy) / d.fy);
-            let err_px = ((ax - bx) * k[0]).hypot((ay - by) * k[1]);
-            assert!(err_px < 0.1, "({u}, {v}): {err_px:.3} px, fit {d:?}");
-        }
+    }
+
+    #[test]
+    fn recovers_known_intrinsics_and_distortion_over_the_covered_image() {
+        let obj = board_points_mm(9, 6, 25.0);
+        let k = truth();
+        let mut all = poses();
+        all.extend(corner_poses());
+        let mut views = views_of(&k, &all, &obj);
+        jitter(&mut views);
+        let fit =
+            calibrate_camera(&obj, &views, (640, 480), &CameraCalibParams::default()).unwrap();
+        check_intrinsics(&fit, &k);
+        assert!(
+            fit.coverage.uncovered_corners.is_empty(),
+            "{:?}",
+            fit.coverage
+        );
+        // With views in the corners, the distortion the fit describes matches the truth over
+        // everything they cover, the image's corner regions included, to 0.1 px.
+        let hulls: Vec<_> = views.iter().map(|w| convex_hull(w)).collect();
+        let covered: Vec<(f64, f64)> = grid(0.0, 639.0, 0.0, 479.0)
+            .into_iter()
+            .filter(|&p| hulls.iter().any(|h| hull_contains(h, p)))
+            .collect();
+        let near_corner =
+            |&(u, v): &(f64, f64)| !(64.0..=575.0).contains(&u) && !(48.0..=431.0).contains(&v);
+        assert!(
+            covered.iter().filter(|p| near_corner(p)).count() >= 4,
+            "{covered:?}"
+        );
+        let errs = distortion_errors_px(&k, &fit.camera, &covered, &covered);
+        let (worst, at) =
+            errs.iter().zip(&covered).fold(
+                (0.0, (0.0, 0.0)),
+                |m, (&e, &p)| if e > m.0 { (e, p) } else { m },
+            );
+        assert!(worst < 0.1, "{worst:.3} px at {at:?}, fit {:?}", fit.camera);
+    }
+
+    #[test]
+    fn views_in_the_centre_fit_the_centre_and_say_which_corners_are_extrapolated() {
+        let obj = board_points_mm(9, 6, 25.0);
+        let k = truth();
+        let mut views = views_of(&k, &poses(), &obj);
+        jitter(&mut views);
+        let fit =
+            calibrate_camera(&obj, &views, (640, 480), &CameraCalibParams::default()).unwrap();
+        check_intrinsics(&fit, &k);
+        // Inside the views the distortion is right; the image corners they miss are named.
+        let hulls: Vec<_> = views.iter().map(|w| convex_hull(w)).collect();
+        let covered: Vec<(f64, f64)> = grid(0.0, 639.0, 0.0, 479.0)
+            .into_iter()
+            .filter(|&p| hulls.iter().any(|h| hull_contains(h, p)))
+            .collect();
+        assert!(covered.len() > 60, "{}", covered.len());
+        let errs = distortion_errors_px(&k, &fit.camera, &covered, &covered);
+        let worst = errs.iter().copied().fold(0.0, f64::max);
+        assert!(
+            worst < 0.1,
+            "{worst:.3} px inside the views, fit {:?}",
+            fit.camera
+        );
+        assert!(
+            !fit.coverage.uncovered_corners.is_empty() && fit.coverage.fraction < 0.9,
+            "{:?}",
+            fit.coverage
+        );
+    }
+
+    #[test]
+    fn coverage_counts_the_grid_inside_the_views_and_names_missed_corners() {
+        // One view: the left half of a 640x480 image.
+        let left = vec![
+            (0.0, 0.0),
+            (320.0, 0.0),
+            (320.0, 480.0),
+            (0.0, 480.0),
+            (100.0, 100.0),
+        ];
+        let c = Coverage::of(std::slice::from_ref(&left), (640, 480));
+        assert!((c.fraction - 0.5).abs() < 1e-9, "{c:?}");
+        assert_eq!(c.uncovered_corners, vec!["top-right", "bottom-right"]);
+        let right: Vec<(f64, f64)> = left.iter().map(|p| (p.0 + 320.0, p.1)).collect();
+        let c = Coverage::of(&[left, right], (640, 480));
+        assert!((c.fraction - 1.0).abs() < 1e-9, "{c:?}");
+        assert!(c.uncovered_corners.is_empty(), "{c:?}");
+        // Degenerate views (fewer than 3 distinct points, NaN) cover nothing and do not panic.
+        let c = Coverage::of(&[vec![(1.0, 1.0), (f64::NAN, 2.0)]], (640, 480));
+        assert_eq!(c.fraction, 0.0);
+        assert_eq!(c.uncovered_corners.len(), 4);
     }
 
     #[test]

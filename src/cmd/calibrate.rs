@@ -154,6 +154,10 @@ pub struct CalibrateArgs {
     /// A marked point on the structure's plane (give four or more; no checkerboard needed).
     #[arg(long, value_name = "U,V,X_MM,Y_MM", allow_hyphen_values = true)]
     pub plane_point: Vec<PlanePoint>,
+    /// With `--checkerboard`: write the first image's refined corners here as CSV
+    /// (`col,row,x_px,y_px`, image pixels as found, before any undistortion).
+    #[arg(long, value_name = "FILE.csv")]
+    pub corners_out: Option<PathBuf>,
 }
 
 const METHODS: &str = "--checkerboard COLSxROWS --square-mm S, --known-length X1,Y1,X2,Y2,MM, --distance-mm Z with --focal-mm F --pixel-pitch-um P, or four --plane-point U,V,X_MM,Y_MM";
@@ -192,6 +196,12 @@ pub fn run(args: &CalibrateArgs) -> Result<String, CalibError> {
     if args.square_mm.is_some() && args.checkerboard.is_none() {
         return Err(CalibError::Usage {
             reason: "--square-mm only applies to --checkerboard".to_string(),
+        });
+    }
+    if args.corners_out.is_some() && args.checkerboard.is_none() {
+        return Err(CalibError::Usage {
+            reason: "--corners-out writes checkerboard corners: it needs --checkerboard"
+                .to_string(),
         });
     }
     if args.plane && args.checkerboard.is_none() {
@@ -264,6 +274,12 @@ pub fn run(args: &CalibrateArgs) -> Result<String, CalibError> {
             d.k1
         )
         }
+        (None, Some(d)) => {
+            report += &format!(
+                "lens distortion: estimated above (fx {:.1} px, fy {:.1} px, k1 {:+.4}), applied before the scale\n",
+                d.fx, d.fy, d.k1
+            )
+        }
         _ => report += "lens distortion: none given (pixels taken as undistorted)\n",
     }
     let (px_x, px_y) = scale.px_per_mm();
@@ -324,6 +340,13 @@ fn checkerboard(
     let square_mm = square_mm(args)?;
     let (path, frame) = load_image(args.images.first(), "--checkerboard")?;
     let board = detect_checkerboard_frame(&frame, size, &CheckerboardParams::default())?;
+    if let Some(out) = &args.corners_out {
+        let mut csv = String::from("col,row,x_px,y_px\n");
+        for (i, (x, y)) in board.corners_px.iter().enumerate() {
+            csv += &format!("{},{},{x:.4},{y:.4}\n", i % size.cols, i / size.cols);
+        }
+        write_file(out, &csv)?;
+    }
     let m = measure_board(&board, square_mm, distortion)?;
     *report += &format!(
         "method: checkerboard of {size} inner corners, {square_mm} mm squares, in {} ({}x{} px)\n",
@@ -454,6 +477,21 @@ fn camera_calibration(
         fit.rms_px,
         views.len(),
         fit.iterations
+    );
+    let cov = &fit.coverage;
+    *report += &format!(
+        "coverage: the boards cover {:.0} % of the image{}\n",
+        100.0 * cov.fraction,
+        if cov.uncovered_corners.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; no view reaches the {} corner{}: the distortion there is extrapolated (k2 and k3 are poorly fixed), add views with the board near {}",
+                cov.uncovered_corners.join(", "),
+                if cov.uncovered_corners.len() == 1 { "" } else { "s" },
+                if cov.uncovered_corners.len() == 1 { "it" } else { "them" }
+            )
+        }
     );
     for (i, (name, rms)) in names.iter().zip(&fit.view_rms_px).enumerate() {
         let flag = if fit.poor_views.contains(&i) {
