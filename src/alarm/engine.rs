@@ -304,6 +304,49 @@ impl Engine {
         }
     }
 
+    /// Continues the levels that were firing before a restart (`firing`: their firing
+    /// transitions, from [`Outbox::firing`](super::outbox::Outbox::firing)): each level with
+    /// the same fingerprint starts as firing, so it makes no second firing and resolves when
+    /// its condition is gone. A firing whose level is no longer configured (rule removed,
+    /// target renamed) is resolved now, at `now_ms`: returned, for delivery, so no receiver
+    /// is left with an incident nobody will close.
+    pub fn restore(&mut self, firing: &[Transition], now_ms: i64) -> Vec<Transition> {
+        let mut orphans = Vec::new();
+        for t in firing {
+            let slot = self
+                .rules
+                .iter_mut()
+                .flat_map(|r| r.levels.iter_mut())
+                .find(|l| l.fingerprint == t.fingerprint);
+            match slot {
+                Some(l) => {
+                    if !l.machine.state().active() {
+                        l.machine.restore_firing(t.at_ms);
+                    }
+                }
+                None => {
+                    let seq = self.seq;
+                    self.seq += 1;
+                    let at_ms = now_ms.max(t.at_ms);
+                    orphans.push(Transition {
+                        phase: super::Phase::Resolved,
+                        since_ms: at_ms,
+                        at_ms,
+                        idempotency_key: idempotency_key(
+                            &t.fingerprint,
+                            at_ms,
+                            super::Phase::Resolved,
+                            &self.run,
+                            seq,
+                        ),
+                        ..t.clone()
+                    });
+                }
+            }
+        }
+        orphans
+    }
+
     /// Every rule's state now.
     pub fn states(&self) -> Vec<RuleStatus> {
         self.rules

@@ -478,3 +478,63 @@ fn flapping_around_a_threshold_gives_one_firing_and_one_resolve_per_hold() {
     );
     assert_eq!(got, [(500, Level::Warning, Phase::Firing)]);
 }
+
+#[test]
+fn a_restart_continues_a_firing_and_resolves_it_or_an_orphan() {
+    // First run: the warning level fires (6 mm for 1 s).
+    let mut first = engine(ABS);
+    let fired: Vec<Transition> = {
+        let mut out = Vec::new();
+        for i in 0..10 {
+            first.observe(
+                i * 100,
+                Observation::Frame(&frame(reading(Status::Ok, 0.0, 3.0))),
+                &mut out,
+            );
+        }
+        out
+    };
+    assert_eq!(fired.len(), 1, "{fired:?}");
+    let mut orphan = fired[0].clone();
+    orphan.fingerprint = "0123456789abcdef".into();
+    orphan.rule = "removed".into();
+
+    // Second run: still beyond the trigger: no second firing; then back to 0: resolved,
+    // with the same fingerprint.
+    let targets = ["a".to_string(), "b".to_string()];
+    let mut second =
+        Engine::new(&rules(ABS), &targets, Some((0.5, 0.5)), "unit-1", "run2").unwrap();
+    let resolved = second.restore(&[fired[0].clone(), orphan.clone()], 5_000);
+    assert_eq!(resolved.len(), 1, "only the orphan is resolved at once");
+    assert_eq!(
+        (
+            resolved[0].phase,
+            &resolved[0].fingerprint,
+            resolved[0].at_ms
+        ),
+        (Phase::Resolved, &orphan.fingerprint, 5_000)
+    );
+    assert_ne!(resolved[0].idempotency_key, orphan.idempotency_key);
+    let st = second.states();
+    assert_eq!(st[0].levels[0].state, State::Firing);
+    assert_eq!(st[0].levels[0].since_ms, Some(fired[0].at_ms));
+    let mut out = Vec::new();
+    for i in 0..20 {
+        second.observe(
+            10_000 + i * 100,
+            Observation::Frame(&frame(reading(Status::Ok, 0.0, 3.0))),
+            &mut out,
+        );
+    }
+    assert!(out.is_empty(), "a continued firing fires again: {out:?}");
+    for i in 0..20 {
+        second.observe(
+            20_000 + i * 100,
+            Observation::Frame(&frame(reading(Status::Ok, 0.0, 0.0))),
+            &mut out,
+        );
+    }
+    assert_eq!(out.len(), 1, "{out:?}");
+    assert_eq!(out[0].phase, Phase::Resolved);
+    assert_eq!(out[0].fingerprint, fired[0].fingerprint);
+}

@@ -102,6 +102,14 @@ impl LevelMachine {
         self.clear
     }
 
+    /// Puts the level back in the firing state it had before a restart (fired at
+    /// `fired_at_ms`): it goes on from there, so no second firing is made, and it resolves
+    /// through the usual clear hold once the value is within the clear threshold.
+    pub fn restore_firing(&mut self, fired_at_ms: i64) {
+        self.state = State::Firing;
+        self.since_ms = fired_at_ms;
+    }
+
     /// A negative trigger (signed component rules) fires below it.
     fn beyond_trigger(&self, v: f64) -> bool {
         if self.trigger >= 0.0 {
@@ -302,6 +310,18 @@ mod tests {
         assert_eq!(
             run(&mut l, &[(4000, 1.0), (4999, 1.0), (5000, 1.0)]),
             [(Phase::Resolved, 5000)]
+        );
+    }
+
+    #[test]
+    fn a_restored_firing_does_not_fire_again_and_resolves_after_the_clear_hold() {
+        let mut l = m(5.0, 4.0, 0.0, 1.0);
+        l.restore_firing(100);
+        assert_eq!((l.state(), l.since_ms()), (State::Firing, Some(100)));
+        assert!(run(&mut l, &[(1000, 6.0), (2000, 7.0)]).is_empty());
+        assert_eq!(
+            run(&mut l, &[(3000, 1.0), (3500, 1.0), (4000, 1.0)]),
+            [(Phase::Resolved, 4000)]
         );
     }
 

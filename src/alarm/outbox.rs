@@ -18,6 +18,19 @@
 //! answers meanwhile, and the status goes back to `disk` with them (issue #21: they stayed
 //! in memory until delivered, so a receiver failing while the disk was full lost them in a
 //! later crash).
+//!
+//! # Firing levels across a restart
+//!
+//! The outbox file also keeps every level that is firing now (table `firing`, one row per
+//! fingerprint: the firing transition), written in the *same transaction* as the transition
+//! that changed it (a firing adds the row, a resolved deletes it). So after a crash the file
+//! never says "firing" for a level whose resolved was committed, nor misses a firing that was
+//! queued: the engine starts those levels as firing ([`Outbox::firing`]), continues them
+//! without a second `firing`, and sends the `resolved` when the condition is gone (issue #21,
+//! item 3). Why here and not in the history store: the store is optional, batched and
+//! lossy by design (it may drop under a full disk), while the outbox is the record of what
+//! receivers were told; the level state must agree with it exactly. While writes fail, the
+//! changes wait in memory with the entries and go to the file with them.
 
 use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -84,6 +97,9 @@ struct Inner {
     write_errors: u64,
     /// The latest write to the file failed (cleared by the next one that succeeds).
     last_write_failed: bool,
+    /// Level changes not yet in the file's `firing` table: fingerprint -> the firing
+    /// transition (JSON), or `None` for a resolve. At most one per configured level.
+    levels: HashMap<String, Option<String>>,
 }
 
 /// The outbox; share it behind an `Arc`. Every method is a short blocking call (an fsync
@@ -126,7 +142,11 @@ fn open_db(path: &Path) -> Result<Connection, OutboxError> {
             body TEXT NOT NULL,
             UNIQUE (sink, idempotency_key)
         );
-        CREATE INDEX IF NOT EXISTS outbox_sink ON outbox (sink, id);",
+        CREATE INDEX IF NOT EXISTS outbox_sink ON outbox (sink, id);
+        CREATE TABLE IF NOT EXISTS firing (
+            fingerprint TEXT PRIMARY KEY,
+            body TEXT NOT NULL
+        );",
     )
     .map_err(|e| sql(path, e))?;
     Ok(db)
@@ -183,14 +203,20 @@ impl Outbox {
         let body = serde_json::to_string(t).map_err(|e| OutboxError::Encode(e.to_string()))?;
         let mut g = lock(&self.inner);
         let inner = &mut *g;
+        inner.levels.insert(
+            t.fingerprint.clone(),
+            (t.phase == Phase::Firing).then(|| body.clone()),
+        );
         let mut dropped = 0;
         if let Some(db) = inner.db.as_mut() {
             let path = self.path.clone().unwrap_or_default();
             let memory = &inner.memory;
+            let levels = &inner.levels;
             let r = (|| -> Result<(u64, u64), rusqlite::Error> {
                 let tx = db.transaction()?;
                 // Older entries that could not be written go first, so order is kept.
                 insert_memory(&tx, memory)?;
+                write_levels(&tx, levels)?;
                 let mut dropped = 0u64;
                 let mut dropped_resolved = 0u64;
                 for sink in sinks {
@@ -227,6 +253,7 @@ impl Outbox {
                 Ok((d, dr)) => {
                     inner.last_write_failed = false;
                     inner.memory.clear();
+                    inner.levels.clear();
                     inner.dropped += d;
                     inner.dropped_resolved += dr;
                     return Ok(d);
@@ -390,6 +417,44 @@ impl Outbox {
         v
     }
 
+    /// The firing transition of every level that is firing (as committed with its
+    /// transitions; see the module doc), oldest first. Empty without a file.
+    pub fn firing(&self) -> Vec<Transition> {
+        let g = lock(&self.inner);
+        let mut rows: HashMap<String, String> = HashMap::new();
+        if let Some(db) = g.db.as_ref() {
+            let r = (|| -> Result<Vec<(String, String)>, rusqlite::Error> {
+                let mut st = db.prepare("SELECT fingerprint, body FROM firing")?;
+                let rows = st.query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?;
+                rows.collect()
+            })();
+            match r {
+                Ok(v) => rows.extend(v),
+                Err(e) => {
+                    tracing::error!(error = %e, "alarm outbox: cannot read the firing levels")
+                }
+            }
+        }
+        for (f, body) in &g.levels {
+            match body {
+                Some(b) => rows.insert(f.clone(), b.clone()),
+                None => rows.remove(f),
+            };
+        }
+        let mut out: Vec<Transition> = rows
+            .into_iter()
+            .filter_map(|(f, body)| match serde_json::from_str::<Transition>(&body) {
+                Ok(t) => Some(t),
+                Err(e) => {
+                    tracing::error!(fingerprint = %f, error = %e, "unreadable firing level skipped");
+                    None
+                }
+            })
+            .collect();
+        out.sort_by(|a, b| (a.at_ms, &a.fingerprint).cmp(&(b.at_ms, &b.fingerprint)));
+        out
+    }
+
     /// Where entries are kept and the counts.
     pub fn status(&self) -> OutboxStatus {
         let pending = self.sinks().iter().map(|s| self.len(s)).sum();
@@ -445,12 +510,32 @@ fn insert_memory(
     Ok(())
 }
 
+/// Applies the pending level changes to the `firing` table, in `tx`.
+fn write_levels(
+    tx: &rusqlite::Transaction<'_>,
+    levels: &HashMap<String, Option<String>>,
+) -> Result<(), rusqlite::Error> {
+    for (fingerprint, body) in levels {
+        match body {
+            Some(b) => tx.execute(
+                "INSERT OR REPLACE INTO firing (fingerprint, body) VALUES (?1, ?2)",
+                params![fingerprint, b],
+            )?,
+            None => tx.execute(
+                "DELETE FROM firing WHERE fingerprint = ?1",
+                params![fingerprint],
+            )?,
+        };
+    }
+    Ok(())
+}
+
 impl Inner {
     /// Moves the memory entries into the file when it takes a write again (one
     /// transaction: all or none). An entry whose delivery is in flight under its memory id
     /// may then be sent twice, under the same idempotency key: at least once, never lost.
     fn move_memory_to_disk(&mut self) {
-        if self.memory.values().all(VecDeque::is_empty) {
+        if self.memory.values().all(VecDeque::is_empty) && self.levels.is_empty() {
             self.memory.clear();
             return;
         }
@@ -458,9 +543,11 @@ impl Inner {
             return;
         };
         let memory = &self.memory;
+        let levels = &self.levels;
         let r = (|| -> Result<usize, rusqlite::Error> {
             let tx = db.transaction()?;
             insert_memory(&tx, memory)?;
+            write_levels(&tx, levels)?;
             tx.commit()?;
             Ok(memory.values().map(VecDeque::len).sum())
         })();
@@ -471,6 +558,7 @@ impl Inner {
                     "alarm outbox writable again: entries kept in memory are on disk now"
                 );
                 self.memory.clear();
+                self.levels.clear();
                 self.last_write_failed = false;
             }
             Err(e) => {
@@ -490,6 +578,7 @@ impl Inner {
             dropped_resolved: 0,
             write_errors: 0,
             last_write_failed: false,
+            levels: HashMap::new(),
         }
     }
 }

@@ -137,3 +137,33 @@ fn an_unopenable_file_falls_back_to_memory() {
     o.remove(&[e[0].id]);
     assert_eq!(o.len("a"), 0);
 }
+
+#[test]
+fn firing_levels_follow_the_committed_transitions_across_reopening() {
+    let dir = tempfile::tempdir().unwrap();
+    let fp = |f: &str, key: &str, phase| Transition {
+        fingerprint: f.into(),
+        ..tr(key, phase)
+    };
+    {
+        let o = Outbox::open(dir.path(), 10);
+        o.push(&["a"], &fp("f1", "k1", Phase::Firing)).unwrap();
+        o.push(&["a"], &fp("f2", "k2", Phase::Firing)).unwrap();
+        o.push(&["a"], &fp("f2", "k3", Phase::Resolved)).unwrap();
+        // Delivery does not change what is firing.
+        let ids: Vec<i64> = o.pending("a", 10).iter().map(|e| e.id).collect();
+        o.remove(&ids);
+    }
+    let o = Outbox::open(dir.path(), 10);
+    let firing: Vec<String> = o.firing().into_iter().map(|t| t.idempotency_key).collect();
+    assert_eq!(firing, ["k1"]);
+    o.push(&["a"], &fp("f1", "k4", Phase::Resolved)).unwrap();
+    assert!(Outbox::open(dir.path(), 10).firing().is_empty());
+
+    // In memory (no file): the same answers, for this run.
+    let m = Outbox::memory(10, "test");
+    m.push(&["a"], &fp("f1", "k1", Phase::Firing)).unwrap();
+    assert_eq!(m.firing().len(), 1);
+    m.push(&["a"], &fp("f1", "k2", Phase::Resolved)).unwrap();
+    assert!(m.firing().is_empty());
+}

@@ -128,7 +128,7 @@ impl AlarmsHandle {
     ) -> Result<Self, AlarmError> {
         let cfg: AlarmSettings = cfg.into();
         let cfg = &cfg;
-        let engine = Engine::new(
+        let mut engine = Engine::new(
             &cfg.alarms,
             &pipeline.targets(),
             cfg.scale,
@@ -148,7 +148,15 @@ impl AlarmsHandle {
             tracing::warn!(sink = %orphan, pending = outbox.len(&orphan),
                 "the outbox holds alerts for a sink that is no longer configured; kept, not sent");
         }
-        Self::start_with(cfg, engine, pipeline, sinks, outbox)
+        // Levels firing before a restart go on firing (issue #21, item 3); a firing of a
+        // level no longer configured is resolved now.
+        let orphans = engine.restore(&outbox.firing(), unix_ms_now());
+        for t in &orphans {
+            tracing::warn!(target_name = %t.target, rule = %t.rule, level = t.level.name(),
+                "a level firing before the restart is no longer configured: resolving it");
+        }
+        let handle = Self::start_with(cfg, engine, pipeline, sinks, outbox, orphans)?;
+        Ok(handle)
     }
 
     fn start_with(
@@ -157,6 +165,7 @@ impl AlarmsHandle {
         pipeline: &Handle,
         sinks: Vec<Arc<dyn Sink>>,
         outbox: Arc<Outbox>,
+        mut restored: Vec<Transition>,
     ) -> Result<Self, AlarmError> {
         let (stop, _) = watch::channel(false);
         let slots: Vec<SinkSlot> = sinks
@@ -205,6 +214,7 @@ impl AlarmsHandle {
                 thread: Mutex::new(None),
             }),
         };
+        handle.publish(&engine, &mut restored);
         if !engine.is_empty() {
             let h = handle.clone();
             let p = pipeline.clone();
