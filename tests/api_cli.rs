@@ -26,7 +26,7 @@ fn get(addr: SocketAddr, path: &str, token: Option<&str>) -> Option<(u16, String
         .unwrap_or_default();
     write!(
         s,
-        "GET {path} HTTP/1.1\r\nHost: t\r\nConnection: close\r\n{auth}\r\n"
+        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n{auth}\r\n"
     )
     .ok()?;
     let mut out = String::new();

@@ -93,7 +93,7 @@ async fn raw_request(addr: SocketAddr, raw: &[u8]) -> (u16, String) {
 }
 
 async fn get(addr: SocketAddr, path: &str) -> (u16, Value) {
-    let req = format!("GET {path} HTTP/1.1\r\nHost: t\r\nConnection: close\r\n\r\n");
+    let req = format!("GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n");
     let (code, body) = raw_request(addr, req.as_bytes()).await;
     (code, serde_json::from_str(&body).unwrap_or(Value::Null))
 }
@@ -103,7 +103,7 @@ async fn an_oversized_body_gets_413_and_the_server_carries_on() {
     let srv = start(&parse(scene(20.0))).await;
     for method in ["POST", "PUT", "GET"] {
         let mut req = format!(
-            "{method} /api/v1/targets HTTP/1.1\r\nHost: t\r\nContent-Type: application/json\r\n\
+            "{method} /api/v1/targets HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n\
              Content-Length: 10000000\r\n\r\n"
         )
         .into_bytes();
@@ -120,7 +120,7 @@ async fn an_oversized_body_gets_413_and_the_server_carries_on() {
     // A small body on a GET route is not an error of size (the route ignores it).
     let (code, _) = raw_request(
         srv.addr,
-        b"GET /api/v1/targets HTTP/1.1\r\nHost: t\r\nConnection: close\r\nContent-Length: 2\r\n\r\n{}",
+        b"GET /api/v1/targets HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\nContent-Length: 2\r\n\r\n{}",
     )
     .await;
     assert_eq!(code, 200);
@@ -146,7 +146,7 @@ async fn trickle(addr: SocketAddr, gap: Duration, give_up: Duration) -> Option<D
         c.store(true, Ordering::SeqCst);
     });
     let t0 = Instant::now();
-    let head = b"GET /api/v1/health HTTP/1.1\r\nHost: t\r\nX-Slow: ";
+    let head = b"GET /api/v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: ";
     let mut i = 0usize;
     while t0.elapsed() < give_up {
         if closed.load(Ordering::SeqCst) {
@@ -302,7 +302,7 @@ fn rss_bytes() -> u64 {
 }
 
 async fn metric(addr: SocketAddr, name: &str) -> f64 {
-    let req = "GET /metrics HTTP/1.1\r\nHost: t\r\nConnection: close\r\n\r\n";
+    let req = "GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n";
     let (_, body) = raw_request(addr, req.as_bytes()).await;
     body.lines()
         .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())

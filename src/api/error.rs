@@ -20,6 +20,12 @@ pub enum ApiError {
     PayloadTooLarge { length: u64, limit: usize },
     #[error("{message}")]
     Unavailable { message: String },
+    /// DNS rebinding and the like (see `guard`).
+    #[error("header Host: '{host}' is not a name of this server (IP addresses, localhost, this machine's hostname and [server] allowed_hosts are)")]
+    MisdirectedHost { host: String },
+    /// A WebSocket or write from another site's page (see `guard`).
+    #[error("header Origin: '{origin}' is not this server's origin nor in [server] cors_origins")]
+    ForeignOrigin { origin: String },
     /// Logged with its detail; the client only learns that something failed.
     #[error("internal error")]
     Internal { detail: String },
@@ -52,6 +58,8 @@ impl ApiError {
             ApiError::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::Unavailable { .. } => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::MisdirectedHost { .. } => StatusCode::MISDIRECTED_REQUEST,
+            ApiError::ForeignOrigin { .. } => StatusCode::FORBIDDEN,
             ApiError::Internal { .. } => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }

@@ -5,12 +5,14 @@
 //! `/api/v1/openapi.json` (a test checks both agree). Limits: request timeout, body limit
 //! (413), header read timeout and a cap on connections ([`serve`]), and a cap on stream
 //! clients; an optional bearer token guards
-//! every endpoint but health; CORS is off unless `[server] cors_origins` lists origins.
+//! every endpoint but health; CORS is off unless `[server] cors_origins` lists origins;
+//! `Host` and, on WebSocket upgrades and writes, `Origin` are checked first (`guard`).
 
 mod auth;
 mod cors;
 mod dashboard;
 mod error;
+mod guard;
 mod health;
 pub mod history;
 mod listener;
@@ -83,6 +85,7 @@ struct Shared {
     started: Instant,
     token: Option<Secret>,
     server: ServerSection,
+    host_names: guard::HostNames,
     ws_slots: Arc<Semaphore>,
     stream: StreamStats,
     connections: Arc<AtomicU64>,
@@ -117,6 +120,7 @@ impl ApiState {
                 started: Instant::now(),
                 token,
                 server: server.clone(),
+                host_names: guard::HostNames::new(&server.allowed_hosts),
                 ws_slots: Arc::new(Semaphore::new(server.max_ws_clients.max(1))),
                 stream: StreamStats::default(),
                 connections: Arc::new(AtomicU64::new(0)),
@@ -184,6 +188,10 @@ impl ApiState {
 
     pub(crate) fn server(&self) -> &ServerSection {
         &self.inner.server
+    }
+
+    pub(crate) fn host_names(&self) -> &guard::HostNames {
+        &self.inner.host_names
     }
 
     pub(crate) fn stream_stats(&self) -> &StreamStats {
@@ -264,6 +272,7 @@ pub fn app(state: ApiState) -> Router {
         .layer(from_fn_with_state(state.clone(), cors::cors))
         .layer(DefaultBodyLimit::max(BODY_LIMIT_BYTES))
         .layer(axum::middleware::from_fn(body_limit))
+        .layer(from_fn_with_state(state.clone(), guard::guard))
         .with_state(state)
 }
 

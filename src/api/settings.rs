@@ -33,8 +33,12 @@ pub struct ServerSection {
     /// Kernel send buffer per connection, bytes (4096 to 16777216): what a client that stops
     /// reading can hide before it counts as behind.
     pub send_buffer_bytes: u32,
-    /// Origins allowed by CORS (`https://host:port`, or `*`); empty = CORS off.
+    /// Origins allowed by CORS (`https://host:port`, or `*`); empty = CORS off. Also the
+    /// foreign origins allowed to open the WebSocket stream.
     pub cors_origins: Vec<String>,
+    /// Names the `Host` header may carry besides IP addresses, `localhost` and this
+    /// machine's hostname (e.g. a DNS name of the unit); `["*"]` = any (check off).
+    pub allowed_hosts: Vec<String>,
     /// Samples kept per target in the API's in-memory history window (100 to 10_000_000;
     /// about 56 bytes each): 36000 is 20 min at 30 fps.
     pub history_samples: usize,
@@ -53,6 +57,7 @@ impl Default for ServerSection {
             ws_max_behind_s: 5.0,
             send_buffer_bytes: 128 * 1024,
             cors_origins: Vec::new(),
+            allowed_hosts: Vec::new(),
             history_samples: 36_000,
         }
     }
@@ -98,6 +103,14 @@ impl ServerSection {
             .is_some_and(|t| t.expose().trim().is_empty())
         {
             return Err(Problem::new("server.token", "expected a non-empty token"));
+        }
+        if let Some(bad) = self.allowed_hosts.iter().find(|h| {
+            h.trim().is_empty() || h.contains(['/', ':', ' ']) || (h.contains('*') && *h != "*")
+        }) {
+            return Err(Problem::new(
+                "server.allowed_hosts",
+                format!("'{bad}': expected a host name without scheme or port (e.g. \"unit-7.site.example\"), or \"*\" for any"),
+            ));
         }
         range(
             "server.max_connections",
