@@ -67,6 +67,19 @@ fn hex(c: u8) -> Option<u8> {
     (c as char).to_digit(16).map(|d| d as u8)
 }
 
+/// Whether `req` carries the configured token (false when none is configured).
+pub(crate) fn authenticated(state: &ApiState, req: &Request) -> bool {
+    let Some(expected) = state.token() else {
+        return false;
+    };
+    presented(req).is_some_and(|t| constant_time_eq(t.as_bytes(), expected.expose().as_bytes()))
+}
+
+/// Whether `path` is open without a token.
+pub(crate) fn open_path(path: &str) -> bool {
+    OPEN_PATHS.contains(&path)
+}
+
 pub(crate) async fn require(State(state): State<ApiState>, req: Request, next: Next) -> Response {
     let Some(expected) = state.token() else {
         return next.run(req).await;

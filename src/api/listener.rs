@@ -1,5 +1,7 @@
 //! A TCP listener that keeps at most N connections open: `accept` waits for a free slot, and
-//! the slot is freed when the connection's stream is dropped. Each connection's kernel send
+//! the slot is freed when the connection's stream is dropped. Every connection is registered
+//! in a [`Registry`] first, which may refuse it or close idle ones to make room (see
+//! [`super::crowd`]); while no slot is free, idle connections are closed as they qualify. Each connection's kernel send
 //! buffer is capped, so a client that does not read shows up as back-pressure within a few
 //! seconds (and is then handled as slow) instead of hiding megabytes in the kernel.
 
@@ -14,22 +16,47 @@ use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
+use super::crowd::{Admission, ConnInfo, Registry};
+
+/// How often a full listener looks again for an idle connection to close.
+const MAKE_ROOM_EVERY: Duration = Duration::from_millis(100);
+
 /// See the module doc.
 pub struct CappedListener {
     inner: TcpListener,
     slots: Arc<Semaphore>,
     open: Arc<AtomicU64>,
     send_buffer_bytes: Option<u32>,
+    registry: Arc<Registry>,
 }
 
 impl CappedListener {
-    /// `open` counts the connections currently open (for metrics).
-    pub fn new(inner: TcpListener, max_connections: usize, open: Arc<AtomicU64>) -> Self {
+    /// `open` counts the connections currently open (for metrics); `registry` holds the
+    /// per-address and crowding limits (its `max_connections` should be this one's).
+    pub fn new(
+        inner: TcpListener,
+        max_connections: usize,
+        open: Arc<AtomicU64>,
+        registry: Arc<Registry>,
+    ) -> Self {
         Self {
             inner,
             slots: Arc::new(Semaphore::new(max_connections.max(1))),
             open,
             send_buffer_bytes: None,
+            registry,
+        }
+    }
+
+    /// Waits for a free slot, closing idle connections as they qualify meanwhile.
+    async fn slot(&self) -> OwnedSemaphorePermit {
+        loop {
+            match tokio::time::timeout(MAKE_ROOM_EVERY, self.slots.clone().acquire_owned()).await {
+                Ok(Ok(slot)) => return slot,
+                // The semaphore is never closed; do not spin if it were.
+                Ok(Err(_)) => tokio::time::sleep(MAKE_ROOM_EVERY).await,
+                Err(_) => self.registry.make_room(),
+            }
         }
     }
 
@@ -54,6 +81,80 @@ pub struct CappedStream {
     stream: TcpStream,
     _slot: OwnedSemaphorePermit,
     open: Arc<AtomicU64>,
+    conn: Arc<ConnInfo>,
+    /// A JSON error response being written in place of hyper's empty one (see
+    /// [`json_for_hyper_error`]): the bytes, how many are written, and the length of the
+    /// head hyper asked to write (reported as written once all of these are).
+    rewrite: Option<(Vec<u8>, usize, usize)>,
+}
+
+/// hyper answers a request it cannot parse itself (400 bad request line or header, 414 URI
+/// too long, 431 headers too large) with an empty body, and has no hook to change that. Its
+/// answer is a bare head (no body, no `content-length` but 0) written on its own; every
+/// response of ours has a JSON body. So such a head is recognised here, on its way out, and
+/// replaced by the same status with a JSON body like every other error (issue #21, item 8).
+fn json_for_hyper_error(head: &[u8]) -> Option<Vec<u8>> {
+    const ERRORS: [(&[u8], &str); 3] = [
+        (
+            b"HTTP/1.1 400 Bad Request\r\n",
+            "malformed request: the request line or a header could not be parsed",
+        ),
+        (b"HTTP/1.1 414 URI Too Long\r\n", "request URI too long"),
+        (
+            b"HTTP/1.1 431 Request Header Fields Too Large\r\n",
+            "request headers too large (too many or too long)",
+        ),
+    ];
+    if head.len() > 1024 || !head.ends_with(b"\r\n\r\n") {
+        return None;
+    }
+    let (status, message) = ERRORS.iter().find(|(s, _)| head.starts_with(s))?;
+    let text = String::from_utf8_lossy(head).to_ascii_lowercase();
+    let empty = match text.find("content-length:") {
+        Some(i) => text[i + 15..].trim_start().starts_with("0\r\n"),
+        None => !text.contains("transfer-encoding"),
+    };
+    if !empty {
+        return None;
+    }
+    let body = serde_json::json!({ "error": message }).to_string();
+    let mut out = status.to_vec();
+    out.extend_from_slice(
+        format!(
+            "content-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+            body.len()
+        )
+        .as_bytes(),
+    );
+    Some(out)
+}
+
+impl CappedStream {
+    /// Writes the pending rewrite; `Ready(Ok(n))` with the length hyper asked for once done.
+    fn poll_rewrite(&mut self, cx: &mut Context<'_>) -> Poll<io::Result<usize>> {
+        loop {
+            let Some((bytes, done, asked)) = self.rewrite.as_mut() else {
+                return Poll::Ready(Ok(0));
+            };
+            if *done >= bytes.len() {
+                let asked = *asked;
+                self.rewrite = None;
+                return Poll::Ready(Ok(asked));
+            }
+            match Pin::new(&mut self.stream).poll_write(cx, &bytes[*done..]) {
+                Poll::Ready(Ok(0)) => return Poll::Ready(Err(io::ErrorKind::WriteZero.into())),
+                Poll::Ready(Ok(n)) => *done += n,
+                other => return other,
+            }
+        }
+    }
+}
+
+impl CappedStream {
+    /// Its entry in the registry (for the serving task and its requests).
+    pub fn conn(&self) -> &Arc<ConnInfo> {
+        &self.conn
+    }
 }
 
 impl Drop for CappedStream {
@@ -68,33 +169,35 @@ impl axum::serve::Listener for CappedListener {
 
     async fn accept(&mut self) -> (Self::Io, Self::Addr) {
         loop {
-            // The semaphore is never closed, so acquiring only waits.
-            let Ok(slot) = self.slots.clone().acquire_owned().await else {
-                tokio::time::sleep(Duration::from_millis(50)).await;
-                continue;
-            };
-            match self.inner.accept().await {
-                Ok((stream, addr)) => {
-                    let _ = stream.set_nodelay(true);
-                    if let Some(b) = self.send_buffer_bytes {
-                        if let Err(e) = cap_send_buffer(&stream, b) {
-                            tracing::debug!(error = %e, "cannot cap the send buffer");
-                        }
-                    }
-                    self.open.fetch_add(1, Ordering::Relaxed);
-                    let io = CappedStream {
-                        stream,
-                        _slot: slot,
-                        open: self.open.clone(),
-                    };
-                    return (io, addr);
-                }
+            let (stream, addr) = match self.inner.accept().await {
+                Ok(c) => c,
                 // Out of file descriptors and the like: wait a little instead of spinning.
                 Err(e) => {
                     tracing::debug!(error = %e, "accept failed");
                     tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                }
+            };
+            let conn = match self.registry.admit(addr.ip()) {
+                Admission::Admit(c) => c,
+                Admission::Refuse => continue,
+            };
+            let slot = self.slot().await;
+            let _ = stream.set_nodelay(true);
+            if let Some(b) = self.send_buffer_bytes {
+                if let Err(e) = cap_send_buffer(&stream, b) {
+                    tracing::debug!(error = %e, "cannot cap the send buffer");
                 }
             }
+            self.open.fetch_add(1, Ordering::Relaxed);
+            let io = CappedStream {
+                stream,
+                _slot: slot,
+                open: self.open.clone(),
+                conn,
+                rewrite: None,
+            };
+            return (io, addr);
         }
     }
 
@@ -119,7 +222,16 @@ impl AsyncWrite for CappedStream {
         cx: &mut Context<'_>,
         buf: &[u8],
     ) -> Poll<io::Result<usize>> {
-        Pin::new(&mut self.get_mut().stream).poll_write(cx, buf)
+        let this = self.get_mut();
+        if this.rewrite.is_none() {
+            if let Some(json) = json_for_hyper_error(buf) {
+                this.rewrite = Some((json, 0, buf.len()));
+            }
+        }
+        if this.rewrite.is_some() {
+            return this.poll_rewrite(cx);
+        }
+        Pin::new(&mut this.stream).poll_write(cx, buf)
     }
 
     fn poll_flush(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
@@ -135,10 +247,46 @@ impl AsyncWrite for CappedStream {
         cx: &mut Context<'_>,
         bufs: &[io::IoSlice<'_>],
     ) -> Poll<io::Result<usize>> {
-        Pin::new(&mut self.get_mut().stream).poll_write_vectored(cx, bufs)
+        let this = self.get_mut();
+        let first = bufs.iter().find(|b| !b.is_empty());
+        let only = bufs.iter().filter(|b| !b.is_empty()).count() == 1;
+        if this.rewrite.is_none() && only {
+            if let Some(json) = first.and_then(|b| json_for_hyper_error(b)) {
+                this.rewrite = Some((json, 0, first.map_or(0, |b| b.len())));
+            }
+        }
+        if this.rewrite.is_some() {
+            return this.poll_rewrite(cx);
+        }
+        Pin::new(&mut this.stream).poll_write_vectored(cx, bufs)
     }
 
     fn is_write_vectored(&self) -> bool {
         self.stream.is_write_vectored()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::json_for_hyper_error;
+
+    #[test]
+    fn only_hypers_bare_error_heads_are_rewritten() {
+        let bare =
+            b"HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\ndate: x\r\n\r\n";
+        let out = String::from_utf8(json_for_hyper_error(bare).unwrap()).unwrap();
+        assert!(out.starts_with("HTTP/1.1 431 "), "{out}");
+        let body = out.split_once("\r\n\r\n").unwrap().1;
+        let j: serde_json::Value = serde_json::from_str(body).unwrap();
+        assert!(j["error"].as_str().unwrap().contains("headers"));
+        assert!(out.contains(&format!("content-length: {}\r\n", body.len())));
+        assert!(json_for_hyper_error(b"HTTP/1.1 400 Bad Request\r\ndate: x\r\n\r\n").is_some());
+        // Ours (a JSON body) and other statuses pass untouched.
+        let ours = b"HTTP/1.1 400 Bad Request\r\ncontent-type: application/json\r\ncontent-length: 20\r\n\r\n";
+        assert!(json_for_hyper_error(ours).is_none());
+        assert!(json_for_hyper_error(b"HTTP/1.1 200 OK\r\ncontent-length: 0\r\n\r\n").is_none());
+        assert!(
+            json_for_hyper_error(b"HTTP/1.1 400 Bad Request\r\ncontent-length: 0\r\n").is_none()
+        );
     }
 }

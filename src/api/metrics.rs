@@ -463,6 +463,11 @@ fn store_metrics(o: &mut Out, s: &crate::store::StoreStats) {
             s.dropped_transitions,
         ),
         (
+            "dispwatch_store_backlog_dropped_transitions_total",
+            "Alarm transitions dropped from a full backlog while the disk failed.",
+            s.dropped_backlog_transitions,
+        ),
+        (
             "dispwatch_store_write_errors_total",
             "Failed opens, commits and retention steps.",
             s.write_errors,

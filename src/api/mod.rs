@@ -10,6 +10,7 @@
 
 mod auth;
 mod cors;
+mod crowd;
 mod dashboard;
 mod error;
 mod guard;
@@ -251,6 +252,30 @@ async fn body_limit(req: Request, next: Next) -> Response {
     }
 }
 
+/// Time an evicted connection has to finish a request that began as it was chosen.
+const EVICT_GRACE: Duration = Duration::from_secs(1);
+
+/// A connection taken from the reserve (see `crowd`) serves health and requests with the
+/// token only; anything else gets 503 and the connection is closed.
+async fn reserve(State(state): State<ApiState>, req: Request, next: Next) -> Response {
+    let reserved = req
+        .extensions()
+        .get::<Arc<crowd::ConnInfo>>()
+        .is_some_and(|c| c.reserved);
+    if reserved && !auth::open_path(req.uri().path()) && !auth::authenticated(&state, &req) {
+        let mut r = ApiError::unavailable(
+            "the server is near its connection limit: only health and requests with the token are served now, try again later",
+        )
+        .into_response();
+        r.headers_mut().insert(
+            axum::http::header::CONNECTION,
+            axum::http::HeaderValue::from_static("close"),
+        );
+        return r;
+    }
+    next.run(req).await
+}
+
 /// The whole API.
 pub fn app(state: ApiState) -> Router {
     Router::new()
@@ -268,6 +293,7 @@ pub fn app(state: ApiState) -> Router {
         .fallback(error::not_found)
         .method_not_allowed_fallback(error::method_not_allowed)
         .layer(from_fn_with_state(state.clone(), auth::require))
+        .layer(from_fn_with_state(state.clone(), reserve))
         .layer(from_fn_with_state(state.clone(), request_timeout))
         .layer(from_fn_with_state(state.clone(), cors::cors))
         .layer(DefaultBodyLimit::max(BODY_LIMIT_BYTES))
@@ -292,10 +318,18 @@ pub async fn serve(
     use hyper_util::rt::{TokioIo, TokioTimer};
     use hyper_util::service::TowerToHyperService;
 
+    let server = state.server();
+    let registry = crowd::Registry::new(crowd::CrowdLimits {
+        max_connections: server.max_connections,
+        per_client: server.max_connections_per_client,
+        reserve: server.reserve_connections,
+        crowded_idle: Duration::from_secs_f64(server.crowded_idle_s),
+    });
     let mut capped = CappedListener::new(
         listener,
-        state.server().max_connections,
+        server.max_connections,
         state.connections().clone(),
+        registry,
     )
     .with_send_buffer(state.server().send_buffer_bytes);
     let header_timeout = Duration::from_secs_f64(state.server().header_read_timeout_s);
@@ -309,10 +343,24 @@ pub async fn serve(
             c = capped.accept() => c,
             () = &mut shutdown => break,
         };
-        let svc = TowerToHyperService::new(router.clone());
+        let info = io.conn().clone();
+        let inner = TowerToHyperService::new(router.clone());
+        let for_requests = info.clone();
+        // Each request knows its connection (the reserve check) and marks it busy.
+        let svc = hyper::service::service_fn(move |mut req: Request<hyper::body::Incoming>| {
+            req.extensions_mut().insert(for_requests.clone());
+            let busy = for_requests.begin();
+            let fut = hyper::service::Service::call(&inner, req);
+            async move {
+                let r = fut.await;
+                drop(busy);
+                r
+            }
+        });
         let mut stop = stop_rx.clone();
         let done = done_rx.clone();
         tokio::spawn(async move {
+            info.started();
             let mut builder = hyper::server::conn::http1::Builder::new();
             builder
                 .timer(TokioTimer::new())
@@ -335,7 +383,13 @@ pub async fn serve(
                     conn.as_mut().graceful_shutdown();
                     let _ = conn.as_mut().await;
                 }
+                // Closed to make room (idle): a request that began meanwhile gets a moment.
+                () = info.evict.notified() => {
+                    conn.as_mut().graceful_shutdown();
+                    let _ = tokio::time::timeout(EVICT_GRACE, conn.as_mut()).await;
+                }
             }
+            info.finished();
             drop(done);
         });
     }

@@ -21,6 +21,16 @@ pub struct ServerSection {
     pub token_file: Option<PathBuf>,
     /// Open HTTP connections at most (1 to 65536); more wait to be accepted.
     pub max_connections: usize,
+    /// Open connections per client IP address at most (1 to 65536); a new one beyond it
+    /// closes that address's connection idle the longest, or is refused.
+    pub max_connections_per_client: usize,
+    /// Connections kept for `/api/v1/health` and requests with the token (0 to 4096, at most
+    /// an eighth of `max_connections`): once only these are left, new connections serve
+    /// nothing else (503).
+    pub reserve_connections: usize,
+    /// Near the connection cap, a connection idle this long (no request yet, or keep-alive
+    /// between requests) is closed to make room for a new one, s (0.05 to 3600).
+    pub crowded_idle_s: f64,
     /// WebSocket stream clients at most (1 to 4096); more get 503.
     pub max_ws_clients: usize,
     /// Time a request may take before it gets 503, s (WebSocket streams are not bound by it).
@@ -51,6 +61,9 @@ impl Default for ServerSection {
             token: None,
             token_file: None,
             max_connections: 256,
+            max_connections_per_client: 64,
+            reserve_connections: 16,
+            crowded_idle_s: 1.0,
             max_ws_clients: 32,
             request_timeout_s: 10.0,
             header_read_timeout_s: 10.0,
@@ -118,6 +131,27 @@ impl ServerSection {
             1.0,
             65536.0,
             " connections",
+        )?;
+        range(
+            "server.max_connections_per_client",
+            self.max_connections_per_client as f64,
+            1.0,
+            65536.0,
+            " connections",
+        )?;
+        range(
+            "server.reserve_connections",
+            self.reserve_connections as f64,
+            0.0,
+            4096.0,
+            " connections",
+        )?;
+        range(
+            "server.crowded_idle_s",
+            self.crowded_idle_s,
+            0.05,
+            3600.0,
+            " s",
         )?;
         range(
             "server.max_ws_clients",

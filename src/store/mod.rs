@@ -85,6 +85,8 @@ pub struct StoreOptions {
     pub channel_capacity: usize,
     /// Samples kept in memory while the disk fails (oldest dropped first beyond).
     pub backlog_max_samples: usize,
+    /// Alarm transitions kept in memory while the disk fails (oldest dropped first beyond).
+    pub backlog_max_transitions: usize,
     /// Retry period of a failed disk.
     pub retry: Duration,
     /// Period of retention steps.
@@ -112,6 +114,7 @@ impl StoreOptions {
             batch_max_samples: s.batch_max_samples,
             channel_capacity: s.channel_capacity,
             backlog_max_samples: s.backlog_max_samples,
+            backlog_max_transitions: s.backlog_max_transitions,
             retry: Duration::from_secs_f64(s.retry_s),
             retention_every: Duration::from_secs(1),
             policy: retention::Policy {
@@ -135,6 +138,7 @@ struct Counters {
     dropped_channel_batches: AtomicU64,
     dropped_backlog_samples: AtomicU64,
     dropped_transitions: AtomicU64,
+    dropped_backlog_transitions: AtomicU64,
     write_errors: AtomicU64,
     minutes_rolled: AtomicU64,
     raw_deleted: AtomicU64,
@@ -216,6 +220,8 @@ pub struct StoreStats {
     /// Samples dropped from a full backlog (oldest first).
     pub dropped_backlog_samples: u64,
     pub dropped_transitions: u64,
+    /// Transitions dropped from a full backlog (oldest first) while the disk failed.
+    pub dropped_backlog_transitions: u64,
     /// Failed opens, commits and retention steps.
     pub write_errors: u64,
     pub minutes_rolled_up: u64,
@@ -266,6 +272,7 @@ pub fn start(opts: StoreOptions) -> Result<StoreHandle, StoreError> {
             batch: opts.batch,
             batch_max_samples: opts.batch_max_samples.max(1),
             backlog_max_samples: opts.backlog_max_samples.max(1),
+            backlog_max_transitions: opts.backlog_max_transitions.max(1),
             retry: opts.retry,
             retention_every: opts.retention_every,
             policy: opts.policy,
@@ -439,6 +446,7 @@ impl StoreHandle {
             dropped_channel_batches: c.dropped_channel_batches.load(Relaxed),
             dropped_backlog_samples: c.dropped_backlog_samples.load(Relaxed),
             dropped_transitions: c.dropped_transitions.load(Relaxed),
+            dropped_backlog_transitions: c.dropped_backlog_transitions.load(Relaxed),
             write_errors: c.write_errors.load(Relaxed),
             minutes_rolled_up: c.minutes_rolled.load(Relaxed),
             raw_samples_deleted: c.raw_deleted.load(Relaxed),

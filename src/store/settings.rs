@@ -31,6 +31,11 @@ pub struct StorageSection {
     /// Samples kept in memory while the disk is full or failing (about 200 bytes each);
     /// beyond, the oldest are dropped and counted.
     pub backlog_max_samples: usize,
+    /// Alarm transitions kept in memory while the disk is full or failing (10 to
+    /// 10_000_000, about 300 bytes each); beyond, the oldest are dropped and counted
+    /// (`dispwatch_store_backlog_dropped_transitions_total`). The outbox, not the store, is
+    /// what delivers them: this is the history's copy.
+    pub backlog_max_transitions: usize,
     /// A failing disk is tried again this often, s.
     pub retry_s: f64,
     /// SQLite page cache per connection (writer, reader), KiB (64 to 1048576). The cache
@@ -49,6 +54,7 @@ impl Default for StorageSection {
             batch_max_samples: 1000,
             channel_capacity: 4096,
             backlog_max_samples: 500_000,
+            backlog_max_transitions: 10_000,
             retry_s: 5.0,
             cache_kib: 2048,
         }
@@ -117,6 +123,13 @@ impl StorageSection {
             1.0,
             1_048_576.0,
             " batches",
+        )?;
+        range(
+            "storage.backlog_max_transitions",
+            self.backlog_max_transitions as f64,
+            10.0,
+            10_000_000.0,
+            " transitions",
         )?;
         range(
             "storage.backlog_max_samples",

@@ -383,3 +383,62 @@ fn a_folder_that_cannot_be_created_is_degraded_not_fatal() {
     );
     assert!(store.close(Duration::from_secs(10)));
 }
+
+#[test]
+fn transitions_waiting_for_a_full_disk_are_bounded_and_the_drops_counted() {
+    use crate::alarm::{Level, Phase, Transition};
+    let dir = tempfile::tempdir().unwrap();
+    let mut o = options(dir.path());
+    o.retry = Duration::from_millis(20);
+    o.backlog_max_transitions = 10;
+    let store = start(o).unwrap();
+    store.record_batch(batch(0, T0, &[(0.0, Status::Ok)]));
+    assert!(store.flush_blocking(Duration::from_secs(10)));
+    let pages: u64 = {
+        let c = schema::open_ro(&dir.path().join(HISTORY_FILE)).unwrap();
+        count(&c, "PRAGMA page_count") as u64
+    };
+    store.set_page_limit(Some(pages));
+    let mut f = 1;
+    wait_until("degraded", || {
+        for _ in 0..200 {
+            store.record_batch(batch(f, T0 + f as i64, &[(f as f64, Status::Ok); 3]));
+            f += 1;
+        }
+        store.flush_blocking(Duration::from_secs(10));
+        store.state() == StoreState::Degraded
+    });
+    for i in 0..50 {
+        store.record_transition(&Transition {
+            target: "a".into(),
+            rule: "deflection".into(),
+            kind: "abs".into(),
+            level: Level::Alarm,
+            phase: Phase::Firing,
+            value: 2.5,
+            threshold: 2.0,
+            unit: "mm".into(),
+            since_ms: T0,
+            at_ms: T0 + i,
+            fingerprint: "fp".into(),
+            idempotency_key: format!("k{i}"),
+            unit_name: "u".into(),
+        });
+    }
+    store.flush_blocking(Duration::from_secs(10));
+    assert_eq!(store.stats().dropped_backlog_transitions, 40);
+    store.set_page_limit(None);
+    wait_until("recovered", || {
+        store.flush_blocking(Duration::from_secs(10));
+        store.state() == StoreState::Ok && store.stats().backlog_samples == 0
+    });
+    let s = store.stats();
+    assert_eq!(
+        (s.transitions_written, s.dropped_backlog_transitions),
+        (10, 40)
+    );
+    let t = store.transitions(i64::MIN, i64::MAX, 100).unwrap();
+    let keys: Vec<&str> = t.iter().map(|t| t.idempotency_key.as_str()).collect();
+    assert_eq!(keys.first(), Some(&"k49"), "the newest are kept: {keys:?}");
+    assert_eq!(keys.last(), Some(&"k40"), "{keys:?}");
+}

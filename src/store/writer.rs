@@ -43,6 +43,7 @@ pub(crate) struct WriterConfig {
     pub batch: Duration,
     pub batch_max_samples: usize,
     pub backlog_max_samples: usize,
+    pub backlog_max_transitions: usize,
     pub retry: Duration,
     pub retention_every: Duration,
     pub policy: Policy,
@@ -113,7 +114,7 @@ impl Writer {
                         deadline = Instant::now() + self.cfg.batch;
                     }
                 }
-                Ok(Msg::Transition(t)) => self.transitions.push(*t),
+                Ok(Msg::Transition(t)) => self.push_transition(*t),
                 Ok(Msg::Flush(done)) => {
                     self.commit();
                     let _ = done.send(());
@@ -152,6 +153,21 @@ impl Writer {
         } else {
             0
         }
+    }
+
+    /// Keeps at most `backlog_max_transitions` waiting (the writer cannot commit while the
+    /// disk fails): the oldest go first, counted.
+    fn push_transition(&mut self, t: Transition) {
+        let max = self.cfg.backlog_max_transitions.max(1);
+        if self.transitions.len() >= max {
+            let n = self.transitions.len() + 1 - max;
+            self.transitions.drain(..n);
+            self.shared
+                .stats
+                .dropped_backlog_transitions
+                .fetch_add(n as u64, Relaxed);
+        }
+        self.transitions.push(t);
     }
 
     fn trim_backlog(&mut self) {
