@@ -315,6 +315,8 @@ async fn two_hundred_stream_clients_with_one_stalled() {
         scene(20.0)
             .set("server", "max_ws_clients", 256)
             .set("server", "max_connections", 512)
+            // 200 clients from one address (127.0.0.1): above the per-address default of 64.
+            .set("server", "max_connections_per_client", 512)
             .set("server", "ws_max_behind_s", 1.0)
             .set("server", "send_buffer_bytes", 4096),
     ))

@@ -54,7 +54,7 @@ impl HostNames {
             return true;
         }
         let host = host.trim_end_matches('.').to_ascii_lowercase();
-        self.names.iter().any(|n| *n == host)
+        self.names.contains(&host)
     }
 }
 
