@@ -146,6 +146,19 @@ pub(crate) fn render(state: &ApiState) -> String {
         "HTTP connections open.",
         state.connections().load(Relaxed) as f64,
     );
+    let (evicted, refused) = state.crowd_counts();
+    o.one(
+        "dispwatch_http_connections_evicted_total",
+        "counter",
+        "Idle HTTP connections closed to make room near the connection cap.",
+        evicted as f64,
+    );
+    o.one(
+        "dispwatch_http_connections_refused_total",
+        "counter",
+        "HTTP connections refused at once: their client address was at its cap.",
+        refused as f64,
+    );
     alarm_series(&mut o, state);
     if let Some(m) = state.mqtt() {
         mqtt_series(&mut o, m);

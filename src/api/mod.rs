@@ -90,6 +90,8 @@ struct Shared {
     ws_slots: Arc<Semaphore>,
     stream: StreamStats,
     connections: Arc<AtomicU64>,
+    /// Who holds the connection slots (see `crowd`), shared with [`serve`].
+    crowd: Arc<crowd::Registry>,
     stop: watch::Sender<bool>,
     /// The MQTT output's counters, when `[mqtt]` is configured (set once at start).
     mqtt: std::sync::OnceLock<crate::mqtt::MqttHandle>,
@@ -125,6 +127,13 @@ impl ApiState {
                 ws_slots: Arc::new(Semaphore::new(server.max_ws_clients.max(1))),
                 stream: StreamStats::default(),
                 connections: Arc::new(AtomicU64::new(0)),
+                crowd: crowd::Registry::new(crowd::CrowdLimits {
+                    max_connections: server.max_connections,
+                    per_client: server.max_connections_per_client,
+                    reserve: server.reserve_connections,
+                    crowded_idle: Duration::try_from_secs_f64(server.crowded_idle_s)
+                        .unwrap_or(Duration::from_secs(1)),
+                }),
                 stop: watch::channel(false).0,
                 mqtt: std::sync::OnceLock::new(),
                 alarms: std::sync::OnceLock::new(),
@@ -218,6 +227,13 @@ impl ApiState {
 
     pub(crate) fn mqtt(&self) -> Option<&crate::mqtt::MqttHandle> {
         self.inner.mqtt.get()
+    }
+
+    /// Connections closed to make room, and refused (per-address cap), since start.
+    pub(crate) fn crowd_counts(&self) -> (u64, u64) {
+        use std::sync::atomic::Ordering::Relaxed;
+        let c = &self.inner.crowd;
+        (c.evicted.load(Relaxed), c.refused.load(Relaxed))
     }
 
     /// Open HTTP connections (kept by [`CappedListener`]).
@@ -318,18 +334,11 @@ pub async fn serve(
     use hyper_util::rt::{TokioIo, TokioTimer};
     use hyper_util::service::TowerToHyperService;
 
-    let server = state.server();
-    let registry = crowd::Registry::new(crowd::CrowdLimits {
-        max_connections: server.max_connections,
-        per_client: server.max_connections_per_client,
-        reserve: server.reserve_connections,
-        crowded_idle: Duration::from_secs_f64(server.crowded_idle_s),
-    });
     let mut capped = CappedListener::new(
         listener,
-        server.max_connections,
+        state.server().max_connections,
         state.connections().clone(),
-        registry,
+        state.inner.crowd.clone(),
     )
     .with_send_buffer(state.server().send_buffer_bytes);
     let header_timeout = Duration::from_secs_f64(state.server().header_read_timeout_s);
