@@ -228,4 +228,23 @@ mod tests {
         };
         assert_eq!(zero.check().unwrap_err().key, "server.max_connections");
     }
+
+    #[test]
+    fn allowed_hosts_are_bare_names_or_a_lone_star() {
+        let with = |h: &[&str]| ServerSection {
+            allowed_hosts: h.iter().map(|s| s.to_string()).collect(),
+            ..Default::default()
+        };
+        assert!(with(&["unit-7.site.example", "*"]).check().is_ok());
+        for bad in ["http://a", "a:8080", "", "*.example", "a b"] {
+            let e = with(&[bad]).check().unwrap_err();
+            assert_eq!(e.key, "server.allowed_hosts", "{bad}");
+            assert!(e.message.contains("host name"), "{e}");
+        }
+        let idle = ServerSection {
+            crowded_idle_s: 0.0,
+            ..Default::default()
+        };
+        assert_eq!(idle.check().unwrap_err().key, "server.crowded_idle_s");
+    }
 }
