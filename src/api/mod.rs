@@ -5,12 +5,15 @@
 //! `/api/v1/openapi.json` (a test checks both agree). Limits: request timeout, body limit
 //! (413), header read timeout and a cap on connections ([`serve`]), and a cap on stream
 //! clients; an optional bearer token guards
-//! every endpoint but health; CORS is off unless `[server] cors_origins` lists origins.
+//! every endpoint but health; CORS is off unless `[server] cors_origins` lists origins;
+//! `Host` and, on WebSocket upgrades and writes, `Origin` are checked first (`guard`).
 
 mod auth;
 mod cors;
+mod crowd;
 mod dashboard;
 mod error;
+mod guard;
 mod health;
 pub mod history;
 mod listener;
@@ -83,9 +86,12 @@ struct Shared {
     started: Instant,
     token: Option<Secret>,
     server: ServerSection,
+    host_names: guard::HostNames,
     ws_slots: Arc<Semaphore>,
     stream: StreamStats,
     connections: Arc<AtomicU64>,
+    /// Who holds the connection slots (see `crowd`), shared with [`serve`].
+    crowd: Arc<crowd::Registry>,
     stop: watch::Sender<bool>,
     /// The MQTT output's counters, when `[mqtt]` is configured (set once at start).
     mqtt: std::sync::OnceLock<crate::mqtt::MqttHandle>,
@@ -117,9 +123,17 @@ impl ApiState {
                 started: Instant::now(),
                 token,
                 server: server.clone(),
+                host_names: guard::HostNames::new(&server.allowed_hosts),
                 ws_slots: Arc::new(Semaphore::new(server.max_ws_clients.max(1))),
                 stream: StreamStats::default(),
                 connections: Arc::new(AtomicU64::new(0)),
+                crowd: crowd::Registry::new(crowd::CrowdLimits {
+                    max_connections: server.max_connections,
+                    per_client: server.max_connections_per_client,
+                    reserve: server.reserve_connections,
+                    crowded_idle: Duration::try_from_secs_f64(server.crowded_idle_s)
+                        .unwrap_or(Duration::from_secs(1)),
+                }),
                 stop: watch::channel(false).0,
                 mqtt: std::sync::OnceLock::new(),
                 alarms: std::sync::OnceLock::new(),
@@ -186,6 +200,10 @@ impl ApiState {
         &self.inner.server
     }
 
+    pub(crate) fn host_names(&self) -> &guard::HostNames {
+        &self.inner.host_names
+    }
+
     pub(crate) fn stream_stats(&self) -> &StreamStats {
         &self.inner.stream
     }
@@ -209,6 +227,13 @@ impl ApiState {
 
     pub(crate) fn mqtt(&self) -> Option<&crate::mqtt::MqttHandle> {
         self.inner.mqtt.get()
+    }
+
+    /// Connections closed to make room, and refused (per-address cap), since start.
+    pub(crate) fn crowd_counts(&self) -> (u64, u64) {
+        use std::sync::atomic::Ordering::Relaxed;
+        let c = &self.inner.crowd;
+        (c.evicted.load(Relaxed), c.refused.load(Relaxed))
     }
 
     /// Open HTTP connections (kept by [`CappedListener`]).
@@ -243,6 +268,30 @@ async fn body_limit(req: Request, next: Next) -> Response {
     }
 }
 
+/// Time an evicted connection has to finish a request that began as it was chosen.
+const EVICT_GRACE: Duration = Duration::from_secs(1);
+
+/// A connection taken from the reserve (see `crowd`) serves health and requests with the
+/// token only; anything else gets 503 and the connection is closed.
+async fn reserve(State(state): State<ApiState>, req: Request, next: Next) -> Response {
+    let reserved = req
+        .extensions()
+        .get::<Arc<crowd::ConnInfo>>()
+        .is_some_and(|c| c.reserved);
+    if reserved && !auth::open_path(req.uri().path()) && !auth::authenticated(&state, &req) {
+        let mut r = ApiError::unavailable(
+            "the server is near its connection limit: only health and requests with the token are served now, try again later",
+        )
+        .into_response();
+        r.headers_mut().insert(
+            axum::http::header::CONNECTION,
+            axum::http::HeaderValue::from_static("close"),
+        );
+        return r;
+    }
+    next.run(req).await
+}
+
 /// The whole API.
 pub fn app(state: ApiState) -> Router {
     Router::new()
@@ -260,10 +309,12 @@ pub fn app(state: ApiState) -> Router {
         .fallback(error::not_found)
         .method_not_allowed_fallback(error::method_not_allowed)
         .layer(from_fn_with_state(state.clone(), auth::require))
+        .layer(from_fn_with_state(state.clone(), reserve))
         .layer(from_fn_with_state(state.clone(), request_timeout))
         .layer(from_fn_with_state(state.clone(), cors::cors))
         .layer(DefaultBodyLimit::max(BODY_LIMIT_BYTES))
         .layer(axum::middleware::from_fn(body_limit))
+        .layer(from_fn_with_state(state.clone(), guard::guard))
         .with_state(state)
 }
 
@@ -287,6 +338,7 @@ pub async fn serve(
         listener,
         state.server().max_connections,
         state.connections().clone(),
+        state.inner.crowd.clone(),
     )
     .with_send_buffer(state.server().send_buffer_bytes);
     let header_timeout = Duration::from_secs_f64(state.server().header_read_timeout_s);
@@ -300,10 +352,24 @@ pub async fn serve(
             c = capped.accept() => c,
             () = &mut shutdown => break,
         };
-        let svc = TowerToHyperService::new(router.clone());
+        let info = io.conn().clone();
+        let inner = TowerToHyperService::new(router.clone());
+        let for_requests = info.clone();
+        // Each request knows its connection (the reserve check) and marks it busy.
+        let svc = hyper::service::service_fn(move |mut req: Request<hyper::body::Incoming>| {
+            req.extensions_mut().insert(for_requests.clone());
+            let busy = for_requests.begin();
+            let fut = hyper::service::Service::call(&inner, req);
+            async move {
+                let r = fut.await;
+                drop(busy);
+                r
+            }
+        });
         let mut stop = stop_rx.clone();
         let done = done_rx.clone();
         tokio::spawn(async move {
+            info.started();
             let mut builder = hyper::server::conn::http1::Builder::new();
             builder
                 .timer(TokioTimer::new())
@@ -326,7 +392,13 @@ pub async fn serve(
                     conn.as_mut().graceful_shutdown();
                     let _ = conn.as_mut().await;
                 }
+                // Closed to make room (idle): a request that began meanwhile gets a moment.
+                () = info.evict.notified() => {
+                    conn.as_mut().graceful_shutdown();
+                    let _ = tokio::time::timeout(EVICT_GRACE, conn.as_mut()).await;
+                }
             }
+            info.finished();
             drop(done);
         });
     }

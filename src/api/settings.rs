@@ -21,6 +21,16 @@ pub struct ServerSection {
     pub token_file: Option<PathBuf>,
     /// Open HTTP connections at most (1 to 65536); more wait to be accepted.
     pub max_connections: usize,
+    /// Open connections per client IP address at most (1 to 65536); a new one beyond it
+    /// closes that address's connection idle the longest, or is refused.
+    pub max_connections_per_client: usize,
+    /// Connections kept for `/api/v1/health` and requests with the token (0 to 4096, at most
+    /// an eighth of `max_connections`): once only these are left, new connections serve
+    /// nothing else (503).
+    pub reserve_connections: usize,
+    /// Near the connection cap, a connection idle this long (no request yet, or keep-alive
+    /// between requests) is closed to make room for a new one, s (0.05 to 3600).
+    pub crowded_idle_s: f64,
     /// WebSocket stream clients at most (1 to 4096); more get 503.
     pub max_ws_clients: usize,
     /// Time a request may take before it gets 503, s (WebSocket streams are not bound by it).
@@ -33,8 +43,12 @@ pub struct ServerSection {
     /// Kernel send buffer per connection, bytes (4096 to 16777216): what a client that stops
     /// reading can hide before it counts as behind.
     pub send_buffer_bytes: u32,
-    /// Origins allowed by CORS (`https://host:port`, or `*`); empty = CORS off.
+    /// Origins allowed by CORS (`https://host:port`, or `*`); empty = CORS off. Also the
+    /// foreign origins allowed to open the WebSocket stream.
     pub cors_origins: Vec<String>,
+    /// Names the `Host` header may carry besides IP addresses, `localhost` and this
+    /// machine's hostname (e.g. a DNS name of the unit); `["*"]` = any (check off).
+    pub allowed_hosts: Vec<String>,
     /// Samples kept per target in the API's in-memory history window (100 to 10_000_000;
     /// about 56 bytes each): 36000 is 20 min at 30 fps.
     pub history_samples: usize,
@@ -47,12 +61,16 @@ impl Default for ServerSection {
             token: None,
             token_file: None,
             max_connections: 256,
+            max_connections_per_client: 64,
+            reserve_connections: 16,
+            crowded_idle_s: 1.0,
             max_ws_clients: 32,
             request_timeout_s: 10.0,
             header_read_timeout_s: 10.0,
             ws_max_behind_s: 5.0,
             send_buffer_bytes: 128 * 1024,
             cors_origins: Vec::new(),
+            allowed_hosts: Vec::new(),
             history_samples: 36_000,
         }
     }
@@ -99,12 +117,41 @@ impl ServerSection {
         {
             return Err(Problem::new("server.token", "expected a non-empty token"));
         }
+        if let Some(bad) = self.allowed_hosts.iter().find(|h| {
+            h.trim().is_empty() || h.contains(['/', ':', ' ']) || (h.contains('*') && *h != "*")
+        }) {
+            return Err(Problem::new(
+                "server.allowed_hosts",
+                format!("'{bad}': expected a host name without scheme or port (e.g. \"unit-7.site.example\"), or \"*\" for any"),
+            ));
+        }
         range(
             "server.max_connections",
             self.max_connections as f64,
             1.0,
             65536.0,
             " connections",
+        )?;
+        range(
+            "server.max_connections_per_client",
+            self.max_connections_per_client as f64,
+            1.0,
+            65536.0,
+            " connections",
+        )?;
+        range(
+            "server.reserve_connections",
+            self.reserve_connections as f64,
+            0.0,
+            4096.0,
+            " connections",
+        )?;
+        range(
+            "server.crowded_idle_s",
+            self.crowded_idle_s,
+            0.05,
+            3600.0,
+            " s",
         )?;
         range(
             "server.max_ws_clients",
@@ -180,5 +227,24 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(zero.check().unwrap_err().key, "server.max_connections");
+    }
+
+    #[test]
+    fn allowed_hosts_are_bare_names_or_a_lone_star() {
+        let with = |h: &[&str]| ServerSection {
+            allowed_hosts: h.iter().map(|s| s.to_string()).collect(),
+            ..Default::default()
+        };
+        assert!(with(&["unit-7.site.example", "*"]).check().is_ok());
+        for bad in ["http://a", "a:8080", "", "*.example", "a b"] {
+            let e = with(&[bad]).check().unwrap_err();
+            assert_eq!(e.key, "server.allowed_hosts", "{bad}");
+            assert!(e.message.contains("host name"), "{e}");
+        }
+        let idle = ServerSection {
+            crowded_idle_s: 0.0,
+            ..Default::default()
+        };
+        assert_eq!(idle.check().unwrap_err().key, "server.crowded_idle_s");
     }
 }
