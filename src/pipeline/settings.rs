@@ -4,9 +4,12 @@
 //! exactly what the pipeline reads, so it never sees the whole config (`config` builds one
 //! from a checked file).
 
+use std::path::PathBuf;
+
 use serde::Deserialize;
 
 use super::priority::MAX_REALTIME_PRIORITY;
+use crate::calib::{Calibration, Distortion, Plane, Scale};
 use crate::capture::settings::SourceConfig;
 use crate::section::{range, Checked, Problem};
 use crate::track::{Roi, TrackError, TrackParams};
@@ -244,9 +247,18 @@ impl TrackerSection {
     }
 }
 
-/// `[scale]`: pixel to millimetre factors (SF = Z/f = D/d, from the calibration).
+/// `[scale]`: pixels to millimetres. Either the factors (SF = Z/f = D/d) with, optionally, the
+/// lens model and the structure's plane exactly as `dispwatch calibrate --out` writes them (its
+/// `[distortion]` and `[plane]` tables become `[scale.distortion]` and `[scale.plane]`), or
+/// `calibration_file = "camera.toml"`, that file itself. Either way the daemon converts a
+/// target's displacement as `analyze --calibration` does: at the centre of the target's
+/// region, undistorted, then scaled (or mapped onto the plane).
+///
+/// The file is read when the config is parsed (so `check-config` reports a missing or wrong
+/// file with the `scale` line, and a reload reads it again); a relative path is taken from the
+/// daemon's working directory.
 #[derive(Clone, Debug, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "RawScaleSection")]
 pub struct ScaleSection {
     /// Both axes, mm/px (when the per-axis keys are not given).
     pub mm_per_px: Option<f64>,
@@ -254,14 +266,93 @@ pub struct ScaleSection {
     pub mm_per_px_x: Option<f64>,
     /// Vertical, mm/px.
     pub mm_per_px_y: Option<f64>,
+    /// Lens model (OpenCV Brown–Conrady), applied to tracked points before the scale.
+    pub distortion: Option<Distortion>,
+    /// The structure's plane: displacements are measured on it at each target's place.
+    pub plane: Option<Plane>,
+    /// Where the calibration came from, when `calibration_file` was given.
+    pub calibration_file: Option<PathBuf>,
+    /// The parsed `calibration_file` (set by parsing; the inline keys are then absent).
+    pub file_calibration: Option<Calibration>,
+}
+
+/// `[scale]` as written; [`ScaleSection`] is it checked for combinations and with
+/// `calibration_file` read.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScaleSection {
+    mm_per_px: Option<f64>,
+    mm_per_px_x: Option<f64>,
+    mm_per_px_y: Option<f64>,
+    distortion: Option<Distortion>,
+    plane: Option<Plane>,
+    calibration_file: Option<PathBuf>,
+}
+
+impl TryFrom<RawScaleSection> for ScaleSection {
+    type Error = String;
+    fn try_from(r: RawScaleSection) -> Result<Self, String> {
+        let inline = r.mm_per_px.is_some()
+            || r.mm_per_px_x.is_some()
+            || r.mm_per_px_y.is_some()
+            || r.distortion.is_some()
+            || r.plane.is_some();
+        let mut section = ScaleSection {
+            mm_per_px: r.mm_per_px,
+            mm_per_px_x: r.mm_per_px_x,
+            mm_per_px_y: r.mm_per_px_y,
+            distortion: r.distortion,
+            plane: r.plane,
+            calibration_file: None,
+            file_calibration: None,
+        };
+        if let Some(path) = r.calibration_file {
+            if inline {
+                return Err(format!(
+                    "calibration_file = \"{}\" is given together with inline keys (mm_per_px*, distortion, plane), expected one or the other",
+                    path.display()
+                ));
+            }
+            let c = Calibration::load_toml(&path).map_err(|e| format!("calibration_file: {e}"))?;
+            section.calibration_file = Some(path);
+            section.file_calibration = Some(c);
+        } else if (section.distortion.is_some() || section.plane.is_some())
+            && section.factors().is_none()
+        {
+            return Err(
+                "[scale.distortion] or [scale.plane] needs the factors too: mm_per_px (or mm_per_px_x and mm_per_px_y), as calibrate writes them"
+                    .to_string(),
+            );
+        }
+        Ok(section)
+    }
 }
 
 impl ScaleSection {
     /// `(x, y)` mm/px, or `None` when no scale is configured (samples then carry px only).
+    /// With a `[scale.plane]` this is the local scale where the board was.
     pub fn factors(&self) -> Option<(f64, f64)> {
+        if let Some(c) = &self.file_calibration {
+            return Some((c.scale.mm_per_px_x, c.scale.mm_per_px_y));
+        }
         let x = self.mm_per_px_x.or(self.mm_per_px)?;
         let y = self.mm_per_px_y.or(self.mm_per_px)?;
         Some((x, y))
+    }
+
+    /// The whole conversion (scale, lens, plane), or `None` without a scale. `None` also for
+    /// factors that [`ScaleSection::check`] refuses.
+    pub fn calibration(&self) -> Option<Calibration> {
+        if let Some(c) = self.file_calibration {
+            return Some(c);
+        }
+        let (x, y) = self.factors()?;
+        let scale = Scale::new(x, y).ok()?;
+        Some(Calibration {
+            scale,
+            distortion: self.distortion,
+            plane: self.plane,
+        })
     }
 
     /// Every factor given is a positive, finite mm/px.

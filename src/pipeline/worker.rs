@@ -27,7 +27,8 @@ pub(crate) struct TrackSetup {
     pub rois: Vec<Roi>,
     pub reference: Option<Roi>,
     pub params: TrackParams,
-    pub scale: Option<(f64, f64)>,
+    /// `[scale]` as `analyze --calibration` applies it (scale, lens, plane).
+    pub calibration: Option<crate::calib::Calibration>,
     pub reselect_after_lost_frames: u32,
 }
 
@@ -42,7 +43,7 @@ impl TrackSetup {
             rois: cfg.targets.iter().map(|t| t.roi()).collect(),
             reference: cfg.reference(),
             params: cfg.track_params(),
-            scale: cfg.scale.factors(),
+            calibration: cfg.scale.calibration(),
             reselect_after_lost_frames: cfg.pipeline.reselect_after_lost_frames,
         }
     }
@@ -278,8 +279,13 @@ impl Worker {
                 st.lost_run = 0;
                 st.last_good = (dx, dy);
             }
-            let (dx_mm, dy_mm) = match self.setup.scale {
-                Some((sx, sy)) => (Some(dx * sx), Some(dy * sy)),
+            // Converted at the region's centre, as `analyze` does (what lens distortion and a
+            // plane need); a point the lens model cannot undistort carries px only.
+            let (dx_mm, dy_mm) = match &self.setup.calibration {
+                Some(c) => match c.displacement_mm(self.setup.rois[s.target].centre(), (dx, dy)) {
+                    Ok((x, y)) => (Some(x), Some(y)),
+                    Err(_) => (None, None),
+                },
                 None => (None, None),
             };
             samples.push(Sample {
