@@ -2,6 +2,7 @@
 //! ([`SourceConfig::check`]); `config` parses it and re-exports these types. Kept here so the
 //! arrows point one way: config uses capture, capture never uses config.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use serde::Deserialize;
@@ -108,7 +109,8 @@ impl SourceConfig {
                 range("source.buffers", v.buffers as f64, 2.0, 32.0, "")?;
                 crate::capture::pixel_format::FormatChoice::parse(&v.pixel_format)
                     .map(|_| ())
-                    .map_err(|e| Problem::new("source.pixel_format", e))
+                    .map_err(|e| Problem::new("source.pixel_format", e))?;
+                crate::capture::v4l2::controls::check(&v.controls)
             }
         }
     }
@@ -198,6 +200,29 @@ pub struct V4l2Config {
     pub pixel_format: String,
     /// Memory-mapped buffers queued with the driver (2 to 32).
     pub buffers: u32,
+    /// `[source.controls]`: camera controls by the names `v4l2-ctl --list-ctrls` (or
+    /// `dispwatch cameras DEVICE`) prints, set at every open, automatic modes first; menus
+    /// by item number or name. See [`crate::capture::v4l2::controls`].
+    pub controls: BTreeMap<String, ControlSetting>,
+}
+
+/// One value of `[source.controls]`: `false`, `250`, or a menu item's name.
+#[derive(Clone, Debug, PartialEq, Eq, Deserialize)]
+#[serde(untagged)]
+pub enum ControlSetting {
+    Bool(bool),
+    Int(i64),
+    Name(String),
+}
+
+impl std::fmt::Display for ControlSetting {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ControlSetting::Bool(b) => write!(f, "{b}"),
+            ControlSetting::Int(i) => write!(f, "{i}"),
+            ControlSetting::Name(n) => write!(f, "\"{n}\""),
+        }
+    }
 }
 
 impl Default for V4l2Config {
@@ -209,6 +234,7 @@ impl Default for V4l2Config {
             fps: 30.0,
             pixel_format: "auto".to_string(),
             buffers: 4,
+            controls: BTreeMap::new(),
         }
     }
 }

@@ -8,6 +8,7 @@ use std::time::Duration;
 use super::settings::V4l2Config;
 use super::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
 
+pub mod controls;
 #[cfg(feature = "v4l2")]
 mod device;
 // The device's decisions, behind a seam: compiled and tested in every build.
