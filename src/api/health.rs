@@ -117,6 +117,9 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
             "invalid_frames": h.counters().invalid,
             "last_invalid": src.last_invalid,
             "last_invalid_ms": src.last_invalid_ms,
+            "controls": src.report.controls,
+            "warnings": src.report.warnings,
+            "clock": src.report.clock,
         }],
         "tracker": {
             "heartbeat_age_s": hb.as_secs_f64(),

@@ -16,5 +16,5 @@ pub mod video;
 
 pub use files::{CaptureError, FolderFrames};
 pub use settings::{Pace, ReplayConfig, SourceConfig, SyntheticConfig, V4l2Config};
-pub use source::{open_source, CapturedFrame, FrameSource, SourceError, SourceInfo};
+pub use source::{open_source, CapturedFrame, FrameSource, SourceError, SourceInfo, SourceReport};
 pub use video::VideoFrames;

@@ -49,6 +49,21 @@ pub struct CapturedFrame {
     pub source_time_s: f64,
 }
 
+/// What a source says about itself beside its frames, for health (`sources[]`): the camera
+/// controls as set and read back, warnings (an automatic focus or exposure left on, a
+/// refused control value), and which clock stamps its frames.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct SourceReport {
+    /// `[source.controls]`, requested vs actual (V4L2 only).
+    pub controls: Vec<super::v4l2::controls::ControlReadback>,
+    /// Things the operator should fix, each with how.
+    pub warnings: Vec<String>,
+    /// What `source_time_s` is: `driver` (V4L2 buffer timestamps), `stream` (the stream's own
+    /// presentation timestamps), `receive` (the time each frame was received, since open), or
+    /// `frame-index` (replays and the synthetic scene: index / fps). `None` when unknown.
+    pub clock: Option<&'static str>,
+}
+
 /// A source of grey frames, driven from one dedicated thread (blocking calls are fine).
 pub trait FrameSource: Send {
     /// A short human description (`v4l2 /dev/video0`, `replay /data/run3`).
@@ -64,6 +79,11 @@ pub trait FrameSource: Send {
 
     /// Releases the device or file; the next call is `open`.
     fn close(&mut self);
+
+    /// The source's report after the latest `open` (read by the capture thread after each).
+    fn report(&self) -> SourceReport {
+        SourceReport::default()
+    }
 }
 
 /// Builds the source `cfg` describes (not opened yet). The synthetic scene draws its targets

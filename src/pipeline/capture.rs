@@ -55,6 +55,8 @@ pub struct SourceStatus {
     pub last_invalid: Option<String>,
     /// When the latest invalid frame came, ms since the Unix epoch.
     pub last_invalid_ms: Option<i64>,
+    /// The source's own report after its latest open (camera controls, warnings, clock).
+    pub report: crate::capture::SourceReport,
 }
 
 impl SourceStatus {
@@ -70,6 +72,7 @@ impl SourceStatus {
             height: 0,
             last_invalid: None,
             last_invalid_ms: None,
+            report: Default::default(),
         }
     }
 }
@@ -182,10 +185,12 @@ impl Capture {
             opened_once = true;
             // The state turns up with the first valid frame, not at open: a source that opens
             // but delivers nothing (or only garbage) must not look healthy in between.
+            let report = self.source.report();
             self.set(|s| {
                 s.width = info.width;
                 s.height = info.height;
                 s.restarts = restarts;
+                s.report = report;
             });
             let mut check = FrameCheck::new((info.width, info.height));
             let mut delivering = false;

@@ -535,6 +535,22 @@ pub fn warnings(
     out
 }
 
+/// Everything an open does with the controls: list what the camera offers, plan the request
+/// against it, set it in order, read it back, and the warnings. An unknown name or a value of
+/// the wrong kind is an error (the source is down with it); a refused value is a warning.
+pub fn configure(
+    dev: &mut dyn ControlDevice,
+    requested: &BTreeMap<String, ControlSetting>,
+) -> Result<(Vec<ControlReadback>, Vec<String>), ControlError> {
+    let offered = dev.controls().map_err(|e| ControlError::Device {
+        reason: e.to_string(),
+    })?;
+    let steps = plan(requested, &offered)?;
+    let readback = apply(dev, &steps);
+    let warnings = warnings(&offered, &readback, &mut |id| dev.get(id).ok());
+    Ok((readback, warnings))
+}
+
 /// What `check-config` can say without a device: names of known controls take values of their
 /// kind, menus their standard items; other names must look like `v4l2-ctl` names (a camera's
 /// own extension controls are checked when it opens).
@@ -984,6 +1000,30 @@ mod tests {
         // A camera without them (a fixed-focus board camera) has no warning.
         let plain = vec![ctl(CID_GAIN, "Gain", ControlKind::Integer, (0, 10), &[])];
         assert!(warnings(&plain, &[], &mut |_| Some(1)).is_empty());
+    }
+
+    #[test]
+    fn configure_sets_again_on_every_open_and_reports() {
+        let mut cam = Fake::new();
+        let want = req(&[
+            ("focus_automatic_continuous", ControlSetting::Bool(false)),
+            ("focus_absolute", ControlSetting::Int(40)),
+        ]);
+        let (r, w) = configure(&mut cam, &want).unwrap();
+        assert_eq!(r.len(), 2);
+        assert_eq!(cam.values[&CID_FOCUS_ABSOLUTE], 40);
+        // Exposure was left on automatic: one warning, saying how to turn it off.
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(w[0].starts_with("auto-exposure is on"), "{w:?}");
+        // A reconnected camera comes back with its defaults; the next open sets them again.
+        cam.values.insert(CID_FOCUS_AUTO, 1);
+        cam.values.insert(CID_FOCUS_ABSOLUTE, 0);
+        cam.log.clear();
+        configure(&mut cam, &want).unwrap();
+        assert_eq!(cam.log, ["focus_automatic_continuous", "focus_absolute"]);
+        assert_eq!(cam.values[&CID_FOCUS_ABSOLUTE], 40);
+        let e = configure(&mut cam, &req(&[("zoom", ControlSetting::Int(1))])).unwrap_err();
+        assert!(matches!(e, ControlError::Unknown { .. }), "{e}");
     }
 
     #[test]

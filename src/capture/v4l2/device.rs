@@ -12,12 +12,13 @@ use v4l::video::capture::Parameters;
 use v4l::video::Capture;
 use v4l::{Device, FourCC};
 
+use super::controls::{configure, ControlDevice, ControlInfo, ControlKind};
 use super::driver::{
     io_reason, negotiate, read_frame, BufferMeta, BufferQueue, DriverFormat, FormatControl,
     Negotiated,
 };
 use crate::capture::settings::{Pace, V4l2Config};
-use crate::capture::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
+use crate::capture::source::{CapturedFrame, FrameSource, SourceError, SourceInfo, SourceReport};
 
 /// A V4L2 camera streaming through memory-mapped buffers.
 pub struct V4l2Source {
@@ -26,6 +27,7 @@ pub struct V4l2Source {
     stream: Option<Stream<'static>>,
     device: Option<Device>,
     negotiated: Option<Negotiated>,
+    report: SourceReport,
 }
 
 impl V4l2Source {
@@ -35,6 +37,7 @@ impl V4l2Source {
             stream: None,
             device: None,
             negotiated: None,
+            report: SourceReport::default(),
         }
     }
 
@@ -72,6 +75,70 @@ impl FormatControl for DeviceFormats<'_> {
             height_px: got.height,
             stride: got.stride,
         })
+    }
+}
+
+/// The device's control ioctls (`VIDIOC_QUERY_EXT_CTRL`, `G/S_EXT_CTRLS`).
+pub(crate) struct DeviceControls<'a>(pub &'a Device);
+
+impl ControlDevice for DeviceControls<'_> {
+    fn controls(&mut self) -> std::io::Result<Vec<ControlInfo>> {
+        use v4l::control::{Flags as CFlags, MenuItem, Type as CType};
+        // v4l unwraps a menu item name that is not UTF-8; a strange driver must not panic us.
+        let list = catch_unwind(AssertUnwindSafe(|| self.0.query_controls())).map_err(|_| {
+            std::io::Error::other("the driver returned a control description v4l cannot read")
+        })??;
+        Ok(list
+            .into_iter()
+            .filter(|d| d.typ != CType::CtrlClass)
+            .map(|d| ControlInfo {
+                id: d.id,
+                label: d.name.clone(),
+                kind: match d.typ {
+                    CType::Integer | CType::Integer64 => ControlKind::Integer,
+                    CType::Boolean => ControlKind::Boolean,
+                    CType::Menu => ControlKind::Menu,
+                    CType::IntegerMenu => ControlKind::IntegerMenu,
+                    _ => ControlKind::Other,
+                },
+                minimum: d.minimum,
+                maximum: d.maximum,
+                step: d.step,
+                default: d.default,
+                menu: d
+                    .items
+                    .iter()
+                    .flatten()
+                    .map(|(i, item)| {
+                        let name = match item {
+                            MenuItem::Name(n) => n.clone(),
+                            MenuItem::Value(v) => v.to_string(),
+                        };
+                        (i64::from(*i), name)
+                    })
+                    .collect(),
+                inactive: d.flags.contains(CFlags::INACTIVE),
+                read_only: d.flags.contains(CFlags::READ_ONLY)
+                    || d.flags.contains(CFlags::DISABLED),
+            })
+            .collect())
+    }
+
+    fn get(&mut self, id: u32) -> std::io::Result<i64> {
+        match self.0.control(id)?.value {
+            v4l::control::Value::Integer(v) => Ok(v),
+            v4l::control::Value::Boolean(b) => Ok(i64::from(b)),
+            _ => Err(std::io::Error::other("not an integer control")),
+        }
+    }
+
+    fn set(&mut self, info: &ControlInfo, value: i64) -> std::io::Result<()> {
+        let value = match info.kind {
+            ControlKind::Boolean => v4l::control::Value::Boolean(value != 0),
+            _ => v4l::control::Value::Integer(value),
+        };
+        self.0
+            .set_control(v4l::control::Control { id: info.id, value })
     }
 }
 
@@ -117,6 +184,21 @@ impl FrameSource for V4l2Source {
                 "camera chose another frame size"
             );
         }
+        // Controls before streaming, on every open: a camera that was unplugged comes back
+        // with its defaults (autofocus on).
+        let (controls, warnings) = configure(&mut DeviceControls(&dev), &self.cfg.controls)
+            .map_err(|e| self.open_err(e.to_string()))?;
+        for c in &controls {
+            tracing::info!(device = %self.cfg.device.display(), control = %c.name, requested = %c.requested, actual = ?c.actual, outcome = ?c.outcome, "camera control");
+        }
+        for w in &warnings {
+            tracing::warn!(device = %self.cfg.device.display(), "{w}");
+        }
+        self.report = SourceReport {
+            controls,
+            warnings,
+            clock: Some("driver"),
+        };
         let fps = self.cfg.fps.round().max(1.0) as u32;
         if let Err(e) = dev.set_params(&Parameters::with_fps(fps)) {
             tracing::warn!(device = %self.cfg.device.display(), error = %e, "cannot set the frame rate");
@@ -145,6 +227,10 @@ impl FrameSource for V4l2Source {
             });
         };
         read_frame(&mut MmapQueue(stream), n, &what, timeout).map(Some)
+    }
+
+    fn report(&self) -> SourceReport {
+        self.report.clone()
     }
 
     fn close(&mut self) {
