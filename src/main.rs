@@ -40,6 +40,8 @@ enum Command {
     Analyze(cmd::analyze::AnalyzeArgs),
     /// Measure the pixel-to-millimetre scale: checkerboard, known length or camera geometry.
     Calibrate(cmd::calibrate::CalibrateArgs),
+    /// List the V4L2 cameras, or one camera's formats and controls as config lines.
+    Cameras(cmd::cameras::CamerasArgs),
     /// Write a test sequence with exactly known motion as a frame folder with truth.csv.
     Generate(cmd::generate::GenerateArgs),
     /// Write one target's stored history (history.sqlite) as CSV (analyze's columns) or JSON.
@@ -129,6 +131,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 cmd::calibrate::run(&args).context(Failed("calibrate"))?
             );
         }
+        Command::Cameras(args) => {
+            print!("{}", cmd::cameras::run(&args).context(Failed("cameras"))?);
+        }
         Command::Generate(args) => {
             print!("{}", cmd::generate::run(&args).context(Failed("generate"))?);
         }
@@ -179,6 +184,14 @@ fn exit_code(e: &anyhow::Error) -> u8 {
             EXIT_DATAERR
         } else {
             EXIT_IOERR
+        }
+    } else if let Some(x) = e.downcast_ref::<cmd::cameras::CamerasError>() {
+        if x.is_input_error() {
+            EXIT_DATAERR
+        } else if matches!(x, cmd::cameras::CamerasError::Device { .. }) {
+            EXIT_IOERR
+        } else {
+            1
         }
     } else if let Some(x) = e.downcast_ref::<cmd::analyze::AnalyzeError>() {
         if x.is_input_error() {

@@ -11,12 +11,13 @@ use super::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
 pub mod controls;
 #[cfg(feature = "v4l2")]
 mod device;
+pub mod probe;
 // The device's decisions, behind a seam: compiled and tested in every build.
 #[cfg_attr(not(feature = "v4l2"), allow(dead_code))]
 mod driver;
 
 #[cfg(feature = "v4l2")]
-pub use device::V4l2Source;
+pub use device::{probe_device, V4l2Source};
 
 /// The camera source of this build: the real one with the `v4l2` feature, else one that is
 /// always down and says how to get the real one.

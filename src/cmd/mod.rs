@@ -6,6 +6,7 @@ pub mod bench_accuracy;
 pub mod bench_speed;
 pub mod bench_store;
 pub mod calibrate;
+pub mod cameras;
 pub mod daemon;
 pub mod export;
 pub mod generate;

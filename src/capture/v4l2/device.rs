@@ -251,3 +251,79 @@ impl Drop for V4l2Source {
         self.close();
     }
 }
+
+/// Everything `dispwatch cameras DEVICE` lists of one camera, or why it cannot be read.
+pub fn probe_device(path: &std::path::Path) -> Result<super::probe::Probe, String> {
+    use super::probe::{FormatModes, Probe, SizeModes};
+    use v4l::frameinterval::FrameIntervalEnum;
+    use v4l::framesize::FrameSizeEnum;
+    let dev = Device::with_path(path).map_err(|e| io_reason(&e))?;
+    let caps = dev
+        .query_caps()
+        .map_err(|e| format!("querying the device: {}", io_reason(&e)))?;
+    let mut formats = Vec::new();
+    let descs = dev
+        .enum_formats()
+        .map_err(|e| format!("listing pixel formats: {}", io_reason(&e)))?;
+    for d in descs {
+        let mut sizes = Vec::new();
+        for fs in dev.enum_framesizes(d.fourcc).unwrap_or_default() {
+            match fs.size {
+                FrameSizeEnum::Discrete(z) => {
+                    let fps = dev
+                        .enum_frameintervals(d.fourcc, z.width, z.height)
+                        .unwrap_or_default()
+                        .into_iter()
+                        .filter_map(|i| match i.interval {
+                            FrameIntervalEnum::Discrete(f) if f.numerator > 0 => {
+                                Some(f64::from(f.denominator) / f64::from(f.numerator))
+                            }
+                            _ => None,
+                        })
+                        .collect();
+                    sizes.push(SizeModes {
+                        width_px: z.width,
+                        height_px: z.height,
+                        fps,
+                        stepwise: None,
+                    });
+                }
+                FrameSizeEnum::Stepwise(w) => sizes.push(SizeModes {
+                    width_px: w.max_width,
+                    height_px: w.max_height,
+                    fps: Vec::new(),
+                    stepwise: Some(format!(
+                        "{}x{} to {}x{} in steps of {}x{}",
+                        w.min_width,
+                        w.min_height,
+                        w.max_width,
+                        w.max_height,
+                        w.step_width,
+                        w.step_height
+                    )),
+                }),
+            }
+        }
+        formats.push(FormatModes {
+            fourcc: String::from_utf8_lossy(&d.fourcc.repr).into_owned(),
+            description: d.description.clone(),
+            sizes,
+        });
+    }
+    let mut ctl = DeviceControls(&dev);
+    let controls = ctl
+        .controls()
+        .map_err(|e| format!("listing controls: {}", io_reason(&e)))?;
+    let values = controls
+        .iter()
+        .filter_map(|c| ctl.get(c.id).ok().map(|v| (c.id, v)))
+        .collect();
+    Ok(Probe {
+        card: caps.card,
+        driver: caps.driver,
+        bus: caps.bus,
+        formats,
+        controls,
+        values,
+    })
+}
