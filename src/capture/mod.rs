@@ -10,11 +10,14 @@ pub mod pixel_format;
 pub mod replay;
 pub mod settings;
 pub mod source;
+pub mod stream;
 pub mod synthetic;
 pub mod v4l2;
 pub mod video;
 
 pub use files::{CaptureError, FolderFrames};
-pub use settings::{Pace, ReplayConfig, SourceConfig, SyntheticConfig, V4l2Config};
+pub use settings::{
+    Pace, ReplayConfig, SourceConfig, StreamConfig, SyntheticConfig, Transport, V4l2Config,
+};
 pub use source::{open_source, CapturedFrame, FrameSource, SourceError, SourceInfo, SourceReport};
 pub use video::VideoFrames;

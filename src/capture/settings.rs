@@ -30,6 +30,8 @@ pub enum SourceConfig {
     Replay(ReplayConfig),
     /// A V4L2 camera (needs the `v4l2` cargo feature).
     V4l2(V4l2Config),
+    /// A network camera or any stream ffmpeg opens (RTSP, HTTP MJPEG).
+    Stream(StreamConfig),
 }
 
 impl SourceConfig {
@@ -39,6 +41,7 @@ impl SourceConfig {
             SourceConfig::Synthetic(_) => "synthetic",
             SourceConfig::Replay(_) => "replay",
             SourceConfig::V4l2(_) => "v4l2",
+            SourceConfig::Stream(_) => "stream",
         }
     }
 
@@ -47,7 +50,7 @@ impl SourceConfig {
         match self {
             SourceConfig::Synthetic(s) => Some((s.width_px, s.height_px)),
             SourceConfig::V4l2(v) => Some((v.width_px, v.height_px)),
-            SourceConfig::Replay(_) => None,
+            SourceConfig::Replay(_) | SourceConfig::Stream(_) => None,
         }
     }
 
@@ -112,6 +115,7 @@ impl SourceConfig {
                     .map_err(|e| Problem::new("source.pixel_format", e))?;
                 crate::capture::v4l2::controls::check(&v.controls)
             }
+            SourceConfig::Stream(st) => st.check(),
         }
     }
 }
@@ -236,5 +240,78 @@ impl Default for V4l2Config {
             buffers: 4,
             controls: BTreeMap::new(),
         }
+    }
+}
+
+/// How RTSP carries the stream.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Transport {
+    /// RTP interleaved in the RTSP TCP connection: no loss, passes NAT and firewalls.
+    #[default]
+    Tcp,
+    /// RTP over UDP: lower latency on a clean network, but a lost packet damages a frame.
+    Udp,
+}
+
+/// A network camera: `url` (or `url_file`), decoded by ffmpeg to grey frames.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StreamConfig {
+    /// `rtsp://[user@]host[:port]/path`, `http(s)://...` (MJPEG) or anything ffmpeg opens.
+    /// Kept as a secret: it may hold a password (better: `password_file`).
+    #[serde(default)]
+    pub url: Option<crate::secret::Secret>,
+    /// A file whose first line is the URL (e.g. a systemd credential), instead of `url`.
+    #[serde(default)]
+    pub url_file: Option<PathBuf>,
+    /// A file whose first line is the password for the URL's user (`rtsp://user@host/...`).
+    #[serde(default)]
+    pub password_file: Option<PathBuf>,
+    /// RTSP transport: `tcp` (default) or `udp`.
+    #[serde(default)]
+    pub transport: Transport,
+    /// How long ffmpeg waits for the camera to connect or send, s (1 to 300). A stream that
+    /// delivers nothing for `[pipeline] stall_timeout_s` is marked down and reopened anyway.
+    #[serde(default = "default_stream_timeout_s")]
+    pub timeout_s: f64,
+}
+
+fn default_stream_timeout_s() -> f64 {
+    10.0
+}
+
+impl StreamConfig {
+    /// One of `url` or `url_file`, the password only for a URL with a user, the timeout's range.
+    pub fn check(&self) -> Checked {
+        match (&self.url, &self.url_file) {
+            (Some(_), Some(_)) => {
+                return Err(Problem::new(
+                    "source.url_file",
+                    "give either url or url_file, not both",
+                ))
+            }
+            (None, None) => {
+                return Err(Problem::new(
+                    "source.url",
+                    "expected the stream's URL (url = \"rtsp://user@host/path\") or url_file",
+                ))
+            }
+            (Some(u), None) => {
+                if let Err(why) = super::stream::StreamUrl::parse(u.expose()) {
+                    return Err(Problem::new("source.url", why));
+                }
+                if self.password_file.is_some()
+                    && !super::stream::StreamUrl::parse(u.expose()).is_ok_and(|p| p.has_user())
+                {
+                    return Err(Problem::new(
+                        "source.password_file",
+                        "needs a user in the URL (rtsp://user@host/path), the password goes with it",
+                    ));
+                }
+            }
+            (None, Some(_)) => {}
+        }
+        range("source.timeout_s", self.timeout_s, 1.0, 300.0, " s")
     }
 }

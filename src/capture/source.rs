@@ -101,5 +101,6 @@ pub fn open_source(
         )),
         SourceConfig::Replay(r) => Box::new(super::replay::ReplaySource::new(r.clone())),
         SourceConfig::V4l2(v) => super::v4l2::source(v.clone()),
+        SourceConfig::Stream(st) => Box::new(super::stream::StreamSource::new(st.clone())),
     }
 }
