@@ -199,9 +199,19 @@ pub fn resolve_url(cfg: &StreamConfig) -> Result<StreamUrl, String> {
 
 /// The ffmpeg arguments for `url`: input options, the URL, grey PGM frames on stdout.
 fn ffmpeg_args(url: &StreamUrl, cfg: &StreamConfig) -> Vec<String> {
-    let mut a: Vec<String> = ["-v", "error", "-nostdin", "-fflags", "nobuffer"]
-        .map(String::from)
-        .to_vec();
+    // Half a second of probing finds a camera's codec parameters (the default 5 s would
+    // delay every (re)connect by seconds); nobuffer hands frames on as they arrive.
+    let mut a: Vec<String> = [
+        "-v",
+        "error",
+        "-nostdin",
+        "-fflags",
+        "nobuffer",
+        "-analyzeduration",
+        "500000",
+    ]
+    .map(String::from)
+    .to_vec();
     let timeout_us = ((cfg.timeout_s * 1e6) as u64).to_string();
     if url.is_rtsp() {
         let t = match cfg.transport {
