@@ -135,6 +135,18 @@ fn daemon(dir: &Path, name: &str, port: u16, password: &str) -> (Child, SocketAd
     (child::spawn(&[], &cfg), addr)
 }
 
+/// Kills its processes when dropped, so a failing assertion leaves no server or daemon behind.
+struct Reaper(Vec<Child>);
+
+impl Drop for Reaper {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 fn up(h: &serde_json::Value) -> bool {
     h["sources"][0]["state"] == "up"
 }
@@ -151,8 +163,10 @@ fn an_rtsp_camera_is_tracked_survives_a_server_restart_and_hides_its_password() 
     .unwrap();
     let dir = tmp.path().join("frames");
     frames::write_frames(&dir, &frames::scene_frames(&scene, 10));
-    let (mut server, port) = serve(&python, &dir, 0);
-    let (mut d, addr) = daemon(tmp.path(), "good", port, PASSWORD);
+    let (server, port) = serve(&python, &dir, 0);
+    let server = Reaper(vec![server]);
+    let (d, addr) = daemon(tmp.path(), "good", port, PASSWORD);
+    let _daemons = Reaper(vec![d]);
 
     let h = wait_for(addr, "the stream up", up);
     let src = &h["sources"][0];
@@ -202,8 +216,7 @@ fn an_rtsp_camera_is_tracked_survives_a_server_restart_and_hides_its_password() 
     }
 
     // The server goes away: down, with a reason.
-    server.kill().unwrap();
-    server.wait().unwrap();
+    drop(server);
     let h = wait_for(addr, "the stream down", |h| {
         h["sources"][0]["state"] == "down"
     });
@@ -215,7 +228,7 @@ fn an_rtsp_camera_is_tracked_survives_a_server_restart_and_hides_its_password() 
     assert!(!reason.contains(PASSWORD), "{reason}");
 
     // It comes back on the same port: the same daemon picks it up.
-    let (mut server, _) = serve(&python, &dir, port);
+    let _server = Reaper(vec![serve(&python, &dir, port).0]);
     let h = wait_for(addr, "the stream up again", up);
     assert!(
         h["sources"][0]["reconnects"].as_u64().unwrap() >= 1,
@@ -223,7 +236,8 @@ fn an_rtsp_camera_is_tracked_survives_a_server_restart_and_hides_its_password() 
     );
 
     // A wrong password: down, saying so, and not showing it.
-    let (mut bad, bad_addr) = daemon(tmp.path(), "bad", port, "wrong-pw");
+    let (bad, bad_addr) = daemon(tmp.path(), "bad", port, "wrong-pw");
+    let _bad = Reaper(vec![bad]);
     let h = wait_for(bad_addr, "the wrong password refused", |h| {
         h["sources"][0]["reason"]
             .as_str()
@@ -232,9 +246,4 @@ fn an_rtsp_camera_is_tracked_survives_a_server_restart_and_hides_its_password() 
     let reason = h["sources"][0]["reason"].as_str().unwrap();
     assert!(reason.contains("Unauthorized"), "{reason}");
     assert!(!reason.contains("wrong-pw"), "{reason}");
-
-    for c in [&mut bad, &mut d, &mut server] {
-        let _ = c.kill();
-        let _ = c.wait();
-    }
 }
