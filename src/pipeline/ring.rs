@@ -182,6 +182,15 @@ impl<T> Ring<T> {
         s.dropped += n;
     }
 
+    /// Counts `n` popped items that will never be finished as dropped (the worker leaving
+    /// with frames it held for a tracker that was not ready).
+    pub fn drop_held(&self, n: u64) {
+        let mut s = self.lock();
+        let n = n.min(s.held);
+        s.held -= n;
+        s.dropped += n;
+    }
+
     pub fn counters(&self) -> RingCounters {
         let s = self.lock();
         RingCounters {

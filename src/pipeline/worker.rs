@@ -3,6 +3,7 @@
 //! publishes the batch. It beats a heartbeat on every loop turn, frames or not, so the
 //! systemd watchdog sees the loop alive while a camera is lost.
 
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::Receiver;
 use std::sync::{Arc, Mutex};
@@ -14,7 +15,7 @@ use super::ring::{Popped, Ring};
 use super::sample::{Sample, SampleBatch};
 use super::settings::Settings;
 use super::stop::StopSignal;
-use crate::track::{Roi, Status, TrackParams, Tracker, TrackerSample};
+use crate::track::{Frame, FramePixels, Roi, Status, TrackParams, Tracker, TrackerSample};
 
 /// How long the worker waits for a frame before beating anyway.
 pub(crate) const IDLE_BEAT: Duration = Duration::from_millis(200);
@@ -152,68 +153,302 @@ impl TargetState {
     }
 }
 
+/// Most bytes of frames the worker holds while its first tracker is being set up: frames that
+/// arrive meanwhile are tracked, in order, once it is ready. Beyond this the worker stops
+/// taking frames and the ring's policy applies (block: the source waits; drop-oldest: counted
+/// drops). 128 MiB is 15 frames of 4K, 64 of 1080p (8-bit).
+const BACKLOG_BYTES: usize = 128 << 20;
+
+/// How often the worker looks for a finished setup while it holds frames for it.
+const SETUP_POLL: Duration = Duration::from_millis(2);
+
+/// Bytes of pixels a frame holds.
+fn frame_bytes(frame: &Frame) -> usize {
+    let per_px = match frame.pixels() {
+        FramePixels::U8(_) => 1,
+        FramePixels::U16(_) => 2,
+    };
+    frame.width() * frame.height() * per_px
+}
+
+/// A tracker being built on its own thread, and what the worker adopts with it.
+struct Pending {
+    setup: TrackSetup,
+    /// Per-target states for the new tracker, fixed at the frame it is built on.
+    targets: Vec<TargetState>,
+    result: Receiver<Result<Tracker, String>>,
+}
+
+/// What the next tracker build is for.
+enum Rebuild {
+    /// Nothing to build.
+    No,
+    /// The same setup, new feature points (start, reselection, frame size change).
+    Again,
+    /// A reloaded setup.
+    Reload(TrackSetup),
+}
+
+/// What tracking one frame asks of the loop.
+enum Tracked {
+    Ok,
+    /// A target was lost long enough: choose feature points again.
+    Reselect,
+    /// The frame size changed: the tracker is unusable, start over.
+    SizeChanged,
+}
+
+/// What the loop carries from turn to turn.
+struct Run {
+    tracker: Option<Tracker>,
+    targets: Vec<TargetState>,
+    out: Vec<TrackerSample>,
+    /// At most one setup runs at a time.
+    pending: Option<Pending>,
+    rebuild: Rebuild,
+    /// Frames popped while no tracker was ready, oldest first, with the time each was
+    /// popped. They are held in the ring's books (popped, not done) until tracked.
+    backlog: VecDeque<(RingFrame, Instant)>,
+    backlog_bytes: usize,
+}
+
 impl Worker {
     pub(crate) fn run(mut self) {
         super::priority::apply(self.realtime_priority, "tracker");
-        let mut tracker: Option<Tracker> = None;
-        let mut targets: Vec<TargetState> = self
-            .setup
-            .names
-            .iter()
-            .map(|_| TargetState::zero())
-            .collect();
-        let mut out: Vec<TrackerSample> = Vec::with_capacity(self.setup.names.len());
-        loop {
+        // Setup (choosing feature points, the alias search) runs on a helper thread while the
+        // current tracker, if any, keeps tracking: the loop never stops taking frames for it.
+        let mut run = Run {
+            tracker: None,
+            targets: self
+                .setup
+                .names
+                .iter()
+                .map(|_| TargetState::zero())
+                .collect(),
+            out: Vec::with_capacity(self.setup.names.len()),
+            pending: None,
+            rebuild: Rebuild::Again,
+            backlog: VecDeque::new(),
+            backlog_bytes: 0,
+        };
+        'turns: loop {
             self.heartbeat.beat();
             while let Ok(cmd) = self.commands.try_recv() {
                 match cmd {
-                    WorkerCommand::Setup(new) => {
-                        targets = new
-                            .names
-                            .iter()
-                            .zip(&new.rois)
-                            .map(|(n, r)| {
-                                let same = self
-                                    .setup
-                                    .names
-                                    .iter()
-                                    .zip(&self.setup.rois)
-                                    .position(|(on, or)| on == n && or == r);
-                                match same {
-                                    Some(i) => TargetState {
-                                        offset: targets[i].last,
-                                        lost_run: 0,
-                                        ..targets[i]
-                                    },
-                                    None => TargetState::zero(),
-                                }
-                            })
-                            .collect();
-                        self.fanout.set_targets(&new.names);
-                        self.setup = new;
-                        tracker = None;
-                        tracing::info!(targets = self.setup.names.len(), "tracking setup reloaded");
-                    }
+                    WorkerCommand::Setup(new) => run.rebuild = Rebuild::Reload(new),
                 }
             }
-            let item = match self.ring.pop(IDLE_BEAT) {
+            self.poll_setup(&mut run, Duration::ZERO);
+            if run.tracker.is_some() && !run.backlog.is_empty() {
+                while let Some((item, dequeued)) = run.backlog.pop_front() {
+                    run.backlog_bytes = run.backlog_bytes.saturating_sub(frame_bytes(&item.frame));
+                    self.process(item, dequeued, &mut run);
+                    self.heartbeat.beat();
+                    if self.stop.is_stopped() {
+                        break 'turns;
+                    }
+                    if run.tracker.is_none() {
+                        // The frame size changed inside the backlog: the rest waits for the
+                        // next tracker.
+                        break;
+                    }
+                }
+                continue;
+            }
+            let waiting = run.tracker.is_none() && run.pending.is_some();
+            if waiting && run.backlog_bytes >= BACKLOG_BYTES {
+                // Full: frames stay in the ring (its policy applies) until the setup is done.
+                self.poll_setup(&mut run, IDLE_BEAT);
+                continue;
+            }
+            let timeout = if waiting { SETUP_POLL } else { IDLE_BEAT };
+            let item = match self.ring.pop(timeout) {
                 Popped::Item(f) => f,
                 Popped::Timeout => continue,
                 Popped::Closed => break,
             };
-            let dequeued = Instant::now();
-            self.track(&item, dequeued, &mut tracker, &mut targets, &mut out);
-            if !self.throttle.is_zero() {
-                std::thread::sleep(self.throttle);
-            }
-            self.ring.done();
+            self.process(item, Instant::now(), &mut run);
             if self.stop.is_stopped() {
                 break;
             }
         }
-        // Frames left waiting are not tracked: count them as dropped so the books balance.
+        // Frames left waiting (in the ring, or held for a setup that did not finish) are not
+        // tracked: count them as dropped so the books balance.
+        self.ring.drop_held(run.backlog.len() as u64);
         self.ring.drain_as_dropped();
         self.fanout.close();
+    }
+
+    /// Tracks one popped frame, or holds it until the first tracker is ready; starts a setup
+    /// when one is due.
+    fn process(&mut self, item: RingFrame, dequeued: Instant, run: &mut Run) {
+        if run.tracker.is_none() {
+            if run.pending.is_none() {
+                self.start_setup(run, &item);
+            }
+            if run.pending.is_some() {
+                run.backlog_bytes += frame_bytes(&item.frame);
+                run.backlog.push_back((item, dequeued));
+            } else {
+                // Not even a setup thread: the frame goes untracked (the error is counted).
+                self.ring.done();
+            }
+            return;
+        }
+        match self.track(&item, dequeued, run) {
+            Tracked::Ok => {}
+            Tracked::Reselect => {
+                if matches!(run.rebuild, Rebuild::No) {
+                    run.rebuild = Rebuild::Again;
+                }
+            }
+            Tracked::SizeChanged => {
+                // Frames of the new size wait for a tracker chosen on one of them.
+                run.tracker = None;
+                run.targets
+                    .iter_mut()
+                    .for_each(|t| *t = TargetState::zero());
+                if matches!(run.rebuild, Rebuild::No) {
+                    run.rebuild = Rebuild::Again;
+                }
+            }
+        }
+        if !self.throttle.is_zero() {
+            std::thread::sleep(self.throttle);
+        }
+        self.ring.done();
+        if run.tracker.is_some() && run.pending.is_none() && !matches!(run.rebuild, Rebuild::No) {
+            self.start_setup(run, &item);
+        }
+    }
+
+    /// The per-target states a tracker built now on `setup` starts from: a target that keeps
+    /// its name and region carries on from its current displacement (its last trustworthy one
+    /// when it is lost), any other starts at zero.
+    fn carry_over(&self, setup: &TrackSetup, targets: &[TargetState]) -> Vec<TargetState> {
+        setup
+            .names
+            .iter()
+            .zip(&setup.rois)
+            .map(|(n, r)| {
+                let same = self
+                    .setup
+                    .names
+                    .iter()
+                    .zip(&self.setup.rois)
+                    .position(|(on, or)| on == n && or == r);
+                match same.and_then(|i| targets.get(i)) {
+                    Some(t) => TargetState {
+                        offset: if t.lost_run > 0 { t.last_good } else { t.last },
+                        lost_run: 0,
+                        ..*t
+                    },
+                    None => TargetState::zero(),
+                }
+            })
+            .collect()
+    }
+
+    /// Starts building the due tracker on `item`'s frame, on a helper thread.
+    fn start_setup(&mut self, run: &mut Run, item: &RingFrame) {
+        let setup = match std::mem::replace(&mut run.rebuild, Rebuild::No) {
+            Rebuild::Reload(new) => new,
+            Rebuild::Again | Rebuild::No => self.setup.clone(),
+        };
+        let targets = self.carry_over(&setup, &run.targets);
+        let (tx, rx) = std::sync::mpsc::channel();
+        let frame = item.frame.clone();
+        let (rois, reference, params) = (setup.rois.clone(), setup.reference, setup.params.clone());
+        let spawned = std::thread::Builder::new()
+            .name("dispwatch-setup".into())
+            .spawn(move || {
+                let built = Tracker::new(&frame, &rois, reference, &params);
+                // The worker may have ended meanwhile: nobody to tell, which is fine.
+                let _ = tx.send(built.map_err(|e| e.to_string()));
+            });
+        match spawned {
+            Ok(_) => {
+                run.pending = Some(Pending {
+                    setup,
+                    targets,
+                    result: rx,
+                })
+            }
+            Err(e) => {
+                self.error(format!("cannot start the tracker setup thread: {e}"));
+                run.rebuild = if setup == self.setup {
+                    Rebuild::Again
+                } else {
+                    Rebuild::Reload(setup)
+                };
+            }
+        }
+    }
+
+    /// Adopts a finished setup, waiting for it at most `wait`. A tracker swaps in whole (a
+    /// reload's targets take effect from the next frame); a failed setup is tried again on a
+    /// later frame, the old tracker tracking meanwhile (a reselection) or nothing (a reload:
+    /// the reloaded targets are what the config says now).
+    fn poll_setup(&mut self, run: &mut Run, wait: Duration) {
+        use std::sync::mpsc::{RecvTimeoutError, TryRecvError};
+        let Some(p) = run.pending.as_ref() else {
+            return;
+        };
+        let got = if wait.is_zero() {
+            p.result
+                .try_recv()
+                .map_err(|e| matches!(e, TryRecvError::Disconnected))
+        } else {
+            p.result
+                .recv_timeout(wait)
+                .map_err(|e| matches!(e, RecvTimeoutError::Disconnected))
+        };
+        let built = match got {
+            Ok(built) => built,
+            Err(false) => return,
+            Err(true) => Err("the tracker setup thread ended without a result".to_string()),
+        };
+        let Some(p) = run.pending.take() else {
+            return;
+        };
+        let reload = p.setup != self.setup;
+        if reload {
+            self.fanout.set_targets(&p.setup.names);
+        }
+        match built {
+            Ok(t) => {
+                if reload {
+                    tracing::info!(targets = p.setup.names.len(), "tracking setup reloaded");
+                }
+                run.tracker = Some(t);
+                run.targets = p.targets;
+                self.setup = p.setup;
+                if let Ok(mut last) = self.stats.last_error.lock() {
+                    *last = None;
+                }
+            }
+            Err(e) => {
+                if reload {
+                    run.tracker = None;
+                    run.targets = p.targets;
+                    self.setup = p.setup;
+                }
+                if matches!(run.rebuild, Rebuild::No) {
+                    run.rebuild = Rebuild::Again;
+                }
+                if run.tracker.is_none() {
+                    // Nothing can track the frames held for this setup: each one is a frame
+                    // the tracker could not use, as it would have been without the backlog.
+                    for _ in run.backlog.drain(..) {
+                        self.error(e.clone());
+                        self.ring.done();
+                    }
+                    run.backlog_bytes = 0;
+                } else {
+                    self.error(e);
+                }
+            }
+        }
     }
 
     fn error(&self, e: String) {
@@ -229,37 +464,24 @@ impl Worker {
         }
     }
 
-    fn track(
-        &self,
-        item: &RingFrame,
-        dequeued: Instant,
-        tracker: &mut Option<Tracker>,
-        targets: &mut [TargetState],
-        out: &mut Vec<TrackerSample>,
-    ) {
+    fn track(&self, item: &RingFrame, dequeued: Instant, run: &mut Run) -> Tracked {
         let frame = &*item.frame;
-        if tracker.is_none() {
-            match Tracker::new(
-                frame,
-                &self.setup.rois,
-                self.setup.reference,
-                &self.setup.params,
-            ) {
-                Ok(t) => *tracker = Some(t),
-                Err(e) => return self.error(e.to_string()),
-            }
-            if let Ok(mut last) = self.stats.last_error.lock() {
-                *last = None;
-            }
-        }
-        let Some(t) = tracker.as_mut() else { return };
+        let Some(t) = run.tracker.as_mut() else {
+            return Tracked::Ok;
+        };
+        let out = &mut run.out;
+        let targets = &mut run.targets;
         if let Err(e) = t.track_into(frame, out) {
-            if matches!(e, crate::track::TrackError::FrameSizeChanged { .. }) {
+            let changed = matches!(e, crate::track::TrackError::FrameSizeChanged { .. });
+            if changed {
                 tracing::warn!(error = %e, "frame size changed: choosing feature points again");
-                *tracker = None;
-                targets.iter_mut().for_each(|t| *t = TargetState::zero());
             }
-            return self.error(e.to_string());
+            self.error(e.to_string());
+            return if changed {
+                Tracked::SizeChanged
+            } else {
+                Tracked::Ok
+            };
         }
         let mut samples = Vec::with_capacity(out.len());
         let mut reselect = false;
@@ -314,21 +536,16 @@ impl Worker {
                 .filter(|m| m.status != Status::Lost)
                 .map(|m| (m.dx_px, m.dy_px)),
         }));
-        if reselect {
-            // Choose points again on the next frame; each target carries on from its last
-            // trustworthy displacement (lost ones) or its current one.
-            for st in targets.iter_mut() {
-                st.offset = if st.lost_run > 0 {
-                    st.last_good
-                } else {
-                    st.last
-                };
-                st.lost_run = 0;
-            }
-            *tracker = None;
+        // One reselection at a time: while one is being set up, this tracker carries on.
+        if reselect && run.pending.is_none() {
+            // Choose points again on this frame (off this thread; this tracker carries on
+            // until then); each target carries on from its last trustworthy displacement
+            // (lost ones) or its current one.
             self.stats.reselections.fetch_add(1, Ordering::Relaxed);
             tracing::info!("a target was lost: choosing feature points again");
+            return Tracked::Reselect;
         }
+        Tracked::Ok
     }
 }
 
