@@ -132,6 +132,7 @@ pub(crate) struct Worker {
 }
 
 /// Per-target continuity across tracker rebuilds (reload, reselection).
+#[derive(Clone, Copy, Debug)]
 struct TargetState {
     /// Added to the tracker's displacement (the displacement at the last rebuild), px.
     offset: (f64, f64),
@@ -139,7 +140,10 @@ struct TargetState {
     last: (f64, f64),
     /// Latest displacement with status ok or suspect, px.
     last_good: (f64, f64),
+    /// Lost samples in a row, counting across tracker swaps (reset by a reselection).
     lost_run: u32,
+    /// The latest sample was lost.
+    lost_now: bool,
 }
 
 impl TargetState {
@@ -149,6 +153,7 @@ impl TargetState {
             last: (0.0, 0.0),
             last_good: (0.0, 0.0),
             lost_run: 0,
+            lost_now: false,
         }
     }
 }
@@ -285,6 +290,9 @@ impl Worker {
         if run.tracker.is_none() {
             if run.pending.is_none() {
                 self.start_setup(run, &item);
+                if let Some(p) = run.pending.as_mut() {
+                    p.targets = self.carry_over(&p.setup, &run.targets);
+                }
             }
             if run.pending.is_some() {
                 run.backlog_bytes += frame_bytes(&item.frame);
@@ -294,6 +302,12 @@ impl Worker {
                 self.ring.done();
             }
             return;
+        }
+        // A setup due (reload, reselection) starts on this frame, so the frame it is built on
+        // is tracked by the current tracker too: the new tracker carries on from there.
+        let fresh = run.pending.is_none() && !matches!(run.rebuild, Rebuild::No);
+        if fresh {
+            self.start_setup(run, &item);
         }
         match self.track(&item, dequeued, run) {
             Tracked::Ok => {}
@@ -317,8 +331,11 @@ impl Worker {
             std::thread::sleep(self.throttle);
         }
         self.ring.done();
-        if run.tracker.is_some() && run.pending.is_none() && !matches!(run.rebuild, Rebuild::No) {
-            self.start_setup(run, &item);
+        if fresh {
+            let targets = self.carry_over_now(run);
+            if let Some(p) = run.pending.as_mut() {
+                p.targets = targets;
+            }
         }
     }
 
@@ -339,8 +356,7 @@ impl Worker {
                     .position(|(on, or)| on == n && or == r);
                 match same.and_then(|i| targets.get(i)) {
                     Some(t) => TargetState {
-                        offset: if t.lost_run > 0 { t.last_good } else { t.last },
-                        lost_run: 0,
+                        offset: if t.lost_now { t.last_good } else { t.last },
                         ..*t
                     },
                     None => TargetState::zero(),
@@ -349,13 +365,22 @@ impl Worker {
             .collect()
     }
 
-    /// Starts building the due tracker on `item`'s frame, on a helper thread.
+    /// The carried-over states for the pending setup, from the targets as they are now.
+    fn carry_over_now(&self, run: &Run) -> Vec<TargetState> {
+        match run.pending.as_ref() {
+            Some(p) => self.carry_over(&p.setup, &run.targets),
+            None => Vec::new(),
+        }
+    }
+
+    /// Starts building the due tracker on `item`'s frame, on a helper thread. The per-target
+    /// states it starts from are set by the caller once that frame is tracked (or held).
     fn start_setup(&mut self, run: &mut Run, item: &RingFrame) {
         let setup = match std::mem::replace(&mut run.rebuild, Rebuild::No) {
             Rebuild::Reload(new) => new,
             Rebuild::Again | Rebuild::No => self.setup.clone(),
         };
-        let targets = self.carry_over(&setup, &run.targets);
+        let targets = Vec::new();
         let (tx, rx) = std::sync::mpsc::channel();
         let frame = item.frame.clone();
         let (rois, reference, params) = (setup.rois.clone(), setup.reference, setup.params.clone());
@@ -421,7 +446,7 @@ impl Worker {
                     tracing::info!(targets = p.setup.names.len(), "tracking setup reloaded");
                 }
                 run.tracker = Some(t);
-                run.targets = p.targets;
+                run.targets = self.adopted(&p, &run.targets);
                 self.setup = p.setup;
                 if let Ok(mut last) = self.stats.last_error.lock() {
                     *last = None;
@@ -430,7 +455,7 @@ impl Worker {
             Err(e) => {
                 if reload {
                     run.tracker = None;
-                    run.targets = p.targets;
+                    run.targets = self.adopted(&p, &run.targets);
                     self.setup = p.setup;
                 }
                 if matches!(run.rebuild, Rebuild::No) {
@@ -449,6 +474,19 @@ impl Worker {
                 }
             }
         }
+    }
+
+    /// The per-target states that go with a finished setup: its displacement offsets, and the
+    /// current lost runs of the targets it keeps (a reselection counts lost frames across
+    /// tracker swaps).
+    fn adopted(&self, p: &Pending, current: &[TargetState]) -> Vec<TargetState> {
+        let mut next = p.targets.clone();
+        let now = self.carry_over(&p.setup, current);
+        for (n, c) in next.iter_mut().zip(now) {
+            n.lost_run = c.lost_run;
+            n.lost_now = c.lost_now;
+        }
+        next
     }
 
     fn error(&self, e: String) {
@@ -494,10 +532,12 @@ impl Worker {
             st.last = (dx, dy);
             if s.status == Status::Lost {
                 st.lost_run = st.lost_run.saturating_add(1);
+                st.lost_now = true;
                 let n = self.setup.reselect_after_lost_frames;
                 reselect |= n > 0 && st.lost_run >= n;
             } else {
                 st.lost_run = 0;
+                st.lost_now = false;
                 st.last_good = (dx, dy);
             }
             let (dx_mm, dy_mm) = match self.setup.scale {
@@ -536,11 +576,14 @@ impl Worker {
                 .filter(|m| m.status != Status::Lost)
                 .map(|m| (m.dx_px, m.dy_px)),
         }));
-        // One reselection at a time: while one is being set up, this tracker carries on.
-        if reselect && run.pending.is_none() {
-            // Choose points again on this frame (off this thread; this tracker carries on
-            // until then); each target carries on from its last trustworthy displacement
-            // (lost ones) or its current one.
+        if reselect {
+            // Choose points again from the next frame on (off this thread; this tracker
+            // carries on until then); each target carries on from its last trustworthy
+            // displacement (lost ones) or its current one. The runs start again, so a target
+            // still lost asks again only after as many lost frames.
+            for st in targets.iter_mut() {
+                st.lost_run = 0;
+            }
             self.stats.reselections.fetch_add(1, Ordering::Relaxed);
             tracing::info!("a target was lost: choosing feature points again");
             return Tracked::Reselect;
