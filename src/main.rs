@@ -68,6 +68,13 @@ enum BenchWhat {
         #[arg(long)]
         quick: bool,
     },
+    /// `analyze` whole process per frame on generated 1080p/4K PGM folders and an H.264 mp4,
+    /// beside plain reading, `ffmpeg -f null` and OpenCV-on-Python measured in the same run.
+    E2e {
+        /// Fewer frames, one round (a smoke run).
+        #[arg(long)]
+        quick: bool,
+    },
     /// Time per frame of the tracker, frames in memory, one thread.
     Speed {
         /// Fewer frames and rounds (a smoke run).
@@ -145,6 +152,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
             BenchWhat::Speed { quick } => print!("{}", cmd::bench_speed::run(quick)),
+            BenchWhat::E2e { quick } => {
+                print!(
+                    "{}",
+                    cmd::bench_e2e::run(quick).context(Failed("bench e2e"))?
+                );
+            }
         },
         Command::Export(args) => {
             let rows = cmd::export::run(&args).context(Failed("export"))?;

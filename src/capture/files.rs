@@ -93,6 +93,80 @@ pub fn decode_frame(bytes: &[u8]) -> Result<Frame, String> {
     frame.map_err(|e| e.to_string())
 }
 
+/// Most header bytes read before the pixels of a binary PGM; a longer header (long comments)
+/// is decoded the ordinary way.
+const PGM_HEADER_MAX: usize = 512;
+
+/// The header of a binary 8-bit PGM (`P5`, maxval 255): width, height and the offset of the
+/// first pixel byte. `None` for anything else (other formats, 16-bit or rescaled samples, a
+/// header longer than `head`), which is decoded the ordinary way.
+fn pgm_header(head: &[u8]) -> Option<(usize, usize, usize)> {
+    if !head.starts_with(b"P5") {
+        return None;
+    }
+    let mut pos = 2;
+    let mut fields = [0usize; 3];
+    for field in &mut fields {
+        // Whitespace and comments (from '#' to the end of the line) separate the fields.
+        loop {
+            match *head.get(pos)? {
+                b' ' | b'\t' | b'\n' | b'\r' | 0x0b | 0x0c => pos += 1,
+                b'#' => {
+                    while *head.get(pos)? != b'\n' {
+                        pos += 1;
+                    }
+                }
+                _ => break,
+            }
+        }
+        let start = pos;
+        while head.get(pos)?.is_ascii_digit() {
+            pos += 1;
+        }
+        if pos == start || pos - start > 9 {
+            return None;
+        }
+        *field = std::str::from_utf8(&head[start..pos]).ok()?.parse().ok()?;
+    }
+    // Exactly one whitespace byte ends the header.
+    if !head.get(pos)?.is_ascii_whitespace() {
+        return None;
+    }
+    let [w, h, maxval] = fields;
+    (maxval == 255 && w > 0 && h > 0).then_some((w, h, pos + 1))
+}
+
+/// Reads a binary 8-bit PGM straight into `buf` (resized to the frame; no decoding, no
+/// allocation when it is already that big). `Ok(None)` when the file is another kind of
+/// image.
+fn read_raw_pgm(path: &Path, buf: &mut Vec<u8>) -> Result<Option<(usize, usize)>, String> {
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).map_err(|e| e.to_string())?;
+    let mut head = [0u8; PGM_HEADER_MAX];
+    let mut n = 0;
+    while n < head.len() {
+        match file.read(&mut head[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e.to_string()),
+        }
+    }
+    let Some((w, h, offset)) = pgm_header(&head[..n]) else {
+        return Ok(None);
+    };
+    let len = w
+        .checked_mul(h)
+        .ok_or_else(|| format!("PGM header says {w}x{h}: too large"))?;
+    buf.resize(len, 0);
+    let in_head = (n - offset).min(len);
+    buf[..in_head].copy_from_slice(&head[offset..offset + in_head]);
+    file.read_exact(&mut buf[in_head..]).map_err(|e| {
+        format!("PGM header says {w}x{h} ({len} pixel bytes) but the file ends early: {e}")
+    })?;
+    Ok(Some((w, h)))
+}
+
 /// A folder of frames read in file-name order, each checked against the first one's size.
 pub struct FolderFrames {
     files: Vec<PathBuf>,
@@ -126,13 +200,23 @@ impl FolderFrames {
     }
 }
 
-impl Iterator for FolderFrames {
-    type Item = Result<Frame, CaptureError>;
-
-    fn next(&mut self) -> Option<Self::Item> {
+impl FolderFrames {
+    /// As [`Iterator::next`], reading binary 8-bit PGM files straight into `buf` (no decoding;
+    /// a caller that hands the buffers of finished frames back allocates nothing per frame).
+    /// Other files are decoded as by [`load_frame`].
+    pub fn next_into(&mut self, mut buf: Vec<u8>) -> Option<Result<Frame, CaptureError>> {
         let path = self.files.get(self.next)?.clone();
         self.next += 1;
-        let frame = match load_frame(&path) {
+        let unreadable = |reason: String| CaptureError::Unreadable {
+            path: path.clone(),
+            reason,
+        };
+        let read = match read_raw_pgm(&path, &mut buf) {
+            Ok(Some((w, h))) => Frame::from_u8(w, h, buf).map_err(|e| unreadable(e.to_string())),
+            Ok(None) => load_frame(&path),
+            Err(reason) => Err(unreadable(reason)),
+        };
+        let frame = match read {
             Ok(f) => f,
             Err(e) => return Some(Err(e)),
         };
@@ -151,6 +235,14 @@ impl Iterator for FolderFrames {
             _ => {}
         }
         Some(Ok(frame))
+    }
+}
+
+impl Iterator for FolderFrames {
+    type Item = Result<Frame, CaptureError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        self.next_into(Vec::new())
     }
 }
 

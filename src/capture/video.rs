@@ -145,7 +145,6 @@ pub struct VideoFrames {
     stdout: ChildStdout,
     stderr: Arc<Mutex<String>>,
     stderr_thread: Option<std::thread::JoinHandle<()>>,
-    buf: Vec<u8>,
     done: bool,
 }
 
@@ -200,7 +199,6 @@ impl VideoFrames {
             stdout,
             stderr,
             stderr_thread,
-            buf: vec![0; info.width * info.height],
             done: false,
         })
     }
@@ -243,16 +241,18 @@ impl VideoFrames {
     }
 }
 
-impl Iterator for VideoFrames {
-    type Item = Result<Frame, CaptureError>;
-
-    fn next(&mut self) -> Option<Self::Item> {
+impl VideoFrames {
+    /// As [`Iterator::next`], into `buf` (resized to one frame): a caller that hands the
+    /// buffers of finished frames back allocates nothing per frame.
+    pub fn next_into(&mut self, mut buf: Vec<u8>) -> Option<Result<Frame, CaptureError>> {
         if self.done {
             return None;
         }
+        let len = self.info.width * self.info.height;
+        buf.resize(len, 0);
         let mut got = 0;
-        while got < self.buf.len() {
-            match self.stdout.read(&mut self.buf[got..]) {
+        while got < len {
+            match self.stdout.read(&mut buf[got..]) {
                 Ok(0) => break,
                 Ok(n) => got += n,
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
@@ -268,23 +268,27 @@ impl Iterator for VideoFrames {
         if got == 0 {
             return self.finish().map(Err);
         }
-        if got < self.buf.len() {
+        if got < len {
             let failed = self.finish();
             return Some(Err(failed.unwrap_or_else(|| {
                 unreadable(
                     &self.path,
-                    format!(
-                        "ffmpeg ended inside a frame ({got} of {} bytes)",
-                        self.buf.len()
-                    ),
+                    format!("ffmpeg ended inside a frame ({got} of {len} bytes)"),
                 )
             })));
         }
-        let data = self.buf.clone();
         Some(
-            Frame::from_u8(self.info.width, self.info.height, data)
+            Frame::from_u8(self.info.width, self.info.height, buf)
                 .map_err(|e| unreadable(&self.path, e.to_string())),
         )
+    }
+}
+
+impl Iterator for VideoFrames {
+    type Item = Result<Frame, CaptureError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        self.next_into(Vec::new())
     }
 }
 

@@ -2,11 +2,12 @@
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::{channel, sync_channel, Receiver, Sender};
 
-use crate::capture::{CaptureError, FolderFrames};
+use crate::capture::{CaptureError, FolderFrames, VideoFrames};
 use crate::track::{
-    FeatureKind, Frame, Gradient, Interp, Method, Roi, Status, TrackError, TrackParams, Tracker,
-    TrackerSample,
+    FeatureKind, Frame, FramePixels, Gradient, Interp, Method, Roi, Status, TrackError,
+    TrackParams, Tracker, TrackerSample,
 };
 
 /// Options of `dispwatch analyze`.
@@ -98,12 +99,17 @@ pub enum AnalyzeError {
     Output { path: PathBuf, reason: String },
     #[error(transparent)]
     Calibration(#[from] crate::calib::CalibError),
+    #[error("cannot start the frame reader thread: {reason}")]
+    Thread { reason: String },
 }
 
 impl AnalyzeError {
     /// True when the user's input (files, regions, options) is at fault rather than the system.
     pub fn is_input_error(&self) -> bool {
-        !matches!(self, AnalyzeError::Output { .. })
+        !matches!(
+            self,
+            AnalyzeError::Output { .. } | AnalyzeError::Thread { .. }
+        )
     }
 }
 
@@ -187,19 +193,22 @@ pub fn params_from(args: &AnalyzeArgs) -> Result<TrackParams, AnalyzeError> {
     Ok(p)
 }
 
-/// Tracks every frame of `frames` and hands each row to `sink` as soon as it is known.
-/// Returns the number of frames read.
-pub fn analyze_frames<I, F>(
+/// Tracks every frame of `frames` and hands each row to `sink` as soon as it is known; each
+/// frame goes to `recycle` once tracked (a reader reuses its buffer). Returns the number of
+/// frames read.
+pub fn analyze_frames<I, F, R>(
     frames: I,
     rois: &[Roi],
     reference_roi: Option<Roi>,
     params: &TrackParams,
     fps: f64,
     mut sink: F,
+    mut recycle: R,
 ) -> Result<usize, AnalyzeError>
 where
     I: Iterator<Item = Result<Frame, CaptureError>>,
     F: FnMut(&Row) -> Result<(), AnalyzeError>,
+    R: FnMut(Frame),
 {
     let mut frames = frames;
     let Some(first) = frames.next() else {
@@ -220,6 +229,7 @@ where
         }
     }
     let mut tracker = build_tracker(&first, rois, reference_roi, params)?;
+    recycle(first);
     for (target, _) in rois.iter().enumerate() {
         sink(&Row {
             frame: 0,
@@ -253,6 +263,7 @@ where
         tracker
             .track_into(&frame, &mut out)
             .map_err(|source| AnalyzeError::Frame { frame: n, source })?;
+        recycle(frame);
         for s in &out {
             sink(&Row {
                 frame: n,
@@ -299,9 +310,82 @@ fn build_tracker(
 
 /// An opened input: frames with their count and recorded rate when known.
 pub struct Input {
-    pub frames: Box<dyn Iterator<Item = Result<Frame, CaptureError>>>,
+    pub frames: ReadAhead,
+    /// Hands the buffers of tracked frames back to the reader.
+    pub recycler: Recycler,
     pub len: Option<usize>,
     pub fps: Option<f64>,
+}
+
+/// Frames decoded ahead of the tracker: two waiting hide the jitter of either side, and the
+/// buffers in use stay few (these, one being read, one being tracked).
+pub const READ_AHEAD_FRAMES: usize = 2;
+
+/// A reader that fills the buffers it is given.
+enum Reader {
+    Folder(FolderFrames),
+    Video(VideoFrames),
+}
+
+impl Reader {
+    fn next_into(&mut self, buf: Vec<u8>) -> Option<Result<Frame, CaptureError>> {
+        match self {
+            Reader::Folder(f) => f.next_into(buf),
+            Reader::Video(v) => v.next_into(buf),
+        }
+    }
+}
+
+/// Frames read (and decoded) on their own thread while the tracker works on the previous
+/// ones, at most [`READ_AHEAD_FRAMES`] ahead. The reader stops at the first error, which is
+/// the last item; dropping this stops it.
+pub struct ReadAhead {
+    frames: Receiver<Result<Frame, CaptureError>>,
+}
+
+impl Iterator for ReadAhead {
+    type Item = Result<Frame, CaptureError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        self.frames.recv().ok()
+    }
+}
+
+/// Gives tracked frames' buffers back to a [`ReadAhead`], so reading allocates nothing per
+/// frame once as many buffers as it keeps in flight exist.
+#[derive(Clone)]
+pub struct Recycler {
+    spare: Sender<Vec<u8>>,
+}
+
+impl Recycler {
+    pub fn give(&self, frame: Frame) {
+        if let FramePixels::U8(buf) = frame.into_pixels() {
+            // The reader may have ended: the buffer is then simply freed.
+            let _ = self.spare.send(buf);
+        }
+    }
+}
+
+fn read_ahead(mut reader: Reader) -> Result<(ReadAhead, Recycler), AnalyzeError> {
+    let (tx, frames) = sync_channel(READ_AHEAD_FRAMES);
+    let (spare, spares) = channel::<Vec<u8>>();
+    std::thread::Builder::new()
+        .name("dispwatch-read".into())
+        .spawn(move || loop {
+            let buf = spares.try_recv().unwrap_or_default();
+            let Some(read) = reader.next_into(buf) else {
+                break;
+            };
+            let failed = read.is_err();
+            if tx.send(read).is_err() || failed {
+                break;
+            }
+        })
+        .map_err(|e| AnalyzeError::Thread {
+            reason: e.to_string(),
+        })?;
+    Ok((ReadAhead { frames }, Recycler { spare }))
 }
 
 /// Opens a folder of frames or a video file.
@@ -312,24 +396,20 @@ pub fn open_input(path: &Path) -> Result<Input, AnalyzeError> {
         }
         .into());
     }
-    if path.is_dir() {
+    let (reader, len, fps) = if path.is_dir() {
         let f = FolderFrames::open(path)?;
         let len = f.len();
-        return Ok(Input {
-            frames: Box::new(f),
-            len: Some(len),
-            fps: None,
-        });
-    }
-    open_video(path)
-}
-
-fn open_video(path: &Path) -> Result<Input, AnalyzeError> {
-    let v = crate::capture::video::VideoFrames::open(path)?;
-    let fps = v.fps();
+        (Reader::Folder(f), Some(len), None)
+    } else {
+        let v = VideoFrames::open(path)?;
+        let fps = v.fps();
+        (Reader::Video(v), None, fps)
+    };
+    let (frames, recycler) = read_ahead(reader)?;
     Ok(Input {
-        frames: Box::new(v),
-        len: None,
+        frames,
+        recycler,
+        len,
         fps,
     })
 }
@@ -408,6 +488,7 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
     };
     let ntargets = args.rois.len();
     let mut series: Vec<Vec<(f64, f64, f64)>> = vec![Vec::new(); ntargets];
+    let recycler = input.recycler;
     let frames = analyze_frames(
         input.frames,
         &args.rois,
@@ -429,6 +510,7 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
             }
             Ok(())
         },
+        |frame| recycler.give(frame),
     )?;
     writer.flush().map_err(werr)?;
     drop(writer);

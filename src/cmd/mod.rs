@@ -3,6 +3,7 @@
 
 pub mod analyze;
 pub mod bench_accuracy;
+pub mod bench_e2e;
 pub mod bench_speed;
 pub mod bench_store;
 pub mod calibrate;

@@ -159,6 +159,11 @@ impl Frame {
         }
     }
 
+    /// The pixels, given back (a reader reuses the buffer for its next frame).
+    pub fn into_pixels(self) -> FramePixels {
+        self.pixels
+    }
+
     fn check(width: usize, height: usize, len: usize) -> Result<(), TrackError> {
         if width == 0 || height == 0 || len != width * height {
             return Err(TrackError::BadImageBuffer { width, height, len });
