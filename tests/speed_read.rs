@@ -82,8 +82,6 @@ fn pgms_the_fast_path_does_not_take_decode_as_before_and_truncation_is_named() {
     let px: Vec<u8> = (0..w * h).map(|i| (i * 2) as u8).collect();
     write_pgm(&dir.path().join("a.pgm"), w, h, "P5\n{w} {h}\n100\n", &px);
     let decoded = dispwatch::capture::files::load_frame(&dir.path().join("a.pgm")).unwrap();
-    let mut it = FolderFrames::open(dir.path()).unwrap();
-    assert_eq!(it.next_into(Vec::new()).unwrap().unwrap(), decoded);
     // A raw PGM cut short: the error names the file and what is missing.
     write_pgm(
         &dir.path().join("b.pgm"),
@@ -92,6 +90,8 @@ fn pgms_the_fast_path_does_not_take_decode_as_before_and_truncation_is_named() {
         "P5\n{w} {h}\n255\n",
         &px[..20],
     );
+    let mut it = FolderFrames::open(dir.path()).unwrap();
+    assert_eq!(it.next_into(Vec::new()).unwrap().unwrap(), decoded);
     let e = it.next_into(Vec::new()).unwrap().unwrap_err().to_string();
     assert!(
         e.contains("b.pgm") && e.contains("8x6") && e.contains("ends early"),
