@@ -5,7 +5,7 @@
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::Receiver;
+use std::sync::mpsc::{Receiver, Sender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -215,10 +215,45 @@ struct Run {
     /// popped. They are held in the ring's books (popped, not done) until tracked.
     backlog: VecDeque<(RingFrame, Instant)>,
     backlog_bytes: usize,
+    /// Where setups are sent (the helper thread ends when this is dropped).
+    helper: Option<Sender<SetupJob>>,
+}
+
+/// One tracker setup for the helper thread.
+struct SetupJob {
+    frame: Arc<Frame>,
+    rois: Vec<Roi>,
+    reference: Option<Roi>,
+    params: TrackParams,
+    reply: std::sync::mpsc::Sender<Result<Tracker, String>>,
+}
+
+/// The thread that builds trackers, one job at a time, until its sender is dropped.
+fn spawn_setup_helper() -> std::io::Result<Sender<SetupJob>> {
+    let (tx, rx) = std::sync::mpsc::channel::<SetupJob>();
+    std::thread::Builder::new()
+        .name("dispwatch-setup".into())
+        .spawn(move || {
+            for job in rx {
+                let built = Tracker::new(&job.frame, &job.rois, job.reference, &job.params);
+                // The worker may have moved on (shutdown): nobody to tell, which is fine.
+                let _ = job.reply.send(built.map_err(|e| e.to_string()));
+            }
+        })?;
+    Ok(tx)
 }
 
 impl Worker {
     pub(crate) fn run(mut self) {
+        // Started before this thread takes its real-time priority, so the (long, CPU-bound)
+        // setups run on the default scheduler and never hold up capture.
+        let helper = match spawn_setup_helper() {
+            Ok(h) => Some(h),
+            Err(e) => {
+                self.error(format!("cannot start the tracker setup thread: {e}"));
+                None
+            }
+        };
         super::priority::apply(self.realtime_priority, "tracker");
         // Setup (choosing feature points, the alias search) runs on a helper thread while the
         // current tracker, if any, keeps tracking: the loop never stops taking frames for it.
@@ -235,6 +270,7 @@ impl Worker {
             rebuild: Rebuild::Again,
             backlog: VecDeque::new(),
             backlog_bytes: 0,
+            helper,
         };
         'turns: loop {
             self.heartbeat.beat();
@@ -382,17 +418,31 @@ impl Worker {
         };
         let targets = Vec::new();
         let (tx, rx) = std::sync::mpsc::channel();
-        let frame = item.frame.clone();
-        let (rois, reference, params) = (setup.rois.clone(), setup.reference, setup.params.clone());
-        let spawned = std::thread::Builder::new()
-            .name("dispwatch-setup".into())
-            .spawn(move || {
-                let built = Tracker::new(&frame, &rois, reference, &params);
-                // The worker may have ended meanwhile: nobody to tell, which is fine.
-                let _ = tx.send(built.map_err(|e| e.to_string()));
-            });
-        match spawned {
-            Ok(_) => {
+        let job = SetupJob {
+            frame: item.frame.clone(),
+            rois: setup.rois.clone(),
+            reference: setup.reference,
+            params: setup.params.clone(),
+            reply: tx,
+        };
+        let unsent = match run.helper.as_ref() {
+            Some(h) => h.send(job).err().map(|e| e.0),
+            None => Some(job),
+        };
+        let sent = match unsent {
+            None => Ok(()),
+            // The helper is gone (it can only have panicked): a new one, which inherits this
+            // thread's scheduling.
+            Some(job) => spawn_setup_helper().and_then(|h| {
+                let sent = h
+                    .send(job)
+                    .map_err(|_| std::io::Error::other("the new setup thread ended at once"));
+                run.helper = Some(h);
+                sent
+            }),
+        };
+        match sent {
+            Ok(()) => {
                 run.pending = Some(Pending {
                     setup,
                     targets,
