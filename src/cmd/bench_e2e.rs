@@ -7,8 +7,9 @@
 //!
 //! - `dispwatch analyze` (this executable, one 256x256 region) on each folder and on the mp4,
 //!   whole process (start, setup, reading, tracking, CSV);
-//! - the floors: plain reading of the PGM files (open + read into one buffer), and
-//!   `ffmpeg -i FILE -f null -` (decoding alone) on the mp4;
+//! - the floors: plain reading of the PGM files (open + read into one buffer), and on the
+//!   mp4 `ffmpeg -i FILE -f null -` (decoding alone) and ffmpeg's grey frames through one
+//!   pipe, read and thrown away (what `analyze` asks of ffmpeg, without the tracking);
 //! - the OpenCV-on-Python baseline `benches/opencv_speed.py` on the same inputs, when the
 //!   Python (`$DISPWATCH_PYTHON`, else `python3`) imports cv2; "skipped" otherwise.
 //!
@@ -171,6 +172,43 @@ fn read_files(dir: &Path) -> Result<(), BenchE2eError> {
     Ok(())
 }
 
+/// What `analyze` asks of ffmpeg on a video, alone: decode to 8-bit grey and write it into
+/// one pipe, read here into one reused buffer and thrown away.
+fn ffmpeg_gray_pipe(video: &Path) -> Result<(), BenchE2eError> {
+    let shown = format!("ffmpeg -i {} -f rawvideo -pix_fmt gray -", video.display());
+    let fail = |reason: String| BenchE2eError::Run {
+        command: shown.clone(),
+        reason,
+    };
+    let mut child = Command::new("ffmpeg")
+        .args(["-v", "error", "-nostdin", "-i"])
+        .arg(video)
+        .args(["-map", "0:v:0", "-f", "rawvideo", "-pix_fmt", "gray", "-"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .map_err(|e| fail(e.to_string()))?;
+    let mut pipe = child
+        .stdout
+        .take()
+        .ok_or_else(|| fail("no output pipe".into()))?;
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        match pipe.read(&mut buf) {
+            Ok(0) => break,
+            Ok(_) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(fail(e.to_string())),
+        }
+    }
+    let status = child.wait().map_err(|e| fail(e.to_string()))?;
+    if !status.success() {
+        return Err(fail(status.to_string()));
+    }
+    Ok(())
+}
+
 fn tool_found(program: &str, arg: &str) -> bool {
     Command::new(program)
         .arg(arg)
@@ -296,6 +334,7 @@ pub fn run(quick: bool) -> Result<String, BenchE2eError> {
                 )
                 .map(|_| ())
             })?;
+            let pipe_s = best_of(rounds, || ffmpeg_gray_pipe(&mp4))?;
             let analyze_s = best_of(rounds, || analyze(&mp4, &roi))?;
             let opencv_s = match &python {
                 Some(py) => Some(best_of(rounds, || opencv(py, &mp4, &roi))?),
@@ -307,6 +346,14 @@ pub fn run(quick: bool) -> Result<String, BenchE2eError> {
                 analyze_s,
                 floor_name: "ffmpeg -f null",
                 floor_s: Some(null_s),
+                opencv_s,
+            });
+            lines.push(Line {
+                input: format!("{w}x{h} H.264 mp4"),
+                frames: n,
+                analyze_s,
+                floor_name: "ffmpeg grey pipe",
+                floor_s: Some(pipe_s),
                 opencv_s,
             });
         }
