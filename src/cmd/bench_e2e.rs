@@ -417,8 +417,10 @@ mod tests {
             .collect();
         assert_eq!(frames.len(), 3);
         assert_eq!((frames[0].width(), frames[0].height()), (40, 30));
-        // The scene moves between frames and is textured.
-        assert_ne!(frames[0], frames[1]);
+        // The scene moves (by whole pixels: frame 1 rounds to frame 0's shift, frame 2 is one
+        // pixel down) and is textured.
+        assert_eq!((shift(0), shift(2)), ((7, 4), (7, 5)));
+        assert_ne!(frames[0], frames[2]);
         assert!(!frames[0].is_constant());
     }
 }

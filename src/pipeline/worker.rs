@@ -300,6 +300,9 @@ impl Worker {
             if waiting && run.backlog_bytes >= BACKLOG_BYTES {
                 // Full: frames stay in the ring (its policy applies) until the setup is done.
                 self.poll_setup(&mut run, IDLE_BEAT);
+                if self.stop.is_stopped() {
+                    break;
+                }
                 continue;
             }
             let timeout = if waiting { SETUP_POLL } else { IDLE_BEAT };
