@@ -3,8 +3,9 @@
 //! publishes the batch. It beats a heartbeat on every loop turn, frames or not, so the
 //! systemd watchdog sees the loop alive while a camera is lost.
 
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::Receiver;
+use std::sync::mpsc::{Receiver, Sender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -14,7 +15,7 @@ use super::ring::{Popped, Ring};
 use super::sample::{Sample, SampleBatch};
 use super::settings::Settings;
 use super::stop::StopSignal;
-use crate::track::{Roi, Status, TrackParams, Tracker, TrackerSample};
+use crate::track::{Frame, FramePixels, Roi, Status, TrackParams, Tracker, TrackerSample};
 
 /// How long the worker waits for a frame before beating anyway.
 pub(crate) const IDLE_BEAT: Duration = Duration::from_millis(200);
@@ -132,6 +133,7 @@ pub(crate) struct Worker {
 }
 
 /// Per-target continuity across tracker rebuilds (reload, reselection).
+#[derive(Clone, Copy, Debug)]
 struct TargetState {
     /// Added to the tracker's displacement (the displacement at the last rebuild), px.
     offset: (f64, f64),
@@ -139,7 +141,10 @@ struct TargetState {
     last: (f64, f64),
     /// Latest displacement with status ok or suspect, px.
     last_good: (f64, f64),
+    /// Lost samples in a row, counting across tracker swaps (reset by a reselection).
     lost_run: u32,
+    /// The latest sample was lost.
+    lost_now: bool,
 }
 
 impl TargetState {
@@ -149,72 +154,393 @@ impl TargetState {
             last: (0.0, 0.0),
             last_good: (0.0, 0.0),
             lost_run: 0,
+            lost_now: false,
         }
     }
 }
 
+/// Most bytes of frames the worker holds while its first tracker is being set up: frames that
+/// arrive meanwhile are tracked, in order, once it is ready. Beyond this the worker stops
+/// taking frames and the ring's policy applies (block: the source waits; drop-oldest: counted
+/// drops). 128 MiB is 15 frames of 4K, 64 of 1080p (8-bit).
+const BACKLOG_BYTES: usize = 128 << 20;
+
+/// How often the worker looks for a finished setup while it holds frames for it.
+const SETUP_POLL: Duration = Duration::from_millis(2);
+
+/// Bytes of pixels a frame holds.
+fn frame_bytes(frame: &Frame) -> usize {
+    let per_px = match frame.pixels() {
+        FramePixels::U8(_) => 1,
+        FramePixels::U16(_) => 2,
+    };
+    frame.width() * frame.height() * per_px
+}
+
+/// A tracker being built on its own thread, and what the worker adopts with it.
+struct Pending {
+    setup: TrackSetup,
+    /// Per-target states for the new tracker, fixed at the frame it is built on.
+    targets: Vec<TargetState>,
+    result: Receiver<Result<Tracker, String>>,
+}
+
+/// What the next tracker build is for.
+enum Rebuild {
+    /// Nothing to build.
+    No,
+    /// The same setup, new feature points (start, reselection, frame size change).
+    Again,
+    /// A reloaded setup.
+    Reload(TrackSetup),
+}
+
+/// What tracking one frame asks of the loop.
+enum Tracked {
+    Ok,
+    /// A target was lost long enough: choose feature points again.
+    Reselect,
+    /// The frame size changed: the tracker is unusable, start over.
+    SizeChanged,
+}
+
+/// What the loop carries from turn to turn.
+struct Run {
+    tracker: Option<Tracker>,
+    targets: Vec<TargetState>,
+    out: Vec<TrackerSample>,
+    /// At most one setup runs at a time.
+    pending: Option<Pending>,
+    rebuild: Rebuild,
+    /// Frames popped while no tracker was ready, oldest first, with the time each was
+    /// popped. They are held in the ring's books (popped, not done) until tracked.
+    backlog: VecDeque<(RingFrame, Instant)>,
+    backlog_bytes: usize,
+    /// Where setups are sent (the helper thread ends when this is dropped).
+    helper: Option<Sender<SetupJob>>,
+}
+
+/// One tracker setup for the helper thread.
+struct SetupJob {
+    frame: Arc<Frame>,
+    rois: Vec<Roi>,
+    reference: Option<Roi>,
+    params: TrackParams,
+    reply: std::sync::mpsc::Sender<Result<Tracker, String>>,
+}
+
+/// The thread that builds trackers, one job at a time, until its sender is dropped.
+fn spawn_setup_helper() -> std::io::Result<Sender<SetupJob>> {
+    let (tx, rx) = std::sync::mpsc::channel::<SetupJob>();
+    std::thread::Builder::new()
+        .name("dispwatch-setup".into())
+        .spawn(move || {
+            for job in rx {
+                let built = Tracker::new(&job.frame, &job.rois, job.reference, &job.params);
+                // The worker may have moved on (shutdown): nobody to tell, which is fine.
+                let _ = job.reply.send(built.map_err(|e| e.to_string()));
+            }
+        })?;
+    Ok(tx)
+}
+
 impl Worker {
     pub(crate) fn run(mut self) {
+        // Started before this thread takes its real-time priority, so the (long, CPU-bound)
+        // setups run on the default scheduler and never hold up capture.
+        let helper = match spawn_setup_helper() {
+            Ok(h) => Some(h),
+            Err(e) => {
+                self.error(format!("cannot start the tracker setup thread: {e}"));
+                None
+            }
+        };
         super::priority::apply(self.realtime_priority, "tracker");
-        let mut tracker: Option<Tracker> = None;
-        let mut targets: Vec<TargetState> = self
-            .setup
-            .names
-            .iter()
-            .map(|_| TargetState::zero())
-            .collect();
-        let mut out: Vec<TrackerSample> = Vec::with_capacity(self.setup.names.len());
-        loop {
+        // Setup (choosing feature points, the alias search) runs on a helper thread while the
+        // current tracker, if any, keeps tracking: the loop never stops taking frames for it.
+        let mut run = Run {
+            tracker: None,
+            targets: self
+                .setup
+                .names
+                .iter()
+                .map(|_| TargetState::zero())
+                .collect(),
+            out: Vec::with_capacity(self.setup.names.len()),
+            pending: None,
+            rebuild: Rebuild::Again,
+            backlog: VecDeque::new(),
+            backlog_bytes: 0,
+            helper,
+        };
+        'turns: loop {
             self.heartbeat.beat();
             while let Ok(cmd) = self.commands.try_recv() {
                 match cmd {
-                    WorkerCommand::Setup(new) => {
-                        targets = new
-                            .names
-                            .iter()
-                            .zip(&new.rois)
-                            .map(|(n, r)| {
-                                let same = self
-                                    .setup
-                                    .names
-                                    .iter()
-                                    .zip(&self.setup.rois)
-                                    .position(|(on, or)| on == n && or == r);
-                                match same {
-                                    Some(i) => TargetState {
-                                        offset: targets[i].last,
-                                        lost_run: 0,
-                                        ..targets[i]
-                                    },
-                                    None => TargetState::zero(),
-                                }
-                            })
-                            .collect();
-                        self.fanout.set_targets(&new.names);
-                        self.setup = new;
-                        tracker = None;
-                        tracing::info!(targets = self.setup.names.len(), "tracking setup reloaded");
-                    }
+                    WorkerCommand::Setup(new) => run.rebuild = Rebuild::Reload(new),
                 }
             }
-            let item = match self.ring.pop(IDLE_BEAT) {
+            self.poll_setup(&mut run, Duration::ZERO);
+            if run.tracker.is_some() && !run.backlog.is_empty() {
+                while let Some((item, dequeued)) = run.backlog.pop_front() {
+                    run.backlog_bytes = run.backlog_bytes.saturating_sub(frame_bytes(&item.frame));
+                    self.process(item, dequeued, &mut run);
+                    self.heartbeat.beat();
+                    if self.stop.is_stopped() {
+                        break 'turns;
+                    }
+                    if run.tracker.is_none() {
+                        // The frame size changed inside the backlog: the rest waits for the
+                        // next tracker.
+                        break;
+                    }
+                }
+                continue;
+            }
+            let waiting = run.tracker.is_none() && run.pending.is_some();
+            if waiting && run.backlog_bytes >= BACKLOG_BYTES {
+                // Full: frames stay in the ring (its policy applies) until the setup is done.
+                self.poll_setup(&mut run, IDLE_BEAT);
+                if self.stop.is_stopped() {
+                    break;
+                }
+                continue;
+            }
+            let timeout = if waiting { SETUP_POLL } else { IDLE_BEAT };
+            let item = match self.ring.pop(timeout) {
                 Popped::Item(f) => f,
                 Popped::Timeout => continue,
                 Popped::Closed => break,
             };
-            let dequeued = Instant::now();
-            self.track(&item, dequeued, &mut tracker, &mut targets, &mut out);
-            if !self.throttle.is_zero() {
-                std::thread::sleep(self.throttle);
-            }
-            self.ring.done();
+            self.process(item, Instant::now(), &mut run);
             if self.stop.is_stopped() {
                 break;
             }
         }
-        // Frames left waiting are not tracked: count them as dropped so the books balance.
+        // Frames left waiting (in the ring, or held for a setup that did not finish) are not
+        // tracked: count them as dropped so the books balance.
+        self.ring.drop_held(run.backlog.len() as u64);
         self.ring.drain_as_dropped();
         self.fanout.close();
+    }
+
+    /// Tracks one popped frame, or holds it until the first tracker is ready; starts a setup
+    /// when one is due.
+    fn process(&mut self, item: RingFrame, dequeued: Instant, run: &mut Run) {
+        if run.tracker.is_none() {
+            if run.pending.is_none() {
+                self.start_setup(run, &item);
+                if let Some(p) = run.pending.as_mut() {
+                    p.targets = self.carry_over(&p.setup, &run.targets);
+                }
+            }
+            if run.pending.is_some() {
+                run.backlog_bytes += frame_bytes(&item.frame);
+                run.backlog.push_back((item, dequeued));
+            } else {
+                // Not even a setup thread: the frame goes untracked (the error is counted).
+                self.ring.done();
+            }
+            return;
+        }
+        // A setup due (reload, reselection) starts on this frame, so the frame it is built on
+        // is tracked by the current tracker too: the new tracker carries on from there.
+        let fresh = run.pending.is_none() && !matches!(run.rebuild, Rebuild::No);
+        if fresh {
+            self.start_setup(run, &item);
+        }
+        match self.track(&item, dequeued, run) {
+            Tracked::Ok => {}
+            Tracked::Reselect => {
+                if matches!(run.rebuild, Rebuild::No) {
+                    run.rebuild = Rebuild::Again;
+                }
+            }
+            Tracked::SizeChanged => {
+                // Frames of the new size wait for a tracker chosen on one of them.
+                run.tracker = None;
+                run.targets
+                    .iter_mut()
+                    .for_each(|t| *t = TargetState::zero());
+                if matches!(run.rebuild, Rebuild::No) {
+                    run.rebuild = Rebuild::Again;
+                }
+            }
+        }
+        if !self.throttle.is_zero() {
+            std::thread::sleep(self.throttle);
+        }
+        self.ring.done();
+        if fresh {
+            let targets = self.carry_over_now(run);
+            if let Some(p) = run.pending.as_mut() {
+                p.targets = targets;
+            }
+        }
+    }
+
+    /// The per-target states a tracker built now on `setup` starts from: a target that keeps
+    /// its name and region carries on from its current displacement (its last trustworthy one
+    /// when it is lost), any other starts at zero.
+    fn carry_over(&self, setup: &TrackSetup, targets: &[TargetState]) -> Vec<TargetState> {
+        setup
+            .names
+            .iter()
+            .zip(&setup.rois)
+            .map(|(n, r)| {
+                let same = self
+                    .setup
+                    .names
+                    .iter()
+                    .zip(&self.setup.rois)
+                    .position(|(on, or)| on == n && or == r);
+                match same.and_then(|i| targets.get(i)) {
+                    Some(t) => TargetState {
+                        offset: if t.lost_now { t.last_good } else { t.last },
+                        ..*t
+                    },
+                    None => TargetState::zero(),
+                }
+            })
+            .collect()
+    }
+
+    /// The carried-over states for the pending setup, from the targets as they are now.
+    fn carry_over_now(&self, run: &Run) -> Vec<TargetState> {
+        match run.pending.as_ref() {
+            Some(p) => self.carry_over(&p.setup, &run.targets),
+            None => Vec::new(),
+        }
+    }
+
+    /// Starts building the due tracker on `item`'s frame, on a helper thread. The per-target
+    /// states it starts from are set by the caller once that frame is tracked (or held).
+    fn start_setup(&mut self, run: &mut Run, item: &RingFrame) {
+        let setup = match std::mem::replace(&mut run.rebuild, Rebuild::No) {
+            Rebuild::Reload(new) => new,
+            Rebuild::Again | Rebuild::No => self.setup.clone(),
+        };
+        let targets = Vec::new();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let job = SetupJob {
+            frame: item.frame.clone(),
+            rois: setup.rois.clone(),
+            reference: setup.reference,
+            params: setup.params.clone(),
+            reply: tx,
+        };
+        let unsent = match run.helper.as_ref() {
+            Some(h) => h.send(job).err().map(|e| e.0),
+            None => Some(job),
+        };
+        let sent = match unsent {
+            None => Ok(()),
+            // The helper is gone (it can only have panicked): a new one, which inherits this
+            // thread's scheduling.
+            Some(job) => spawn_setup_helper().and_then(|h| {
+                let sent = h
+                    .send(job)
+                    .map_err(|_| std::io::Error::other("the new setup thread ended at once"));
+                run.helper = Some(h);
+                sent
+            }),
+        };
+        match sent {
+            Ok(()) => {
+                run.pending = Some(Pending {
+                    setup,
+                    targets,
+                    result: rx,
+                })
+            }
+            Err(e) => {
+                self.error(format!("cannot start the tracker setup thread: {e}"));
+                run.rebuild = if setup == self.setup {
+                    Rebuild::Again
+                } else {
+                    Rebuild::Reload(setup)
+                };
+            }
+        }
+    }
+
+    /// Adopts a finished setup, waiting for it at most `wait`. A tracker swaps in whole (a
+    /// reload's targets take effect from the next frame); a failed setup is tried again on a
+    /// later frame, the old tracker tracking meanwhile (a reselection) or nothing (a reload:
+    /// the reloaded targets are what the config says now).
+    fn poll_setup(&mut self, run: &mut Run, wait: Duration) {
+        use std::sync::mpsc::{RecvTimeoutError, TryRecvError};
+        let Some(p) = run.pending.as_ref() else {
+            return;
+        };
+        let got = if wait.is_zero() {
+            p.result
+                .try_recv()
+                .map_err(|e| matches!(e, TryRecvError::Disconnected))
+        } else {
+            p.result
+                .recv_timeout(wait)
+                .map_err(|e| matches!(e, RecvTimeoutError::Disconnected))
+        };
+        let built = match got {
+            Ok(built) => built,
+            Err(false) => return,
+            Err(true) => Err("the tracker setup thread ended without a result".to_string()),
+        };
+        let Some(p) = run.pending.take() else {
+            return;
+        };
+        let reload = p.setup != self.setup;
+        if reload {
+            self.fanout.set_targets(&p.setup.names);
+        }
+        match built {
+            Ok(t) => {
+                if reload {
+                    tracing::info!(targets = p.setup.names.len(), "tracking setup reloaded");
+                }
+                run.tracker = Some(t);
+                run.targets = self.adopted(&p, &run.targets);
+                self.setup = p.setup;
+                if let Ok(mut last) = self.stats.last_error.lock() {
+                    *last = None;
+                }
+            }
+            Err(e) => {
+                if reload {
+                    run.tracker = None;
+                    run.targets = self.adopted(&p, &run.targets);
+                    self.setup = p.setup;
+                }
+                if matches!(run.rebuild, Rebuild::No) {
+                    run.rebuild = Rebuild::Again;
+                }
+                if run.tracker.is_none() {
+                    // Nothing can track the frames held for this setup: each one is a frame
+                    // the tracker could not use, as it would have been without the backlog.
+                    for _ in run.backlog.drain(..) {
+                        self.error(e.clone());
+                        self.ring.done();
+                    }
+                    run.backlog_bytes = 0;
+                } else {
+                    self.error(e);
+                }
+            }
+        }
+    }
+
+    /// The per-target states that go with a finished setup: its displacement offsets, and the
+    /// current lost runs of the targets it keeps (a reselection counts lost frames across
+    /// tracker swaps).
+    fn adopted(&self, p: &Pending, current: &[TargetState]) -> Vec<TargetState> {
+        let mut next = p.targets.clone();
+        let now = self.carry_over(&p.setup, current);
+        for (n, c) in next.iter_mut().zip(now) {
+            n.lost_run = c.lost_run;
+            n.lost_now = c.lost_now;
+        }
+        next
     }
 
     fn error(&self, e: String) {
@@ -230,37 +556,24 @@ impl Worker {
         }
     }
 
-    fn track(
-        &self,
-        item: &RingFrame,
-        dequeued: Instant,
-        tracker: &mut Option<Tracker>,
-        targets: &mut [TargetState],
-        out: &mut Vec<TrackerSample>,
-    ) {
+    fn track(&self, item: &RingFrame, dequeued: Instant, run: &mut Run) -> Tracked {
         let frame = &*item.frame;
-        if tracker.is_none() {
-            match Tracker::new(
-                frame,
-                &self.setup.rois,
-                self.setup.reference,
-                &self.setup.params,
-            ) {
-                Ok(t) => *tracker = Some(t),
-                Err(e) => return self.error(e.to_string()),
-            }
-            if let Ok(mut last) = self.stats.last_error.lock() {
-                *last = None;
-            }
-        }
-        let Some(t) = tracker.as_mut() else { return };
+        let Some(t) = run.tracker.as_mut() else {
+            return Tracked::Ok;
+        };
+        let out = &mut run.out;
+        let targets = &mut run.targets;
         if let Err(e) = t.track_into(frame, out) {
-            if matches!(e, crate::track::TrackError::FrameSizeChanged { .. }) {
+            let changed = matches!(e, crate::track::TrackError::FrameSizeChanged { .. });
+            if changed {
                 tracing::warn!(error = %e, "frame size changed: choosing feature points again");
-                *tracker = None;
-                targets.iter_mut().for_each(|t| *t = TargetState::zero());
             }
-            return self.error(e.to_string());
+            self.error(e.to_string());
+            return if changed {
+                Tracked::SizeChanged
+            } else {
+                Tracked::Ok
+            };
         }
         let mut samples = Vec::with_capacity(out.len());
         let mut reselect = false;
@@ -273,10 +586,12 @@ impl Worker {
             st.last = (dx, dy);
             if s.status == Status::Lost {
                 st.lost_run = st.lost_run.saturating_add(1);
+                st.lost_now = true;
                 let n = self.setup.reselect_after_lost_frames;
                 reselect |= n > 0 && st.lost_run >= n;
             } else {
                 st.lost_run = 0;
+                st.lost_now = false;
                 st.last_good = (dx, dy);
             }
             // Converted at the region's centre, as `analyze` does (what lens distortion and a
@@ -321,20 +636,18 @@ impl Worker {
                 .map(|m| (m.dx_px, m.dy_px)),
         }));
         if reselect {
-            // Choose points again on the next frame; each target carries on from its last
-            // trustworthy displacement (lost ones) or its current one.
+            // Choose points again from the next frame on (off this thread; this tracker
+            // carries on until then); each target carries on from its last trustworthy
+            // displacement (lost ones) or its current one. The runs start again, so a target
+            // still lost asks again only after as many lost frames.
             for st in targets.iter_mut() {
-                st.offset = if st.lost_run > 0 {
-                    st.last_good
-                } else {
-                    st.last
-                };
                 st.lost_run = 0;
             }
-            *tracker = None;
             self.stats.reselections.fetch_add(1, Ordering::Relaxed);
             tracing::info!("a target was lost: choosing feature points again");
+            return Tracked::Reselect;
         }
+        Tracked::Ok
     }
 }
 
