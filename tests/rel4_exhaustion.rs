@@ -18,7 +18,7 @@ use std::io::Read;
 use std::net::{SocketAddr, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use api_server::ApiServer;
 use config_toml::ConfigToml;
@@ -28,7 +28,9 @@ use dispwatch::pipeline;
 
 const TOKEN: &str = "rel4-token";
 const FLOOD: usize = 300;
-const POLL_FOR: Duration = Duration::from_secs(6);
+/// Rounds of polling (a health and a token request each, 100 ms apart) beside the flood: a
+/// count, not a duration, so a slow machine polls as often as a fast one.
+const POLL_ROUNDS: usize = 30;
 
 /// Keeps `FLOOD` idle connections open (reopening those the server closes) until `stop`.
 fn flood(addr: SocketAddr, stop: Arc<AtomicBool>, reopened: Arc<AtomicUsize>) {
@@ -115,9 +117,8 @@ async fn run(per_client: usize, poller: [u8; 4]) {
     };
     // Let the flood take every slot first.
     std::thread::sleep(Duration::from_millis(500));
-    let t0 = Instant::now();
     let mut results = Vec::new();
-    while t0.elapsed() < POLL_FOR {
+    for _ in 0..POLL_ROUNDS {
         results.push(("health", poll(addr, poller, "/api/v1/health", None).await));
         results.push((
             "token",
@@ -134,7 +135,6 @@ async fn run(per_client: usize, poller: [u8; 4]) {
         failed.len(),
         reopened.load(Ordering::Relaxed)
     );
-    assert!(results.len() >= 20, "{results:?}");
     assert!(
         failed.is_empty(),
         "polls failed under the flood: {failed:?}"

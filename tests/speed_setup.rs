@@ -1,8 +1,9 @@
 //! Target setup never costs a frame (issue #19): the tracker is set up off the tracker thread,
 //! frames that arrive before the first one is ready are tracked once it is, and a reload keeps
 //! the old targets tracking until the new ones swap in. The slow setup is a large region
-//! (512x512: its setup takes many frame periods in a test build), the ring is small and its
-//! policy drop-oldest, so setup on the tracker thread would drop frames.
+//! (512x512), the frame rate is chosen from its measured setup time so that the setup spans
+//! several ring lengths, the ring is small and its policy drop-oldest, so setup on the tracker
+//! thread would drop frames.
 
 #![allow(clippy::unwrap_used)]
 
@@ -18,11 +19,10 @@ use dispwatch::track::{Frame, Roi};
 /// Generous bound for things that happen within milliseconds; never a timing assertion.
 const PATIENCE: Duration = Duration::from_secs(60);
 
-/// Frames per second of the replays: slow enough for a test build's tracker on a busy
-/// machine, fast enough that a 512x512 setup spans several frames.
-const FPS: f64 = 40.0;
+/// The replays' frame rate when the machine allows it (see [`paced_fps`]).
+const MIN_FPS: f64 = 40.0;
 
-const RING: usize = 4;
+const RING: usize = 2;
 
 const SMALL: &str = "[[target]]\nname = \"a\"\nroi = [40, 40, 96, 96]\n";
 const BIG: &str = "[[target]]\nname = \"big\"\nroi = [400, 200, 512, 512]\n";
@@ -47,6 +47,57 @@ drop_policy = "drop-oldest"
     Config::parse(&text, "test").unwrap()
 }
 
+/// A frame rate for the replays, from this machine's own times (best of 3) for `cfg`'s
+/// targets on `frames`: the setup must span the ring and more (1.5 x (ring + 2) frames) (else the test would
+/// pass without testing anything), and tracking a frame must take at most half the frame
+/// period (else the tracker could not catch up with the frames held during the setup, and
+/// drop-oldest would rightly drop). Panics when no rate satisfies both: the region is then not
+/// slow enough to set up compared with tracking it.
+fn paced_fps(cfg: &Config, frames: &[Frame]) -> f64 {
+    let rois: Vec<Roi> = cfg.targets.iter().map(|t| t.roi()).collect();
+    let best = |f: &mut dyn FnMut()| {
+        (0..3)
+            .map(|_| {
+                let t0 = std::time::Instant::now();
+                f();
+                t0.elapsed().as_secs_f64()
+            })
+            .fold(f64::MAX, f64::min)
+    };
+    let params = cfg.track_params();
+    let setup_s = best(&mut || {
+        dispwatch::track::Tracker::new(&frames[0], &rois, None, &params).unwrap();
+    });
+    let mut tracker = dispwatch::track::Tracker::new(&frames[0], &rois, None, &params).unwrap();
+    let mut i = 0;
+    let track_s = best(&mut || {
+        i += 1;
+        tracker.track(&frames[i % frames.len()]).unwrap();
+    });
+    let fastest = 1.0 / (2.0 * track_s);
+    let slowest = 1.5 * (RING + 2) as f64 / setup_s;
+    assert!(
+        slowest <= fastest,
+        "setup {setup_s:.4} s and tracking {track_s:.4} s a frame: no frame rate makes the \
+         setup span 1.5 x (ring + 2) frames while the tracker keeps up"
+    );
+    slowest.max(MIN_FPS.min(fastest))
+}
+
+/// Ends the test process if `what` has not finished within [`PATIENCE`]: a dropped frame
+/// would leave the test waiting for a batch that never comes, and a hang is worse than a
+/// failure. Drop the returned guard when done.
+fn watchdog(what: &'static str) -> std::sync::mpsc::Sender<()> {
+    let (tx, rx) = std::sync::mpsc::channel::<()>();
+    std::thread::spawn(move || {
+        if let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = rx.recv_timeout(PATIENCE) {
+            eprintln!("{what}: no batch for {PATIENCE:?} (a frame was dropped?): failing");
+            std::process::exit(101);
+        }
+    });
+    tx
+}
+
 /// Frames of the scene drawn for `cfg`'s targets.
 fn scene_frames(cfg: &Config, n: u64) -> Vec<Frame> {
     let SourceConfig::Synthetic(s) = &cfg.source else {
@@ -62,7 +113,7 @@ fn scene_frames(cfg: &Config, n: u64) -> Vec<Frame> {
 fn as_replay(mut cfg: Config) -> Config {
     cfg.source = SourceConfig::Replay(ReplayConfig {
         path: PathBuf::from("unused-frames"),
-        fps: Some(FPS),
+        fps: Some(MIN_FPS),
         pace: Pace::Realtime,
         looping: false,
     });
@@ -78,10 +129,13 @@ fn a_slow_setup_at_start_drops_no_frame() {
     let total = 80;
     let cfg = config(BIG);
     let frames = scene_frames(&cfg, 4);
-    let src = MemoryReplay::new(frames, FPS, Pace::Realtime, Some(total));
+    let fps = paced_fps(&cfg, &frames);
+    eprintln!("replay at {fps:.1} frames/s");
+    let src = MemoryReplay::new(frames, fps, Pace::Realtime, Some(total));
     let p = pipeline::prepare(&cfg, Box::new(src), PipelineOptions::default()).unwrap();
     let mut sub = p.handle().subscribe();
     let h = p.start().unwrap();
+    let guard = watchdog("a_slow_setup_at_start_drops_no_frame");
     let mut seen = Vec::new();
     let mut produced_at_first = None;
     while seen.len() < total as usize {
@@ -94,6 +148,7 @@ fn a_slow_setup_at_start_drops_no_frame() {
             other => panic!("unexpected {other:?} after {} batches", seen.len()),
         }
     }
+    drop(guard);
     assert!(h.wait_drained_blocking(PATIENCE));
     let c = h.counters();
     // The test means something only if frames piled up beyond the ring during the setup.
@@ -118,10 +173,12 @@ fn a_reload_swaps_targets_without_drops_and_old_targets_track_until_then() {
     let old = as_replay(config(SMALL));
     let new = as_replay(config(&format!("{SMALL}\n{BIG}")));
     let frames = scene_frames(&config(&format!("{SMALL}\n{BIG}")), 4);
-    let src = MemoryReplay::new(frames, FPS, Pace::Realtime, Some(total));
+    let fps = paced_fps(&config(&format!("{SMALL}\n{BIG}")), &frames);
+    let src = MemoryReplay::new(frames, fps, Pace::Realtime, Some(total));
     let p = pipeline::prepare(&old, Box::new(src), PipelineOptions::default()).unwrap();
     let mut sub = p.handle().subscribe();
     let h = p.start().unwrap();
+    let guard = watchdog("a_reload_swaps_targets_without_drops_and_old_targets_track_until_then");
     let mut batches = Vec::new();
     let mut reloaded_after = None;
     while batches.len() < total as usize {
@@ -137,6 +194,7 @@ fn a_reload_swaps_targets_without_drops_and_old_targets_track_until_then() {
             other => panic!("unexpected {other:?} after {} batches", batches.len()),
         }
     }
+    drop(guard);
     assert!(h.wait_drained_blocking(PATIENCE));
     let c = h.counters();
     assert_eq!(

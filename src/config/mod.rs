@@ -73,6 +73,14 @@ pub struct Config {
     /// `[mqtt]`: samples, alarms and status to a broker; absent = no MQTT output.
     #[serde(default)]
     pub mqtt: Option<MqttSection>,
+    /// `[distortion]` at the top level, as `dispwatch calibrate --out` writes it: a
+    /// calibration file pasted into the config works. Moved into [`ScaleSection::distortion`]
+    /// by [`Config::parse`] (so this is always `None` after it).
+    #[serde(default, rename = "distortion")]
+    top_distortion: Option<crate::calib::Distortion>,
+    /// `[plane]` at the top level, likewise moved into [`ScaleSection::plane`].
+    #[serde(default, rename = "plane")]
+    top_plane: Option<crate::calib::Plane>,
 }
 
 /// What the pipeline reads of a checked config.
@@ -144,10 +152,61 @@ impl Config {
 
     /// Parses and checks config text; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| from_toml(text, origin, &e))?;
+        let mut cfg: Config = toml::from_str(text).map_err(|e| from_toml(text, origin, &e))?;
+        cfg.fold_calibration_tables()
+            .map_err(|p| ConfigError::from_problem(p, text, origin))?;
         cfg.check()
             .map_err(|p| ConfigError::from_problem(p, text, origin))?;
         Ok(cfg)
+    }
+
+    /// Moves a top-level `[distortion]` / `[plane]` (a pasted `calibrate --out` file) into
+    /// `[scale]`, where the daemon reads them; refuses them beside `calibration_file` or a
+    /// `[scale.distortion]` / `[scale.plane]` of their own, and without the mm/px factors.
+    fn fold_calibration_tables(&mut self) -> Result<(), Problem> {
+        let pasted = self.top_distortion.is_some() || self.top_plane.is_some();
+        if !pasted {
+            return Ok(());
+        }
+        let name = if self.top_distortion.is_some() {
+            "distortion"
+        } else {
+            "plane"
+        };
+        if let Some(path) = &self.scale.calibration_file {
+            return Err(Problem::new(
+                name,
+                format!(
+                    "[{name}] is given together with [scale] calibration_file = \"{}\": expected one or the other",
+                    path.display()
+                ),
+            ));
+        }
+        if let Some(d) = self.top_distortion.take() {
+            if self.scale.distortion.is_some() {
+                return Err(Problem::new(
+                    "distortion",
+                    "given both as [distortion] and as [scale.distortion]: keep one",
+                ));
+            }
+            self.scale.distortion = Some(d);
+        }
+        if let Some(p) = self.top_plane.take() {
+            if self.scale.plane.is_some() {
+                return Err(Problem::new(
+                    "plane",
+                    "given both as [plane] and as [scale.plane]: keep one",
+                ));
+            }
+            self.scale.plane = Some(p);
+        }
+        if self.scale.factors().is_none() {
+            return Err(Problem::new(
+                name,
+                format!("[{name}] needs [scale] mm_per_px (or mm_per_px_x and mm_per_px_y), as calibrate writes them"),
+            ));
+        }
+        Ok(())
     }
 
     /// What the pipeline reads of this config.
@@ -409,6 +468,51 @@ roi = [100, 100, 64, 64]
         assert_eq!(c.track_params(), TrackParams::default());
         assert_eq!(c.pipeline.ring_capacity, 8);
         assert!(c.scale.factors().is_none());
+    }
+
+    /// What `dispwatch calibrate --out` writes, pasted whole into a daemon config.
+    const PASTED: &str = r#"
+[scale]
+mm_per_px_x = 0.73
+mm_per_px_y = 0.71
+
+[distortion]
+fx = 543.9
+fy = 544.9
+cx = 342.1
+cy = 234.3
+k1 = -0.31
+k2 = 0.147
+p1 = 0.0024
+p2 = 0.0013
+k3 = -0.07
+"#;
+
+    #[test]
+    fn a_pasted_calibration_file_is_read_as_scale_tables() {
+        let c = Config::parse(&format!("{BASE}{PASTED}"), "t.toml").unwrap();
+        let d = c.scale.distortion.as_ref().unwrap();
+        assert_eq!((d.fx, d.k1), (543.9, -0.31));
+        assert!(c.top_distortion.is_none());
+        let cal = c.scale.calibration().unwrap();
+        assert!(cal.distortion.is_some());
+        // Both forms at once, or no factors: refused, naming the table and its line.
+        let inline = PASTED.replace("[distortion]", "[scale.distortion]");
+        let both = format!(
+            "{BASE}{inline}{}",
+            &PASTED[PASTED.find("[distortion]").unwrap()..]
+        );
+        let e = err(&both);
+        assert!(e.to_string().contains("keep one"), "{e}");
+        assert!(Config::parse(&format!("{BASE}{inline}"), "t").is_ok());
+        let bare = format!(
+            "{BASE}{}",
+            PASTED.replace("[scale]\nmm_per_px_x = 0.73\nmm_per_px_y = 0.71\n", "")
+        );
+        let e = err(&bare);
+        assert_eq!(e.key(), Some("distortion"), "{e}");
+        assert!(e.line().is_some(), "{e}");
+        assert!(e.to_string().contains("needs [scale] mm_per_px"), "{e}");
     }
 
     #[test]

@@ -191,8 +191,8 @@ enum Rebuild {
     No,
     /// The same setup, new feature points (start, reselection, frame size change).
     Again,
-    /// A reloaded setup.
-    Reload(TrackSetup),
+    /// A reloaded setup (boxed: it carries the lens model and plane).
+    Reload(Box<TrackSetup>),
 }
 
 /// What tracking one frame asks of the loop.
@@ -277,7 +277,7 @@ impl Worker {
             self.heartbeat.beat();
             while let Ok(cmd) = self.commands.try_recv() {
                 match cmd {
-                    WorkerCommand::Setup(new) => run.rebuild = Rebuild::Reload(new),
+                    WorkerCommand::Setup(new) => run.rebuild = Rebuild::Reload(Box::new(new)),
                 }
             }
             self.poll_setup(&mut run, Duration::ZERO);
@@ -293,6 +293,18 @@ impl Worker {
                         // The frame size changed inside the backlog: the rest waits for the
                         // next tracker.
                         break;
+                    }
+                    // Frames that arrived meanwhile join the backlog (within its bound): the
+                    // ring alone holds too few for the catch-up after a long setup, and its
+                    // policy would drop frames the tracker has the throughput for.
+                    while run.backlog_bytes < BACKLOG_BYTES {
+                        match self.ring.pop(Duration::ZERO) {
+                            Popped::Item(f) => {
+                                run.backlog_bytes += frame_bytes(&f.frame);
+                                run.backlog.push_back((f, Instant::now()));
+                            }
+                            Popped::Timeout | Popped::Closed => break,
+                        }
                     }
                 }
                 continue;
@@ -417,7 +429,7 @@ impl Worker {
     /// states it starts from are set by the caller once that frame is tracked (or held).
     fn start_setup(&mut self, run: &mut Run, item: &RingFrame) {
         let setup = match std::mem::replace(&mut run.rebuild, Rebuild::No) {
-            Rebuild::Reload(new) => new,
+            Rebuild::Reload(new) => *new,
             Rebuild::Again | Rebuild::No => self.setup.clone(),
         };
         let targets = Vec::new();
@@ -458,7 +470,7 @@ impl Worker {
                 run.rebuild = if setup == self.setup {
                     Rebuild::Again
                 } else {
-                    Rebuild::Reload(setup)
+                    Rebuild::Reload(Box::new(setup))
                 };
             }
         }
