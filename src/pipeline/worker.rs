@@ -13,7 +13,7 @@ use super::capture::RingFrame;
 use super::fanout::Fanout;
 use super::ring::{Popped, Ring};
 use super::sample::{Sample, SampleBatch};
-use super::settings::Settings;
+use super::settings::{DropPolicy, Settings};
 use super::stop::StopSignal;
 use crate::track::{Frame, FramePixels, Roi, Status, TrackParams, Tracker, TrackerSample};
 
@@ -282,31 +282,18 @@ impl Worker {
             }
             self.poll_setup(&mut run, Duration::ZERO);
             if run.tracker.is_some() && !run.backlog.is_empty() {
-                while let Some((item, dequeued)) = run.backlog.pop_front() {
+                // One held frame a turn, so commands (a reload) and setups are still seen
+                // while a long backlog is caught up.
+                if let Some((item, dequeued)) = run.backlog.pop_front() {
                     run.backlog_bytes = run.backlog_bytes.saturating_sub(frame_bytes(&item.frame));
                     self.process(item, dequeued, &mut run);
-                    self.heartbeat.beat();
                     if self.stop.is_stopped() {
                         break 'turns;
                     }
-                    if run.tracker.is_none() {
-                        // The frame size changed inside the backlog: the rest waits for the
-                        // next tracker.
-                        break;
-                    }
-                    // Frames that arrived meanwhile join the backlog (within its bound): the
-                    // ring alone holds too few for the catch-up after a long setup, and its
-                    // policy would drop frames the tracker has the throughput for.
-                    while run.backlog_bytes < BACKLOG_BYTES {
-                        match self.ring.pop(Duration::ZERO) {
-                            Popped::Item(f) => {
-                                run.backlog_bytes += frame_bytes(&f.frame);
-                                run.backlog.push_back((f, Instant::now()));
-                            }
-                            Popped::Timeout | Popped::Closed => break,
-                        }
-                    }
+                    // The frame size changed inside the backlog: the rest waits for the next
+                    // tracker (process holds it again once a setup is pending).
                 }
+                self.absorb_full_ring(&mut run);
                 continue;
             }
             let waiting = run.tracker.is_none() && run.pending.is_some();
@@ -334,6 +321,26 @@ impl Worker {
         self.ring.drop_held(run.backlog.len() as u64);
         self.ring.drain_as_dropped();
         self.fanout.close();
+    }
+
+    /// While a backlog held during a setup is caught up under drop-oldest, a full ring's
+    /// frames join the backlog (within its bound): the ring alone holds too few for the
+    /// catch-up after a long setup, and its policy would drop frames the tracker has the
+    /// throughput for. Under `block` the source just waits, so nothing moves.
+    fn absorb_full_ring(&mut self, run: &mut Run) {
+        if self.ring.policy() != DropPolicy::DropOldest {
+            return;
+        }
+        while run.backlog_bytes < BACKLOG_BYTES && self.ring.counters().len >= self.ring.capacity()
+        {
+            match self.ring.pop(Duration::ZERO) {
+                Popped::Item(f) => {
+                    run.backlog_bytes += frame_bytes(&f.frame);
+                    run.backlog.push_back((f, Instant::now()));
+                }
+                Popped::Timeout | Popped::Closed => break,
+            }
+        }
     }
 
     /// Tracks one popped frame, or holds it until the first tracker is ready; starts a setup
