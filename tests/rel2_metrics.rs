@@ -7,8 +7,7 @@
 
 mod child;
 
-use std::io::{Read, Write};
-use std::net::SocketAddr;
+use std::io::Write;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -27,19 +26,6 @@ fn have_promtool() -> bool {
         eprintln!("skipped: promtool not installed (apt-get install prometheus)");
     }
     ok
-}
-
-fn get(addr: SocketAddr, path: &str) -> Option<String> {
-    let mut s = std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(2))).ok()?;
-    write!(
-        s,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-    )
-    .ok()?;
-    let mut text = String::new();
-    s.read_to_string(&mut text).ok()?;
-    Some(text[text.find("\r\n\r\n")? + 4..].to_string())
 }
 
 #[test]
@@ -62,7 +48,7 @@ fn demo_metrics_pass_promtool_lint() {
     // Every family present: frames tracked and the store has committed.
     let t0 = Instant::now();
     let text = loop {
-        if let Some(m) = get(addr, "/metrics") {
+        if let Some(m) = child::get(addr, "/metrics") {
             let committed = m
                 .lines()
                 .find(|l| l.starts_with("dispwatch_store_commits_total"))

@@ -10,7 +10,7 @@ mod child;
 mod receiver;
 
 use std::collections::BTreeSet;
-use std::io::{Read, Write};
+
 use std::net::SocketAddr;
 use std::path::Path;
 use std::process::Command;
@@ -57,22 +57,8 @@ retry_s = 0.2
     ) + &child::fast_alarm_toml("a", url)
 }
 
-/// `GET path` over HTTP/1.1, the body (None while the server does not answer).
-fn get(addr: SocketAddr, path: &str) -> Option<String> {
-    let mut s = std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(2))).ok()?;
-    write!(
-        s,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-    )
-    .ok()?;
-    let mut text = String::new();
-    s.read_to_string(&mut text).ok()?;
-    Some(text[text.find("\r\n\r\n")? + 4..].to_string())
-}
-
 fn transitions_total(addr: SocketAddr) -> Option<u64> {
-    let m = get(addr, "/metrics")?;
+    let m = child::get(addr, "/metrics")?;
     m.lines()
         .find(|l| l.starts_with("dispwatch_alarm_transitions_total"))?
         .split_whitespace()

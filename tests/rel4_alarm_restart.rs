@@ -77,8 +77,16 @@ fn accepted(rx: &Receiver) -> Vec<(String, String, String)> {
     out
 }
 
+/// Distinct transitions of `phase` the receiver accepted: delivery is at least once, so a
+/// kill between the receiver's 200 and the outbox's record of it redelivers the same
+/// transition (same idempotency key) after the restart, which is not a second firing.
 fn count(rx: &Receiver, phase: &str) -> usize {
-    accepted(rx).iter().filter(|t| t.0 == phase).count()
+    accepted(rx)
+        .iter()
+        .filter(|t| t.0 == phase)
+        .map(|t| t.2.clone())
+        .collect::<std::collections::HashSet<_>>()
+        .len()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -12,7 +12,7 @@
 mod child;
 mod frames;
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -82,19 +82,6 @@ fn serve(python: &Path, frames: &Path, port: u16) -> (Child, u16) {
         .and_then(|p| p.trim().parse().ok())
         .unwrap_or_else(|| panic!("the RTSP server said {line:?}"));
     (c, port)
-}
-
-fn get(addr: SocketAddr, path: &str) -> Option<String> {
-    let mut s = std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(2))).ok()?;
-    write!(
-        s,
-        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
-    )
-    .ok()?;
-    let mut body = String::new();
-    s.read_to_string(&mut body).ok()?;
-    Some(body[body.find("\r\n\r\n")? + 4..].to_string())
 }
 
 /// Polls health until `want` holds (60 s at most, a generous deadline for a loaded machine).
@@ -185,7 +172,7 @@ fn an_rtsp_camera_is_tracked_survives_a_server_restart_and_hides_its_password() 
     let mut dy = Vec::new();
     let end = Instant::now() + Duration::from_secs(60);
     while Instant::now() < end && dy.len() < 80 {
-        if let Some(body) = get(addr, "/api/v1/targets/t/latest") {
+        if let Some(body) = child::get(addr, "/api/v1/targets/t/latest") {
             if let Ok(v) = serde_json::from_str::<serde_json::Value>(&body) {
                 if let Some(y) = v["dy_px"].as_f64() {
                     dy.push(y);
@@ -211,7 +198,7 @@ fn an_rtsp_camera_is_tracked_survives_a_server_restart_and_hides_its_password() 
         "/api/v1/targets",
         "/api/v1/targets/t/latest",
     ] {
-        let body = get(addr, path).unwrap_or_default();
+        let body = child::get(addr, path).unwrap_or_default();
         assert!(!body.contains(PASSWORD), "{path}: {body}");
     }
 

@@ -37,16 +37,25 @@ pub fn spawn(wrapper: &[&str], cfg: &Path) -> Child {
         .unwrap()
 }
 
-/// `GET /api/v1/health` as JSON (None while the server does not answer).
-pub fn health(addr: SocketAddr) -> Option<serde_json::Value> {
+/// `GET path` over HTTP/1.1 on a fresh connection: the body (None while the server does not
+/// answer).
+pub fn get(addr: SocketAddr, path: &str) -> Option<String> {
     use std::io::{Read, Write};
     let mut s = std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).ok()?;
     s.set_read_timeout(Some(Duration::from_secs(2))).ok()?;
-    s.write_all(b"GET /api/v1/health HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
-        .ok()?;
-    let mut body = String::new();
-    s.read_to_string(&mut body).ok()?;
-    serde_json::from_str(&body[body.find("\r\n\r\n")? + 4..]).ok()
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .ok()?;
+    let mut text = String::new();
+    s.read_to_string(&mut text).ok()?;
+    Some(text[text.find("\r\n\r\n")? + 4..].to_string())
+}
+
+/// `GET /api/v1/health` as JSON (None while the server does not answer).
+pub fn health(addr: SocketAddr) -> Option<serde_json::Value> {
+    serde_json::from_str(&get(addr, "/api/v1/health")?).ok()
 }
 
 /// Frames tracked so far (None while the server does not answer).
