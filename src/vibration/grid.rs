@@ -1,16 +1,19 @@
 //! Resampling a target's samples onto an even time grid, with the gaps marked.
 //!
 //! Spectra need evenly spaced samples, but a camera drops frames, the clock jitters, and the
-//! tracker marks some samples `Suspect` or `Lost`. Each grid point gets the linear interpolation
-//! of the two usable samples around it, but only when those two are at most
-//! `max_bridge_samples + 1` grid steps apart (plus half a step of jitter). Longer holes stay
+//! tracker marks some samples `Suspect` or `Lost`. Each grid point gets the interpolation of
+//! the usable samples around it (cubic, the four-point Lagrange polynomial through the two on
+//! each side, when the outer ones are near; linear otherwise), but only when the two around it
+//! are at most `max_bridge_samples + 1` grid steps apart (plus half a step of jitter). Longer holes stay
 //! holes: the grid point is marked invalid, and the Welch estimator then drops every segment
 //! that touches it ([`super::welch`]). Why not fill them: a zero or a held value inside a
 //! segment is a step, and a step has a broadband spectrum that lifts the floor; periodic
 //! drop-outs (a camera that loses every 10th frame) would put a comb of false peaks at the
-//! drop-out rate. A linear bridge of one or two samples only low-passes the record near the
-//! Nyquist frequency (its error is bounded by the second difference over the hole), so it
-//! cannot make a peak inside the band the modes are searched in.
+//! drop-out rate. A bridge is not free of that either: its error repeats with the drop-outs
+//! and modulates a strong mode into sidebands at `k x drop rate +- f`. A linear bridge of one
+//! sample errs by `1 - cos(2 pi f / rate)` of the mode's amplitude (7 % for 1.8 Hz at 30 fps,
+//! enough for sidebands 20 times over the floor); the cubic one by about the fourth power of
+//! that step (0.3 %), below the floor.
 
 use super::VibrationError;
 
@@ -178,15 +181,52 @@ pub fn resample(
         if a.time_s > tg || b.time_s - a.time_s > max_span_s {
             continue;
         }
-        let u = (tg - a.time_s) / (b.time_s - a.time_s);
-        grid.dx[k] = a.dx + u * (b.dx - a.dx);
-        grid.dy[k] = a.dy + u * (b.dy - a.dy);
+        // Cubic (four-point Lagrange) through the usable samples around, when the outer two
+        // are each within one step and a half; linear otherwise.
+        let outer = j
+            .checked_sub(1)
+            .map(|i| usable[i])
+            .zip(usable.get(j + 2).copied())
+            .filter(|(p, q)| {
+                a.time_s - p.time_s <= 1.5 * dt + tol_s && q.time_s - b.time_s <= 1.5 * dt + tol_s
+            });
+        let (vx, vy) = match outer {
+            Some((p, q)) => {
+                let ts = [p.time_s, a.time_s, b.time_s, q.time_s];
+                let w = lagrange_weights(&ts, tg);
+                let pts = [p, a, *b, q];
+                (
+                    (0..4).map(|i| w[i] * pts[i].dx).sum(),
+                    (0..4).map(|i| w[i] * pts[i].dy).sum(),
+                )
+            }
+            None => {
+                let u = (tg - a.time_s) / (b.time_s - a.time_s);
+                (a.dx + u * (b.dx - a.dx), a.dy + u * (b.dy - a.dy))
+            }
+        };
+        grid.dx[k] = vx;
+        grid.dy[k] = vy;
         grid.valid[k] = true;
         if b.time_s - a.time_s > 1.5 * dt {
             grid.bridged += 1;
         }
     }
     Ok(grid)
+}
+
+/// Weights of the Lagrange polynomial through the four nodes `ts` (distinct, increasing) at
+/// `t`.
+fn lagrange_weights(ts: &[f64; 4], t: f64) -> [f64; 4] {
+    let mut w = [1.0; 4];
+    for (i, wi) in w.iter_mut().enumerate() {
+        for (m, tm) in ts.iter().enumerate() {
+            if m != i {
+                *wi *= (t - tm) / (ts[i] - tm);
+            }
+        }
+    }
+    w
 }
 
 /// Mean of the samples marked valid; `nv` is their count (at least 1).

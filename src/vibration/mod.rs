@@ -316,105 +316,158 @@ pub fn analyze(grid: &Grid, params: &AnalysisParams) -> Result<TargetSpectrum, V
         sm.dof,
     );
     let record_s = grid.duration_s();
-    let mut modes = Vec::with_capacity(peaks.len());
-    for (i, pk) in peaks.iter().enumerate() {
-        let nearest = peaks
-            .iter()
-            .enumerate()
-            .filter(|(j, _)| *j != i)
-            .map(|(_, q)| (q.frequency_hz - pk.frequency_hz).abs())
-            .fold(f64::INFINITY, f64::min);
-        let axis = if px[pk.bin] >= py[pk.bin] {
-            Axis::X
-        } else {
-            Axis::Y
-        };
-        let hp = pk.width_hz.map(|w| w / (2.0 * pk.frequency_hz));
-        // Half-power uncertainty: each crossing moves by about (B / 2) sqrt(2 / nu).
-        let hp_sd = pk
-            .width_hz
-            .zip(hp)
-            .map(|(w, z)| z * (2.0 / sm.dof).sqrt() * (pk.observed_width_hz.unwrap_or(w) / w));
-        let zeta_guess = hp.unwrap_or(0.02).clamp(0.002, 0.1);
-        let sigma_hz = (8.0 * zeta_guess * pk.frequency_hz)
-            .max(2.0 * df)
-            .min(0.3 * pk.frequency_hz)
-            .min(0.35 * nearest);
-        let x = match axis {
-            Axis::X => &grid.dx,
-            Axis::Y => &grid.dy,
-        };
-        let fit = signature::fit(
-            x,
-            &grid.valid,
-            grid.rate_hz,
-            pk.frequency_hz,
-            sigma_hz,
-            zeta_guess,
-            (0.3 * pk.frequency_hz).min(0.45 * nearest),
-        )
-        // A fit that wandered far off the peak locked onto something else.
-        .filter(|f| {
-            (f.frequency_hz - pk.frequency_hz).abs() <= (2.0 * df).max(4.0 * f.frequency_sd_hz)
-        });
-        let (frequency_hz, frequency_sd_hz) = match fit {
-            Some(f) => (f.frequency_hz, f.frequency_sd_hz),
-            None => {
-                let (sf, _) = signature::stationary_scatter(pk.frequency_hz, zeta_guess, record_s);
-                (pk.frequency_hz, (sf * sf + (0.05 * df).powi(2)).sqrt())
-            }
-        };
-        let (damping, damping_sd, damping_method) = match (fit, hp, hp_sd) {
-            (Some(f), _, _) => (f.damping, f.damping_sd, DampingMethod::SdofFit),
-            (None, Some(z), Some(s)) => (z, s, DampingMethod::HalfPower),
-            _ => (f64::NAN, f64::NAN, DampingMethod::None),
-        };
-        // Band RMS: the PSD above the floor within three observed widths (at least 3 bins) of
-        // the peak, and not beyond half way to a neighbour.
-        let half_band_hz = (3.0 * pk.observed_width_hz.unwrap_or(2.0 * df))
-            .max(3.0 * df)
-            .min(0.5 * nearest);
-        let (a, b) = (
-            ((pk.frequency_hz - half_band_hz) / df).round().max(1.0) as usize,
-            (((pk.frequency_hz + half_band_hz) / df).round() as usize).min(trace.len() - 1),
-        );
-        let band = |p: &[f64], f: &[f64]| -> f64 {
-            (a..=b).map(|k| (p[k] - f[k]).max(0.0)).sum::<f64>() * df
-        };
-        let (vx, vy) = (band(&px, &floor_x), band(&py, &floor_y));
-        modes.push(Mode {
-            frequency_hz,
-            frequency_sd_hz,
-            damping,
-            damping_sd,
-            damping_method,
-            peak_frequency_hz: pk.frequency_hz,
-            half_power_damping: hp,
-            half_power_damping_sd: hp_sd,
-            fit,
-            amplitude_rms: (vx + vy).sqrt(),
-            amplitude_dx_rms: vx.sqrt(),
-            amplitude_dy_rms: vy.sqrt(),
-            axis,
-            snr: pk.psd_peak / pk.floor.max(1e-300),
-        });
-    }
-    // Two peaks whose fitted modes fall within one half-power band of the stronger are one
-    // mode seen twice (a noisy hump); keep the stronger.
-    let mut kept: Vec<Mode> = Vec::with_capacity(modes.len());
-    for m in modes {
-        let dup = kept.iter().any(|k| {
-            let band = if k.damping.is_finite() {
-                2.0 * k.damping * k.frequency_hz
+    let describe = |peaks: &[peaks::Peak]| -> Vec<Mode> {
+        let mut modes = Vec::with_capacity(peaks.len());
+        for (i, pk) in peaks.iter().enumerate() {
+            let nearest = peaks
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, q)| (q.frequency_hz - pk.frequency_hz).abs())
+                .fold(f64::INFINITY, f64::min);
+            let axis = if px[pk.bin] >= py[pk.bin] {
+                Axis::X
             } else {
-                0.0
+                Axis::Y
             };
-            (m.frequency_hz - k.frequency_hz).abs() <= band.max(2.0 * df)
-        });
-        if !dup {
-            kept.push(m);
+            let hp = pk.width_hz.map(|w| w / (2.0 * pk.frequency_hz));
+            // Half-power uncertainty: each crossing moves by about (B / 2) sqrt(2 / nu).
+            let hp_sd = pk
+                .width_hz
+                .zip(hp)
+                .map(|(w, z)| z * (2.0 / sm.dof).sqrt() * (pk.observed_width_hz.unwrap_or(w) / w));
+            let zeta_guess = hp.unwrap_or(0.02).clamp(0.002, 0.1);
+            let sigma_hz = (8.0 * zeta_guess * pk.frequency_hz)
+                .max(2.0 * df)
+                .min(0.3 * pk.frequency_hz)
+                .min(0.35 * nearest);
+            let x = match axis {
+                Axis::X => &grid.dx,
+                Axis::Y => &grid.dy,
+            };
+            let fit = signature::fit(
+                x,
+                &grid.valid,
+                grid.rate_hz,
+                pk.frequency_hz,
+                sigma_hz,
+                zeta_guess,
+                (0.3 * pk.frequency_hz).min(0.45 * nearest),
+            )
+            // A fit that wandered off the peak's hump locked onto something else. The hump is
+            // judged by both widths: a noisy Welch peak can sit on a spike of the hump a few
+            // bins from the centre, where the fit (on the whole record at full resolution) is
+            // right and the peak is not.
+            .filter(|f| {
+                let hump = pk
+                    .observed_width_hz
+                    .unwrap_or(0.0)
+                    .max(2.0 * f.damping * f.frequency_hz);
+                (f.frequency_hz - pk.frequency_hz).abs()
+                    <= (2.0 * df).max(4.0 * f.frequency_sd_hz).max(1.5 * hump)
+            });
+            let (frequency_hz, frequency_sd_hz) = match fit {
+                Some(f) => (f.frequency_hz, f.frequency_sd_hz),
+                None => {
+                    let (sf, _) =
+                        signature::stationary_scatter(pk.frequency_hz, zeta_guess, record_s);
+                    (pk.frequency_hz, (sf * sf + (0.05 * df).powi(2)).sqrt())
+                }
+            };
+            let (damping, damping_sd, damping_method) = match (fit, hp, hp_sd) {
+                (Some(f), _, _) => (f.damping, f.damping_sd, DampingMethod::SdofFit),
+                (None, Some(z), Some(s)) => (z, s, DampingMethod::HalfPower),
+                _ => (f64::NAN, f64::NAN, DampingMethod::None),
+            };
+            // Band RMS: the PSD above the floor around the mode's frequency, within six
+            // half-widths (the fitted one when there is a fit, else half the observed Welch
+            // width; at least 3 bins) and not beyond half way to a neighbour. A resonance
+            // has Lorentzian tails, so the part outside the band, `1 - (2 / pi) atan(x)` of
+            // the power for a band of `x` half-widths (window-broadened), is added back.
+            let observed_hwhm = 0.5 * pk.observed_width_hz.unwrap_or(2.0 * df);
+            let hwhm = if damping.is_finite() && damping_method == DampingMethod::SdofFit {
+                damping * frequency_hz
+            } else {
+                observed_hwhm
+            };
+            let half_band_hz = (6.0 * hwhm).max(3.0 * df).min(0.5 * nearest);
+            let broadened = hwhm + 0.5 * window_bins * df;
+            let captured = std::f64::consts::FRAC_2_PI * (half_band_hz / broadened).atan();
+            let (a, b) = (
+                ((frequency_hz - half_band_hz) / df).round().max(1.0) as usize,
+                (((frequency_hz + half_band_hz) / df).round() as usize).min(trace.len() - 1),
+            );
+            let band = |p: &[f64], f: &[f64]| -> f64 {
+                (a..=b).map(|k| (p[k] - f[k]).max(0.0)).sum::<f64>() * df
+                    / captured.max(0.5)
+            };
+            let (vx, vy) = (band(&px, &floor_x), band(&py, &floor_y));
+            modes.push(Mode {
+                frequency_hz,
+                frequency_sd_hz,
+                damping,
+                damping_sd,
+                damping_method,
+                peak_frequency_hz: pk.frequency_hz,
+                half_power_damping: hp,
+                half_power_damping_sd: hp_sd,
+                fit,
+                amplitude_rms: (vx + vy).sqrt(),
+                amplitude_dx_rms: vx.sqrt(),
+                amplitude_dy_rms: vy.sqrt(),
+                axis,
+                snr: pk.psd_peak / pk.floor.max(1e-300),
+            });
         }
+        modes
+    };
+    // Two peaks whose fitted modes fall within one half-power band of either are one mode
+    // seen twice (a noisy hump); keep the stronger. So is a weaker peak that the stronger's
+    // fitted resonance skirt explains (a Lorentzian of its fitted half-width, plus the floor,
+    // times the chi-square 99.9 % point): the observed Welch width of a noisy peak is that of
+    // its top spike, so this is judged after the fits.
+    let skirt_q = noise::chi2_ratio_quantile(0.999, sm.dof);
+    let hwhm = |m: &Mode| -> f64 {
+        let fitted = if m.damping.is_finite() {
+            m.damping * m.frequency_hz
+        } else {
+            0.0
+        };
+        fitted.max(0.5 * window_bins * df)
+    };
+    let dedupe = |modes: Vec<Mode>, peaks: &[peaks::Peak]| -> Vec<(Mode, peaks::Peak)> {
+        let mut kept: Vec<(Mode, peaks::Peak)> = Vec::with_capacity(modes.len());
+        for (m, pk) in modes.into_iter().zip(peaks.iter().copied()) {
+            let dup = kept.iter().any(|(k, kp)| {
+                // Either one's fitted half-power band holds the other.
+                let band = |m: &Mode| {
+                    if m.damping.is_finite() {
+                        (2.0 * m.damping * m.frequency_hz).min(0.2 * m.frequency_hz)
+                    } else {
+                        0.0
+                    }
+                };
+                let x = (pk.frequency_hz - kp.frequency_hz) / hwhm(k);
+                let skirt = (kp.psd_peak / (1.0 + x * x) + pk.floor) * skirt_q;
+                (m.frequency_hz - k.frequency_hz).abs() <= band(k).max(band(&m)).max(2.0 * df)
+                    || pk.psd_peak <= skirt
+            });
+            if !dup {
+                kept.push((m, pk));
+            }
+        }
+        kept
+    };
+    // A peak's fit band stops half way to its nearest neighbour, so a split hump narrows it:
+    // once the duplicates are gone, the survivors are fitted again without them.
+    let first = describe(&peaks);
+    let n_first = first.len();
+    let mut kept = dedupe(first, &peaks);
+    if kept.len() < n_first {
+        let survivors: Vec<peaks::Peak> = kept.iter().map(|(_, p)| *p).collect();
+        kept = dedupe(describe(&survivors), &survivors);
     }
+    let kept: Vec<Mode> = kept.into_iter().map(|(m, _)| m).collect();
     let modes = kept;
     Ok(TargetSpectrum {
         rate_hz: grid.rate_hz,

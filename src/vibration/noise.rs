@@ -70,21 +70,36 @@ pub fn threshold_factor(false_alarm_probability: f64, bins: usize, nu: f64) -> f
     chi2_ratio_quantile(1.0 - false_alarm_probability / m, nu)
 }
 
-/// Quantile of the local PSD used for the floor (the median). A resonance wider than about a
-/// third of the window lifts it; see docs/vibration.md, open problems.
+/// Quantile of the local PSD used for the floor (the median).
 pub const FLOOR_QUANTILE: f64 = 0.5;
 
+/// The floor's window grows with frequency: at least this fraction of the bin's frequency on
+/// each side. A resonance's width grows with its frequency (`2 zeta f`), so a fixed number of
+/// bins that ignores a narrow low mode is filled by a wide high one (a 2 %-damped 5.2 Hz mode
+/// of a 60 s free decay is 12 bins wide, half of a +-24-bin window) and lifts the median to
+/// its own height. +-30 % keeps the median on the noise up to about 3 % damping. The median of
+/// a monotone floor (red noise, 1/f^2) over a symmetric window is its centre value, so the
+/// wider window does not bias a sloping floor.
+pub const FLOOR_FRACTION: f64 = 0.3;
+
+/// Half width of the floor's window at bin `k`, bins: the larger of `half_width` and
+/// [`FLOOR_FRACTION`] of `k`.
+pub fn floor_half_width(k: usize, half_width: usize) -> usize {
+    half_width.max((FLOOR_FRACTION * k as f64).round() as usize)
+}
+
 /// The mean noise floor under each bin: the running [`FLOOR_QUANTILE`] of `psd` over
-/// `half_width` bins on each side (clamped at the ends), divided by the same quantile of
-/// `chi^2_nu / nu`.
+/// [`floor_half_width`] bins on each side (clamped at the ends), divided by the same quantile
+/// of `chi^2_nu / nu`.
 pub fn floor(psd: &[f64], half_width: usize, nu: f64) -> Vec<f64> {
     let ratio = chi2_ratio_quantile(FLOOR_QUANTILE, nu).max(1e-6);
     let n = psd.len();
     let mut buf = Vec::with_capacity(2 * half_width + 1);
     (0..n)
         .map(|k| {
-            let a = k.saturating_sub(half_width);
-            let b = (k + half_width + 1).min(n);
+            let hw = floor_half_width(k, half_width);
+            let a = k.saturating_sub(hw);
+            let b = (k + hw + 1).min(n);
             buf.clear();
             buf.extend_from_slice(&psd[a..b]);
             let at = ((buf.len() - 1) as f64 * FLOOR_QUANTILE).round() as usize;
@@ -92,6 +107,16 @@ pub fn floor(psd: &[f64], half_width: usize, nu: f64) -> Vec<f64> {
             *m / ratio
         })
         .collect()
+}
+
+/// How much deeper than the lower of two maxima the valley between them must be for the two
+/// to be separate peaks: the ratio of the `1 - alpha` to the `alpha` quantile of
+/// `chi^2_nu / nu` (alpha = 1 %). A resonance estimated from few segments is a hump with
+/// several local maxima, whose dips are chi-square scatter: at nu = 12 a dip to half the
+/// height is common, to a seventh rare.
+pub fn valley_ratio(nu: f64) -> f64 {
+    let lo = chi2_ratio_quantile(0.01, nu).max(1e-6);
+    chi2_ratio_quantile(0.99, nu) / lo
 }
 
 #[cfg(test)]

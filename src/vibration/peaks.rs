@@ -100,14 +100,30 @@ pub fn pick(psd: &[f64], df_hz: f64, nu: f64, window_bins: f64, p: &PeakParams) 
     let mut out: Vec<Peak> = Vec::new();
     for k in cands {
         // A lower maximum within three bins of a stronger one is its shoulder (or leakage),
-        // and so is one not separated from it by a valley below half its own height: a noisy
-        // resonance (few Welch segments) has several local maxima on one hump.
-        // Within the stronger one's half-power band the two cannot be told apart anyway.
+        // and so is one not separated from it by a valley deeper than chi-square scatter
+        // ([`noise::valley_ratio`]): a noisy resonance (few Welch segments) has several local
+        // maxima on one hump. Within the stronger one's half-power band the two cannot be
+        // told apart anyway.
+        // Two maxima are separate when the PSD between them drops to the mean noise floor
+        // (there is noise between them: on a resonance skirt a few times above the floor a
+        // chi-square dip that deep is rare), or, on one raised stretch, when the dip is deeper
+        // than chi-square scatter.
+        // And a maximum that the stronger one's resonance skirt explains (a Lorentzian of
+        // its observed width, plus the floor, times the chi-square 99.9 % point) is a bump on
+        // that skirt, not a second mode.
+        let deep = noise::valley_ratio(nu).max(2.0);
+        let skirt_q = noise::chi2_ratio_quantile(0.999, nu);
         if out.iter().any(|q| {
             let (a, b) = (q.bin.min(k), q.bin.max(k));
+            let below = (a..=b).any(|j| psd[j] <= fl[j]);
             let valley = psd[a..=b].iter().copied().fold(f64::INFINITY, f64::min);
             let width_bins = q.observed_width_hz.unwrap_or(0.0) / df_hz;
-            (q.bin.abs_diff(k) as f64) <= width_bins.max(3.0) || valley > 0.5 * psd[k]
+            let hwhm_bins = (0.5 * width_bins).max(0.5 * window_bins).max(0.5);
+            let x = (k as f64 - q.bin as f64) / hwhm_bins;
+            let skirt = (q.psd_peak / (1.0 + x * x) + fl[k]) * skirt_q;
+            (q.bin.abs_diff(k) as f64) <= width_bins.max(3.0)
+                || (!below && valley * deep > psd[k])
+                || psd[k] <= skirt
         }) {
             continue;
         }
