@@ -132,6 +132,19 @@ fn speckle_sequence(
     fps: f64,
     path_y_px: Vec<f64>,
 ) -> Result<Sequence, SynthError> {
+    speckle_sequence_seeded(name, description, side, fps, path_y_px, 0)
+}
+
+/// [`speckle_sequence`] whose sensor noise (and texture) also depends on `extra_seed` (0 = the
+/// catalogue's).
+fn speckle_sequence_seeded(
+    name: &'static str,
+    description: String,
+    side: usize,
+    fps: f64,
+    path_y_px: Vec<f64>,
+    extra_seed: u64,
+) -> Result<Sequence, SynthError> {
     let len = path_y_px.len();
     if len == 0 || side < 48 {
         return Err(SynthError::BadSequence {
@@ -146,7 +159,7 @@ fn speckle_sequence(
     let ch = fft_len(side + 2 * (my.ceil() as usize + guard), 8);
     let seed = name.bytes().fold(0xCBF2_9CE4_8422_2325u64, |h, b| {
         (h ^ b as u64).wrapping_mul(0x100_0000_01B3)
-    });
+    }) ^ extra_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15);
     let canvas = texture::speckle(cw, ch, seed, &SpeckleStyle::FINE);
     let layer = Layer {
         content: Content::Texture {
@@ -239,6 +252,16 @@ pub fn random_response(
         len,
     );
     speckle_sequence("modal-random", d, side, fps, path)
+}
+
+/// The same speckle standing still (only sensor noise moves it): what a mode detector must
+/// find nothing in. `seed` picks the noise.
+pub fn still(side: usize, fps: f64, len: usize, seed: u64) -> Result<Sequence, SynthError> {
+    let d = format!(
+        "A still {side}x{side} speckle, {fps} fps, {len} frames, sensor noise {NOISE_SIGMA} grey \
+         level: no mode."
+    );
+    speckle_sequence_seeded("modal-still", d, side, fps, vec![0.0; len], seed)
 }
 
 /// Catalogue builder of `modal-free-decay`.

@@ -352,7 +352,7 @@ pub fn analyze(grid: &Grid, params: &AnalysisParams) -> Result<TargetSpectrum, V
                 pk.frequency_hz,
                 sigma_hz,
                 zeta_guess,
-                (0.3 * pk.frequency_hz).min(0.45 * nearest),
+                (0.4 * pk.frequency_hz).min(0.45 * nearest),
             )
             // A fit that wandered off the peak's hump locked onto something else. The hump is
             // judged by both widths: a noisy Welch peak can sit on a spike of the hump a few
@@ -398,8 +398,7 @@ pub fn analyze(grid: &Grid, params: &AnalysisParams) -> Result<TargetSpectrum, V
                 (((frequency_hz + half_band_hz) / df).round() as usize).min(trace.len() - 1),
             );
             let band = |p: &[f64], f: &[f64]| -> f64 {
-                (a..=b).map(|k| (p[k] - f[k]).max(0.0)).sum::<f64>() * df
-                    / captured.max(0.5)
+                (a..=b).map(|k| (p[k] - f[k]).max(0.0)).sum::<f64>() * df / captured.max(0.5)
             };
             let (vx, vy) = (band(&px, &floor_x), band(&py, &floor_y));
             modes.push(Mode {

@@ -119,8 +119,8 @@ pub fn fit(
 
     if !transient {
         let zeta0 = zeta_guess.clamp(0.002, 0.1);
-        let half_band = (8.0 * zeta0 * f0_hz)
-            .max(0.1 * f0_hz)
+        let half_band = (15.0 * zeta0 * f0_hz)
+            .max(0.3 * f0_hz)
             .max(12.0 * rate_hz / n as f64)
             .min(half_band_max_hz);
         return super::whittle::fit(x, valid, rate_hz, f0_hz, zeta0, half_band);

@@ -156,7 +156,12 @@ fn monte_carlo_scatter_matches_the_stated_uncertainty() {
             let ef = m.frequency_hz / f - 1.0;
             let ez = m.damping / 0.02 - 1.0;
             if ez.abs() > 0.5 {
-                println!("seed {seed} f {f}: {:?} peak {} hp {:?}", brief(&s), m.peak_frequency_hz, m.half_power_damping);
+                println!(
+                    "seed {seed} f {f}: {:?} peak {} hp {:?}",
+                    brief(&s),
+                    m.peak_frequency_hz,
+                    m.half_power_damping
+                );
             }
             stats[i].0 += ef * ef;
             stats[i].1 += ez * ez;
@@ -250,9 +255,9 @@ fn holes_do_not_fake_peaks() {
     // (The zeros multiply the record by a 3 Hz comb: sidebands at 3 k +- 1.8 Hz.)
     let bad = analyze(&zero, &AnalysisParams::default()).unwrap();
     assert!(
-        bad.modes
+        bad.modes.iter().any(|m| [1.8, 5.2]
             .iter()
-            .any(|m| [1.8, 5.2].iter().all(|f| (m.frequency_hz / f - 1.0).abs() > 0.05)),
+            .all(|f| (m.frequency_hz / f - 1.0).abs() > 0.05)),
         "{:?}",
         brief(&bad)
     );
@@ -327,4 +332,3 @@ fn bad_params_are_named() {
         .to_string()
         .contains("max_frequency_hz"));
 }
-
