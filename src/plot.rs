@@ -248,6 +248,173 @@ fn draw(
     root.present().map_err(|e| e.to_string())
 }
 
+/// One line of a spectrum plot.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SpectrumSeries {
+    /// Legend text.
+    pub label: String,
+    /// `(frequency_hz, density)`; non-positive or non-finite densities are skipped.
+    pub points: Vec<(f64, f64)>,
+    /// Drawn thin and grey-dashed (a noise floor) instead of a solid colour.
+    pub dashed: bool,
+}
+
+/// A labelled peak on a spectrum plot.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PeakLabel {
+    /// Where, Hz.
+    pub frequency_hz: f64,
+    /// Height of the marker (the density at the peak).
+    pub density: f64,
+    /// Label text (e.g. `"1.800 Hz, z 1.0 %"`).
+    pub text: String,
+}
+
+/// Writes a power spectral density plot to `path` (PNG, [`PLOT_SIZE_PX`]): x axis
+/// "frequency (Hz)", y axis log-scaled "PSD (<unit>^2/Hz)", peaks marked and labelled.
+///
+/// Errors as [`write_time_history_png`] does.
+pub fn write_spectrum_png(
+    path: &Path,
+    title: &str,
+    unit: &str,
+    series: &[SpectrumSeries],
+    peaks: &[PeakLabel],
+) -> Result<(), PlotError> {
+    if series.is_empty() {
+        return Err(PlotError::NoSeries);
+    }
+    let good = |p: &(f64, f64)| p.0.is_finite() && p.1.is_finite() && p.1 > 0.0;
+    let pts = || {
+        series
+            .iter()
+            .flat_map(|s| s.points.iter().filter(|p| good(p)))
+    };
+    let (mut x0, mut x1, mut y0, mut y1) =
+        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, 0.0f64);
+    for p in pts() {
+        x0 = x0.min(p.0);
+        x1 = x1.max(p.0);
+        y0 = y0.min(p.1);
+        y1 = y1.max(p.1);
+    }
+    if !(x0 < x1 && y0 > 0.0 && y1 >= y0) {
+        return Err(PlotError::NoFiniteSamples);
+    }
+    // At most 8 decades below the highest value, so a zero-ish bin does not flatten the plot.
+    let y0 = y0.max(y1 * 1e-8) / 2.0;
+    let y1 = y1 * 4.0;
+    if let Some(folder) = path.parent().filter(|f| !f.as_os_str().is_empty()) {
+        if !folder.is_dir() {
+            return Err(PlotError::MissingFolder {
+                path: path.to_path_buf(),
+                folder: folder.to_path_buf(),
+            });
+        }
+    }
+    ensure_font()?;
+    draw_spectrum(path, title, unit, series, peaks, (x0, x1), (y0, y1)).map_err(|reason| {
+        PlotError::Draw {
+            path: path.to_path_buf(),
+            reason,
+        }
+    })
+}
+
+fn draw_spectrum(
+    path: &Path,
+    title: &str,
+    unit: &str,
+    series: &[SpectrumSeries],
+    peaks: &[PeakLabel],
+    x_range: (f64, f64),
+    y_range: (f64, f64),
+) -> Result<(), String> {
+    let text = |size: u32| (FONT_FAMILY, size).into_font().color(&BLACK);
+    let root = BitMapBackend::new(path, PLOT_SIZE_PX).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let x_dec = tick_decimals(x_range.1 - x_range.0, X_TICKS);
+    let x_fmt = move |v: &f64| format!("{v:.x_dec$}");
+    let y_fmt = |v: &f64| format!("{v:.0e}");
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, text(24))
+        .margin(16)
+        .x_label_area_size(52)
+        .y_label_area_size(90)
+        .build_cartesian_2d(x_range.0..x_range.1, (y_range.0..y_range.1).log_scale())
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc("frequency (Hz)")
+        .y_desc(format!("PSD ({unit}^2/Hz)"))
+        .axis_desc_style(text(18))
+        .label_style(text(15))
+        .x_labels(X_TICKS)
+        .y_labels(Y_TICKS)
+        .x_label_formatter(&x_fmt)
+        .y_label_formatter(&y_fmt)
+        .bold_line_style(RGBColor(205, 205, 205).stroke_width(1))
+        .light_line_style(RGBColor(243, 243, 243).stroke_width(1))
+        .axis_style(BLACK.stroke_width(1))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    let mut colour_at = 0usize;
+    for s in series {
+        let colour = if s.dashed {
+            RGBColor(150, 150, 150)
+        } else {
+            let c = PALETTE[colour_at % PALETTE.len()];
+            colour_at += 1;
+            c
+        };
+        let style = colour.stroke_width(if s.dashed { 1 } else { 2 });
+        let run: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .copied()
+            .filter(|p| p.0.is_finite() && p.1.is_finite() && p.1 > 0.0)
+            .collect();
+        if s.dashed {
+            chart
+                .draw_series(DashedLineSeries::new(run, 6, 4, style))
+                .map_err(|e| e.to_string())?
+                .label(s.label.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+        } else {
+            chart
+                .draw_series(LineSeries::new(run, style))
+                .map_err(|e| e.to_string())?
+                .label(s.label.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+        }
+    }
+    for p in peaks {
+        if !(p.frequency_hz.is_finite() && p.density.is_finite() && p.density > 0.0) {
+            continue;
+        }
+        let at = (p.frequency_hz, p.density);
+        chart
+            .draw_series(std::iter::once(TriangleMarker::new(at, 6, BLACK.filled())))
+            .map_err(|e| e.to_string())?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                p.text.clone(),
+                (p.frequency_hz, p.density * 1.6),
+                text(14),
+            )))
+            .map_err(|e| e.to_string())?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(180, 180, 180))
+        .label_font(text(14))
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // Tests may panic on failure.
 mod tests {

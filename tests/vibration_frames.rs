@@ -50,7 +50,7 @@ fn spectrum(obs: &[Observation]) -> TargetSpectrum {
     vibration::analyze(&grid, &p).unwrap()
 }
 
-fn near<'a>(s: &'a TargetSpectrum, f: f64) -> Option<&'a Mode> {
+fn near(s: &TargetSpectrum, f: f64) -> Option<&Mode> {
     s.modes
         .iter()
         .filter(|m| (m.frequency_hz / f - 1.0).abs() < 0.05)

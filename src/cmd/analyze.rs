@@ -72,6 +72,9 @@ pub struct AnalyzeArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Vibration outputs (spectrum, modes).
+    #[command(flatten)]
+    pub vibration: super::analyze_spectrum::SpectrumArgs,
 }
 
 /// What can go wrong in `analyze`.
@@ -101,6 +104,11 @@ pub enum AnalyzeError {
     Calibration(#[from] crate::calib::CalibError),
     #[error("cannot start the frame reader thread: {reason}")]
     Thread { reason: String },
+    #[error("vibration analysis{}: {reason}", target.map(|t| format!(" of target {t}")).unwrap_or_default())]
+    Vibration {
+        target: Option<usize>,
+        reason: String,
+    },
 }
 
 impl AnalyzeError {
@@ -488,6 +496,10 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
     };
     let ntargets = args.rois.len();
     let mut series: Vec<Vec<(f64, f64, f64)>> = vec![Vec::new(); ntargets];
+    // Only ok samples feed the vibration analysis (suspect and lost ones are holes).
+    let want_modes = args.vibration.wanted();
+    let vib_params = want_modes.then(|| args.vibration.params()).transpose()?;
+    let mut observations: Vec<Vec<crate::vibration::Observation>> = vec![Vec::new(); ntargets];
     let recycler = input.recycler;
     let frames = analyze_frames(
         input.frames,
@@ -505,6 +517,15 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
                 mm.unwrap_or((s.dx_px, s.dy_px))
             };
             series[row.target].push((row.time_s, vx, vy));
+            if want_modes {
+                let (ox, oy) = mm.unwrap_or((s.dx_px, s.dy_px));
+                observations[row.target].push(crate::vibration::Observation {
+                    time_s: row.time_s,
+                    dx: ox,
+                    dy: oy,
+                    usable: s.status == Status::Ok,
+                });
+            }
             if let (Some(b), true) = (&bar, row.target + 1 == ntargets) {
                 b.inc(1);
             }
@@ -519,6 +540,10 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
     }
     if let Some(plot) = &args.plot {
         write_plot(plot, &args.input, &series, scale.is_some())?;
+    }
+    if vib_params.is_some() {
+        let unit = if scale.is_some() { "mm" } else { "px" };
+        super::analyze_spectrum::finish(&args.vibration, &args.input, &observations, fps, unit)?;
     }
     Ok((frames, ntargets))
 }

@@ -2,6 +2,7 @@
 //! `main.rs` only maps results to messages and exit codes.
 
 pub mod analyze;
+pub mod analyze_spectrum;
 pub mod bench_accuracy;
 pub mod bench_e2e;
 pub mod bench_speed;
