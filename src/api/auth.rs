@@ -1,13 +1,42 @@
 //! Optional bearer token on every endpoint but health. The token comes from the
 //! `Authorization: Bearer` header or, for browsers that cannot set headers on a WebSocket or
 //! a page load, the `token` query parameter. It is compared in constant time and never logged.
+//!
+//! Several named tokens may be configured (`[server] tokens`), each `read` or `admin`; the
+//! single `token` / `token_file` is an admin named `token`. The matching token's holder goes
+//! into the request's extensions as a [`Caller`] (the setup endpoints record it with every
+//! change); a `read` token gets 403 on anything but GET, HEAD and OPTIONS.
 
 use axum::extract::{Request, State};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
 use super::error::ApiError;
+use super::settings::Role;
 use super::ApiState;
+
+/// Who sent a request: the name of the token it presented (`token` for the single one,
+/// `anonymous` when no token is configured) and its role.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Caller {
+    pub name: String,
+    pub role: Role,
+}
+
+/// The holder of the token `presented`, if any configured token matches. Every configured
+/// token is compared (constant time each), so the time does not say which one matched.
+fn holder(state: &ApiState, presented: &str) -> Option<Caller> {
+    let mut found = None;
+    for c in state.credentials().iter() {
+        if constant_time_eq(presented.as_bytes(), c.secret.expose().as_bytes()) && found.is_none() {
+            found = Some(Caller {
+                name: c.name.clone(),
+                role: c.role,
+            });
+        }
+    }
+    found
+}
 
 /// Paths open without a token (probes and load balancers).
 const OPEN_PATHS: &[&str] = &["/api/v1/health"];
@@ -67,12 +96,9 @@ fn hex(c: u8) -> Option<u8> {
     (c as char).to_digit(16).map(|d| d as u8)
 }
 
-/// Whether `req` carries the configured token (false when none is configured).
+/// Whether `req` carries a configured token (false when none is configured).
 pub(crate) fn authenticated(state: &ApiState, req: &Request) -> bool {
-    let Some(expected) = state.token() else {
-        return false;
-    };
-    presented(req).is_some_and(|t| constant_time_eq(t.as_bytes(), expected.expose().as_bytes()))
+    presented(req).is_some_and(|t| holder(state, &t).is_some())
 }
 
 /// Whether `path` is open without a token.
@@ -80,19 +106,39 @@ pub(crate) fn open_path(path: &str) -> bool {
     OPEN_PATHS.contains(&path)
 }
 
-pub(crate) async fn require(State(state): State<ApiState>, req: Request, next: Next) -> Response {
-    let Some(expected) = state.token() else {
+pub(crate) async fn require(
+    State(state): State<ApiState>,
+    mut req: Request,
+    next: Next,
+) -> Response {
+    if state.credentials().is_empty() {
+        req.extensions_mut().insert(Caller {
+            name: "anonymous".into(),
+            role: Role::Admin,
+        });
         return next.run(req).await;
-    };
+    }
     if OPEN_PATHS.contains(&req.uri().path()) {
         return next.run(req).await;
     }
-    match presented(&req) {
-        Some(t) if constant_time_eq(t.as_bytes(), expected.expose().as_bytes()) => {
-            next.run(req).await
+    let Some(caller) = presented(&req).and_then(|t| holder(&state, &t)) else {
+        return ApiError::Unauthorized.into_response();
+    };
+    let read = matches!(
+        *req.method(),
+        axum::http::Method::GET | axum::http::Method::HEAD | axum::http::Method::OPTIONS
+    );
+    if caller.role == Role::Read && !read {
+        return ApiError::Forbidden {
+            message: format!(
+                "token '{}' has role read: changes need a token with role admin",
+                caller.name
+            ),
         }
-        _ => ApiError::Unauthorized.into_response(),
+        .into_response();
     }
+    req.extensions_mut().insert(caller);
+    next.run(req).await
 }
 
 #[cfg(test)]

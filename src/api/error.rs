@@ -16,6 +16,9 @@ pub enum ApiError {
     NotFound { message: String },
     #[error("method not allowed")]
     MethodNotAllowed,
+    /// A valid token whose role does not allow the request.
+    #[error("{message}")]
+    Forbidden { message: String },
     #[error("request body of {length} bytes is over the limit of {limit} bytes")]
     PayloadTooLarge { length: u64, limit: usize },
     #[error("{message}")]
@@ -56,6 +59,7 @@ impl ApiError {
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
             ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
+            ApiError::Forbidden { .. } => StatusCode::FORBIDDEN,
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::Unavailable { .. } => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::MisdirectedHost { .. } => StatusCode::MISDIRECTED_REQUEST,

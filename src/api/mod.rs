@@ -84,7 +84,8 @@ struct Shared {
     handle: Handle,
     history: Arc<History>,
     started: Instant,
-    token: Option<Secret>,
+    /// Every token in effect (the single `token` first, as an admin named `token`).
+    credentials: std::sync::RwLock<Vec<settings::Credential>>,
     server: ServerSection,
     host_names: guard::HostNames,
     ws_slots: Arc<Semaphore>,
@@ -121,7 +122,16 @@ impl ApiState {
                 handle,
                 history,
                 started: Instant::now(),
-                token,
+                credentials: std::sync::RwLock::new(
+                    token
+                        .into_iter()
+                        .map(|secret| settings::Credential {
+                            name: "token".into(),
+                            secret,
+                            role: settings::Role::Admin,
+                        })
+                        .collect(),
+                ),
                 server: server.clone(),
                 host_names: guard::HostNames::new(&server.allowed_hosts),
                 ws_slots: Arc::new(Semaphore::new(server.max_ws_clients.max(1))),
@@ -192,8 +202,29 @@ impl ApiState {
         self.inner.stop.send_replace(true);
     }
 
-    pub(crate) fn token(&self) -> Option<&Secret> {
-        self.inner.token.as_ref()
+    /// Replaces the tokens in effect with `credentials` (see
+    /// [`ServerSection::load_credentials`]): the single token of [`ApiState::new`] too.
+    pub fn with_credentials(self, credentials: Vec<settings::Credential>) -> Self {
+        *self
+            .inner
+            .credentials
+            .write()
+            .unwrap_or_else(|p| p.into_inner()) = credentials;
+        self
+    }
+
+    pub(crate) fn credentials(&self) -> std::sync::RwLockReadGuard<'_, Vec<settings::Credential>> {
+        self.inner
+            .credentials
+            .read()
+            .unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Whether an admin token is configured.
+    pub(crate) fn has_admin(&self) -> bool {
+        self.credentials()
+            .iter()
+            .any(|c| c.role == settings::Role::Admin)
     }
 
     pub(crate) fn server(&self) -> &ServerSection {

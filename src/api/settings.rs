@@ -52,6 +52,66 @@ pub struct ServerSection {
     /// Samples kept per target in the API's in-memory history window (100 to 10_000_000;
     /// about 56 bytes each): 36000 is 20 min at 30 fps.
     pub history_samples: usize,
+    /// Named tokens with a role, beside `token` / `token_file` (which stays, as an admin
+    /// token named `token`): `[{ name = "crew", token_file = "...", role = "admin" }]`.
+    /// `read` tokens see everything but may not change anything (403); the setup endpoints
+    /// exist only when an admin token is configured (or for `dispwatch demo` on loopback).
+    pub tokens: Vec<TokenEntry>,
+}
+
+/// What a token may do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// Every read endpoint, the stream and the dashboard.
+    Read,
+    /// Also the setup endpoints (suggest, trackability, `PUT /api/v1/targets`).
+    Admin,
+}
+
+impl Role {
+    /// The config spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Read => "read",
+            Role::Admin => "admin",
+        }
+    }
+}
+
+/// One `[server] tokens` entry.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TokenEntry {
+    /// Who holds it (logged and recorded with every change they make); letters, digits,
+    /// `-`, `_` and `.`, 1 to 64 characters.
+    pub name: String,
+    /// File holding the token (first line, trimmed).
+    pub token_file: PathBuf,
+    /// `read` or `admin`.
+    pub role: Role,
+}
+
+/// A token in effect: who holds it, the value, what it may do.
+#[derive(Clone, Debug)]
+pub struct Credential {
+    pub name: String,
+    pub secret: Secret,
+    pub role: Role,
+}
+
+/// The first line of `path`, trimmed; a problem at `key` when unreadable or empty.
+fn read_token_file(path: &std::path::Path, key: &str) -> Result<Secret, Problem> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| Problem::new(key, format!("cannot read {}: {e}", path.display())))?;
+    let token = text.lines().next().unwrap_or("").trim();
+    if token.is_empty() {
+        return Err(Problem::new(
+            key,
+            format!("{}: the token file is empty", path.display()),
+        ));
+    }
+    Ok(Secret::new(token))
 }
 
 impl Default for ServerSection {
@@ -72,6 +132,7 @@ impl Default for ServerSection {
             cors_origins: Vec::new(),
             allowed_hosts: Vec::new(),
             history_samples: 36_000,
+            tokens: Vec::new(),
         }
     }
 }
@@ -86,20 +147,38 @@ impl ServerSection {
         let Some(path) = &self.token_file else {
             return Ok(None);
         };
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            Problem::new(
-                "server.token_file",
-                format!("cannot read {}: {e}", path.display()),
-            )
-        })?;
-        let token = text.lines().next().unwrap_or("").trim();
-        if token.is_empty() {
-            return Err(Problem::new(
-                "server.token_file",
-                format!("{}: the token file is empty", path.display()),
-            ));
+        read_token_file(path, "server.token_file").map(Some)
+    }
+
+    /// Every token in effect: `token` / `token_file` as an admin named `token`, then each
+    /// `tokens` entry (its file read now). Problems name the entry's key.
+    pub fn load_credentials(&self) -> Result<Vec<Credential>, Problem> {
+        let mut out = Vec::new();
+        if let Some(secret) = self.load_token()? {
+            out.push(Credential {
+                name: "token".into(),
+                secret,
+                role: Role::Admin,
+            });
         }
-        Ok(Some(Secret::new(token)))
+        for (i, t) in self.tokens.iter().enumerate() {
+            let secret = read_token_file(&t.token_file, &format!("server.tokens[{i}].token_file"))?;
+            if let Some(o) = out.iter().find(|o| o.secret == secret) {
+                return Err(Problem::new(
+                    format!("server.tokens[{i}].token_file"),
+                    format!(
+                        "holds the same token as '{}', expected a token of its own",
+                        o.name
+                    ),
+                ));
+            }
+            out.push(Credential {
+                name: t.name.clone(),
+                secret,
+                role: t.role,
+            });
+        }
+        Ok(out)
     }
 
     /// Every range and the token keys of `[server]` (the file itself is read at start).
@@ -116,6 +195,28 @@ impl ServerSection {
             .is_some_and(|t| t.expose().trim().is_empty())
         {
             return Err(Problem::new("server.token", "expected a non-empty token"));
+        }
+        for (i, t) in self.tokens.iter().enumerate() {
+            let bad_char = t
+                .name
+                .chars()
+                .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')));
+            if t.name.is_empty() || t.name.len() > 64 || bad_char.is_some() {
+                return Err(Problem::new(
+                    format!("server.tokens[{i}].name"),
+                    format!(
+                        "'{}': expected 1 to 64 letters, digits, '-', '_' or '.'",
+                        t.name
+                    ),
+                ));
+            }
+            let taken = t.name == "token" && (self.token.is_some() || self.token_file.is_some());
+            if taken || self.tokens[..i].iter().any(|o| o.name == t.name) {
+                return Err(Problem::new(
+                    format!("server.tokens[{i}].name"),
+                    format!("name '{}' is used twice, expected unique names", t.name),
+                ));
+            }
         }
         if let Some(bad) = self.allowed_hosts.iter().find(|h| {
             h.trim().is_empty() || h.contains(['/', ':', ' ']) || (h.contains('*') && *h != "*")
@@ -227,6 +328,59 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(zero.check().unwrap_err().key, "server.max_connections");
+    }
+
+    #[test]
+    fn named_tokens_carry_their_role_and_their_problems_name_the_entry() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, r) = (dir.path().join("a"), dir.path().join("r"));
+        std::fs::write(&a, "admin-secret\n").unwrap();
+        std::fs::write(&r, "read-secret\n").unwrap();
+        let entry = |name: &str, f: &std::path::Path, role| TokenEntry {
+            name: name.into(),
+            token_file: f.to_path_buf(),
+            role,
+        };
+        let s = ServerSection {
+            token: Some(Secret::new("main")),
+            tokens: vec![
+                entry("crew", &a, Role::Admin),
+                entry("viewer", &r, Role::Read),
+            ],
+            ..Default::default()
+        };
+        assert!(s.check().is_ok());
+        let c = s.load_credentials().unwrap();
+        let got: Vec<_> = c
+            .iter()
+            .map(|c| (c.name.as_str(), c.role, c.secret.expose()))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("token", Role::Admin, "main"),
+                ("crew", Role::Admin, "admin-secret"),
+                ("viewer", Role::Read, "read-secret")
+            ]
+        );
+        let twice = ServerSection {
+            tokens: vec![entry("x", &a, Role::Admin), entry("x", &r, Role::Read)],
+            ..Default::default()
+        };
+        assert_eq!(twice.check().unwrap_err().key, "server.tokens[1].name");
+        let same = ServerSection {
+            tokens: vec![entry("x", &a, Role::Admin), entry("y", &a, Role::Read)],
+            ..Default::default()
+        };
+        assert_eq!(
+            same.load_credentials().unwrap_err().key,
+            "server.tokens[1].token_file"
+        );
+        let bad = ServerSection {
+            tokens: vec![entry("a b", &a, Role::Admin)],
+            ..Default::default()
+        };
+        assert_eq!(bad.check().unwrap_err().key, "server.tokens[0].name");
     }
 
     #[test]

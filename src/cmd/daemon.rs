@@ -64,9 +64,9 @@ pub use crate::daemon::DaemonError;
 pub fn file_problems(cfg: &Config) -> (Vec<Problem>, usize) {
     let mut problems = Vec::new();
     let mut read = 0;
-    if cfg.server.token_file.is_some() {
-        match cfg.server.load_token() {
-            Ok(_) => read += 1,
+    if cfg.server.token_file.is_some() || !cfg.server.tokens.is_empty() {
+        match cfg.server.load_credentials() {
+            Ok(_) => read += usize::from(cfg.server.token_file.is_some()) + cfg.server.tokens.len(),
             Err(p) => problems.push(p),
         }
     }

@@ -151,7 +151,11 @@ impl Daemon {
         let stopper = Stopper::new();
         let deadline = Duration::from_secs_f64(cfg.pipeline.shutdown_deadline_s);
         let full = parts.listener.is_some();
-        let token = if full { cfg.server.load_token()? } else { None };
+        let credentials = if full {
+            cfg.server.load_credentials()?
+        } else {
+            Vec::new()
+        };
         let mut sinks = if full {
             crate::alarm::service::webhook_sinks(&cfg.webhooks)?
         } else {
@@ -202,9 +206,10 @@ impl Daemon {
             addr: cfg.server.listen,
             reason: e.to_string(),
         })?;
-        tracing::info!(listen = %local, auth = token.is_some(), "HTTP API and dashboard at http://{local}/");
-        let mut state =
-            ApiState::new(handle, &cfg.server, token).with_storage_path(cfg.storage.path.clone());
+        tracing::info!(listen = %local, auth = !credentials.is_empty(), "HTTP API and dashboard at http://{local}/");
+        let mut state = ApiState::new(handle, &cfg.server, None)
+            .with_credentials(credentials)
+            .with_storage_path(cfg.storage.path.clone());
         if let Some(m) = &daemon.mqtt {
             state.set_mqtt(m.handle());
         }
