@@ -21,8 +21,10 @@ mod metrics;
 mod openapi;
 pub mod query;
 pub mod settings;
+pub mod setup;
 mod snapshot;
 mod stream;
+pub mod suggest;
 mod targets;
 
 use std::sync::atomic::AtomicU64;
@@ -69,6 +71,18 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/api/v1/stream"),
     ("GET", "/api/v1/openapi.json"),
     ("GET", "/metrics"),
+    ("GET", "/api/v1/setup"),
+    // Only when setup is on (an admin token, or the demo on loopback): `SETUP_ROUTES`.
+    ("PUT", "/api/v1/targets"),
+    ("POST", "/api/v1/suggest"),
+    ("POST", "/api/v1/trackability"),
+];
+
+/// The routes that exist only when setup is on (see [`setup`]).
+pub const SETUP_ROUTES: &[(&str, &str)] = &[
+    ("PUT", "/api/v1/targets"),
+    ("POST", "/api/v1/suggest"),
+    ("POST", "/api/v1/trackability"),
 ];
 
 /// Counters of the stream endpoint (for `/metrics` and health).
@@ -102,6 +116,9 @@ struct Shared {
     store: std::sync::OnceLock<crate::store::StoreHandle>,
     /// `[storage] path` as configured, shown by health when no store is attached.
     storage_path: std::sync::OnceLock<std::path::PathBuf>,
+    /// Where target edits go ([`ApiState::with_setup`]), and whether the demo on loopback
+    /// opens them without a token.
+    setup: std::sync::OnceLock<(Arc<dyn setup::ConfigWriter>, bool)>,
 }
 
 /// What the handlers share; cheap to clone.
@@ -149,6 +166,7 @@ impl ApiState {
                 alarms: std::sync::OnceLock::new(),
                 store: std::sync::OnceLock::new(),
                 storage_path: std::sync::OnceLock::new(),
+                setup: std::sync::OnceLock::new(),
             }),
         }
     }
@@ -162,6 +180,30 @@ impl ApiState {
 
     pub(crate) fn alarms(&self) -> Option<&AlarmsHandle> {
         self.inner.alarms.get()
+    }
+
+    /// Lets the browser set up targets through `writer` (see [`setup`]): the setup
+    /// endpoints exist when an admin token is configured, or when `open_demo` (the demo
+    /// on a loopback address: no token needed). Only the first call takes effect; call it
+    /// after [`ApiState::with_credentials`] and before [`app`].
+    pub fn with_setup(self, writer: Arc<dyn setup::ConfigWriter>, open_demo: bool) -> Self {
+        let _ = self.inner.setup.set((writer, open_demo));
+        self
+    }
+
+    /// Whether the setup endpoints are on.
+    pub fn setup_enabled(&self) -> bool {
+        self.inner
+            .setup
+            .get()
+            .is_some_and(|(_, demo)| *demo || self.has_admin())
+    }
+
+    pub(crate) fn setup_writer(&self) -> Option<Arc<dyn setup::ConfigWriter>> {
+        if !self.setup_enabled() {
+            return None;
+        }
+        self.inner.setup.get().map(|(w, _)| w.clone())
     }
 
     /// Shows `[storage] path` in health when no store is attached (storage disabled or
@@ -325,8 +367,22 @@ async fn reserve(State(state): State<ApiState>, req: Request, next: Next) -> Res
 
 /// The whole API.
 pub fn app(state: ApiState) -> Router {
-    Router::new()
+    let mut router = Router::new();
+    if state.setup_enabled() {
+        router = router
+            .route("/api/v1/targets", axum::routing::put(setup::put_targets))
+            .route(
+                "/api/v1/suggest",
+                axum::routing::post(suggest::suggest_handler),
+            )
+            .route(
+                "/api/v1/trackability",
+                axum::routing::post(suggest::trackability),
+            );
+    }
+    router
         .route("/", get(dashboard::page))
+        .route("/api/v1/setup", get(setup::setup_state))
         .route("/api/v1/health", get(health::health))
         .route("/api/v1/targets", get(targets::list))
         .route("/api/v1/targets/{id}/latest", get(targets::latest))

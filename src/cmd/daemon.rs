@@ -196,6 +196,7 @@ fn signals() -> Result<mpsc::Receiver<Control>, DaemonError> {
 
 /// The whole daemon on `cfg` until SIGINT or SIGTERM (SIGHUP reloads `config_path`).
 async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result<(), DaemonError> {
+    let demo = config_path.is_none();
     let control = signals()?;
     // The address is bound before anything starts: a taken port is the first error.
     let listener = crate::daemon::bind(cfg.server.listen).await?;
@@ -205,6 +206,7 @@ async fn serve(cfg: Config, config_path: Option<PathBuf>, print: bool) -> Result
         watchdog: watchdog_from_env(),
         print_status: print,
         listener: Some(listener),
+        demo,
         ..Default::default()
     };
     service::run(cfg, opts, control).await?;

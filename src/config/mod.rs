@@ -9,6 +9,7 @@
 //! was expected ([`ConfigError`]); `main` turns it into exit code 78. The demo config is
 //! embedded ([`Config::demo`]) so `dispwatch demo` needs no file.
 
+pub mod edit;
 mod error;
 
 use std::path::Path;

@@ -94,6 +94,11 @@ pub struct Parts {
     pub source: Option<Box<dyn FrameSource>>,
     /// Test hooks of the pipeline.
     pub pipeline: PipelineOptions,
+    /// The config file, which target edits from the browser write (`api::setup`).
+    pub config_path: Option<std::path::PathBuf>,
+    /// `dispwatch demo`: target edits go to the demo config in memory, and need no token
+    /// on a loopback address.
+    pub demo: bool,
 }
 
 /// One part of the daemon, in the order [`Daemon::stop`] stops them.
@@ -219,6 +224,26 @@ impl Daemon {
         if let Some(a) = &daemon.alarms {
             state = state.with_alarms(a.clone());
         }
+        let writer: Option<Arc<dyn crate::api::setup::ConfigWriter>> =
+            match (parts.config_path, parts.demo) {
+                (Some(p), _) => Some(Arc::new(crate::config::edit::ConfigFile::on_disk(p))),
+                (None, true) => Some(Arc::new(crate::config::edit::ConfigFile::in_memory(
+                    crate::config::DEMO_TOML.to_string(),
+                ))),
+                (None, false) => None,
+            };
+        if let Some(w) = writer {
+            state = state.with_setup(w, parts.demo && local.ip().is_loopback());
+        }
+        tracing::info!(
+            setup = state.setup_enabled(),
+            "target setup from the browser {}",
+            if state.setup_enabled() {
+                "on"
+            } else {
+                "off (needs an admin token)"
+            }
+        );
         let (close, closed) = tokio::sync::oneshot::channel::<()>();
         let server = tokio::spawn({
             let state = state.clone();

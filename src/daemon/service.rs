@@ -47,6 +47,8 @@ pub struct ServiceOptions {
     /// The API's listener: with it the whole daemon runs (store, alarms, MQTT, API); without
     /// it only the pipeline (see [`Parts::listener`]).
     pub listener: Option<tokio::net::TcpListener>,
+    /// `dispwatch demo` (see [`Parts::demo`]).
+    pub demo: bool,
 }
 
 fn status_line(h: &Handle) -> String {
@@ -112,6 +114,8 @@ pub async fn run(
         listener: opts.listener.take(),
         source: opts.source.take(),
         pipeline: std::mem::take(&mut opts.pipeline),
+        config_path: opts.config_path.clone(),
+        demo: opts.demo,
     };
     let mut daemon = Daemon::start(&cfg, parts).await?;
     let handle = daemon.pipeline().clone();

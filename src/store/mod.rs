@@ -19,6 +19,7 @@
 //! [`retention`] (rollups, deletion), [`query`] (API reads), [`export`] (rows for
 //! `dispwatch export`), [`error`].
 
+pub mod audit;
 mod error;
 pub mod export;
 pub mod query;

@@ -124,6 +124,7 @@ pub fn open_rw(path: &Path) -> Result<Connection, StoreError> {
     conn.execute_batch("PRAGMA synchronous = NORMAL;")
         .map_err(StoreError::sql("set synchronous"))?;
     migrate(&conn, path)?;
+    super::audit::ensure(&conn)?;
     Ok(conn)
 }
 

@@ -113,6 +113,18 @@ impl TargetTracker {
         &self.current_xy
     }
 
+    /// Texture score of the target: the median over its points of the windows' smallest
+    /// structure-tensor eigenvalue in frame 0 (grey²/px²), what conditions the LK solve.
+    pub fn min_eigenvalue(&self) -> f32 {
+        self.min_eig
+    }
+
+    /// Shifts (px) at which the region matches itself in frame 0 (a periodic texture:
+    /// bars, bricks, a grid); empty for a region that is not periodic within reach.
+    pub fn alias_lags_px(&self) -> Vec<(f64, f64)> {
+        self.aliases.iter().map(|a| a.0).collect()
+    }
+
     /// Size of the reference region kept per level-0 pixel count (for memory accounting).
     pub fn reference_size(&self) -> (usize, usize) {
         (self.ref_w, self.ref_h)

@@ -1,0 +1,242 @@
+//! `PUT /api/v1/targets`: the whole target list and the reference region from the browser,
+//! checked, written to the config file and applied without closing the camera.
+//!
+//! The API does not know the config file (the arrows point from `config` and `daemon` to
+//! `api`): the daemon hands it a [`ConfigWriter`] (`config::edit::ConfigFile`), which edits
+//! the file with `toml_edit` (comments and layout kept), checks the result exactly as
+//! `check-config` does, and writes it atomically with a `.bak` of the previous file. The API
+//! adds what needs a frame (every new or moved region must be trackable on the latest frame,
+//! judged by the tracker: [`super::suggest::assess`]), reloads the pipeline, logs the change
+//! and records it in the store's audit table with the token's name.
+//!
+//! These endpoints (and `/suggest`, `/trackability`) exist only when an admin token is
+//! configured, or for `dispwatch demo` on a loopback address; they need an admin token when
+//! tokens are configured, and the `guard` refuses a foreign `Origin` (no CORS for writes).
+//!
+//! Names are the targets' identity: history, alarm rules and MQTT topics follow the name. A
+//! name that disappears from the list (removed, or renamed: the same thing here) keeps its
+//! stored history under the old name, and a new name starts a new history; a target an
+//! `[[alarm]]` rule names cannot be removed or renamed from the browser (400 with the rule),
+//! since the rule would then watch nothing.
+
+use std::path::PathBuf;
+
+use axum::body::Bytes;
+use axum::extract::State;
+use axum::http::Extensions;
+use axum::Json;
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+
+use super::auth::Caller;
+use super::error::ApiError;
+use super::suggest::{assess, parse_body, track_params, DEFAULT_MOTION_PX};
+use super::ApiState;
+use crate::pipeline::Settings;
+
+/// One target as the browser sends it.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetEdit {
+    pub name: String,
+    /// `[x, y, w, h]`, px.
+    pub roi: [u32; 4],
+}
+
+/// The body of `PUT /api/v1/targets`: every target, in order, and the reference region
+/// (`null` or absent: none).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetsEdit {
+    pub targets: Vec<TargetEdit>,
+    #[serde(default)]
+    pub reference_roi: Option<[u32; 4]>,
+}
+
+/// What writing an edit did.
+#[derive(Clone, Debug)]
+pub struct Written {
+    /// The settings of the new file, for the pipeline.
+    pub settings: Settings,
+    /// The file written (`None` for the demo's config, kept in memory).
+    pub file: Option<PathBuf>,
+    /// The previous file, kept.
+    pub backup: Option<PathBuf>,
+}
+
+/// Why an edit was not written.
+#[derive(Debug, thiserror::Error)]
+pub enum SetupError {
+    /// The edit is wrong: `field` names it in the request (`targets[1].roi`,
+    /// `reference_roi`, `targets`), or the config key when the problem is elsewhere.
+    #[error("{field}: {message}")]
+    Invalid { field: String, message: String },
+    /// The file could not be read or written (nothing was changed).
+    #[error("cannot write the config file: {detail}")]
+    Write { detail: String },
+}
+
+/// Writes target edits to the config (implemented by `config::edit::ConfigFile`).
+pub trait ConfigWriter: Send + Sync {
+    /// Checks `edit` against the current file as `check-config` would and writes it
+    /// atomically; on any error nothing is written.
+    fn write_targets(&self, edit: &TargetsEdit) -> Result<Written, SetupError>;
+}
+
+impl From<SetupError> for ApiError {
+    fn from(e: SetupError) -> Self {
+        match e {
+            SetupError::Invalid { .. } => ApiError::bad_request(e.to_string()),
+            SetupError::Write { detail } => ApiError::Internal { detail },
+        }
+    }
+}
+
+fn caller(ext: &Extensions) -> String {
+    ext.get::<Caller>()
+        .map_or_else(|| "anonymous".to_string(), |c| c.name.clone())
+}
+
+/// Every region that is new or moved must be trackable on the latest frame.
+fn check_texture(state: &ApiState, edit: &TargetsEdit) -> Result<(), ApiError> {
+    let running = state.handle().settings();
+    let frame = state
+        .handle()
+        .latest_frame()
+        .borrow()
+        .as_ref()
+        .map(|f| f.frame.clone());
+    let Some(frame) = frame else {
+        return Err(ApiError::unavailable(
+            "no frame has been tracked yet, so the regions cannot be checked: try again in a moment",
+        ));
+    };
+    let params = track_params(state)?;
+    let mut regions: Vec<(String, [u32; 4])> = edit
+        .targets
+        .iter()
+        .enumerate()
+        .filter(|(_, t)| !running.targets.iter().any(|o| o.roi == t.roi))
+        .map(|(i, t)| (format!("targets[{i}].roi"), t.roi))
+        .collect();
+    if let Some(r) = edit.reference_roi {
+        if running.reference_roi != Some(r) {
+            regions.push(("reference_roi".into(), r));
+        }
+    }
+    for (field, roi) in regions {
+        let fits = u64::from(roi[0]) + u64::from(roi[2]) <= frame.width() as u64
+            && u64::from(roi[1]) + u64::from(roi[3]) <= frame.height() as u64;
+        if !fits {
+            return Err(ApiError::bad_request(format!(
+                "{field}: region {roi:?} is outside the {}x{} frame",
+                frame.width(),
+                frame.height()
+            )));
+        }
+        let t = assess(&frame, roi, &params, DEFAULT_MOTION_PX);
+        if !t.trackable {
+            return Err(ApiError::bad_request(format!(
+                "{field}: {}",
+                t.reason.unwrap_or_else(|| "not trackable".into())
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// `PUT /api/v1/targets`.
+pub(crate) async fn put_targets(
+    State(state): State<ApiState>,
+    ext: Extensions,
+    body: Bytes,
+) -> Result<Json<Value>, ApiError> {
+    let who = caller(&ext);
+    let Some(writer) = state.setup_writer() else {
+        return Err(ApiError::not_found("route"));
+    };
+    let edit: TargetsEdit = parse_body(&body)?;
+    if let Err(e) = check_texture(&state, &edit) {
+        tracing::info!(who = %who, error = %e, "target change refused");
+        return Err(e);
+    }
+    let written = {
+        let edit = edit.clone();
+        tokio::task::spawn_blocking(move || writer.write_targets(&edit))
+            .await
+            .map_err(|e| ApiError::Internal {
+                detail: format!("config write task: {e}"),
+            })?
+    };
+    let written = match written {
+        Ok(w) => w,
+        Err(e) => {
+            tracing::info!(who = %who, error = %e, "target change refused");
+            return Err(e.into());
+        }
+    };
+    let h = state.handle().clone();
+    let settings = written.settings.clone();
+    let report = tokio::task::spawn_blocking(move || h.reload(settings))
+        .await
+        .map_err(|e| ApiError::Internal {
+            detail: format!("reload task: {e}"),
+        })?
+        .map_err(|e| ApiError::Internal {
+            detail: format!("reload after writing the config: {e}"),
+        })?;
+    let names: Vec<&str> = edit.targets.iter().map(|t| t.name.as_str()).collect();
+    tracing::info!(who = %who, targets = ?names, reference_roi = ?edit.reference_roi,
+        file = ?written.file, source_restarted = report.source_restarted,
+        "targets changed from the API");
+    let recorded = match state.store() {
+        Some(store) => {
+            let store = store.clone();
+            let detail = serde_json::to_string(&edit).unwrap_or_default();
+            let who = who.clone();
+            let now = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_millis() as i64);
+            match tokio::task::spawn_blocking(move || {
+                store.record_change(now, &who, "put_targets", &detail)
+            })
+            .await
+            {
+                Ok(Ok(())) => true,
+                Ok(Err(e)) => {
+                    tracing::warn!(error = %e, "the change is applied but not recorded in the store");
+                    false
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, "audit record task failed");
+                    false
+                }
+            }
+        }
+        None => false,
+    };
+    Ok(Json(json!({
+        "by": who,
+        "file": written.file,
+        "backup": written.backup,
+        "recorded": recorded,
+        "source_restarted": report.source_restarted,
+        "needs_restart": report.needs_restart,
+        "targets": edit.targets,
+        "reference_roi": edit.reference_roi,
+    })))
+}
+
+/// `GET /api/v1/setup`: whether the setup endpoints are on, and why not.
+pub(crate) async fn setup_state(State(state): State<ApiState>, ext: Extensions) -> Json<Value> {
+    let role = ext.get::<Caller>().map(|c| c.role.name());
+    Json(json!({
+        "enabled": state.setup_enabled(),
+        "role": role,
+        "file": state.setup_writer().is_some(),
+        "why": if state.setup_enabled() { None } else {
+            Some("target setup needs an admin token in [server] (token, token_file or tokens with role = \"admin\"), or dispwatch demo on a loopback address")
+        },
+        "body_limit_bytes": super::BODY_LIMIT_BYTES,
+    }))
+}
