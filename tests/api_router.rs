@@ -404,7 +404,7 @@ async fn every_route_is_documented_and_served() {
     }
     for p in paths.keys() {
         assert!(
-            ROUTES.iter().any(|(_, r)| r == p),
+            ROUTES.iter().chain(api::SETUP_ROUTES).any(|(_, r)| r == p),
             "{p} documented but not routed"
         );
     }

@@ -72,13 +72,10 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/api/v1/openapi.json"),
     ("GET", "/metrics"),
     ("GET", "/api/v1/setup"),
-    // Only when setup is on (an admin token, or the demo on loopback): `SETUP_ROUTES`.
-    ("PUT", "/api/v1/targets"),
-    ("POST", "/api/v1/suggest"),
-    ("POST", "/api/v1/trackability"),
 ];
 
-/// The routes that exist only when setup is on (see [`setup`]).
+/// The routes that exist only when setup is on (an admin token, or the demo on loopback:
+/// see [`setup`]), documented in the OpenAPI file like [`ROUTES`].
 pub const SETUP_ROUTES: &[(&str, &str)] = &[
     ("PUT", "/api/v1/targets"),
     ("POST", "/api/v1/suggest"),

@@ -22,7 +22,7 @@ pub fn document() -> Value {
         "info": {
             "title": "dispwatch API",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Camera-based structural displacement monitoring. When a token is configured, every endpoint but /api/v1/health needs `Authorization: Bearer <token>` (or `?token=` for browsers); a missing or wrong token gets 401."
+            "description": "Camera-based structural displacement monitoring. When a token is configured, every endpoint but /api/v1/health needs `Authorization: Bearer <token>` (or `?token=` for browsers); a missing or wrong token gets 401. Tokens have a role ([server] tokens): `read` tokens get 403 on anything but GET; the setup endpoints (PUT /api/v1/targets, POST /api/v1/suggest, POST /api/v1/trackability) exist only with an admin token configured (or dispwatch demo on loopback)."
         },
         "components": {
             "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
@@ -49,7 +49,23 @@ pub fn document() -> Value {
             "/api/v1/health": {"get": {"summary": "Overall, per-source and per-target health.", "security": [],
                 "responses": {"200": ok_json("ok"), "503": ok_json("degraded or down (same body)")}}},
             "/api/v1/targets": {"get": {"summary": "Configured targets (id, name, roi, scale, units) with their latest sample.",
-                "responses": {"200": ok_json("Targets."), "401": err("Missing or wrong token.")}}},
+                "responses": {"200": ok_json("Targets."), "401": err("Missing or wrong token.")}},
+                "put": {"summary": "Setup (only when an admin token is configured, or dispwatch demo on loopback): replace every target and the reference region. Checked as check-config checks the file (unique names, regions inside the frame, alarm targets exist) and every new or moved region must be trackable on the latest frame; then the config file is written atomically with comments and layout kept (previous file as <name>.bak), the pipeline reloads without closing the camera, and the change is logged and recorded in the store's `changes` table with the token's name. Names are identities: a removed or renamed name keeps its history under the old name; a target an [[alarm]] rule names cannot be removed or renamed here (400). Needs an admin token; a foreign Origin gets 403.",
+                    "requestBody": {"required": true, "content": {"application/json": {"schema": {"type": "object", "required": ["targets"], "properties": {
+                        "targets": {"type": "array", "items": {"type": "object", "required": ["name", "roi"], "properties": {"name": {"type": "string"}, "roi": {"type": "array", "items": {"type": "integer"}, "minItems": 4, "maxItems": 4, "description": "[x, y, w, h] px"}}}},
+                        "reference_roi": {"type": ["array", "null"], "items": {"type": "integer"}}}}}}},
+                    "responses": {"200": ok_json("`by` (token name), `file`, `backup`, `recorded` (in the store), `source_restarted`, `needs_restart`, `targets`, `reference_roi`."),
+                        "400": err("Bad input; the message starts with the field: `targets[1].name: name 'a' is used twice...`, `targets[0].roi: region ... does not fit`, `targets[2].roi: region ... has too little texture`, `targets: target 'x' is watched by alarm rule ...`. Nothing was written."),
+                        "401": err("Missing or wrong token."), "403": err("Read-only token, or a foreign Origin."), "413": err("Body over the limit."),
+                        "503": err("No frame tracked yet.")}}},
+            "/api/v1/suggest": {"post": {"summary": "Setup (as PUT /api/v1/targets): the best-textured regions of a size in the latest frame, ranked by the tracker's own texture score (median smallest eigenvalue of its windows; periodic textures last). Body {size_px: [w, h], count (1 to 32, default 5), avoid: [[x, y, w, h]], expected_motion_px}.",
+                "responses": {"200": ok_json("`candidates`: [Trackability] best first."), "400": err("Bad input, naming the field."),
+                    "401": err("Missing or wrong token."), "403": err("Read-only token, or a foreign Origin."), "503": err("No frame tracked yet.")}}},
+            "/api/v1/trackability": {"post": {"summary": "Setup (as PUT /api/v1/targets): how the tracker would track each region of the latest frame. Body {regions: [[x, y, w, h]] (at most 64), expected_motion_px (default 10)}.",
+                "responses": {"200": ok_json("`regions`: [{roi, trackable, reason, points: [[x, y]], min_eig (grey^2/px^2), periodic, alias_lags_px, edge_margin_px, edge_warning}]."), "400": err("Bad input, naming the field."),
+                    "401": err("Missing or wrong token."), "403": err("Read-only token, or a foreign Origin."), "503": err("No frame tracked yet.")}}},
+            "/api/v1/setup": {"get": {"summary": "Whether target setup from the browser is on (`enabled`, `why` not), the caller's role and the body limit.",
+                "responses": {"200": ok_json("`enabled`, `role`, `file`, `why`, `body_limit_bytes`."), "401": err("Missing or wrong token.")}}},
             "/api/v1/targets/{id}/latest": {"get": {"summary": "Latest sample of one target.", "parameters": [id_param()],
                 "responses": {"200": {"description": "The sample.", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Sample"}}}},
                     "404": err("Unknown target, or no sample yet."), "401": err("Missing or wrong token.")}}},

@@ -43,7 +43,14 @@ impl StoreHandle {
         action: &str,
         detail: &str,
     ) -> Result<(), StoreError> {
-        let conn = super::schema::open_rw(self.path())?;
+        // Not `open_rw`: the writer owns migrations; this only needs the table.
+        let conn = Connection::open(self.path()).map_err(|e| StoreError::Open {
+            path: self.path().to_path_buf(),
+            reason: e.to_string(),
+        })?;
+        conn.busy_timeout(std::time::Duration::from_secs(5))
+            .map_err(StoreError::sql("set the busy timeout"))?;
+        ensure(&conn)?;
         conn.execute(
             "INSERT INTO changes (at_ms, who, action, detail) VALUES (?1, ?2, ?3, ?4)",
             params![at_ms, who, action, detail],
@@ -54,7 +61,12 @@ impl StoreHandle {
 
     /// The last `limit` changes, newest first (blocking).
     pub fn changes(&self, limit: usize) -> Result<Vec<Change>, StoreError> {
-        let conn = super::schema::open_rw(self.path())?;
+        self.read(|conn| read_changes(conn, limit))
+    }
+}
+
+fn read_changes(conn: &Connection, limit: usize) -> Result<Vec<Change>, StoreError> {
+    {
         let mut stmt = conn
             .prepare("SELECT at_ms, who, action, detail FROM changes ORDER BY id DESC LIMIT ?1")
             .map_err(StoreError::sql("read the changes"))?;
