@@ -109,6 +109,7 @@ pub(crate) fn report(state: &ApiState) -> (bool, Value) {
             "up": src.state == SourceState::Up,
             "reason": src.reason,
             "fps": src.fps,
+            "configured_fps": configured_fps(&h.settings().source),
             "since_ms": src.since_ms,
             "last_frame_ms": batch.as_ref().map(|b| b.wall_time_ms),
             "reconnects": src.restarts,
@@ -154,4 +155,16 @@ pub(crate) async fn health(State(state): State<ApiState>) -> Response {
         StatusCode::SERVICE_UNAVAILABLE
     };
     (code, Json(doc)).into_response()
+}
+
+/// The frame rate the config asks of the source, frames/s (none for a stream, or a replay
+/// at its recorded rate).
+fn configured_fps(s: &crate::capture::settings::SourceConfig) -> Option<f64> {
+    use crate::capture::settings::SourceConfig as S;
+    match s {
+        S::Synthetic(c) => Some(c.fps),
+        S::Replay(c) => c.fps,
+        S::V4l2(c) => Some(c.fps),
+        S::Stream(_) => None,
+    }
 }
