@@ -58,7 +58,10 @@ fn scene() -> ConfigToml {
 id = "deflection"
 kind = "abs"
 target = "span-1"   # the midspan rule
-warning = { trigger_mm = 5.0, clear_mm = 4.0 }
+warning = { trigger_mm = 0.8, clear_mm = 0.5 }
+alarm = { trigger_mm = 1.5, clear_mm = 1.2 }
+fire_hold_s = 0.1
+clear_hold_s = 5.0
 "#,
         )
 }
@@ -96,7 +99,10 @@ impl Rig {
         } else {
             Vec::new()
         };
+        let alarms =
+            dispwatch::alarm::AlarmsHandle::start(&cfg, &handle, Vec::new(), dir.path()).unwrap();
         let state = ApiState::new(handle.clone(), &cfg.server, None)
+            .with_alarms(alarms)
             .with_credentials(creds)
             .with_store(store.clone())
             .with_setup(Arc::new(ConfigFile::on_disk(file.clone())), open_demo);
@@ -427,9 +433,15 @@ async fn setup_and_ranges_in_chromium() {
             .contains("/api/v1/targets/span-1/history"),
         "{fetched}"
     );
-    b.screenshot(&img_dir().join("dashboard-desktop.png")).await;
     b.eval("document.querySelector('[data-range=\"live\"]').click()")
         .await;
+    // A few seconds of the live sine and the alarm's transitions, for the screenshot.
+    b.wait_for(
+        "document.querySelectorAll('#transitions td.firing').length > 0 && document.body.dataset.samples > 600",
+        Duration::from_secs(30),
+    )
+    .await;
+    b.screenshot(&img_dir().join("dashboard-desktop.png")).await;
 
     // Setup: draw a region on the snapshot with the mouse, name it, save.
     b.eval("document.querySelector('#setup-toggle').click()")
