@@ -525,3 +525,58 @@ async fn setup_and_ranges_in_chromium() {
     b.close().await;
     rig.stop().await;
 }
+
+/// The real binary: `dispwatch run` with a named admin token passes its config file to the
+/// setup endpoints, and a PUT rewrites that file and reloads it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_daemon_edits_its_own_config_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let tok = dir.path().join("crew.token");
+    std::fs::write(&tok, format!("{ADMIN}\n")).unwrap();
+    let addr = child::free_port();
+    let listen_line = format!("listen = \"{addr}\"");
+    let base = scene()
+        .listen(addr.to_string().as_str())
+        .storage(&dir.path().join("state"))
+        .text();
+    assert!(base.contains(&listen_line), "{base}");
+    let tokens = format!(
+        "{listen_line}\ntokens = [{{ name = \"crew\", token_file = \"{}\", role = \"admin\" }}]",
+        tok.display()
+    );
+    let text = format!("{COMMENT}{}", base.replace(&listen_line, &tokens));
+    let file = dir.path().join("dispwatch.toml");
+    std::fs::write(&file, &text).unwrap();
+    Config::parse(&text, "daemon test").unwrap();
+    let mut daemon = child::spawn(&[], &file);
+    child::wait_health(addr, "up", Duration::from_secs(30), |h| {
+        h["targets"][0]["status"] == "ok"
+    })
+    .await;
+    let url = format!("http://{addr}/api/v1/targets");
+    let (s, j) = call(
+        PUT,
+        &url,
+        Some(ADMIN),
+        None,
+        Some(&put_body(Some(("span-3", [480, 200, 96, 96])))),
+    )
+    .await;
+    assert_eq!(s, 200, "{j}");
+    assert_eq!(j["by"], "crew");
+    let now = std::fs::read_to_string(&file).unwrap();
+    assert!(now.starts_with(COMMENT) && now.contains("span-3"), "{now}");
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("dispwatch.toml.bak")).unwrap(),
+        text
+    );
+    child::wait_health(addr, "span-3 tracked", Duration::from_secs(30), |h| {
+        h["targets"].as_array().is_some_and(|t| {
+            t.iter()
+                .any(|t| t["name"] == "span-3" && t["status"] == "ok")
+        })
+    })
+    .await;
+    let _ = daemon.kill();
+    let _ = daemon.wait();
+}
