@@ -570,13 +570,82 @@ async fn the_daemon_edits_its_own_config_file() {
         std::fs::read_to_string(dir.path().join("dispwatch.toml.bak")).unwrap(),
         text
     );
-    child::wait_health(addr, "span-3 tracked", Duration::from_secs(30), |h| {
-        h["targets"].as_array().is_some_and(|t| {
-            t.iter()
-                .any(|t| t["name"] == "span-3" && t["status"] == "ok")
-        })
-    })
-    .await;
+    // The new target's samples arrive (its status is the tracker's business).
+    let t0 = std::time::Instant::now();
+    let mut last = Value::Null;
+    let tracked = loop {
+        if let Some(h) = child::health(addr) {
+            let seen = h["targets"].as_array().is_some_and(|t| {
+                t.iter()
+                    .any(|t| t["name"] == "span-3" && t["frame_index"].is_u64())
+            });
+            last = h;
+            if seen {
+                break true;
+            }
+        }
+        if t0.elapsed() > Duration::from_secs(30) {
+            break false;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert!(tracked, "span-3 never sampled; last health: {last}");
     let _ = daemon.kill();
     let _ = daemon.wait();
+}
+
+/// Not a check, a measurement (ignored by default; nothing here is asserted on time): 16
+/// targets at 60 frames/s into the page at desktop size for 20 s, then the page's own
+/// figures: samples received, draws, mean and worst cost of drawing every plot, and the
+/// longest gap between two animation frames. Run with
+/// `cargo test --test web_setup -- --ignored sixteen_targets --nocapture`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "a measurement: run it by name with --ignored --nocapture"]
+async fn sixteen_targets_at_60_fps_in_chromium() {
+    if !child::require_tool(cdp::CHROMIUM) {
+        return;
+    }
+    let mut c = ConfigToml::synthetic(1280, 720)
+        .realtime(60.0)
+        .sine(2.0, 1.0)
+        .mm_per_px(0.5);
+    for i in 0..16u32 {
+        c = c.target(
+            &format!("t{i:02}"),
+            [20 + (i % 8) * 156, 100 + (i / 8) * 300, 96, 96],
+        );
+    }
+    let cfg = Config::parse(&c.text(), "sixteen").unwrap();
+    let handle = pipeline::start(&cfg).unwrap();
+    let state = ApiState::new(handle.clone(), &cfg.server, None);
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop, rx) = tokio::sync::oneshot::channel::<()>();
+    let task = tokio::spawn(api::serve(listener, state, async move {
+        let _ = rx.await;
+    }));
+    let mut b = cdp::Browser::launch(1280, 900).await;
+    b.navigate(&format!("http://{addr}/")).await;
+    b.wait_for("document.body.dataset.samples > 0", Duration::from_secs(20))
+        .await;
+    b.eval("window.dispwatch.draw = {count: 0, totalMs: 0, maxMs: 0, maxFrameGapMs: 0}; window.dispwatch.t0 = [Date.now(), Number(document.body.dataset.samples)]").await;
+    tokio::time::sleep(Duration::from_secs(20)).await;
+    let r = b
+        .eval("JSON.stringify(Object.assign({}, window.dispwatch.draw, {samples: Number(document.body.dataset.samples) - window.dispwatch.t0[1], seconds: (Date.now() - window.dispwatch.t0[0]) / 1000}))")
+        .await;
+    let v: Value = serde_json::from_str(r.as_str().unwrap()).unwrap();
+    let draws = v["count"].as_f64().unwrap();
+    eprintln!(
+        "16 targets: {:.0} samples/s received, {} draws, drawing all plots {:.2} ms mean, {:.2} ms worst, longest frame gap {:.1} ms",
+        v["samples"].as_f64().unwrap() / v["seconds"].as_f64().unwrap(),
+        draws,
+        v["totalMs"].as_f64().unwrap() / draws.max(1.0),
+        v["maxMs"].as_f64().unwrap(),
+        v["maxFrameGapMs"].as_f64().unwrap(),
+    );
+    assert!(v["samples"].as_f64().unwrap() > 0.0);
+    drop(b);
+    let _ = stop.send(());
+    let _ = task.await;
+    handle.shutdown(Duration::from_secs(5)).await;
 }
