@@ -548,7 +548,15 @@ async fn the_daemon_edits_its_own_config_file() {
     let file = dir.path().join("dispwatch.toml");
     std::fs::write(&file, &text).unwrap();
     Config::parse(&text, "daemon test").unwrap();
-    let mut daemon = child::spawn(&[], &file);
+    // Killed on drop, also when an assertion below fails.
+    struct Killed(std::process::Child);
+    impl Drop for Killed {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let _daemon = Killed(child::spawn(&[], &file));
     child::wait_health(addr, "up", Duration::from_secs(30), |h| {
         h["targets"][0]["status"] == "ok"
     })
@@ -590,8 +598,6 @@ async fn the_daemon_edits_its_own_config_file() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
     assert!(tracked, "span-3 never sampled; last health: {last}");
-    let _ = daemon.kill();
-    let _ = daemon.wait();
 }
 
 /// Not a check, a measurement (ignored by default; nothing here is asserted on time): 16
