@@ -21,8 +21,10 @@ mod metrics;
 mod openapi;
 pub mod query;
 pub mod settings;
+pub mod setup;
 mod snapshot;
 mod stream;
+pub mod suggest;
 mod targets;
 
 use std::sync::atomic::AtomicU64;
@@ -69,6 +71,15 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/api/v1/stream"),
     ("GET", "/api/v1/openapi.json"),
     ("GET", "/metrics"),
+    ("GET", "/api/v1/setup"),
+];
+
+/// The routes that exist only when setup is on (an admin token, or the demo on loopback:
+/// see [`setup`]), documented in the OpenAPI file like [`ROUTES`].
+pub const SETUP_ROUTES: &[(&str, &str)] = &[
+    ("PUT", "/api/v1/targets"),
+    ("POST", "/api/v1/suggest"),
+    ("POST", "/api/v1/trackability"),
 ];
 
 /// Counters of the stream endpoint (for `/metrics` and health).
@@ -84,7 +95,8 @@ struct Shared {
     handle: Handle,
     history: Arc<History>,
     started: Instant,
-    token: Option<Secret>,
+    /// Every token in effect (the single `token` first, as an admin named `token`).
+    credentials: std::sync::RwLock<Vec<settings::Credential>>,
     server: ServerSection,
     host_names: guard::HostNames,
     ws_slots: Arc<Semaphore>,
@@ -101,6 +113,9 @@ struct Shared {
     store: std::sync::OnceLock<crate::store::StoreHandle>,
     /// `[storage] path` as configured, shown by health when no store is attached.
     storage_path: std::sync::OnceLock<std::path::PathBuf>,
+    /// Where target edits go ([`ApiState::with_setup`]), and whether the demo on loopback
+    /// opens them without a token.
+    setup: std::sync::OnceLock<(Arc<dyn setup::ConfigWriter>, bool)>,
 }
 
 /// What the handlers share; cheap to clone.
@@ -121,7 +136,16 @@ impl ApiState {
                 handle,
                 history,
                 started: Instant::now(),
-                token,
+                credentials: std::sync::RwLock::new(
+                    token
+                        .into_iter()
+                        .map(|secret| settings::Credential {
+                            name: "token".into(),
+                            secret,
+                            role: settings::Role::Admin,
+                        })
+                        .collect(),
+                ),
                 server: server.clone(),
                 host_names: guard::HostNames::new(&server.allowed_hosts),
                 ws_slots: Arc::new(Semaphore::new(server.max_ws_clients.max(1))),
@@ -139,6 +163,7 @@ impl ApiState {
                 alarms: std::sync::OnceLock::new(),
                 store: std::sync::OnceLock::new(),
                 storage_path: std::sync::OnceLock::new(),
+                setup: std::sync::OnceLock::new(),
             }),
         }
     }
@@ -152,6 +177,30 @@ impl ApiState {
 
     pub(crate) fn alarms(&self) -> Option<&AlarmsHandle> {
         self.inner.alarms.get()
+    }
+
+    /// Lets the browser set up targets through `writer` (see [`setup`]): the setup
+    /// endpoints exist when an admin token is configured, or when `open_demo` (the demo
+    /// on a loopback address: no token needed). Only the first call takes effect; call it
+    /// after [`ApiState::with_credentials`] and before [`app`].
+    pub fn with_setup(self, writer: Arc<dyn setup::ConfigWriter>, open_demo: bool) -> Self {
+        let _ = self.inner.setup.set((writer, open_demo));
+        self
+    }
+
+    /// Whether the setup endpoints are on.
+    pub fn setup_enabled(&self) -> bool {
+        self.inner
+            .setup
+            .get()
+            .is_some_and(|(_, demo)| *demo || self.has_admin())
+    }
+
+    pub(crate) fn setup_writer(&self) -> Option<Arc<dyn setup::ConfigWriter>> {
+        if !self.setup_enabled() {
+            return None;
+        }
+        self.inner.setup.get().map(|(w, _)| w.clone())
     }
 
     /// Shows `[storage] path` in health when no store is attached (storage disabled or
@@ -192,8 +241,29 @@ impl ApiState {
         self.inner.stop.send_replace(true);
     }
 
-    pub(crate) fn token(&self) -> Option<&Secret> {
-        self.inner.token.as_ref()
+    /// Replaces the tokens in effect with `credentials` (see
+    /// [`ServerSection::load_credentials`]): the single token of [`ApiState::new`] too.
+    pub fn with_credentials(self, credentials: Vec<settings::Credential>) -> Self {
+        *self
+            .inner
+            .credentials
+            .write()
+            .unwrap_or_else(|p| p.into_inner()) = credentials;
+        self
+    }
+
+    pub(crate) fn credentials(&self) -> std::sync::RwLockReadGuard<'_, Vec<settings::Credential>> {
+        self.inner
+            .credentials
+            .read()
+            .unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Whether an admin token is configured.
+    pub(crate) fn has_admin(&self) -> bool {
+        self.credentials()
+            .iter()
+            .any(|c| c.role == settings::Role::Admin)
     }
 
     pub(crate) fn server(&self) -> &ServerSection {
@@ -294,8 +364,22 @@ async fn reserve(State(state): State<ApiState>, req: Request, next: Next) -> Res
 
 /// The whole API.
 pub fn app(state: ApiState) -> Router {
-    Router::new()
+    let mut router = Router::new();
+    if state.setup_enabled() {
+        router = router
+            .route("/api/v1/targets", axum::routing::put(setup::put_targets))
+            .route(
+                "/api/v1/suggest",
+                axum::routing::post(suggest::suggest_handler),
+            )
+            .route(
+                "/api/v1/trackability",
+                axum::routing::post(suggest::trackability),
+            );
+    }
+    router
         .route("/", get(dashboard::page))
+        .route("/api/v1/setup", get(setup::setup_state))
         .route("/api/v1/health", get(health::health))
         .route("/api/v1/targets", get(targets::list))
         .route("/api/v1/targets/{id}/latest", get(targets::latest))

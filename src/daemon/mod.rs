@@ -94,6 +94,11 @@ pub struct Parts {
     pub source: Option<Box<dyn FrameSource>>,
     /// Test hooks of the pipeline.
     pub pipeline: PipelineOptions,
+    /// The config file, which target edits from the browser write (`api::setup`).
+    pub config_path: Option<std::path::PathBuf>,
+    /// `dispwatch demo`: target edits go to the demo config in memory, and need no token
+    /// on a loopback address.
+    pub demo: bool,
 }
 
 /// One part of the daemon, in the order [`Daemon::stop`] stops them.
@@ -151,7 +156,11 @@ impl Daemon {
         let stopper = Stopper::new();
         let deadline = Duration::from_secs_f64(cfg.pipeline.shutdown_deadline_s);
         let full = parts.listener.is_some();
-        let token = if full { cfg.server.load_token()? } else { None };
+        let credentials = if full {
+            cfg.server.load_credentials()?
+        } else {
+            Vec::new()
+        };
         let mut sinks = if full {
             crate::alarm::service::webhook_sinks(&cfg.webhooks)?
         } else {
@@ -202,9 +211,10 @@ impl Daemon {
             addr: cfg.server.listen,
             reason: e.to_string(),
         })?;
-        tracing::info!(listen = %local, auth = token.is_some(), "HTTP API and dashboard at http://{local}/");
-        let mut state =
-            ApiState::new(handle, &cfg.server, token).with_storage_path(cfg.storage.path.clone());
+        tracing::info!(listen = %local, auth = !credentials.is_empty(), "HTTP API and dashboard at http://{local}/");
+        let mut state = ApiState::new(handle, &cfg.server, None)
+            .with_credentials(credentials)
+            .with_storage_path(cfg.storage.path.clone());
         if let Some(m) = &daemon.mqtt {
             state.set_mqtt(m.handle());
         }
@@ -214,6 +224,26 @@ impl Daemon {
         if let Some(a) = &daemon.alarms {
             state = state.with_alarms(a.clone());
         }
+        let writer: Option<Arc<dyn crate::api::setup::ConfigWriter>> =
+            match (parts.config_path, parts.demo) {
+                (Some(p), _) => Some(Arc::new(crate::config::edit::ConfigFile::on_disk(p))),
+                (None, true) => Some(Arc::new(crate::config::edit::ConfigFile::in_memory(
+                    crate::config::DEMO_TOML.to_string(),
+                ))),
+                (None, false) => None,
+            };
+        if let Some(w) = writer {
+            state = state.with_setup(w, parts.demo && local.ip().is_loopback());
+        }
+        tracing::info!(
+            setup = state.setup_enabled(),
+            "target setup from the browser {}",
+            if state.setup_enabled() {
+                "on"
+            } else {
+                "off (needs an admin token)"
+            }
+        );
         let (close, closed) = tokio::sync::oneshot::channel::<()>();
         let server = tokio::spawn({
             let state = state.clone();
