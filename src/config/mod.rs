@@ -25,6 +25,7 @@ pub use crate::pipeline::settings::{
 pub use crate::secret::Secret;
 pub use crate::section::Problem;
 pub use crate::store::settings::StorageSection;
+pub use crate::vibration::settings::VibrationSection;
 pub use error::{ConfigError, KeyPath, Seg};
 
 use crate::pipeline::settings::roi_of;
@@ -73,6 +74,9 @@ pub struct Config {
     /// `[mqtt]`: samples, alarms and status to a broker; absent = no MQTT output.
     #[serde(default)]
     pub mqtt: Option<MqttSection>,
+    /// `[vibration]`: live spectra and modes per target (off by default).
+    #[serde(default)]
+    pub vibration: VibrationSection,
     /// `[distortion]` at the top level, as `dispwatch calibrate --out` writes it: a
     /// calibration file pasted into the config works. Moved into [`ScaleSection::distortion`]
     /// by [`Config::parse`] (so this is always `None` after it).
@@ -252,6 +256,9 @@ impl Config {
         if self.alarms != new.alarms || self.webhooks != new.webhooks || self.outbox != new.outbox {
             keys.push("alarm");
         }
+        if self.vibration != new.vibration {
+            keys.push("vibration");
+        }
         keys
     }
 
@@ -273,6 +280,7 @@ impl Config {
         if let Some(m) = &self.mqtt {
             m.check()?;
         }
+        self.vibration.check()?;
         self.check_targets()?;
         self.check_source_scale()?;
         crate::alarm::config::check(

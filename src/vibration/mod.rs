@@ -25,6 +25,7 @@
 pub mod grid;
 pub mod noise;
 pub mod peaks;
+pub mod settings;
 pub mod shared;
 pub mod signature;
 #[cfg(test)]
