@@ -18,6 +18,8 @@
 //!   owns `[source]`.
 //! - [`pipeline`]: capture thread -> bounded ring -> tracker thread -> fan-out; owns
 //!   `[pipeline]`, `[tracker]`, `[scale]`, `[[target]]` and takes only those.
+//! - [`modal`]: the live vibration analysis (its own thread on the sample stream: spectra,
+//!   modes and shared modes every `[vibration] update_s`).
 //! - [`alarm`]: alarm rules (pure state machine) and their delivery (webhooks, MQTT outbox);
 //!   owns `[[alarm]]`, `[[webhook]]`, `[outbox]`.
 //! - [`mqtt`]: the optional MQTT output (samples, status, last will; the alarm sink); owns
@@ -39,6 +41,7 @@ pub mod capture;
 pub mod cmd;
 pub mod config;
 pub mod daemon;
+pub mod modal;
 pub mod mqtt;
 pub mod pipeline;
 pub mod plot;

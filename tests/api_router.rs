@@ -395,6 +395,12 @@ async fn every_route_is_documented_and_served() {
         );
         // The route exists in the router: a 404 here would be the fallback's.
         let (s, _, body) = get(&app, &path.replace("{id}", "span-1"), None).await;
+        // The vibration endpoints answer a JSON 404 of their own without [vibration] or a
+        // store: the route exists.
+        let text = String::from_utf8_lossy(&body);
+        if text.contains("vibration analysis is off") || text.contains("needs the history store") {
+            continue;
+        }
         assert_ne!(
             s,
             StatusCode::NOT_FOUND,

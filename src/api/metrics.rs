@@ -259,6 +259,7 @@ pub(crate) fn render(state: &ApiState) -> String {
             label(&s.name)
         );
     }
+    super::spectrum::metrics_series(&mut o.0, state);
     o.0
 }
 

@@ -22,6 +22,7 @@ mod openapi;
 pub mod query;
 pub mod settings;
 mod snapshot;
+mod spectrum;
 mod stream;
 mod targets;
 
@@ -69,6 +70,9 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/api/v1/stream"),
     ("GET", "/api/v1/openapi.json"),
     ("GET", "/metrics"),
+    ("GET", "/api/v1/targets/{id}/spectrum"),
+    ("GET", "/api/v1/modes"),
+    ("GET", "/api/v1/targets/{id}/modes/history"),
 ];
 
 /// Counters of the stream endpoint (for `/metrics` and health).
@@ -101,6 +105,8 @@ struct Shared {
     store: std::sync::OnceLock<crate::store::StoreHandle>,
     /// `[storage] path` as configured, shown by health when no store is attached.
     storage_path: std::sync::OnceLock<std::path::PathBuf>,
+    /// The live vibration analysis, when `[vibration]` is on ([`ApiState::with_modal`]).
+    modal: std::sync::OnceLock<crate::modal::ModalHandle>,
 }
 
 /// What the handlers share; cheap to clone.
@@ -139,6 +145,7 @@ impl ApiState {
                 alarms: std::sync::OnceLock::new(),
                 store: std::sync::OnceLock::new(),
                 storage_path: std::sync::OnceLock::new(),
+                modal: std::sync::OnceLock::new(),
             }),
         }
     }
@@ -172,6 +179,18 @@ impl ApiState {
     pub fn with_store(self, store: crate::store::StoreHandle) -> Self {
         let _ = self.inner.store.set(store);
         self
+    }
+
+    /// Serves the live vibration analysis (`/spectrum`, `/modes`, `modes` stream messages,
+    /// mode gauges). Only the first call takes effect.
+    pub fn with_modal(self, modal: crate::modal::ModalHandle) -> Self {
+        let _ = self.inner.modal.set(modal);
+        self
+    }
+
+    /// The live vibration analysis, when on.
+    pub fn modal(&self) -> Option<&crate::modal::ModalHandle> {
+        self.inner.modal.get()
     }
 
     /// The attached history store, if any.
@@ -306,6 +325,9 @@ pub fn app(state: ApiState) -> Router {
         .route("/api/v1/stream", get(stream::stream))
         .route("/api/v1/openapi.json", get(openapi::serve))
         .route("/metrics", get(metrics::metrics))
+        .route("/api/v1/targets/{id}/spectrum", get(spectrum::spectrum))
+        .route("/api/v1/modes", get(spectrum::shared))
+        .route("/api/v1/targets/{id}/modes/history", get(spectrum::history))
         .fallback(error::not_found)
         .method_not_allowed_fallback(error::method_not_allowed)
         .layer(from_fn_with_state(state.clone(), auth::require))

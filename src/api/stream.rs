@@ -2,7 +2,8 @@
 //! (`?hz=`) and filtered (`?targets=a,b`).
 //!
 //! Messages: `{"type":"hello",...}` first, then `{"type":"sample",...sample fields}`, and
-//! `{"type":"lag","skipped":N}` when this client fell `N` batches behind. Each client has its
+//! `{"type":"lag","skipped":N}` when this client fell `N` batches behind, and with
+//! `[vibration]` a `{"type":"modes",...}` per target after each vibration update. Each client has its
 //! own task reading the broadcast, so a slow client never slows the tracker or the others.
 //! A client that stays behind is closed: one that keeps lagging (lags again within
 //! `[server] ws_max_behind_s` of its previous lag, for longer than `ws_max_behind_s` in
@@ -98,7 +99,14 @@ async fn client(
     let mut last_sent: Vec<(String, Instant)> = Vec::new();
     let mut close = None;
     let mut peer_closed = false;
+    let mut modes = super::spectrum::ModesFeed::new(&state);
     while ok {
+        for text in modes.ready(filter.as_deref()) {
+            ok = ok && send(&mut socket, text, max_behind, stats).await;
+        }
+        if !ok {
+            break;
+        }
         let item = match sub.try_recv() {
             Ok(Some(item)) => item,
             Err(()) => break,
@@ -120,6 +128,7 @@ async fn client(
                         close = Some((CLOSE_GOING_AWAY, "server stopping"));
                         break;
                     }
+                    () = modes.wait() => continue,
                 }
             }
         };

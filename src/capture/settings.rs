@@ -71,6 +71,20 @@ impl SourceConfig {
                     " Hz (0 to fps/2)",
                 )?;
                 range(
+                    "source.second_frequency_hz",
+                    s.second_frequency_hz,
+                    0.0,
+                    s.fps / 2.0,
+                    " Hz (0 to fps/2)",
+                )?;
+                range(
+                    "source.second_amplitude_px",
+                    s.second_amplitude_px,
+                    0.0,
+                    100.0,
+                    " px",
+                )?;
+                range(
                     "source.direction_deg",
                     s.direction_deg,
                     -360.0,
@@ -139,6 +153,10 @@ pub struct SyntheticConfig {
     pub amplitude_mm: Option<f64>,
     /// Sine frequency, Hz.
     pub frequency_hz: f64,
+    /// Frequency of a second sine added to the first (a second mode), Hz; 0 = none.
+    pub second_frequency_hz: f64,
+    /// Amplitude of the second sine, px (same direction and phase step as the first).
+    pub second_amplitude_px: f64,
     /// Direction of the motion, degrees from +x towards +y (90 = straight down).
     pub direction_deg: f64,
     /// Phase added per target, degrees (target i moves with phase i * phase_step_deg).
@@ -161,6 +179,8 @@ impl Default for SyntheticConfig {
             amplitude_px: 2.0,
             amplitude_mm: None,
             frequency_hz: 0.5,
+            second_frequency_hz: 0.0,
+            second_amplitude_px: 0.0,
             direction_deg: 90.0,
             phase_step_deg: 45.0,
             shake_px: 0.0,

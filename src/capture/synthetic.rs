@@ -29,6 +29,8 @@ pub struct SyntheticScene {
     fps: f64,
     amplitude_px: f64,
     frequency_hz: f64,
+    second_amplitude_px: f64,
+    second_frequency_hz: f64,
     direction: (f64, f64),
     phase_step_rad: f64,
     shake_px: f64,
@@ -76,7 +78,10 @@ impl SyntheticScene {
             .map(|v| (70.0 + 100.0 * v) as u8)
             .collect();
         // A target moves by A (sin(wt + phase) - sin(phase)), up to 2A, plus the shake.
-        let motion_margin = (2.0 * amplitude_px.abs() + cfg.shake_px.abs()).ceil() as usize + 3;
+        let motion_margin = (2.0 * (amplitude_px.abs() + cfg.second_amplitude_px.abs())
+            + cfg.shake_px.abs())
+        .ceil() as usize
+            + 3;
         let clip = |r: Roi| Roi {
             x: r.x.min(width as u32 - 1),
             y: r.y.min(height as u32 - 1),
@@ -128,6 +133,8 @@ impl SyntheticScene {
             fps: cfg.fps,
             amplitude_px,
             frequency_hz: cfg.frequency_hz,
+            second_amplitude_px: cfg.second_amplitude_px,
+            second_frequency_hz: cfg.second_frequency_hz,
             direction,
             phase_step_rad: cfg.phase_step_deg.to_radians(),
             shake_px: cfg.shake_px,
@@ -155,7 +162,12 @@ impl SyntheticScene {
     /// Target `i`'s own motion at time `t_s`, px: zero at `t = 0`.
     pub fn motion_px(&self, i: usize, t_s: f64) -> (f64, f64) {
         let phase = i as f64 * self.phase_step_rad;
-        let s = self.amplitude_px * ((TAU * self.frequency_hz * t_s + phase).sin() - phase.sin());
+        let mut s =
+            self.amplitude_px * ((TAU * self.frequency_hz * t_s + phase).sin() - phase.sin());
+        if self.second_frequency_hz > 0.0 && self.second_amplitude_px != 0.0 {
+            s += self.second_amplitude_px
+                * ((TAU * self.second_frequency_hz * t_s + phase).sin() - phase.sin());
+        }
         (s * self.direction.0, s * self.direction.1)
     }
 
@@ -178,7 +190,13 @@ impl SyntheticScene {
 
     /// Renders frame `index` (time `index / fps`).
     pub fn render(&mut self, index: u64) -> Frame {
-        let t = index as f64 / self.fps;
+        self.render_at(index, index as f64 / self.fps)
+    }
+
+    /// Renders frame `index` with the scene at time `t_s` (the noise follows `index`): a
+    /// warped time makes the targets' frequency vary (`synth::modal_shift`).
+    pub fn render_at(&mut self, index: u64, t_s: f64) -> Frame {
+        let t = t_s;
         let (w, h) = (self.width, self.height);
         let shake = self.shake_at(t);
         let mut data = vec![0u8; w * h];

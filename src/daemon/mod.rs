@@ -127,6 +127,8 @@ pub struct Daemon {
     store: Option<StoreHandle>,
     mqtt: Option<Arc<MqttOutput>>,
     alarms: Option<AlarmsHandle>,
+    /// The live vibration analysis (`[vibration] enabled`).
+    modal: Option<crate::modal::ModalHandle>,
     api: Option<ApiPart>,
     /// Tasks that end on the stop token (the service tasks).
     tasks: Vec<JoinHandle<()>>,
@@ -169,6 +171,7 @@ impl Daemon {
             store: None,
             mqtt: None,
             alarms: None,
+            modal: None,
             api: None,
             tasks: Vec::new(),
             alarms_done: Stopper::new(),
@@ -179,6 +182,7 @@ impl Daemon {
             return Ok(daemon);
         };
         daemon.store = crate::store::start_for_daemon(&cfg.storage, &handle);
+        daemon.modal = start_modal(cfg, &handle, daemon.store.as_ref());
         if let Some(section) = &cfg.mqtt {
             let m = Arc::new(MqttOutput::start(section, &cfg.unit_name())?);
             sinks.push(Arc::new(m.sink()));
@@ -214,6 +218,9 @@ impl Daemon {
         if let Some(a) = &daemon.alarms {
             state = state.with_alarms(a.clone());
         }
+        if let Some(m) = &daemon.modal {
+            state = state.with_modal(m.clone());
+        }
         let (close, closed) = tokio::sync::oneshot::channel::<()>();
         let server = tokio::spawn({
             let state = state.clone();
@@ -247,6 +254,11 @@ impl Daemon {
     /// The history store, when it runs.
     pub fn store(&self) -> Option<&StoreHandle> {
         self.store.as_ref()
+    }
+
+    /// The live vibration analysis, when `[vibration]` is on.
+    pub fn modal(&self) -> Option<&crate::modal::ModalHandle> {
+        self.modal.as_ref()
     }
 
     /// The alarms, when they run.
@@ -300,6 +312,11 @@ impl Daemon {
         } else {
             late.push(Stage::Pipeline);
         }
+        if let Some(m) = self.modal.clone() {
+            // Its stream has ended with the pipeline's: the last update is out.
+            let wait = left();
+            let _ = tokio::task::spawn_blocking(move || m.join_blocking(wait)).await;
+        }
         if let Some(a) = &self.alarms {
             // Undelivered alerts stay in the outbox for the next start.
             a.shutdown(left()).await;
@@ -352,6 +369,27 @@ impl Daemon {
             elapsed: t0.elapsed(),
         }
     }
+}
+
+/// The vibration analysis when `[vibration] enabled`, its updates recorded in the store.
+/// A failure to start is logged: monitoring goes on without it.
+fn start_modal(
+    cfg: &Config,
+    pipeline: &Handle,
+    store: Option<&StoreHandle>,
+) -> Option<crate::modal::ModalHandle> {
+    if !cfg.vibration.enabled {
+        return None;
+    }
+    let m = crate::modal::ModalHandle::start(&cfg.vibration, pipeline)
+        .map_err(|e| tracing::error!(error = %e, "vibration analysis not started"))
+        .ok()?;
+    if let Some(s) = store {
+        if let Err(e) = s.record_modes(&m) {
+            tracing::error!(error = %e, "mode history not recorded");
+        }
+    }
+    Some(m)
 }
 
 /// Every alarm transition also goes to the history store (beside the samples it explains).

@@ -21,6 +21,7 @@
 
 mod error;
 pub mod export;
+pub mod modes;
 pub mod query;
 pub mod retention;
 pub mod schema;

@@ -217,7 +217,7 @@ pub fn migrate(conn: &Connection, path: &Path) -> Result<(), StoreError> {
         tracing::info!(path = %path.display(), from = v, to = next, "history schema migrated");
         v = next;
     }
-    Ok(())
+    super::modes::create(conn)
 }
 
 /// Records a new run (one start of the writer) and returns its id: frame indices restart at
