@@ -15,6 +15,8 @@
 //! | `source_lost`      | seconds the source has not been up (starting, down or ended) | `trigger_s`     |
 //! | `frozen_frame`     | seconds the frame digest has not changed      | `trigger_s`                    |
 //! | `target_lost`      | seconds the target's status has been `lost`   | `trigger_s`                    |
+//! | `frequency_shift`  | `|f - baseline| / baseline`, % (see [`super::modal`]) | `trigger_percent`/`clear_percent` |
+//! | `vibration_amplitude` | RMS in `band_hz` (see [`super::modal`])    | `trigger_mm`/`clear_mm` or `_px` |
 //!
 //! `_mm` keys need `[scale]` (a config error names the rule otherwise); `_px` keys always work.
 //! A `component` rule with a negative `trigger_*` fires when the value goes *below* it and
@@ -41,6 +43,8 @@ pub enum RuleKind {
     SourceLost,
     FrozenFrame,
     TargetLost,
+    FrequencyShift,
+    VibrationAmplitude,
 }
 
 impl RuleKind {
@@ -56,6 +60,8 @@ impl RuleKind {
             RuleKind::SourceLost => "source_lost",
             RuleKind::FrozenFrame => "frozen_frame",
             RuleKind::TargetLost => "target_lost",
+            RuleKind::FrequencyShift => "frequency_shift",
+            RuleKind::VibrationAmplitude => "vibration_amplitude",
         }
     }
 
@@ -69,7 +75,11 @@ impl RuleKind {
 
     /// Whether the rule needs `target = "..."`.
     pub fn needs_target(self) -> bool {
-        self.is_displacement() || self == RuleKind::TargetLost
+        self.is_displacement()
+            || matches!(
+                self,
+                RuleKind::TargetLost | RuleKind::FrequencyShift | RuleKind::VibrationAmplitude
+            )
     }
 
     /// The target name of transitions of rules without a target.
@@ -118,6 +128,10 @@ pub struct LevelConfig {
     pub clear_per_s: Option<f64>,
     /// Fire once the condition (source down, frozen, target lost) has lasted this long, s.
     pub trigger_s: Option<f64>,
+    /// Fire at or beyond this shift from the baseline frequency, % (`frequency_shift`).
+    pub trigger_percent: Option<f64>,
+    /// Resolve at or within this shift, % (below `trigger_percent`).
+    pub clear_percent: Option<f64>,
 }
 
 /// One `[[alarm]]` rule.
@@ -147,6 +161,20 @@ pub struct RuleConfig {
     /// How long the clear condition must hold before the level resolves, s.
     #[serde(default)]
     pub clear_hold_s: f64,
+    /// `frequency_shift`: the mode's known frequency, Hz (or learn it with `baseline_s`).
+    #[serde(default)]
+    pub baseline_hz: Option<f64>,
+    /// `frequency_shift`: learn the baseline as the median over the first this many seconds.
+    #[serde(default)]
+    pub baseline_s: Option<f64>,
+    /// `frequency_shift`: the mode is the one nearest the baseline within this much of it, %
+    /// (default 10).
+    #[serde(default)]
+    pub search_percent: Option<f64>,
+    /// `vibration_amplitude` (required): the band, `[lo, hi]` Hz; `frequency_shift`: where
+    /// the mode is looked for.
+    #[serde(default)]
+    pub band_hz: Option<[f64; 2]>,
 }
 
 /// One `[[webhook]]` receiver; each has its own queue in the outbox.
@@ -224,6 +252,8 @@ impl LevelConfig {
             ("trigger_per_s", self.trigger_per_s),
             ("clear_per_s", self.clear_per_s),
             ("trigger_s", self.trigger_s),
+            ("trigger_percent", self.trigger_percent),
+            ("clear_percent", self.clear_percent),
         ]
         .into_iter()
         .filter_map(|(k, v)| v.map(|v| (k, v)))
@@ -233,7 +263,10 @@ impl LevelConfig {
     /// The thresholds for `kind`, or the problem (its key relative to the level).
     pub fn thresholds(&self, kind: RuleKind, scaled: bool) -> Result<Thresholds, Problem> {
         let families: &[(&str, &str, &'static str, bool)] = match kind {
-            RuleKind::Abs | RuleKind::Component | RuleKind::PeakToPeak => &[
+            RuleKind::Abs
+            | RuleKind::Component
+            | RuleKind::PeakToPeak
+            | RuleKind::VibrationAmplitude => &[
                 ("trigger_mm", "clear_mm", "mm", false),
                 ("trigger_px", "clear_px", "px", true),
             ],
@@ -246,6 +279,7 @@ impl LevelConfig {
                 ("trigger_mm", "clear_mm", "mm", false),
             ],
             RuleKind::FrameDrop => &[("trigger_per_s", "clear_per_s", "frames/s", false)],
+            RuleKind::FrequencyShift => &[("trigger_percent", "clear_percent", "%", false)],
             RuleKind::SourceLost | RuleKind::FrozenFrame | RuleKind::TargetLost => {
                 &[("trigger_s", "", "s", false)]
             }
@@ -478,6 +512,7 @@ pub fn check(
                 ))
             }
         }
+        super::modal::check_rule(i, r)?;
         range(at("fire_hold_s"), r.fire_hold_s, 0.0, 86_400.0, " s")?;
         range(at("clear_hold_s"), r.clear_hold_s, 0.0, 86_400.0, " s")?;
         if r.warning.is_none() && r.alarm.is_none() {

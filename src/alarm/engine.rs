@@ -74,6 +74,8 @@ pub enum Observation<'a> {
     Drops { dropped_total: u64 },
     /// Time passes (lets duration rules progress when nothing else arrives).
     Tick,
+    /// A vibration update (the `frequency_shift` and `vibration_amplitude` rules).
+    Modes(&'a super::modal::ModalReading),
 }
 
 /// Per-kind state behind a rule's value.
@@ -86,6 +88,8 @@ enum Measure {
     },
     Rate(SpanWindow<2>),
     Drops(SpanWindow<1>),
+    /// A vibration rule's baseline and band.
+    Modal(super::modal::ModalMeasure),
     /// Since when the condition (source down, same digest, target lost) holds.
     Duration {
         since_ms: Option<i64>,
@@ -232,6 +236,9 @@ impl Engine {
                     }
                 }
                 RuleKind::Abs | RuleKind::Component | RuleKind::ReferenceMotion => Measure::Instant,
+                RuleKind::FrequencyShift | RuleKind::VibrationAmplitude => {
+                    Measure::Modal(super::modal::ModalMeasure::new(r))
+                }
             };
             out.push(Rule {
                 id: r.id.clone(),
@@ -462,6 +469,14 @@ fn evaluate(r: &mut Rule, t_ms: i64, obs: Observation<'_>, scale: Option<(f64, f
                 None => Eval::Pause,
             },
             None => Eval::Pause,
+        },
+        (k, Observation::Modes(m)) => match &mut r.measure {
+            Measure::Modal(mm) => match mm.evaluate(k, r.target, m, r.in_px) {
+                super::modal::ModalEval::Value(v) => Eval::Value(v),
+                super::modal::ModalEval::Pause => Eval::Pause,
+                super::modal::ModalEval::Skip => Eval::Skip,
+            },
+            _ => Eval::Skip,
         },
         (RuleKind::SourceLost, Observation::Source { up }) => match &mut r.measure {
             Measure::Duration { since_ms, .. } => Eval::Value(duration_s(since_ms, !up, t_ms)),

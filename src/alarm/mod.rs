@@ -7,6 +7,8 @@
 //! - [`config`]: `[[alarm]]`, `[[webhook]]`, `[outbox]` and their checks.
 //! - [`level`]: one level's hysteresis and hold times; [`window`]: sliding windows;
 //!   [`engine`]: every rule, observations in, transitions out (pure, virtual time).
+//! - [`modal`]: the vibration rules (`frequency_shift`, `vibration_amplitude`) over the live
+//!   analysis' updates.
 //! - [`fingerprint`]: fingerprints and idempotency keys.
 //! - [`outbox`]: the SQLite outbox; [`retry`]: backoff with jitter; [`delivery`]: one task
 //!   per sink; [`webhook`]: the HTTP sink with HMAC signatures.
@@ -17,6 +19,7 @@ pub mod delivery;
 pub mod engine;
 pub mod fingerprint;
 pub mod level;
+pub mod modal;
 pub mod outbox;
 pub mod retry;
 pub mod service;

@@ -69,6 +69,7 @@ struct Shared {
     sinks: Vec<SinkSlot>,
     total: AtomicU64,
     lagged: AtomicU64,
+    vibration_updates: AtomicU64,
     stop: watch::Sender<bool>,
     tasks: Mutex<Vec<tokio::task::JoinHandle<()>>>,
     thread: Mutex<Option<std::thread::JoinHandle<()>>>,
@@ -91,6 +92,8 @@ pub struct AlarmsStatus {
     pub transitions: u64,
     /// Sample batches the evaluation missed by falling behind.
     pub lagged_batches: u64,
+    /// Vibration updates evaluated (their transitions are queued when this counts them).
+    pub vibration_updates: u64,
     pub outbox: OutboxStatus,
     pub sinks: Vec<SinkStatus>,
 }
@@ -107,6 +110,12 @@ fn unix_ms_now() -> i64 {
 }
 
 /// A string unique to this run of the process (part of every idempotency key).
+/// The vibration updates and the `[scale]` factors their rules read.
+type ModalFeed = (
+    tokio::sync::broadcast::Receiver<Arc<crate::modal::ModalUpdate>>,
+    Option<(f64, f64)>,
+);
+
 fn run_id() -> String {
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -123,6 +132,18 @@ impl AlarmsHandle {
     pub fn start(
         cfg: impl Into<AlarmSettings>,
         pipeline: &Handle,
+        sinks: Vec<Arc<dyn Sink>>,
+        storage: &Path,
+    ) -> Result<Self, AlarmError> {
+        Self::start_with_modal(cfg, pipeline, None, sinks, storage)
+    }
+
+    /// As [`AlarmsHandle::start`], with the vibration updates of `modal` for the
+    /// `frequency_shift` and `vibration_amplitude` rules.
+    pub fn start_with_modal(
+        cfg: impl Into<AlarmSettings>,
+        pipeline: &Handle,
+        modal: Option<&crate::modal::ModalHandle>,
         sinks: Vec<Arc<dyn Sink>>,
         storage: &Path,
     ) -> Result<Self, AlarmError> {
@@ -155,7 +176,8 @@ impl AlarmsHandle {
             tracing::warn!(target_name = %t.target, rule = %t.rule, level = t.level.name(),
                 "a level firing before the restart is no longer configured: resolving it");
         }
-        let handle = Self::start_with(cfg, engine, pipeline, sinks, outbox, orphans)?;
+        let modal = modal.map(|m| (m.subscribe(), cfg.scale));
+        let handle = Self::start_with(cfg, engine, pipeline, modal, sinks, outbox, orphans)?;
         Ok(handle)
     }
 
@@ -163,6 +185,7 @@ impl AlarmsHandle {
         cfg: &AlarmSettings,
         engine: Engine,
         pipeline: &Handle,
+        modal: Option<ModalFeed>,
         sinks: Vec<Arc<dyn Sink>>,
         outbox: Arc<Outbox>,
         mut restored: Vec<Transition>,
@@ -209,6 +232,7 @@ impl AlarmsHandle {
                 sinks: slots,
                 total: AtomicU64::new(0),
                 lagged: AtomicU64::new(0),
+                vibration_updates: AtomicU64::new(0),
                 stop,
                 tasks: Mutex::new(tasks),
                 thread: Mutex::new(None),
@@ -222,7 +246,7 @@ impl AlarmsHandle {
             let sub = p.subscribe();
             let join = std::thread::Builder::new()
                 .name("dispwatch-alarm".into())
-                .spawn(move || h.evaluate(engine, p, sub))
+                .spawn(move || h.evaluate(engine, p, sub, modal))
                 .map_err(|e| AlarmError::Thread(e.to_string()))?;
             *lock(&handle.inner.thread) = Some(join);
         }
@@ -230,7 +254,15 @@ impl AlarmsHandle {
     }
 
     /// The evaluation loop (its own thread and current-thread runtime).
-    fn evaluate(self, mut engine: Engine, pipeline: Handle, mut sub: crate::pipeline::Subscriber) {
+    fn evaluate(
+        self,
+        mut engine: Engine,
+        pipeline: Handle,
+        mut sub: crate::pipeline::Subscriber,
+        modal: Option<ModalFeed>,
+    ) {
+        let scale = modal.as_ref().and_then(|m| m.1);
+        let mut modal = modal.map(|m| m.0);
         let rt = match tokio::runtime::Builder::new_current_thread()
             .enable_time()
             .build()
@@ -248,6 +280,7 @@ impl AlarmsHandle {
             let mut tick = tokio::time::interval(TICK);
             tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
             let mut last_drops = std::time::Instant::now();
+            let mut modal_seen = false;
             let up = |s: &crate::pipeline::SourceStatus| s.state == SourceState::Up;
             let first = up(&source.borrow_and_update());
             engine.observe(unix_ms_now(), Observation::Source { up: first }, &mut out);
@@ -278,8 +311,16 @@ impl AlarmsHandle {
                         }
                     }
                     r = stop.changed() => if r.is_err() || *stop.borrow() { break },
+                    u = super::modal::next_update(&mut modal) => {
+                        let reading = super::modal::ModalReading { scale, ..(&*u).into() };
+                        engine.observe(u.wall_time_ms, Observation::Modes(&reading), &mut out);
+                        modal_seen = true;
+                    }
                 }
                 self.publish(&engine, &mut out);
+                if std::mem::take(&mut modal_seen) {
+                    self.inner.vibration_updates.fetch_add(1, Relaxed);
+                }
             }
         });
     }
@@ -339,6 +380,7 @@ impl AlarmsHandle {
                 .count(),
             transitions: self.inner.total.load(Relaxed),
             lagged_batches: self.inner.lagged.load(Relaxed),
+            vibration_updates: self.inner.vibration_updates.load(Relaxed),
             outbox: self.inner.outbox.status(),
             sinks: self
                 .inner

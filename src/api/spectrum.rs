@@ -243,7 +243,8 @@ pub(crate) fn metrics_series(out: &mut String, state: &ApiState) {
         .as_deref()
         .map(crate::store::modes::rows_of)
         .unwrap_or_default();
-    let series: [(&str, &str, fn(&crate::store::modes::ModeRow) -> Option<f64>); 3] = [
+    type Field = fn(&crate::store::modes::ModeRow) -> Option<f64>;
+    let series: [(&str, &str, Field); 3] = [
         (
             "dispwatch_mode_frequency_hz",
             "Natural frequency of a target's mode (mode 0 = lowest found).",

@@ -294,7 +294,8 @@ impl Config {
                 .collect::<Vec<_>>(),
             self.scale.factors().is_some(),
             self.reference_roi.is_some(),
-        )
+        )?;
+        crate::alarm::modal::check_against(&self.alarms, &self.vibration)
     }
 
     /// Targets against each other, the health rules' names, MQTT topic levels and the frame.

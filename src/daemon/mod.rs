@@ -188,7 +188,13 @@ impl Daemon {
             sinks.push(Arc::new(m.sink()));
             daemon.mqtt = Some(m);
         }
-        match AlarmsHandle::start(cfg, &handle, sinks, &cfg.storage.dir()) {
+        match AlarmsHandle::start_with_modal(
+            cfg,
+            &handle,
+            daemon.modal.as_ref(),
+            sinks,
+            &cfg.storage.dir(),
+        ) {
             Ok(a) => {
                 if let Some(store) = &daemon.store {
                     let done = daemon.alarms_done.token();
@@ -200,6 +206,9 @@ impl Daemon {
         }
         if let Some(m) = &daemon.mqtt {
             m.follow(handle.clone());
+            if let Some(v) = &daemon.modal {
+                m.follow_modes(v);
+            }
         }
         prepared.start()?;
         let local = listener.local_addr().map_err(|e| DaemonError::Listen {

@@ -404,7 +404,7 @@ impl Runner {
             .map(|r| r.1.start_s + r.1.len() as f64 / rate)
             .fold(f64::MAX, f64::min);
         let len = ((end - start) * rate).floor();
-        if !(len >= 16.0) {
+        if len.is_nan() || len < 16.0 {
             return (Vec::new(), Vec::new());
         }
         let len = len as usize;

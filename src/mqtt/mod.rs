@@ -10,7 +10,8 @@
 //! ```
 //!
 //! Topics ([`Topics`]): `<prefix>/<unit>/<target>/sample`, `<prefix>/<unit>/<target>/latest`
-//! (retained), `<prefix>/<unit>/<target>/alarm`, `<prefix>/<unit>/status` (retained).
+//! (retained), `<prefix>/<unit>/<target>/alarm`, `<prefix>/<unit>/<target>/modes` (retained,
+//! with `[vibration]`), `<prefix>/<unit>/status` (retained).
 //! A broker that is down or slow never blocks the tracker: samples wait in the bounded queue
 //! (oldest dropped and counted when full), alarm deliveries answer `Retry` and stay in the
 //! alarm outbox, and the connection is retried with capped exponential backoff.
@@ -19,6 +20,7 @@ pub mod config;
 mod connection;
 pub mod decimate;
 pub mod error;
+mod modes;
 pub mod payload;
 mod publisher;
 pub mod queue;

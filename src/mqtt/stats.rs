@@ -15,10 +15,18 @@ pub enum Kind {
     Latest,
     Status,
     Alarm,
+    /// Vibration mode updates (`<prefix>/<unit>/<target>/modes`).
+    Modes,
 }
 
 impl Kind {
-    pub const ALL: [Kind; 4] = [Kind::Sample, Kind::Latest, Kind::Status, Kind::Alarm];
+    pub const ALL: [Kind; 5] = [
+        Kind::Sample,
+        Kind::Latest,
+        Kind::Status,
+        Kind::Alarm,
+        Kind::Modes,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -26,6 +34,7 @@ impl Kind {
             Kind::Latest => "latest",
             Kind::Status => "status",
             Kind::Alarm => "alarm",
+            Kind::Modes => "modes",
         }
     }
 
@@ -35,6 +44,7 @@ impl Kind {
             Kind::Latest => 1,
             Kind::Status => 2,
             Kind::Alarm => 3,
+            Kind::Modes => 4,
         }
     }
 }
@@ -43,7 +53,7 @@ impl Kind {
 #[derive(Debug, Default)]
 pub(crate) struct MqttStats {
     /// Messages written to the broker connection, per [`Kind`].
-    published: [AtomicU64; 4],
+    published: [AtomicU64; 5],
     /// QoS 1 publishes the broker acknowledged (PUBACK).
     acked: AtomicU64,
     connected: AtomicBool,

@@ -72,6 +72,11 @@ impl Topics {
         format!("{}/{}/alarm", self.base, level(target))
     }
 
+    /// The target's vibration modes after each update, retained.
+    pub fn modes(&self, target: &str) -> String {
+        format!("{}/{}/modes", self.base, level(target))
+    }
+
     /// The unit's health, retained; the last will sets it offline.
     pub fn status(&self) -> String {
         format!("{}/status", self.base)

@@ -21,6 +21,7 @@
 mod catalog;
 mod frame_hashes;
 pub mod modal;
+pub mod modal_shift;
 mod recipe;
 /// The PRNG, kept in `track` (the lowest layer) so that every generator shares it.
 pub use crate::track::rng;
