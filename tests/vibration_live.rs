@@ -201,6 +201,34 @@ async fn the_demo_reports_both_modes_everywhere() {
     let (s, _) = get(&app, "/api/v1/targets/nope/spectrum").await;
     assert_eq!(s, StatusCode::NOT_FOUND);
     daemon.stop().await;
+
+    // `dispwatch export --modes` writes the same rows as CSV.
+    let out = dir.path().join("modes.csv");
+    let n = dispwatch::cmd::export::run(&dispwatch::cmd::export::ExportArgs {
+        db: dir.path().join("history.sqlite"),
+        target: "span-1".into(),
+        from: None,
+        to: None,
+        format: dispwatch::cmd::export::ExportFormat::Csv,
+        out: Some(out.clone()),
+        minutes: false,
+        modes: true,
+    })
+    .unwrap();
+    let csv = std::fs::read_to_string(&out).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], dispwatch::cmd::export::modes::HEADER);
+    assert_eq!(lines.len() as u64, n + 1);
+    assert!(
+        n as usize >= rows.len(),
+        "{n} rows exported, {} served",
+        rows.len()
+    );
+    let cols: Vec<&str> = lines[1].split(',').collect();
+    assert_eq!(cols[3], "span-1");
+    assert_eq!(cols[4], "0");
+    let f: f64 = cols[5].parse().unwrap();
+    assert!((f - 0.5).abs() < 0.01, "{}", lines[1]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -408,6 +408,48 @@ mod tests {
         );
     }
 
+    /// Through the engine: the hold and the hysteresis of the level machine, in virtual time;
+    /// a warming-up update restarts a hold.
+    #[test]
+    fn the_engine_holds_and_clears_a_frequency_shift() {
+        use super::super::engine::{Engine, Observation};
+        use super::super::Phase;
+        let mut r = rule("frequency_shift", "baseline_hz = 3.0");
+        r.fire_hold_s = 2.0;
+        r.clear_hold_s = 3.0;
+        let mut e = Engine::new(&[r], &["a".to_string()], None, "u", "run").unwrap();
+        let (base, low, half) = (
+            spectrum(3.0, 1.0),
+            spectrum(2.91, 1.0),
+            spectrum(2.985, 1.0),
+        );
+        let mut out = Vec::new();
+        let feed = |e: &mut Engine, t_s: i64, s: Option<&Arc<TargetSpectrum>>| {
+            let m = reading(t_s as f64, s.cloned());
+            let mut o = Vec::new();
+            e.observe(t_s * 1000, Observation::Modes(&m), &mut o);
+            o
+        };
+        out.extend(feed(&mut e, 0, Some(&base)));
+        out.extend(feed(&mut e, 1, Some(&low)));
+        out.extend(feed(&mut e, 2, None));
+        out.extend(feed(&mut e, 3, Some(&low)));
+        out.extend(feed(&mut e, 4, Some(&low)));
+        assert!(out.is_empty(), "the hold restarted at 3 s: {out:?}");
+        let fired = feed(&mut e, 5, Some(&low));
+        assert_eq!(fired.len(), 1);
+        assert_eq!(fired[0].phase, Phase::Firing);
+        assert_eq!(fired[0].kind, "frequency_shift");
+        assert!((fired[0].value - 3.0).abs() < 0.2, "{:?}", fired[0]);
+        // 0.5 % is within the clear threshold (1 %): resolved after 3 s of it.
+        for t in 6..9 {
+            assert!(feed(&mut e, t, Some(&half)).is_empty());
+        }
+        let resolved = feed(&mut e, 9, Some(&half));
+        assert_eq!(resolved.len(), 1, "{resolved:?}");
+        assert_eq!(resolved[0].phase, Phase::Resolved);
+    }
+
     #[test]
     fn band_rms_of_a_sine_is_its_rms() {
         let s = spectrum(3.0, 2.0);

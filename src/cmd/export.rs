@@ -11,6 +11,7 @@ use crate::store::{schema, StoreError};
 use crate::track::{Measurement, Quality, Status, TrackerSample};
 
 pub mod calendar;
+pub mod modes;
 pub use calendar::{parse_time, rfc3339};
 
 /// Output format of `dispwatch export`.
@@ -52,6 +53,10 @@ pub struct ExportArgs {
     /// samples for the newest minutes not yet summarised.
     #[arg(long)]
     pub minutes: bool,
+    /// The target's mode history instead of its samples ([vibration]: one row per mode and
+    /// update, with frequency, damping, amplitude and their uncertainties).
+    #[arg(long, conflicts_with = "minutes")]
+    pub modes: bool,
 }
 
 /// What can go wrong in `export`.
@@ -208,7 +213,16 @@ pub fn run(args: &ExportArgs) -> Result<u64, ExportError> {
         json,
         first: true,
     };
-    let n = if args.minutes {
+    let n = if args.modes {
+        out.begin(modes::HEADER).map_err(werr)?;
+        crate::store::modes::for_each(&conn, Some(&target.name), from, to, usize::MAX, |r| {
+            if json {
+                out.row(modes::json(r))
+            } else {
+                out.row(modes::csv(r))
+            }
+        })?
+    } else if args.minutes {
         out.begin(MINUTES_HEADER).map_err(werr)?;
         export::for_each_minute(&conn, &target, from, to, |p| {
             if json {

@@ -135,25 +135,31 @@ pub fn insert(conn: &Connection, rows: &[ModeRow], keep_after_ms: i64) -> Result
     tx.commit().map_err(StoreError::sql("commit the modes"))
 }
 
-/// Rows of `target` (every target with `None`) with `from_ms <= wall_time_ms <= to_ms`, oldest
-/// first, at most `limit`. A file without the table (older than this program) has no rows.
-pub fn query(
-    conn: &Connection,
-    target: Option<&str>,
-    from_ms: i64,
-    to_ms: i64,
-    limit: usize,
-) -> Result<Vec<ModeRow>, StoreError> {
-    let exists: bool = conn
+fn has_table(conn: &Connection) -> Result<bool, StoreError> {
+    Ok(conn
         .query_row(
             "SELECT count(*) FROM sqlite_master WHERE type = 'table' AND name = 'modes'",
             [],
             |r| r.get::<_, i64>(0),
         )
         .map_err(StoreError::sql("look for the mode table"))?
-        > 0;
-    if !exists {
-        return Ok(Vec::new());
+        > 0)
+}
+
+/// Calls `f` for every row of `target` (every target with `None`) with `from_ms <=
+/// wall_time_ms <= to_ms`, oldest first, at most `limit`, streaming (an export of years does
+/// not sit in memory); stops at `f`'s first error. A file without the table (older than this
+/// program) has no rows. Returns the number of rows.
+pub fn for_each<E>(
+    conn: &Connection,
+    target: Option<&str>,
+    from_ms: i64,
+    to_ms: i64,
+    limit: usize,
+    mut f: impl FnMut(&ModeRow) -> Result<(), E>,
+) -> Result<Result<u64, E>, StoreError> {
+    if !has_table(conn)? {
+        return Ok(Ok(0));
     }
     let mut st = conn
         .prepare_cached(
@@ -185,8 +191,33 @@ pub fn query(
             },
         )
         .map_err(StoreError::sql("query the modes"))?;
-    rows.collect::<Result<Vec<_>, _>>()
-        .map_err(StoreError::sql("read a mode row"))
+    let mut n = 0;
+    for r in rows {
+        let r = r.map_err(StoreError::sql("read a mode row"))?;
+        if let Err(e) = f(&r) {
+            return Ok(Err(e));
+        }
+        n += 1;
+    }
+    Ok(Ok(n))
+}
+
+/// The rows of [`for_each`], collected.
+pub fn query(
+    conn: &Connection,
+    target: Option<&str>,
+    from_ms: i64,
+    to_ms: i64,
+    limit: usize,
+) -> Result<Vec<ModeRow>, StoreError> {
+    let mut out = Vec::new();
+    let done: Result<u64, std::convert::Infallible> =
+        for_each(conn, target, from_ms, to_ms, limit, |r| {
+            out.push(r.clone());
+            Ok(())
+        })?;
+    let _ = done;
+    Ok(out)
 }
 
 /// Most rows one history request returns.
