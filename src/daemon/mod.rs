@@ -3,7 +3,8 @@
 //!
 //! Start (each part sees the ones before it):
 //! 1. pipeline prepared: tracker thread up, source not opened yet (no frame flows);
-//! 2. store, subscribed to the stream, so it sees the first frame;
+//! 2. store, subscribed to the stream, so it sees the first frame; then the vibration
+//!    analysis (`[vibration]`), subscribed too, its updates recorded in the store;
 //! 3. MQTT connection (its alarm sink is needed by the alarms);
 //! 4. alarms (rules over the pipeline, outbox in `[storage] path`, sinks: webhooks + MQTT),
 //!    their transitions copied to the store; MQTT then follows the samples;
