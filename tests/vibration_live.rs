@@ -1,9 +1,12 @@
 //! The live vibration analysis in the daemon: the demo scene (two modes, 0.5 Hz and 2.2 Hz,
 //! tracked from frames at `pace = "fast"`) comes back through `/spectrum`, `/modes`, the
 //! WebSocket, `/metrics` and the mode history; `[vibration]` errors name their key and line;
-//! without `[vibration]` the endpoints say how to turn it on.
+//! without `[vibration]` the endpoints say how to turn it on; the modes reach a real MQTT
+//! broker (Mosquitto: the test fails under `CI` without it, prints a skip otherwise).
 
 #![allow(clippy::unwrap_used)]
+
+mod child;
 
 use std::time::{Duration, Instant};
 
@@ -110,6 +113,10 @@ async fn the_demo_reports_both_modes_everywhere() {
     assert!(!f.is_empty());
     assert!(f[0].as_f64().unwrap() >= 0.3 && f[f.len() - 1].as_f64().unwrap() <= 8.0);
     assert_eq!(spectrum["psd_dy"].as_array().unwrap().len(), f.len());
+    eprintln!(
+        "span-1: segment_len {}, segments {}, dof {}, modes {}",
+        spectrum["segment_len"], spectrum["segments"], spectrum["dof"], spectrum["modes"]
+    );
     let fs = freqs(&spectrum["modes"]);
     // The scene's two sines, 0.5 Hz (1 mm) and 2.2 Hz (0.15 mm), vertical.
     assert!(near(&fs, 0.5, 0.01), "{fs:?} in {}", spectrum["modes"]);
@@ -291,4 +298,136 @@ fn vibration_errors_name_the_key_and_line() {
     assert_eq!(e.key(), Some("vibration.windw_s"), "{e}");
     let ok = Config::parse(&format!("{base}window_s = 20.0\nupdate_s = 1.0\n"), "v").unwrap();
     assert_eq!(ok.vibration.window_s, 20.0);
+}
+
+/// The modes also go to the broker, one retained message per target on
+/// `<prefix>/<unit>/<target>/modes` (a real Mosquitto on a free port: fails under `CI`
+/// without it, prints a skip otherwise).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn modes_are_published_over_mqtt() {
+    use rumqttc::{AsyncClient, Event, Incoming, MqttOptions, QoS};
+    if !child::require_tool("mosquitto") {
+        return;
+    }
+    let exe = child::tool_path("mosquitto").unwrap();
+    let port = child::free_port().port();
+    let dir = tempfile::tempdir().unwrap();
+    let conf = dir.path().join("mosquitto.conf");
+    std::fs::write(
+        &conf,
+        format!("listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"),
+    )
+    .unwrap();
+    struct Kill(std::process::Child);
+    impl Drop for Kill {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let _broker = Kill(
+        std::process::Command::new(exe)
+            .arg("-c")
+            .arg(&conf)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let t0 = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(t0.elapsed() < PATIENCE, "mosquitto did not listen");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let (client, mut el) = AsyncClient::new(
+        MqttOptions::new(format!("vib-sub-{}", std::process::id()), "127.0.0.1", port),
+        64,
+    );
+    client
+        .subscribe("site/vib-mqtt/+/modes", QoS::AtLeastOnce)
+        .await
+        .unwrap();
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+    let sub = tokio::spawn(async move {
+        loop {
+            match el.poll().await {
+                Ok(Event::Incoming(Incoming::SubAck(_))) => {
+                    let _ = tx.send(None);
+                }
+                Ok(Event::Incoming(Incoming::Publish(p))) => {
+                    let _ = tx.send(Some((p.topic.clone(), p.payload.to_vec())));
+                }
+                Ok(_) => {}
+                Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
+            }
+        }
+    });
+    assert_eq!(
+        tokio::time::timeout(PATIENCE, rx.recv()).await.unwrap(),
+        Some(None),
+        "no SUBACK"
+    );
+    let text = format!(
+        r#"
+unit = "vib-mqtt"
+[source]
+kind = "synthetic"
+width_px = 160
+height_px = 120
+fps = 30.0
+pace = "fast"
+amplitude_px = 1.5
+frequency_hz = 3.0
+noise_sigma = 1.0
+[[target]]
+name = "a"
+roi = [48, 28, 64, 64]
+[pipeline]
+drop_policy = "block"
+[storage]
+enabled = false
+[vibration]
+enabled = true
+window_s = 10.0
+update_s = 1.0
+min_frequency_hz = 1.0
+max_frequency_hz = 10.0
+[mqtt]
+url = "mqtt://127.0.0.1:{port}"
+topic_prefix = "site"
+retry_initial_s = 0.1
+retry_max_s = 0.5
+"#
+    );
+    let cfg = Config::parse(&text, "vib-mqtt.toml").unwrap();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let daemon = Daemon::start(
+        &cfg,
+        Parts {
+            listener: Some(listener),
+            ..Default::default()
+        },
+    )
+    .await
+    .unwrap();
+    let t0 = Instant::now();
+    let v = loop {
+        let m = tokio::time::timeout(PATIENCE, rx.recv())
+            .await
+            .expect("no modes message")
+            .unwrap();
+        if let Some((topic, payload)) = m {
+            assert_eq!(topic, "site/vib-mqtt/a/modes");
+            let v: Value = serde_json::from_slice(&payload).unwrap();
+            assert_eq!(v["type"], "modes");
+            if v["state"] == "ready" {
+                break v;
+            }
+        }
+        assert!(t0.elapsed() < PATIENCE, "no ready modes message");
+    };
+    assert!(near(&freqs(&v["modes"]), 3.0, 0.005), "{v}");
+    assert_eq!(v["unit"], "px");
+    daemon.stop().await;
+    sub.abort();
 }
