@@ -23,6 +23,7 @@ pub mod query;
 pub mod settings;
 pub mod setup;
 mod snapshot;
+mod spectrum;
 mod stream;
 pub mod suggest;
 mod targets;
@@ -72,6 +73,9 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/api/v1/openapi.json"),
     ("GET", "/metrics"),
     ("GET", "/api/v1/setup"),
+    ("GET", "/api/v1/targets/{id}/spectrum"),
+    ("GET", "/api/v1/modes"),
+    ("GET", "/api/v1/targets/{id}/modes/history"),
 ];
 
 /// The routes that exist only when setup is on (an admin token, or the demo on loopback:
@@ -116,6 +120,8 @@ struct Shared {
     /// Where target edits go ([`ApiState::with_setup`]), and whether the demo on loopback
     /// opens them without a token.
     setup: std::sync::OnceLock<(Arc<dyn setup::ConfigWriter>, bool)>,
+    /// The live vibration analysis, when `[vibration]` is on ([`ApiState::with_modal`]).
+    modal: std::sync::OnceLock<crate::modal::ModalHandle>,
 }
 
 /// What the handlers share; cheap to clone.
@@ -164,6 +170,7 @@ impl ApiState {
                 store: std::sync::OnceLock::new(),
                 storage_path: std::sync::OnceLock::new(),
                 setup: std::sync::OnceLock::new(),
+                modal: std::sync::OnceLock::new(),
             }),
         }
     }
@@ -221,6 +228,18 @@ impl ApiState {
     pub fn with_store(self, store: crate::store::StoreHandle) -> Self {
         let _ = self.inner.store.set(store);
         self
+    }
+
+    /// Serves the live vibration analysis (`/spectrum`, `/modes`, `modes` stream messages,
+    /// mode gauges). Only the first call takes effect.
+    pub fn with_modal(self, modal: crate::modal::ModalHandle) -> Self {
+        let _ = self.inner.modal.set(modal);
+        self
+    }
+
+    /// The live vibration analysis, when on.
+    pub fn modal(&self) -> Option<&crate::modal::ModalHandle> {
+        self.inner.modal.get()
     }
 
     /// The attached history store, if any.
@@ -390,6 +409,9 @@ pub fn app(state: ApiState) -> Router {
         .route("/api/v1/stream", get(stream::stream))
         .route("/api/v1/openapi.json", get(openapi::serve))
         .route("/metrics", get(metrics::metrics))
+        .route("/api/v1/targets/{id}/spectrum", get(spectrum::spectrum))
+        .route("/api/v1/modes", get(spectrum::shared))
+        .route("/api/v1/targets/{id}/modes/history", get(spectrum::history))
         .fallback(error::not_found)
         .method_not_allowed_fallback(error::method_not_allowed)
         .layer(from_fn_with_state(state.clone(), auth::require))

@@ -26,6 +26,7 @@ pub use crate::pipeline::settings::{
 pub use crate::secret::Secret;
 pub use crate::section::Problem;
 pub use crate::store::settings::StorageSection;
+pub use crate::vibration::settings::VibrationSection;
 pub use error::{ConfigError, KeyPath, Seg};
 
 use crate::pipeline::settings::roi_of;
@@ -74,6 +75,9 @@ pub struct Config {
     /// `[mqtt]`: samples, alarms and status to a broker; absent = no MQTT output.
     #[serde(default)]
     pub mqtt: Option<MqttSection>,
+    /// `[vibration]`: live spectra and modes per target (off by default).
+    #[serde(default)]
+    pub vibration: VibrationSection,
     /// `[distortion]` at the top level, as `dispwatch calibrate --out` writes it: a
     /// calibration file pasted into the config works. Moved into [`ScaleSection::distortion`]
     /// by [`Config::parse`] (so this is always `None` after it).
@@ -253,6 +257,9 @@ impl Config {
         if self.alarms != new.alarms || self.webhooks != new.webhooks || self.outbox != new.outbox {
             keys.push("alarm");
         }
+        if self.vibration != new.vibration {
+            keys.push("vibration");
+        }
         keys
     }
 
@@ -274,6 +281,7 @@ impl Config {
         if let Some(m) = &self.mqtt {
             m.check()?;
         }
+        self.vibration.check()?;
         self.check_targets()?;
         self.check_source_scale()?;
         crate::alarm::config::check(
@@ -287,7 +295,8 @@ impl Config {
                 .collect::<Vec<_>>(),
             self.scale.factors().is_some(),
             self.reference_roi.is_some(),
-        )
+        )?;
+        crate::alarm::modal::check_against(&self.alarms, &self.vibration)
     }
 
     /// Targets against each other, the health rules' names, MQTT topic levels and the frame.

@@ -3,7 +3,8 @@
 //!
 //! Start (each part sees the ones before it):
 //! 1. pipeline prepared: tracker thread up, source not opened yet (no frame flows);
-//! 2. store, subscribed to the stream, so it sees the first frame;
+//! 2. store, subscribed to the stream, so it sees the first frame; then the vibration
+//!    analysis (`[vibration]`), subscribed too, its updates recorded in the store;
 //! 3. MQTT connection (its alarm sink is needed by the alarms);
 //! 4. alarms (rules over the pipeline, outbox in `[storage] path`, sinks: webhooks + MQTT),
 //!    their transitions copied to the store; MQTT then follows the samples;
@@ -132,6 +133,8 @@ pub struct Daemon {
     store: Option<StoreHandle>,
     mqtt: Option<Arc<MqttOutput>>,
     alarms: Option<AlarmsHandle>,
+    /// The live vibration analysis (`[vibration] enabled`).
+    modal: Option<crate::modal::ModalHandle>,
     api: Option<ApiPart>,
     /// Tasks that end on the stop token (the service tasks).
     tasks: Vec<JoinHandle<()>>,
@@ -178,6 +181,7 @@ impl Daemon {
             store: None,
             mqtt: None,
             alarms: None,
+            modal: None,
             api: None,
             tasks: Vec::new(),
             alarms_done: Stopper::new(),
@@ -188,12 +192,19 @@ impl Daemon {
             return Ok(daemon);
         };
         daemon.store = crate::store::start_for_daemon(&cfg.storage, &handle);
+        daemon.modal = start_modal(cfg, &handle, daemon.store.as_ref());
         if let Some(section) = &cfg.mqtt {
             let m = Arc::new(MqttOutput::start(section, &cfg.unit_name())?);
             sinks.push(Arc::new(m.sink()));
             daemon.mqtt = Some(m);
         }
-        match AlarmsHandle::start(cfg, &handle, sinks, &cfg.storage.dir()) {
+        match AlarmsHandle::start_with_modal(
+            cfg,
+            &handle,
+            daemon.modal.as_ref(),
+            sinks,
+            &cfg.storage.dir(),
+        ) {
             Ok(a) => {
                 if let Some(store) = &daemon.store {
                     let done = daemon.alarms_done.token();
@@ -205,6 +216,9 @@ impl Daemon {
         }
         if let Some(m) = &daemon.mqtt {
             m.follow(handle.clone());
+            if let Some(v) = &daemon.modal {
+                m.follow_modes(v);
+            }
         }
         prepared.start()?;
         let local = listener.local_addr().map_err(|e| DaemonError::Listen {
@@ -244,6 +258,9 @@ impl Daemon {
                 "off (needs an admin token)"
             }
         );
+        if let Some(m) = &daemon.modal {
+            state = state.with_modal(m.clone());
+        }
         let (close, closed) = tokio::sync::oneshot::channel::<()>();
         let server = tokio::spawn({
             let state = state.clone();
@@ -277,6 +294,11 @@ impl Daemon {
     /// The history store, when it runs.
     pub fn store(&self) -> Option<&StoreHandle> {
         self.store.as_ref()
+    }
+
+    /// The live vibration analysis, when `[vibration]` is on.
+    pub fn modal(&self) -> Option<&crate::modal::ModalHandle> {
+        self.modal.as_ref()
     }
 
     /// The alarms, when they run.
@@ -330,6 +352,11 @@ impl Daemon {
         } else {
             late.push(Stage::Pipeline);
         }
+        if let Some(m) = self.modal.clone() {
+            // Its stream has ended with the pipeline's: the last update is out.
+            let wait = left();
+            let _ = tokio::task::spawn_blocking(move || m.join_blocking(wait)).await;
+        }
         if let Some(a) = &self.alarms {
             // Undelivered alerts stay in the outbox for the next start.
             a.shutdown(left()).await;
@@ -382,6 +409,27 @@ impl Daemon {
             elapsed: t0.elapsed(),
         }
     }
+}
+
+/// The vibration analysis when `[vibration] enabled`, its updates recorded in the store.
+/// A failure to start is logged: monitoring goes on without it.
+fn start_modal(
+    cfg: &Config,
+    pipeline: &Handle,
+    store: Option<&StoreHandle>,
+) -> Option<crate::modal::ModalHandle> {
+    if !cfg.vibration.enabled {
+        return None;
+    }
+    let m = crate::modal::ModalHandle::start(&cfg.vibration, pipeline)
+        .map_err(|e| tracing::error!(error = %e, "vibration analysis not started"))
+        .ok()?;
+    if let Some(s) = store {
+        if let Err(e) = s.record_modes(&m) {
+            tracing::error!(error = %e, "mode history not recorded");
+        }
+    }
+    Some(m)
 }
 
 /// Every alarm transition also goes to the history store (beside the samples it explains).

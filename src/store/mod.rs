@@ -22,6 +22,7 @@
 pub mod audit;
 mod error;
 pub mod export;
+pub mod modes;
 pub mod query;
 pub mod retention;
 pub mod schema;
