@@ -1,8 +1,10 @@
 //! `dispwatch bench accuracy`: every generated sequence, tracked by every method, against the
 //! exact truth. Prints the README's accuracy table.
 
-use crate::synth::{self, Scale, Sequence};
-use crate::track::{Gradient, Method, Status, TrackParams, Tracker, TrackerSample};
+use crate::synth::{self, Scale, Sequence, H264};
+use crate::track::{
+    Frame, FramePixels, Gradient, Method, Status, TrackParams, Tracker, TrackerSample,
+};
 
 /// One configuration of the table.
 #[derive(Clone, Debug)]
@@ -72,6 +74,99 @@ pub const FLOORS: &[(&str, &str, f64)] = &[
     ("sine-brightness", "pyramid-warp (default)", 0.02),
 ];
 
+/// An ok sample should be within this of the truth, px.
+pub const OK_ERROR_PX: f64 = 0.1;
+
+/// The frames of `seq` as the tracker is to see them: rendered, and for a sequence meant to be
+/// delivered as H.264 ([`Sequence::h264`]) encoded with libx264 and decoded again by ffmpeg.
+/// `Err` says why the H.264 round trip could not be made (ffmpeg missing or failing).
+pub fn delivered_frames(seq: &Sequence) -> Result<Vec<Frame>, String> {
+    let frames: Vec<Frame> = seq.frames().collect();
+    match seq.h264() {
+        None => Ok(frames),
+        Some(h) => h264_round_trip(&frames, seq.fps(), h, seq.name()),
+    }
+}
+
+/// `frames` (8-bit) through `ffmpeg -c:v libx264 -crf CRF -g GOP -pix_fmt yuv420p` and back to
+/// 8-bit grey, via two files in the temporary directory (removed afterwards).
+pub fn h264_round_trip(
+    frames: &[Frame],
+    fps: f64,
+    h264: H264,
+    name: &str,
+) -> Result<Vec<Frame>, String> {
+    use std::process::Command;
+    let Some(f0) = frames.first() else {
+        return Ok(Vec::new());
+    };
+    let (w, h) = (f0.width(), f0.height());
+    let dir = std::env::temp_dir().join(format!(
+        "dispwatch-h264-{}-{name}",
+        std::process::id()
+    ));
+    std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let raw_in = dir.join("in.gray");
+    let video = dir.join("out.mkv");
+    let raw_out = dir.join("out.gray");
+    let result = (|| {
+        let mut bytes = Vec::with_capacity(w * h * frames.len());
+        for f in frames {
+            match f.pixels() {
+                FramePixels::U8(p) => bytes.extend_from_slice(p),
+                FramePixels::U16(_) => return Err("H.264 needs 8-bit frames".to_string()),
+            }
+        }
+        std::fs::write(&raw_in, &bytes)
+            .map_err(|e| format!("cannot write {}: {e}", raw_in.display()))?;
+        let size = format!("{w}x{h}");
+        let rate = format!("{fps}");
+        let (crf, gop) = (h264.crf.to_string(), h264.gop.to_string());
+        let enc = Command::new("ffmpeg")
+            .args(["-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "gray"])
+            .args(["-s", &size, "-r", &rate, "-i"])
+            .arg(&raw_in)
+            .args(["-c:v", "libx264", "-crf", &crf, "-g", &gop, "-keyint_min", &gop])
+            .args(["-sc_threshold", "0", "-pix_fmt", "yuv420p"])
+            .arg(&video)
+            .output()
+            .map_err(|e| format!("ffmpeg not found ({e})"))?;
+        if !enc.status.success() {
+            return Err(format!(
+                "ffmpeg (libx264) failed: {}",
+                String::from_utf8_lossy(&enc.stderr).trim()
+            ));
+        }
+        let dec = Command::new("ffmpeg")
+            .args(["-y", "-loglevel", "error", "-i"])
+            .arg(&video)
+            .args(["-f", "rawvideo", "-pix_fmt", "gray"])
+            .arg(&raw_out)
+            .output()
+            .map_err(|e| format!("ffmpeg not found ({e})"))?;
+        if !dec.status.success() {
+            return Err(format!(
+                "ffmpeg (decode) failed: {}",
+                String::from_utf8_lossy(&dec.stderr).trim()
+            ));
+        }
+        let out = std::fs::read(&raw_out)
+            .map_err(|e| format!("cannot read {}: {e}", raw_out.display()))?;
+        if out.len() != w * h * frames.len() {
+            return Err(format!(
+                "ffmpeg returned {} bytes, expected {} frames of {size}",
+                out.len(),
+                frames.len()
+            ));
+        }
+        out.chunks(w * h)
+            .map(|c| Frame::from_u8(w, h, c.to_vec()).map_err(|e| e.to_string()))
+            .collect()
+    })();
+    let _ = std::fs::remove_dir_all(&dir);
+    result
+}
+
 /// Figures of one (sequence, method) run. Samples of fully occluded targets are scored only
 /// on whether they were flagged; every other sample counts.
 #[derive(Clone, Debug, Default)]
@@ -88,6 +183,8 @@ pub struct Score {
     pub lost_share: f64,
     /// Largest error among samples reported ok, px (what a user trusting "ok" risks).
     pub max_ok_px: f64,
+    /// Share of the ok samples that are more than 0.1 px off (NaN without ok samples).
+    pub ok_off_share: f64,
     /// Share of the fully occluded samples reported lost or suspect (NaN without occlusion).
     pub occluded_flagged: f64,
     /// Samples scored.
@@ -105,7 +202,7 @@ pub fn score(
     let mut r = Score::default();
     let (mut se, mut n_claim, mut n) = (0.0f64, 0usize, 0usize);
     let (mut ok, mut suspect, mut lost) = (0usize, 0usize, 0usize);
-    let (mut occ, mut occ_flag) = (0usize, 0usize);
+    let (mut occ, mut occ_flag, mut ok_off) = (0usize, 0usize, 0usize);
     for (k, f) in frames.iter().enumerate().skip(1) {
         tr.track_into(f, &mut out).ok()?;
         for s in &out {
@@ -120,6 +217,7 @@ pub fn score(
             match s.status {
                 Status::Ok => {
                     ok += 1;
+                    ok_off += (e > OK_ERROR_PX) as usize;
                     r.max_ok_px = r.max_ok_px.max(e);
                 }
                 Status::Suspect => suspect += 1,
@@ -140,6 +238,11 @@ pub fn score(
     let nn = n.max(1) as f64;
     r.ok_share = ok as f64 / nn;
     r.suspect_share = suspect as f64 / nn;
+    r.ok_off_share = if ok > 0 {
+        ok_off as f64 / ok as f64
+    } else {
+        f64::NAN
+    };
     r.lost_share = lost as f64 / nn;
     r.occluded_flagged = if occ > 0 {
         occ_flag as f64 / occ as f64
@@ -153,7 +256,7 @@ pub fn score(
 /// Runs the whole table. `only` restricts to sequences whose name contains it.
 pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError> {
     let mut s = String::from(
-        "| sequence | method | RMS px | max px | max px when ok | ok | suspect | lost | occluded flagged | floor |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| sequence | method | RMS px | max px | max px when ok | ok | ok off > 0.1 px | suspect | lost | occluded flagged | floor |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let pct = |v: f64| {
         if v.is_nan() {
@@ -167,7 +270,19 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
             continue;
         }
         let seq = synth::build(name, scale)?;
-        let frames: Vec<_> = seq.frames().collect();
+        let frames = match delivered_frames(&seq) {
+            Ok(f) => f,
+            Err(why) => {
+                if std::env::var_os("CI").is_some() {
+                    return Err(synth::SynthError::BadSequence {
+                        name: name.to_string(),
+                        reason: format!("H.264 round trip failed under CI: {why}"),
+                    });
+                }
+                s.push_str(&format!("| {name} | skipped: {why} | | | | | | | | | |\n"));
+                continue;
+            }
+        };
         for c in configs() {
             let floor = FLOORS
                 .iter()
@@ -190,19 +305,20 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
                         }
                     };
                     format!(
-                        "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {verdict} |\n",
+                        "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {verdict} |\n",
                         c.label,
                         num(r.rms_px),
                         num(r.max_px),
                         num(r.max_ok_px),
                         pct(r.ok_share),
+                        pct(r.ok_off_share),
                         pct(r.suspect_share),
                         pct(r.lost_share),
                         pct(r.occluded_flagged),
                     )
                 }
                 None => format!(
-                    "| {name} | {} | no usable feature points | | | | | | | |\n",
+                    "| {name} | {} | no usable feature points | | | | | | | | |\n",
                     c.label
                 ),
             };

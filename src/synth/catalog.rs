@@ -4,6 +4,7 @@
 
 mod camera;
 mod fast;
+mod field;
 mod light;
 mod motion;
 mod occlusion;
@@ -36,6 +37,10 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("shake-rotate", camera::shake_rotate),
     ("jpeg-noise", light::jpeg_noise),
     ("dusk", light::dusk),
+    ("roll-zoom", field::roll_zoom),
+    ("target-rotate", field::target_rotate),
+    ("h264", field::h264),
+    ("low-light", field::low_light),
     ("modal-free-decay", super::modal::free_decay_scaled),
     ("modal-random", super::modal::random_scaled),
 ];

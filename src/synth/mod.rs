@@ -29,7 +29,7 @@ mod sequence;
 pub mod spectrum;
 pub mod texture;
 
-pub use sequence::{BitDepth, Sequence, ShadowEdge};
+pub use sequence::{BitDepth, Sequence, ShadowEdge, H264};
 
 /// How large a sequence is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]

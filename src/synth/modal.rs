@@ -186,6 +186,8 @@ fn speckle_sequence(
         bit_depth: BitDepth::U8,
         seed,
         layers: vec![layer],
+        spins: Vec::new(),
+        h264: None,
     })
 }
 

@@ -69,6 +69,8 @@ impl Scene {
                 bit_depth: BitDepth::U8,
                 seed: seed_of(name),
                 layers: Vec::new(),
+                spins: Vec::new(),
+                h264: None,
             },
         }
     }
@@ -255,6 +257,31 @@ impl Scene {
     /// Gaussian sensor noise, grey levels.
     pub(super) fn noise(&mut self, sigma: f32) -> &mut Self {
         self.seq.noise_sigma = sigma;
+        self
+    }
+
+    /// The last layer added (the target `target`'s object) also turns about `centre_px`
+    /// (frame px at zero displacement) by `angle_rad` per frame.
+    pub(super) fn spin_last(
+        &mut self,
+        target: usize,
+        centre_px: (f64, f64),
+        angle_rad: Vec<f64>,
+    ) -> &mut Self {
+        let layer = self.seq.layers.len().saturating_sub(1);
+        self.seq.spins.push(super::sequence::Spin {
+            layer,
+            target,
+            centre_px,
+            angle_rad,
+        });
+        self
+    }
+
+    /// The frames are to go through H.264 (libx264, yuv420p) at `crf` with a key frame every
+    /// `gop` frames before tracking.
+    pub(super) fn h264(&mut self, crf: u8, gop: u32) -> &mut Self {
+        self.seq.h264 = Some(super::sequence::H264 { crf, gop });
         self
     }
 

@@ -76,6 +76,35 @@ pub struct Sequence {
     pub(super) seed: u64,
     /// Back to front.
     pub(super) layers: Vec<Layer>,
+    /// Layers that also turn about a point of their own (a target rotating about its centre).
+    pub(super) spins: Vec<Spin>,
+    /// The H.264 encoding the frames are meant to go through (done by the bench, which can
+    /// run ffmpeg; the generator itself stays pure). `None` = delivered as rendered.
+    pub(super) h264: Option<H264>,
+}
+
+/// A layer that turns about a point besides moving along its path: a target rotating about
+/// its own centre (a solar tracker's torsion, a rotating sign).
+#[derive(Clone, Debug)]
+pub(super) struct Spin {
+    /// Index into `layers`.
+    pub(super) layer: usize,
+    /// The target whose region the layer carries.
+    pub(super) target: usize,
+    /// Centre of rotation at zero displacement, frame px; it moves with the layer's path.
+    pub(super) centre_px: (f64, f64),
+    /// Angle per frame, rad (+ turns +x towards +y, as the camera roll).
+    pub(super) angle_rad: Vec<f64>,
+}
+
+/// How a sequence is to be compressed as H.264 (libx264, yuv420p) and decoded again before
+/// it is tracked, the way an IP camera delivers video.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct H264 {
+    /// Constant rate factor (libx264's default is 23).
+    pub crf: u8,
+    /// Frames between key frames.
+    pub gop: u32,
 }
 
 impl Sequence {
@@ -191,6 +220,25 @@ impl Sequence {
         (self.rotation_rad[k], self.zoom[k])
     }
 
+    /// Rotation of `target` about its region's centre at frame `k`, rad (0 for a target that
+    /// only translates). Its truth displacement is that of the centre.
+    ///
+    /// # Panics
+    /// When `k >= len()`.
+    pub fn target_rotation_rad(&self, k: usize, target: usize) -> f64 {
+        self.spins
+            .iter()
+            .find(|s| s.target == target)
+            .map_or(0.0, |s| s.angle_rad[k])
+    }
+
+    /// The H.264 encoding the frames are meant to go through before tracking, if any (the
+    /// accuracy bench runs it through ffmpeg; [`Sequence::frame`] returns the frames as
+    /// rendered).
+    pub fn h264(&self) -> Option<H264> {
+        self.h264
+    }
+
     /// JPEG quality frame `k` is stored with (0 = not compressed).
     ///
     /// # Panics
@@ -282,8 +330,13 @@ impl Sequence {
         let m = if warped { 16i64 } else { 0 };
         let origin = (-m, -m);
         let mut img = ImageF32::new(self.width + 2 * m as usize, self.height + 2 * m as usize);
-        for layer in &self.layers {
+        for (i, layer) in self.layers.iter().enumerate() {
             let d = layer.path_px[k];
+            if let Some(sp) = self.spins.iter().find(|s| s.layer == i) {
+                let centre = (sp.centre_px.0 + d.0, sp.centre_px.1 + d.1);
+                draw_spun(layer, d, origin, centre, sp.angle_rad[k], &mut img);
+                continue;
+            }
             let (bx, by) = layer.blur_at(k);
             let len = bx.hypot(by);
             if len < 1e-9 {
@@ -419,6 +472,71 @@ fn warp_similarity(
         }
     }
     out
+}
+
+/// Composites `layer` (displaced by `d`) over `img` (pixel `(0, 0)` at frame pixel
+/// `origin`) turned by `angle` about the frame point `centre`: output pixel `x` shows the
+/// layer at `centre + R(-angle) (x - centre)`. The layer is drawn over black and over white,
+/// which gives its premultiplied colour and its alpha; both are resampled with the normalised
+/// Lanczos-3 kernel (band-limited texture, feathered mask) and composited.
+fn draw_spun(
+    layer: &Layer,
+    d: (f64, f64),
+    origin: (i64, i64),
+    centre: (f64, f64),
+    angle: f64,
+    img: &mut ImageF32,
+) {
+    let (w, h) = (img.width(), img.height());
+    let mut black = ImageF32::new(w, h);
+    layer.draw_at(d, origin, &mut black);
+    let mut white = ImageF32::new(w, h);
+    white.data_mut().iter_mut().for_each(|v| *v = 1.0);
+    layer.draw_at(d, origin, &mut white);
+    // alpha = 1 - (white - black), premultiplied colour = black.
+    let alpha: Vec<f32> = white
+        .data()
+        .iter()
+        .zip(black.data())
+        .map(|(wv, b)| 1.0 - (wv - b))
+        .collect();
+    let (cx, cy) = (centre.0 - origin.0 as f64, centre.1 - origin.1 as f64);
+    let (c, s) = (angle.cos(), angle.sin());
+    let (wi, hi) = (w as i64, h as i64);
+    let (mut wx, mut wy) = ([0.0f64; 6], [0.0f64; 6]);
+    for y in 0..h {
+        for x in 0..w {
+            let (u, v) = (x as f64 - cx, y as f64 - cy);
+            let sx = cx + c * u + s * v;
+            let sy = cy - s * u + c * v;
+            let (ix, iy) = (sx.floor() as i64, sy.floor() as i64);
+            if ix < -3 || iy < -3 || ix > wi + 2 || iy > hi + 2 {
+                continue;
+            }
+            for t in 0..6 {
+                wx[t] = lanczos3(sx - (ix - 2 + t as i64) as f64);
+                wy[t] = lanczos3(sy - (iy - 2 + t as i64) as f64);
+            }
+            let (mut acc, mut acc_a, mut wsum) = (0.0f64, 0.0f64, 0.0f64);
+            for (j, wyj) in wy.iter().enumerate() {
+                let yy = (iy - 2 + j as i64).clamp(0, hi - 1) as usize;
+                let row = yy * w;
+                for (i, wxi) in wx.iter().enumerate() {
+                    let xx = (ix - 2 + i as i64).clamp(0, wi - 1) as usize;
+                    let wt = wxi * wyj;
+                    acc += wt * black.data()[row + xx] as f64;
+                    acc_a += wt * alpha[row + xx] as f64;
+                    wsum += wt;
+                }
+            }
+            let (col, a) = ((acc / wsum) as f32, (acc_a / wsum).clamp(0.0, 1.0) as f32);
+            if a <= 0.0 && col == 0.0 {
+                continue;
+            }
+            let p = img.row_mut(y);
+            p[x] = p[x] * (1.0 - a) + col;
+        }
+    }
 }
 
 /// `f` (8-bit) compressed as a baseline JPEG of quality `q` and decoded again, the way many

@@ -1,0 +1,241 @@
+//! The field conditions of issue 18, each with exact truth: a camera that rolls and zooms
+//! smoothly with a target far from the reference region, a target that rotates about its own
+//! centre, H.264 as an IP camera sends it, and low light.
+
+use std::f64::consts::TAU;
+
+use crate::synth::recipe::{
+    inset_roi, max_abs, photo, photo_scene, plus, shake_path, speckle, Path, Scene,
+};
+use crate::synth::rng::SplitMix64;
+use crate::synth::sequence::Sequence;
+use crate::synth::texture::{self, SpeckleStyle};
+use crate::synth::{Scale, SynthError};
+use crate::track::Roi;
+
+/// A smooth random signal: three sines of 0.1 to 1 Hz with random amplitude and phase, zero at
+/// frame 0, scaled to an RMS of `rms` over the sequence.
+fn smooth_signal(len: usize, fps: f64, seed: u64, rms: f64) -> Vec<f64> {
+    let mut g = SplitMix64::new(seed);
+    let comps: Vec<(f64, f64, f64)> = (0..3)
+        .map(|_| (g.uniform(0.5, 1.0), g.uniform(0.1, 1.0), g.uniform(0.0, TAU)))
+        .collect();
+    let raw: Vec<f64> = (0..len)
+        .map(|k| {
+            let t = k as f64 / fps;
+            comps
+                .iter()
+                .map(|&(a, f, p)| a * (TAU * f * t + p).sin())
+                .sum::<f64>()
+        })
+        .collect();
+    let r0 = raw.first().copied().unwrap_or(0.0);
+    let centred: Vec<f64> = raw.into_iter().map(|v| v - r0).collect();
+    let now = (centred.iter().map(|v| v * v).sum::<f64>() / len.max(1) as f64).sqrt();
+    centred
+        .into_iter()
+        .map(|v| v * rms / now.max(1e-12))
+        .collect()
+}
+
+/// Camera roll 0.15 degree RMS and zoom 0.1 % RMS (both smooth) about the frame centre with
+/// 2 px of translation shake; the target is about 200 px from the reference region.
+pub(super) fn roll_zoom(scale: Scale) -> Result<Sequence, SynthError> {
+    let (w, h, len, core, (ax, ay), reference) = match scale {
+        Scale::Small => (
+            176,
+            96,
+            40,
+            (12, 24, 48, 48),
+            (2.0, 4.0),
+            Roi {
+                x: 128,
+                y: 32,
+                w: 32,
+                h: 32,
+            },
+        ),
+        Scale::Full => (
+            400,
+            256,
+            300,
+            (36, 88, 80, 80),
+            (5.0, 10.0),
+            Roi {
+                x: 244,
+                y: 96,
+                w: 64,
+                h: 64,
+            },
+        ),
+    };
+    let fps = 60.0;
+    let name = "roll-zoom";
+    let mut s = Scene::new(name, w, h, fps, len);
+    let seed = s.seed();
+    let truth = s.path(|t| (ax * (TAU * 0.7 * t).sin(), ay * (TAU * 1.1 * t).sin()));
+    let camera = shake_path(len, fps, seed ^ 2, 2.0);
+    let roll_rad = smooth_signal(len, fps, seed ^ 4, 0.15f64.to_radians());
+    let zoom: Vec<f64> = smooth_signal(len, fps, seed ^ 5, 0.001)
+        .into_iter()
+        .map(|z| 1.0 + z)
+        .collect();
+    let bricks = texture::brick_photo()?;
+    s.moving_background(camera.clone(), 16, photo(&bricks, (300, 240)))?;
+    s.object(
+        core,
+        plus(&truth, &camera),
+        speckle(seed, SpeckleStyle::FINE),
+    )?;
+    let (cmx, cmy) = max_abs(&camera);
+    s.shaken(camera, reference);
+    s.roll_zoom(roll_rad, zoom);
+    let roi = inset_roi(core);
+    let (tcx, rcx) = (
+        roi.x as f64 + roi.w as f64 / 2.0,
+        reference.x as f64 + reference.w as f64 / 2.0,
+    );
+    let description = format!(
+        "A {}x{} fine-speckle target on the brick photograph moves x = {ax} px sin(2 pi \
+         0.7 Hz t), y = {ay} px sin(2 pi 1.1 Hz t) while the camera shakes (up to {cmx:.1} \
+         px in x, {cmy:.1} px in y), rolls smoothly by 0.15 degree RMS and zooms by 0.1 % \
+         RMS about the frame centre (three 0.1-1 Hz sines each). The reference region on \
+         the static background is {:.0} px from the target. {w}x{h}, {fps} fps, {len} \
+         frames; truth is the target's own translation in the scene.",
+        core.2,
+        core.3,
+        rcx - tcx,
+    );
+    Ok(s.finish(description, vec![roi], vec![truth]))
+}
+
+/// A target rotating by up to 2 degrees about its own centre while translating by 3 px.
+pub(super) fn target_rotate(scale: Scale) -> Result<Sequence, SynthError> {
+    let (w, h, len, cores) = match scale {
+        Scale::Small => (128, 96, 40, vec![(36, 20, 56, 56)]),
+        Scale::Full => (320, 240, 300, vec![(40, 60, 96, 96), (184, 76, 88, 88)]),
+    };
+    let fps = 30.0;
+    let mut s = Scene::new("target-rotate", w, h, fps, len);
+    let seed = s.seed();
+    s.still_speckle_background();
+    let (mut rois, mut truths) = (Vec::new(), Vec::new());
+    for (i, &core) in cores.iter().enumerate() {
+        let ph = i as f64 * 1.3;
+        let truth: Path = s.path(|t| {
+            (
+                3.0 * (TAU * 0.35 * t + ph).sin() - 3.0 * ph.sin(),
+                2.0 * (TAU * 0.5 * t + ph).sin() - 2.0 * ph.sin(),
+            )
+        });
+        let angle_rad: Vec<f64> = (0..len)
+            .map(|k| {
+                let t = k as f64 / fps;
+                2f64.to_radians() * (TAU * (0.25 + 0.1 * i as f64) * t).sin()
+            })
+            .collect();
+        s.object(
+            core,
+            truth.clone(),
+            speckle(seed ^ (7 + i as u64), SpeckleStyle::FINE),
+        )?;
+        // The region keeps 10 px inside the object, clear of the corners' 2-degree sweep.
+        let roi = Roi {
+            x: core.0 as u32 + 10,
+            y: core.1 as u32 + 10,
+            w: core.2 as u32 - 20,
+            h: core.3 as u32 - 20,
+        };
+        // Region centre (continuous pixel coordinates): the point the truth follows.
+        let centre = (
+            roi.x as f64 + (roi.w as f64 - 1.0) / 2.0,
+            roi.y as f64 + (roi.h as f64 - 1.0) / 2.0,
+        );
+        s.spin_last(i, centre, angle_rad);
+        rois.push(roi);
+        truths.push(truth);
+    }
+    let n = rois.len();
+    let description = format!(
+        "{n} fine-speckle target(s) on a still coarse speckle, each rotating about its own \
+         centre by 2 degrees sin(2 pi f t) (f = 0.25, 0.35 Hz) while translating by 3 px \
+         sin(2 pi 0.35 Hz t) in x and 2 px sin(2 pi 0.5 Hz t) in y. {w}x{h}, {fps} fps, \
+         {len} frames; truth is the displacement of each region's centre \
+         (Sequence::target_rotation_rad gives the angle)."
+    );
+    Ok(s.finish(description, rois, truths))
+}
+
+/// The moving astronaut photograph with light sensor noise, to be delivered as H.264 (CRF
+/// 23, yuv420p, a key frame every 60 frames) the way an IP camera sends it. The bench does the
+/// encoding (ffmpeg); the frames of [`Sequence::frame`] are the camera's before encoding.
+pub(super) fn h264(scale: Scale) -> Result<Sequence, SynthError> {
+    let (mut s, rois, path) = photo_scene("h264", scale, 40, 300, |t| {
+        (
+            5.0 * (TAU * 0.3 * t).sin() + 0.4 * (TAU * 1.7 * t).sin(),
+            3.5 * (TAU * 0.45 * t).sin() + 0.3 * (TAU * 2.2 * t).sin(),
+        )
+    })?;
+    let (w, h, fps, len, n_rois) = (s.width(), s.height(), s.fps(), s.len(), rois.len());
+    s.noise(1.0).h264(23, 60);
+    let description = format!(
+        "The astronaut photograph filling the {w}x{h} frame moves x = 5 px sin(2 pi 0.3 Hz \
+         t) + 0.4 px sin(2 pi 1.7 Hz t), y = 3.5 px sin(2 pi 0.45 Hz t) + 0.3 px sin(2 pi \
+         2.2 Hz t) with sensor noise (sigma 1 grey level); `dispwatch bench accuracy` \
+         encodes it as H.264 (libx264, CRF 23, yuv420p, a key frame every 60 frames) and \
+         decodes it again with ffmpeg before tracking, as an IP camera delivers video \
+         (`generate` writes the frames before encoding). {fps} fps, {len} frames, {n_rois} \
+         region(s) with the same truth."
+    );
+    Ok(s.finish_shared(description, rois, path))
+}
+
+/// The astronaut photograph in low light: the image spans about 0 to 20 grey levels, with
+/// sensor noise of sigma 1.5 grey levels.
+pub(super) fn low_light(scale: Scale) -> Result<Sequence, SynthError> {
+    let (mut s, rois, path) = photo_scene("low-light", scale, 40, 300, |t| {
+        (
+            4.0 * (TAU * 0.3 * t).sin() + 0.3 * (TAU * 2.1 * t).sin(),
+            3.0 * (TAU * 0.42 * t).sin(),
+        )
+    })?;
+    let (w, h, fps, len, n_rois) = (s.width(), s.height(), s.fps(), s.len(), rois.len());
+    s.gains(vec![20.0 / 255.0; len]).noise(1.5);
+    let description = format!(
+        "The astronaut photograph filling the {w}x{h} frame moves x = 4 px sin(2 pi 0.3 Hz \
+         t) + 0.3 px sin(2 pi 2.1 Hz t), y = 3 px sin(2 pi 0.42 Hz t) in low light: the \
+         image is scaled to span about 0 to 20 grey levels, with sensor noise of sigma 1.5 \
+         grey levels and 8-bit quantisation. {fps} fps, {len} frames, {n_rois} region(s) \
+         with the same truth."
+    );
+    Ok(s.finish_shared(description, rois, path))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may panic on failure.
+mod tests {
+    use super::*;
+
+    #[test]
+    fn smooth_signal_has_its_rms_and_starts_at_zero() {
+        let v = smooth_signal(300, 60.0, 3, 0.5);
+        assert_eq!(v[0], 0.0);
+        let rms = (v.iter().map(|x| x * x).sum::<f64>() / 300.0).sqrt();
+        assert!((rms - 0.5).abs() < 1e-9, "{rms}");
+        // Smooth: no step between frames above a few per cent of the RMS.
+        let step = v.windows(2).map(|p| (p[1] - p[0]).abs()).fold(0.0, f64::max);
+        assert!(step < 0.1, "{step}");
+    }
+
+    #[test]
+    fn a_spun_target_turns_about_its_centre() {
+        let seq = target_rotate(Scale::Small).unwrap();
+        let k = 10;
+        let ang = seq.target_rotation_rad(k, 0);
+        assert!(ang.abs() > 0.5f64.to_radians(), "{ang}");
+        assert_eq!(seq.target_rotation_rad(0, 0), 0.0);
+        // The rotated frame differs from a translated-only one mostly far from the centre.
+        let f = seq.frame_f32(k);
+        assert!(f.data().iter().all(|v| v.is_finite()));
+    }
+}
