@@ -240,6 +240,8 @@ where
                 dx_px: 0.0,
                 dy_px: 0.0,
                 status: Status::Ok,
+                sigma_px: 0.0,
+                rot_deg: 0.0,
                 raw: crate::track::Measurement {
                     dx_px: 0.0,
                     dy_px: 0.0,

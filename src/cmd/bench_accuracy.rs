@@ -101,10 +101,7 @@ pub fn h264_round_trip(
         return Ok(Vec::new());
     };
     let (w, h) = (f0.width(), f0.height());
-    let dir = std::env::temp_dir().join(format!(
-        "dispwatch-h264-{}-{name}",
-        std::process::id()
-    ));
+    let dir = std::env::temp_dir().join(format!("dispwatch-h264-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     let raw_in = dir.join("in.gray");
     let video = dir.join("out.mkv");
@@ -123,10 +120,27 @@ pub fn h264_round_trip(
         let rate = format!("{fps}");
         let (crf, gop) = (h264.crf.to_string(), h264.gop.to_string());
         let enc = Command::new("ffmpeg")
-            .args(["-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "gray"])
+            .args([
+                "-y",
+                "-loglevel",
+                "error",
+                "-f",
+                "rawvideo",
+                "-pix_fmt",
+                "gray",
+            ])
             .args(["-s", &size, "-r", &rate, "-i"])
             .arg(&raw_in)
-            .args(["-c:v", "libx264", "-crf", &crf, "-g", &gop, "-keyint_min", &gop])
+            .args([
+                "-c:v",
+                "libx264",
+                "-crf",
+                &crf,
+                "-g",
+                &gop,
+                "-keyint_min",
+                &gop,
+            ])
             .args(["-sc_threshold", "0", "-pix_fmt", "yuv420p"])
             .arg(&video)
             .output()

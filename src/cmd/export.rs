@@ -150,6 +150,8 @@ pub fn csv_of(r: &ExportRow) -> String {
         dx_px: nan(r.dx_px),
         dy_px: nan(r.dy_px),
         status,
+        sigma_px: f64::NAN,
+        rot_deg: f64::NAN,
         raw: Measurement {
             dx_px: nan(r.dx_px),
             dy_px: nan(r.dy_px),

@@ -107,6 +107,10 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("shake-rotate", 0x602c4ec458c481e1, 0x58cbcbe6dd27fbcf),
     ("jpeg-noise", 0x14908da488acf6bc, 0x18d85915c03a0054),
     ("dusk", 0x7ff737b113657417, 0x99c14b9ef06bae51),
+    ("roll-zoom", 0x7746083aa4b22517, 0xdf6e057626bbd053),
+    ("target-rotate", 0x3063a972017717f5, 0x1d6bcd55c87099fb),
+    ("h264", 0x492ba964cbeceec5, 0xf5712739f20e17e2),
+    ("low-light", 0x987beea17ef9862a, 0x9f25991c5c836d16),
     ("modal-free-decay", 0x2c30922bf06cb9e1, 0x0f839f826837091d),
     ("modal-random", 0x26a2a1034d920aff, 0xd6d2e0b34310c48a),
 ];

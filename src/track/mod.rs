@@ -13,6 +13,7 @@
 //! (`synth`, the demo source, rendered checkerboards); [`testscene`] makes the core's own test
 //! and benchmark scenes.
 
+pub mod camera;
 pub mod centroid;
 pub mod corners;
 pub mod filter;
@@ -28,6 +29,7 @@ pub mod template;
 pub mod testscene;
 mod tracker;
 
+pub use camera::CameraMotion;
 pub use image::{Frame, FramePixels, Image, ImageF32};
 pub use params::{FeatureKind, Gradient, Interp, Method, TrackParams};
 pub use target::{Measurement, Quality, Status, TargetTracker};

@@ -1,31 +1,62 @@
 //! Many targets plus an optional reference region, tracked together frame by frame.
 
+use super::camera::{CameraMotion, PointPair};
 use super::target::{Measurement, Status, TargetTracker};
-use super::{Frame, Roi, TrackError, TrackParams};
+use super::{FeatureKind, Frame, Method, Roi, TrackError, TrackParams};
+
+/// An ok sample must be within this of the truth at three standard errors, px.
+const OK_ERROR_PX: f64 = 0.1;
 
 /// One frame's result for one target: the target's own measurement, and the displacement after
-/// the reference region's motion (camera shake) has been subtracted.
+/// the camera's motion (shake, roll, zoom; from the reference regions) has been removed at the
+/// target's own position.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrackerSample {
     /// 0-based index of the target, in the order the regions were given.
     pub target: usize,
-    /// Displacement from frame 0 with the reference motion removed, px (+x right, +y down).
+    /// Displacement from frame 0 with the camera motion removed, px (+x right, +y down).
     pub dx_px: f64,
     /// See `dx_px`.
     pub dy_px: f64,
-    /// Worst of the target's and the reference's status.
+    /// Worst of the target's and the camera estimate's status; suspect when three standard
+    /// errors (`sigma_px`) exceed 0.1 px.
     pub status: Status,
-    /// The target's own measurement (before reference subtraction).
+    /// Standard error of `(dx_px, dy_px)`, 1 sigma, radial (the RMS length of the error
+    /// vector), px: the target's own and the camera motion's at the target's position.
+    pub sigma_px: f64,
+    /// Rotation of the target about its region's centre, degrees (0 with the translation
+    /// model).
+    pub rot_deg: f64,
+    /// The target's own measurement (before the camera motion is removed).
     pub raw: Measurement,
 }
 
 /// Tracks every target of a scene against the reference frame (frame 0, so there is no drift).
 pub struct Tracker {
     targets: Vec<TargetTracker>,
-    reference: Option<TargetTracker>,
+    references: Vec<TargetTracker>,
     last_reference: Option<Measurement>,
+    camera: Option<CameraMotion>,
+    pairs: Vec<PointPair>,
+    buf: Vec<f64>,
     width: usize,
     height: usize,
+}
+
+/// The reference regions' parameters: a dense grid of windows (every 8 px, up to 64 a region),
+/// so that the roll and zoom are known well enough to be removed far from the region.
+/// (The template-only methods and the centroid keep their own single point: their reference
+/// gives a translation.)
+fn reference_params(p: &TrackParams) -> TrackParams {
+    match (p.features, p.method) {
+        (FeatureKind::Centroid, _) | (_, Method::Template | Method::TemplateSsd) => p.clone(),
+        _ => TrackParams {
+            features: FeatureKind::Grid,
+            max_points: p.max_points.max(64),
+            min_distance_px: 8.0,
+            ..p.clone()
+        },
+    }
 }
 
 impl Tracker {
@@ -36,18 +67,35 @@ impl Tracker {
         reference_roi: Option<Roi>,
         params: &TrackParams,
     ) -> Result<Self, TrackError> {
+        let refs: Vec<Roi> = reference_roi.into_iter().collect();
+        Self::with_references(frame0, rois, &refs, params)
+    }
+
+    /// [`Tracker::new`] with any number of reference regions (on the static scene); the
+    /// camera's motion is fitted to the points of all of them together.
+    pub fn with_references(
+        frame0: &Frame,
+        rois: &[Roi],
+        references: &[Roi],
+        params: &TrackParams,
+    ) -> Result<Self, TrackError> {
         params.validate()?;
         let targets = rois
             .iter()
             .map(|roi| TargetTracker::new(frame0, *roi, params))
             .collect::<Result<Vec<_>, _>>()?;
-        let reference = reference_roi
-            .map(|roi| TargetTracker::new(frame0, roi, params))
-            .transpose()?;
+        let rp = reference_params(params);
+        let references = references
+            .iter()
+            .map(|roi| TargetTracker::new(frame0, *roi, &rp))
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(Self {
             targets,
-            reference,
+            references,
             last_reference: None,
+            camera: None,
+            pairs: Vec::new(),
+            buf: Vec::new(),
             width: frame0.width(),
             height: frame0.height(),
         })
@@ -58,14 +106,25 @@ impl Tracker {
         &self.targets
     }
 
-    /// The reference-region tracker, if one was given.
+    /// The first reference-region tracker, if one was given.
     pub fn reference(&self) -> Option<&TargetTracker> {
-        self.reference.as_ref()
+        self.references.first()
     }
 
-    /// The reference region's latest measurement (its motion is the camera's).
+    /// Every reference-region tracker.
+    pub fn references(&self) -> &[TargetTracker] {
+        &self.references
+    }
+
+    /// The first reference region's latest measurement (its motion is the camera's).
     pub fn last_reference(&self) -> Option<&Measurement> {
         self.last_reference.as_ref()
+    }
+
+    /// The camera's motion in the last frame (roll, zoom, shift), fitted to the reference
+    /// regions' points; `None` without a reference region or when the fit failed.
+    pub fn camera(&self) -> Option<&CameraMotion> {
+        self.camera.as_ref()
     }
 
     /// Tracks one frame; `out` is cleared and receives one sample per target, in order.
@@ -84,27 +143,74 @@ impl Tracker {
             });
         }
         out.clear();
-        let reference = match self.reference.as_mut() {
-            Some(r) => Some(r.track(frame)?),
-            None => None,
+        // The camera: the inlier points of every reference region seen, one similarity.
+        // A region's own verdict is not taken as it is: a roll spreads its points, which
+        // the fit explains; what counts is whether the fit keeps most of them and whether
+        // the windows still correlate.
+        let mut first = None;
+        let mut seen_any = false;
+        let mut doubt = false;
+        self.pairs.clear();
+        for (i, r) in self.references.iter_mut().enumerate() {
+            let m = r.track(frame)?;
+            if m.status != Status::Lost {
+                r.inlier_pairs(&mut self.pairs);
+                seen_any = true;
+                doubt |= m.quality.zncc < r.params().ok_zncc;
+            }
+            if i == 0 {
+                first = Some(m);
+            }
+        }
+        self.camera = if seen_any {
+            CameraMotion::fit(&self.pairs, &mut self.buf)
+        } else {
+            None
+        };
+        let cam_status = match (&self.camera, &first) {
+            _ if self.references.is_empty() => Status::Ok,
+            // No points to fit (a template-only method): the first region's translation.
+            (None, Some(r)) if r.status != Status::Lost => r.status,
+            (None, _) => Status::Lost,
+            (Some(c), _) if doubt || 2 * c.points < c.offered || c.points < 6 => Status::Suspect,
+            (Some(_), _) => Status::Ok,
         };
         for (i, t) in self.targets.iter_mut().enumerate() {
             let m = t.track(frame)?;
-            let (mut dx, mut dy, mut status) = (m.dx_px, m.dy_px, m.status);
-            if let Some(r) = &reference {
-                dx -= r.dx_px;
-                dy -= r.dy_px;
-                status = status.worst(r.status);
+            let own = m.quality.sigma_px as f64;
+            let (dx, dy, sigma) = match (&self.camera, self.references.is_empty()) {
+                (_, true) => (m.dx_px, m.dy_px, own),
+                (Some(c), false) => {
+                    let p0 = t.inlier_centroid();
+                    let (dx, dy) = c.remove(p0, (m.dx_px, m.dy_px));
+                    (dx, dy, own.hypot(c.sigma_at(p0)))
+                }
+                // The first region's translation, uncertain by its own standard error.
+                (None, false) => match &first {
+                    Some(r) => (
+                        m.dx_px - r.dx_px,
+                        m.dy_px - r.dy_px,
+                        own.hypot(r.quality.sigma_px as f64),
+                    ),
+                    None => (m.dx_px, m.dy_px, f64::INFINITY),
+                },
+            };
+            let mut status = m.status.worst(cam_status);
+            // (NaN: a method without a standard error, judged by its own rules.)
+            if status == Status::Ok && 3.0 * sigma > OK_ERROR_PX {
+                status = Status::Suspect;
             }
             out.push(TrackerSample {
                 target: i,
                 dx_px: dx,
                 dy_px: dy,
                 status,
+                sigma_px: sigma,
+                rot_deg: 0.0,
                 raw: m,
             });
         }
-        self.last_reference = reference;
+        self.last_reference = first;
         Ok(())
     }
 

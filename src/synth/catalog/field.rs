@@ -18,7 +18,13 @@ use crate::track::Roi;
 fn smooth_signal(len: usize, fps: f64, seed: u64, rms: f64) -> Vec<f64> {
     let mut g = SplitMix64::new(seed);
     let comps: Vec<(f64, f64, f64)> = (0..3)
-        .map(|_| (g.uniform(0.5, 1.0), g.uniform(0.1, 1.0), g.uniform(0.0, TAU)))
+        .map(|_| {
+            (
+                g.uniform(0.5, 1.0),
+                g.uniform(0.1, 1.0),
+                g.uniform(0.0, TAU),
+            )
+        })
         .collect();
     let raw: Vec<f64> = (0..len)
         .map(|k| {
@@ -223,7 +229,10 @@ mod tests {
         let rms = (v.iter().map(|x| x * x).sum::<f64>() / 300.0).sqrt();
         assert!((rms - 0.5).abs() < 1e-9, "{rms}");
         // Smooth: no step between frames above a few per cent of the RMS.
-        let step = v.windows(2).map(|p| (p[1] - p[0]).abs()).fold(0.0, f64::max);
+        let step = v
+            .windows(2)
+            .map(|p| (p[1] - p[0]).abs())
+            .fold(0.0, f64::max);
         assert!(step < 0.1, "{step}");
     }
 

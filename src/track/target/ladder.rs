@@ -94,12 +94,14 @@ impl TargetTracker {
             spread_px: best.spread,
             levels: best.levels,
             reacquired,
+            sigma_px: f32::NAN,
         };
         self.current_xy.clear();
         for (p, r) in self.points.iter().zip(&self.best_results) {
             self.current_xy.push((p.x + r.dx, p.y + r.dy, r.usable));
         }
         if seen.is_lost(&self.params) {
+            quality.sigma_px = f32::INFINITY;
             return Ok(Measurement {
                 dx_px: pred.0,
                 dy_px: pred.1,
@@ -150,6 +152,7 @@ impl TargetTracker {
         let n_in = best.inliers.max(1) as f64;
         let model_se = best.rms as f64 / (self.win_px * self.min_eig.max(1e-6) as f64).sqrt();
         let std_error = (best.spread as f64).max(model_se) / n_in.sqrt();
+        quality.sigma_px = std_error as f32;
         // `None` (the region of the last attempt does not cover the result) is no verdict.
         let crosscheck_px = if self.params.crosscheck_px > 0.0 {
             self.crosscheck(best.dx, best.dy)

@@ -72,6 +72,10 @@ pub struct Quality {
     pub levels: u32,
     /// True when this frame needed a template search to find the target.
     pub reacquired: bool,
+    /// Standard error of the displacement (radial, 1 sigma), px: the larger of the inliers'
+    /// scatter and the LK covariance figure, over the square root of the inliers. Infinite
+    /// for a lost sample; 0 where nothing was measured (frame 0, a stored row).
+    pub sigma_px: f32,
 }
 
 /// One frame's measurement of one target.

@@ -113,6 +113,38 @@ impl TargetTracker {
         &self.current_xy
     }
 
+    /// Frame-0 centroid of the points that were inliers in the last frame (the point whose
+    /// displacement the mean of the inliers measures); the centroid of all points before the
+    /// first frame or when none was an inlier.
+    pub fn inlier_centroid(&self) -> (f64, f64) {
+        let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+        for (p, c) in self.points.iter().zip(&self.current_xy) {
+            if c.2 {
+                sx += p.x;
+                sy += p.y;
+                n += 1;
+            }
+        }
+        if n == 0 {
+            for p in &self.points {
+                sx += p.x;
+                sy += p.y;
+            }
+            n = self.points.len().max(1);
+        }
+        (sx / n as f64, sy / n as f64)
+    }
+
+    /// Frame-0 position and last displacement of every point that was an inlier in the last
+    /// frame, appended to `out` (for fitting the camera's motion to a reference region).
+    pub fn inlier_pairs(&self, out: &mut Vec<crate::track::camera::PointPair>) {
+        for (p, c) in self.points.iter().zip(&self.current_xy) {
+            if c.2 {
+                out.push(((p.x, p.y), (c.0 - p.x, c.1 - p.y)));
+            }
+        }
+    }
+
     /// Size of the reference region kept per level-0 pixel count (for memory accounting).
     pub fn reference_size(&self) -> (usize, usize) {
         (self.ref_w, self.ref_h)

@@ -112,6 +112,8 @@ impl TargetTracker {
             fb_error_px: f32::NAN,
             crosscheck_px: f32::NAN,
             min_eig: self.min_eig,
+            // A whole-region template match has no standard error of its own.
+            sigma_px: f32::NAN,
             ..Default::default()
         };
         match found {
