@@ -31,7 +31,7 @@ mod tracker;
 
 pub use camera::CameraMotion;
 pub use image::{Frame, FramePixels, Image, ImageF32};
-pub use params::{FeatureKind, Gradient, Interp, Method, TrackParams};
+pub use params::{FeatureKind, Gradient, Interp, Method, TargetModel, TrackParams};
 pub use target::{Measurement, Quality, Status, TargetTracker};
 pub use tracker::{Tracker, TrackerSample};
 

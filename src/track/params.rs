@@ -92,6 +92,18 @@ named_enum! {
     }
 }
 
+named_enum! {
+    /// How a target's points combine into one displacement.
+    TargetModel {
+        /// The mean of the inliers' displacements: the target translates (the paper's).
+        Translation => "translation",
+        /// A similarity (rotation, scale, translation) fitted to the points, reporting the
+        /// displacement of the region's centre and its rotation (`rot_deg`): a target that
+        /// rotates or a camera that rolls.
+        Similarity => "similarity",
+    }
+}
+
 /// Every knob of the tracker, with defaults that work without tuning.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrackParams {
@@ -140,6 +152,8 @@ pub struct TrackParams {
     /// Template cross-check: the LK result and the ZNCC template match must agree within
     /// this, px, or the sample is suspect (0 = no cross-check).
     pub crosscheck_px: f32,
+    /// How the points combine: translation only, or a similarity about the region's centre.
+    pub target_model: TargetModel,
 }
 
 impl Default for TrackParams {
@@ -165,6 +179,7 @@ impl Default for TrackParams {
             search_radius_px: 200,
             reacquire: true,
             crosscheck_px: 1.0,
+            target_model: TargetModel::Similarity,
         }
     }
 }

@@ -2,7 +2,7 @@
 
 use super::camera::{CameraMotion, PointPair};
 use super::target::{Measurement, Status, TargetTracker};
-use super::{FeatureKind, Frame, Method, Roi, TrackError, TrackParams};
+use super::{FeatureKind, Frame, Method, Roi, TargetModel, TrackError, TrackParams};
 
 /// An ok sample must be within this of the truth at three standard errors, px.
 const OK_ERROR_PX: f64 = 0.1;
@@ -54,6 +54,8 @@ fn reference_params(p: &TrackParams) -> TrackParams {
             features: FeatureKind::Grid,
             max_points: p.max_points.max(64),
             min_distance_px: 8.0,
+            // The camera fit explains the roll across the region from its points.
+            target_model: TargetModel::Translation,
             ..p.clone()
         },
     }
@@ -181,7 +183,7 @@ impl Tracker {
             let (dx, dy, sigma) = match (&self.camera, self.references.is_empty()) {
                 (_, true) => (m.dx_px, m.dy_px, own),
                 (Some(c), false) => {
-                    let p0 = t.inlier_centroid();
+                    let p0 = t.measured_point(&m);
                     let (dx, dy) = c.remove(p0, (m.dx_px, m.dy_px));
                     (dx, dy, own.hypot(c.sigma_at(p0)))
                 }
@@ -206,7 +208,7 @@ impl Tracker {
                 dy_px: dy,
                 status,
                 sigma_px: sigma,
-                rot_deg: 0.0,
+                rot_deg: m.quality.rot_deg as f64 - self.camera.map_or(0.0, |c| c.roll_deg),
                 raw: m,
             });
         }

@@ -4,7 +4,8 @@
 use super::region::round_up;
 use super::TargetTracker;
 use crate::track::lk::{self, LevelOffset};
-use crate::track::{Frame, Method};
+use super::reference::TrackPoint;
+use crate::track::{Frame, Method, TargetModel};
 /// One point's result in one attempt.
 #[derive(Clone, Copy, Debug, Default)]
 pub(super) struct PointResult {
@@ -15,6 +16,9 @@ pub(super) struct PointResult {
     /// Forward-backward error, px (NaN when the check is off).
     pub(super) fb: f32,
     pub(super) usable: bool,
+    /// LK kept the point (correlation, forward-backward check, residual not outstanding),
+    /// whether or not it agreed with the translation consensus.
+    pub(super) lk_ok: bool,
 }
 
 /// The combined result of one attempt from one starting point.
@@ -28,6 +32,8 @@ pub(super) struct Attempt {
     pub(super) fb: f32,
     pub(super) spread: f32,
     pub(super) levels: u32,
+    /// Rotation of the points about the region's centre, rad (0 with the translation model).
+    pub(super) rot_rad: f64,
 }
 
 impl Attempt {
@@ -195,6 +201,25 @@ impl TargetTracker {
             }
         }
         let mut a = combine(&mut self.results, p.inlier_px as f64, &mut self.sort_buf);
+        if p.target_model == TargetModel::Similarity && a.inliers >= 4 {
+            let centre = self.centre_px();
+            if let Some(s) = refine_similarity(
+                &mut self.results,
+                &self.points,
+                centre,
+                p.inlier_px as f64,
+                &mut self.sort_buf,
+            ) {
+                a = Attempt {
+                    dx: s.dx,
+                    dy: s.dy,
+                    inliers: s.inliers,
+                    spread: s.spread,
+                    rot_rad: s.rot_rad,
+                    ..a
+                };
+            }
+        }
         a.levels = top as u32;
         a
     }
@@ -219,6 +244,9 @@ pub(super) fn combine(results: &mut [PointResult], inlier_px: f64, buf: &mut Vec
                 r.usable = false;
             }
         }
+    }
+    for r in results.iter_mut() {
+        r.lk_ok = r.usable;
     }
     buf.clear();
     buf.extend(results.iter().filter(|r| r.usable).map(|r| r.dx));
@@ -282,6 +310,7 @@ pub(super) fn combine(results: &mut [PointResult], inlier_px: f64, buf: &mut Vec
         fb,
         spread,
         levels: 0,
+        rot_rad: 0.0,
     }
 }
 
@@ -297,4 +326,118 @@ pub(super) fn median(v: &mut [f64]) -> f64 {
     } else {
         0.5 * (v[n / 2 - 1] + v[n / 2])
     }
+}
+
+/// What [`refine_similarity`] found.
+struct SimilarityFit {
+    dx: f64,
+    dy: f64,
+    inliers: u32,
+    spread: f32,
+    rot_rad: f64,
+}
+
+/// A similarity (rotation, scale, translation) fitted to the points of an attempt that
+/// [`combine`] has judged: the translation consensus keeps the points near the centre of a
+/// rotating target; the similarity fitted to them explains the outer points, which are then
+/// taken back by their residual from the fit (three robust standard deviations, at least
+/// 0.05 px, at most `inlier_px`), and the fit repeated on all inliers. Reports the
+/// displacement of `centre` (frame-0 px), the robust spread of the residuals and the rotation.
+/// About the inliers' centroid the fit's translation is exactly their mean displacement, so on
+/// a target that only translates the result differs from [`combine`]'s by the fitted rotation
+/// times the distance from the centroid to the centre (a few px): noise of 1e-4 px.
+/// `None` when fewer than four points remain.
+fn refine_similarity(
+    results: &mut [PointResult],
+    points: &[TrackPoint],
+    centre: (f64, f64),
+    inlier_px: f64,
+    buf: &mut Vec<f64>,
+) -> Option<SimilarityFit> {
+    // Candidates: every point LK kept before the consensus (those not dropped for their
+    // residual or their forward-backward error); `usable` marks the current inliers.
+    let fit = |results: &[PointResult]| -> Option<(f64, f64, f64, f64, f64, f64, u32)> {
+        let (mut cx, mut cy, mut tx, mut ty, mut n) = (0.0, 0.0, 0.0, 0.0, 0u32);
+        for (r, p) in results.iter().zip(points) {
+            if r.usable {
+                cx += p.x;
+                cy += p.y;
+                tx += r.dx;
+                ty += r.dy;
+                n += 1;
+            }
+        }
+        if n < 4 {
+            return None;
+        }
+        let nf = n as f64;
+        let (cx, cy, tx, ty) = (cx / nf, cy / nf, tx / nf, ty / nf);
+        let (mut suu, mut sa, mut sb) = (0.0, 0.0, 0.0);
+        for (r, p) in results.iter().zip(points) {
+            if r.usable {
+                let (u, v) = (p.x - cx, p.y - cy);
+                suu += u * u + v * v;
+                sa += u * r.dx + v * r.dy;
+                sb += u * r.dy - v * r.dx;
+            }
+        }
+        if suu <= 0.0 {
+            return None;
+        }
+        Some((cx, cy, tx, ty, sa / suu, sb / suu, n))
+    };
+    let residual = |m: &(f64, f64, f64, f64, f64, f64, u32), r: &PointResult, p: &TrackPoint| {
+        let (cx, cy, tx, ty, a, b, _) = *m;
+        let (u, v) = (p.x - cx, p.y - cy);
+        let (ex, ey) = (r.dx - (a * u - b * v + tx), r.dy - (b * u + a * v + ty));
+        ex.hypot(ey)
+    };
+    let mut m = fit(results)?;
+    for _ in 0..2 {
+        buf.clear();
+        buf.extend(
+            results
+                .iter()
+                .zip(points)
+                .filter(|(r, _)| r.usable)
+                .map(|(r, p)| residual(&m, r, p)),
+        );
+        let med = median(buf);
+        let thresh = (2.5 * med).clamp(0.05, inlier_px);
+        // Points the consensus dropped but LK kept (the rotating target's outer points)
+        // come back when the fit explains them.
+        let kept = results
+            .iter()
+            .zip(points)
+            .filter(|(r, p)| r.lk_ok && residual(&m, r, p) <= thresh)
+            .count();
+        if kept < 4 {
+            break;
+        }
+        for (r, p) in results.iter_mut().zip(points) {
+            r.usable = r.lk_ok && residual(&m, r, p) <= thresh;
+        }
+        match fit(results) {
+            Some(f) => m = f,
+            None => break,
+        }
+    }
+    let (cx, cy, tx, ty, a, b, n) = m;
+    let (u, v) = (centre.0 - cx, centre.1 - cy);
+    buf.clear();
+    buf.extend(
+        results
+            .iter()
+            .zip(points)
+            .filter(|(r, _)| r.usable)
+            .map(|(r, p)| residual(&m, r, p)),
+    );
+    let spread = (1.4826 * median(buf)) as f32;
+    Some(SimilarityFit {
+        dx: a * u - b * v + tx,
+        dy: b * u + a * v + ty,
+        inliers: n,
+        spread,
+        rot_rad: b.atan2(1.0 + a),
+    })
 }

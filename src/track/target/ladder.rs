@@ -95,6 +95,7 @@ impl TargetTracker {
             levels: best.levels,
             reacquired,
             sigma_px: f32::NAN,
+            rot_deg: best.rot_rad.to_degrees() as f32,
         };
         self.current_xy.clear();
         for (p, r) in self.points.iter().zip(&self.best_results) {
@@ -132,6 +133,7 @@ impl TargetTracker {
                         quality.zncc = best.zncc;
                         quality.residual = best.rms;
                         quality.spread_px = best.spread;
+                        quality.rot_deg = best.rot_rad.to_degrees() as f32;
                         ambiguous = true;
                     }
                 }

@@ -76,6 +76,9 @@ pub struct Quality {
     /// scatter and the LK covariance figure, over the square root of the inliers. Infinite
     /// for a lost sample; 0 where nothing was measured (frame 0, a stored row).
     pub sigma_px: f32,
+    /// Rotation of the points about the region's centre in the image, degrees (0 with the
+    /// translation model); the camera's roll is still in it.
+    pub rot_deg: f32,
 }
 
 /// One frame's measurement of one target.

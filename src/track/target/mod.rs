@@ -113,6 +113,27 @@ impl TargetTracker {
         &self.current_xy
     }
 
+    /// Centre of the region in frame 0 (continuous pixel coordinates, pixel `i` centred on
+    /// `i`): the point whose displacement the similarity model reports.
+    pub fn centre_px(&self) -> (f64, f64) {
+        (
+            self.roi.x as f64 + (self.roi.w as f64 - 1.0) / 2.0,
+            self.roi.y as f64 + (self.roi.h as f64 - 1.0) / 2.0,
+        )
+    }
+
+    /// The frame-0 point whose displacement `m` (this target's last measurement) is: the
+    /// region's centre with the similarity model, else the inliers' centroid.
+    pub fn measured_point(&self, m: &Measurement) -> (f64, f64) {
+        if self.params.target_model == crate::track::TargetModel::Similarity
+            && m.quality.inliers >= 4
+        {
+            self.centre_px()
+        } else {
+            self.inlier_centroid()
+        }
+    }
+
     /// Frame-0 centroid of the points that were inliers in the last frame (the point whose
     /// displacement the mean of the inliers measures); the centroid of all points before the
     /// first frame or when none was an inlier.
