@@ -106,7 +106,7 @@ fn rows_of(input: &Path, roi: Roi) -> Vec<String> {
     let n = analyze_frames(
         opened.frames,
         &[roi],
-        None,
+        &[],
         &TrackParams::default(),
         30.0,
         |r: &Row| {

@@ -18,9 +18,11 @@ pub struct AnalyzeArgs {
     /// A target region X,Y,W,H in frame-0 pixels; repeat for several targets.
     #[arg(long = "roi", required = true, value_name = "X,Y,W,H")]
     pub rois: Vec<Roi>,
-    /// A fixed region of the scene whose motion (camera shake) is subtracted from every target.
+    /// A fixed region of the scene whose motion (camera shake, roll, zoom) is removed from
+    /// every target; repeat for several (spread over the frame, they pin the roll and zoom
+    /// down better).
     #[arg(long, value_name = "X,Y,W,H")]
-    pub reference_roi: Option<Roi>,
+    pub reference_roi: Vec<Roi>,
     /// Solver: lk, pyramid, warp, pyramid-warp, template, template-ssd.
     #[arg(long, default_value = "pyramid-warp")]
     pub method: Method,
@@ -123,7 +125,10 @@ pub struct Row {
 }
 
 /// The header of the CSV `analyze` and `export` write.
-pub const CSV_HEADER: &str = "frame,time_s,target,dx_px,dy_px,dx_mm,dy_mm,status,zncc,inliers,points,residual,crosscheck_px,fb_px,reacquired";
+/// The last seven columns: the sample's standard error (`sigma_px`, 1 sigma, radial), the
+/// target's rotation (`rot_deg`) and the camera's roll, zoom and shift of the frame (empty
+/// without a reference region).
+pub const CSV_HEADER: &str = "frame,time_s,target,dx_px,dy_px,dx_mm,dy_mm,status,zncc,inliers,points,residual,crosscheck_px,fb_px,reacquired,sigma_px,rot_deg,cam_roll_deg,cam_zoom,cam_dx_px,cam_dy_px";
 
 /// Formats one row; `mm` is the displacement in millimetres (empty columns without a scale).
 pub fn csv_line(row: &Row, mm: Option<(f64, f64)>) -> String {
@@ -140,8 +145,22 @@ pub fn csv_line(row: &Row, mm: Option<(f64, f64)>) -> String {
             String::new()
         }
     };
+    let g = |v: f64, d: usize| {
+        if v.is_finite() {
+            format!("{v:.d$}")
+        } else {
+            String::new()
+        }
+    };
+    let cam = match &s.camera {
+        Some(c) => format!(
+            "{:.5},{:.6},{:.4},{:.4}",
+            c.roll_deg, c.zoom, c.shift_px.0, c.shift_px.1
+        ),
+        None => String::from(",,,"),
+    };
     format!(
-        "{},{:.6},{},{:.6},{:.6},{},{},{},{},{},{},{},{},{},{}",
+        "{},{:.6},{},{:.6},{:.6},{},{},{},{},{},{},{},{},{},{},{},{},{cam}",
         row.frame,
         row.time_s,
         row.target,
@@ -156,7 +175,9 @@ pub fn csv_line(row: &Row, mm: Option<(f64, f64)>) -> String {
         f(q.residual, 3),
         f(q.crosscheck_px, 4),
         f(q.fb_error_px, 4),
-        q.reacquired as u8
+        q.reacquired as u8,
+        g(s.sigma_px, 5),
+        g(s.rot_deg, 4),
     )
 }
 
@@ -199,7 +220,7 @@ pub fn params_from(args: &AnalyzeArgs) -> Result<TrackParams, AnalyzeError> {
 pub fn analyze_frames<I, F, R>(
     frames: I,
     rois: &[Roi],
-    reference_roi: Option<Roi>,
+    references: &[Roi],
     params: &TrackParams,
     fps: f64,
     mut sink: F,
@@ -228,7 +249,7 @@ where
             });
         }
     }
-    let mut tracker = build_tracker(&first, rois, reference_roi, params)?;
+    let mut tracker = build_tracker(&first, rois, references, params)?;
     recycle(first);
     for (target, _) in rois.iter().enumerate() {
         sink(&Row {
@@ -242,6 +263,7 @@ where
                 status: Status::Ok,
                 sigma_px: 0.0,
                 rot_deg: 0.0,
+                camera: None,
                 raw: crate::track::Measurement {
                     dx_px: 0.0,
                     dy_px: 0.0,
@@ -282,12 +304,12 @@ where
 fn build_tracker(
     first: &Frame,
     rois: &[Roi],
-    reference_roi: Option<Roi>,
+    references: &[Roi],
     params: &TrackParams,
 ) -> Result<Tracker, AnalyzeError> {
     // One build; only when it fails is each region built alone, to name the one at fault
     // (building every region twice would double the setup time).
-    let err = match Tracker::new(first, rois, reference_roi, params) {
+    let err = match Tracker::with_references(first, rois, references, params) {
         Ok(t) => return Ok(t),
         Err(e) => e,
     };
@@ -300,7 +322,7 @@ fn build_tracker(
             }
         })?;
     }
-    if let Some(roi) = reference_roi {
+    for &roi in references {
         crate::track::TargetTracker::new(first, roi, params)
             .map_err(|source| AnalyzeError::Reference { roi, source })?;
     }
@@ -494,7 +516,7 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
     let frames = analyze_frames(
         input.frames,
         &args.rois,
-        args.reference_roi,
+        &args.reference_roi,
         &params,
         fps,
         |row| {

@@ -152,6 +152,7 @@ pub fn csv_of(r: &ExportRow) -> String {
         status,
         sigma_px: f64::NAN,
         rot_deg: f64::NAN,
+        camera: None,
         raw: Measurement {
             dx_px: nan(r.dx_px),
             dy_px: nan(r.dy_px),

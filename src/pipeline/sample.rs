@@ -47,6 +47,11 @@ pub struct SampleQuality {
     pub crosscheck_px: f32,
     pub spread_px: f32,
     pub reacquired: bool,
+    /// Standard error of the displacement (camera motion at the target included), 1 sigma,
+    /// radial, px; ok means three of these within 0.1 px.
+    pub sigma_px: f32,
+    /// Rotation of the target about its region's centre, degrees (camera roll removed).
+    pub rot_deg: f32,
 }
 
 impl From<Quality> for SampleQuality {
@@ -61,6 +66,8 @@ impl From<Quality> for SampleQuality {
             crosscheck_px: q.crosscheck_px,
             spread_px: q.spread_px,
             reacquired: q.reacquired,
+            sigma_px: q.sigma_px,
+            rot_deg: q.rot_deg,
         }
     }
 }

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use super::capture::RingFrame;
 use super::fanout::Fanout;
 use super::ring::{Popped, Ring};
-use super::sample::{Sample, SampleBatch};
+use super::sample::{Sample, SampleBatch, SampleQuality};
 use super::settings::{DropPolicy, Settings};
 use super::stop::StopSignal;
 use crate::track::{Frame, FramePixels, Roi, Status, TrackParams, Tracker, TrackerSample};
@@ -633,7 +633,12 @@ impl Worker {
                 dx_mm,
                 dy_mm,
                 status: s.status,
-                quality: s.raw.quality.into(),
+                quality: SampleQuality {
+                    // With the camera's share at the target and its roll removed.
+                    sigma_px: s.sigma_px as f32,
+                    rot_deg: s.rot_deg as f32,
+                    ..s.raw.quality.into()
+                },
             });
         }
         self.fanout.publish_frame(super::fanout::LatestFrame {

@@ -8,8 +8,10 @@
 //! equations decouple, so the least-squares fit and its covariance are closed-form. The fit is
 //! made robust by two rounds of rejecting points beyond three robust standard deviations of
 //! the residual. Roll and zoom are kept only when they are significant (beyond three standard
-//! errors): otherwise their noise, multiplied by the distance to a target, would be added to
-//! every sample of a camera that only shakes.
+//! errors) or the camera has been seen to roll or zoom lately (the tracker keeps a running
+//! share of significant frames): otherwise their noise, multiplied by the distance to a
+//! target, would be added to every sample of a camera that only shakes, and a camera that
+//! does roll would lose its small rolls (a zoom of 0.03 % dropped is 0.06 px 200 px away).
 
 /// Residual scatter assumed at least, px: neighbouring windows share texture and noise, so
 /// their errors are correlated and the fit's own scatter understates them. With 0.002 px a
@@ -43,6 +45,8 @@ pub struct CameraMotion {
     pub point_sigma_px: f64,
     /// Sum of the squared distances of the kept points from the centre, px².
     pub spread_px2: f64,
+    /// The roll or the zoom of this frame was beyond three standard errors.
+    pub significant: bool,
     // Similarity coefficients (see the module doc), zero when not significant.
     a: f64,
     b: f64,
@@ -61,16 +65,19 @@ impl CameraMotion {
             offered: 0,
             point_sigma_px: 0.0,
             spread_px2: 0.0,
+            significant: false,
             a: 0.0,
             b: 0.0,
         }
     }
 
-    /// Fits the camera motion to `pairs` of (frame-0 position, displacement), px. `None` with
-    /// fewer than three points left after rejection.
-    pub fn fit(pairs: &[PointPair], buf: &mut Vec<f64>) -> Option<Self> {
+    /// Fits the camera motion to `pairs` of (frame-0 position, displacement), px. With
+    /// `always`, the roll and zoom are kept whatever their significance (a camera known to
+    /// roll); otherwise only when significant. `None` with fewer than three points left after
+    /// rejection.
+    pub fn fit(pairs: &[PointPair], buf: &mut Vec<f64>, always: bool) -> Option<Self> {
         let mut keep = vec![true; pairs.len()];
-        let mut m = Self::fit_kept(pairs, &keep)?;
+        let mut m = Self::fit_kept(pairs, &keep, true)?;
         for _ in 0..2 {
             buf.clear();
             buf.extend(
@@ -87,13 +94,14 @@ impl CameraMotion {
             for (k, p) in keep.iter_mut().zip(pairs) {
                 *k = m.residual(p).hypot_tuple() <= thresh;
             }
-            m = Self::fit_kept(pairs, &keep)?;
+            m = Self::fit_kept(pairs, &keep, true)?;
         }
+        let mut m = Self::fit_kept(pairs, &keep, always)?;
         m.offered = pairs.len() as u32;
         Some(m)
     }
 
-    fn fit_kept(pairs: &[PointPair], keep: &[bool]) -> Option<Self> {
+    fn fit_kept(pairs: &[PointPair], keep: &[bool], always: bool) -> Option<Self> {
         let kept = || pairs.iter().zip(keep).filter(|(_, k)| **k).map(|(p, _)| p);
         let n = kept().count();
         if n < 3 {
@@ -130,6 +138,7 @@ impl CameraMotion {
             offered: n as u32,
             point_sigma_px: 0.0,
             spread_px2: suu,
+            significant: false,
             a,
             b,
         };
@@ -149,10 +158,11 @@ impl CameraMotion {
         } else {
             f64::INFINITY
         };
-        if a.abs() <= SIGNIFICANT * se_ab {
+        m.significant = a.abs() > SIGNIFICANT * se_ab || b.abs() > SIGNIFICANT * se_ab;
+        if !always && a.abs() <= SIGNIFICANT * se_ab {
             m.a = 0.0;
         }
-        if b.abs() <= SIGNIFICANT * se_ab {
+        if !always && b.abs() <= SIGNIFICANT * se_ab {
             m.b = 0.0;
         }
         let s = ((1.0 + m.a).powi(2) + m.b * m.b).sqrt();
@@ -239,7 +249,7 @@ mod tests {
     #[test]
     fn a_similarity_comes_back_and_is_removed_far_away() {
         let pairs = moved(0.3, 1.002, (1.5, -0.7), 0.0);
-        let m = CameraMotion::fit(&pairs, &mut Vec::new()).unwrap();
+        let m = CameraMotion::fit(&pairs, &mut Vec::new(), false).unwrap();
         assert!((m.roll_deg - 0.3).abs() < 1e-6, "{}", m.roll_deg);
         assert!((m.zoom - 1.002).abs() < 1e-9, "{}", m.zoom);
         // A still point 200 px away: the camera's displacement there is what is seen, and
@@ -269,7 +279,7 @@ mod tests {
     #[test]
     fn noise_alone_keeps_a_translation_and_the_sigma_grows_with_distance() {
         let pairs = moved(0.0, 1.0, (0.4, 0.2), 0.01);
-        let m = CameraMotion::fit(&pairs, &mut Vec::new()).unwrap();
+        let m = CameraMotion::fit(&pairs, &mut Vec::new(), false).unwrap();
         // 36 points, 0.01 px noise: the roll's standard error is far below 3 sigma of any
         // real roll, and a zero roll is not kept.
         assert_eq!(m.roll_deg, 0.0);
@@ -289,9 +299,9 @@ mod tests {
     fn an_outlier_is_rejected_and_too_few_points_give_none() {
         let mut pairs = moved(0.2, 1.0, (0.0, 0.0), 0.001);
         pairs[3].1 .0 += 3.0;
-        let m = CameraMotion::fit(&pairs, &mut Vec::new()).unwrap();
+        let m = CameraMotion::fit(&pairs, &mut Vec::new(), false).unwrap();
         assert_eq!(m.points as usize, pairs.len() - 1);
         assert!((m.roll_deg - 0.2).abs() < 0.01, "{}", m.roll_deg);
-        assert!(CameraMotion::fit(&pairs[..2], &mut Vec::new()).is_none());
+        assert!(CameraMotion::fit(&pairs[..2], &mut Vec::new(), false).is_none());
     }
 }

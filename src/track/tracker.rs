@@ -4,6 +4,12 @@ use super::camera::{CameraMotion, PointPair};
 use super::target::{Measurement, Status, TargetTracker};
 use super::{FeatureKind, Frame, Method, Roi, TargetModel, TrackError, TrackParams};
 
+/// Weight of a frame in the running share of frames with a significant roll or zoom.
+const ROLL_EVIDENCE_RATE: f64 = 0.05;
+/// A camera whose share of significant frames reaches this rolls: its roll and zoom are kept
+/// in every frame. (Three-sigma noise alone is significant in well under 1 % of frames.)
+const ROLLS: f64 = 0.2;
+
 /// An ok sample must be within this of the truth at three standard errors, px.
 const OK_ERROR_PX: f64 = 0.1;
 
@@ -27,6 +33,9 @@ pub struct TrackerSample {
     /// Rotation of the target about its region's centre, degrees (0 with the translation
     /// model).
     pub rot_deg: f64,
+    /// The camera's motion in this frame (the same for every target of the frame); `None`
+    /// without a reference region or when it could not be fitted.
+    pub camera: Option<CameraMotion>,
     /// The target's own measurement (before the camera motion is removed).
     pub raw: Measurement,
 }
@@ -39,6 +48,9 @@ pub struct Tracker {
     camera: Option<CameraMotion>,
     pairs: Vec<PointPair>,
     buf: Vec<f64>,
+    /// Running share of recent frames whose roll or zoom was significant (a camera that rolls
+    /// keeps its fitted roll and zoom even in frames where they are small).
+    roll_evidence: f64,
     width: usize,
     height: usize,
 }
@@ -98,6 +110,7 @@ impl Tracker {
             camera: None,
             pairs: Vec::new(),
             buf: Vec::new(),
+            roll_evidence: 0.0,
             width: frame0.width(),
             height: frame0.height(),
         })
@@ -165,10 +178,14 @@ impl Tracker {
             }
         }
         self.camera = if seen_any {
-            CameraMotion::fit(&self.pairs, &mut self.buf)
+            CameraMotion::fit(&self.pairs, &mut self.buf, self.roll_evidence >= ROLLS)
         } else {
             None
         };
+        if let Some(c) = &self.camera {
+            self.roll_evidence +=
+                ROLL_EVIDENCE_RATE * (c.significant as u8 as f64 - self.roll_evidence);
+        }
         let cam_status = match (&self.camera, &first) {
             _ if self.references.is_empty() => Status::Ok,
             // No points to fit (a template-only method): the first region's translation.
@@ -209,6 +226,7 @@ impl Tracker {
                 status,
                 sigma_px: sigma,
                 rot_deg: m.quality.rot_deg as f64 - self.camera.map_or(0.0, |c| c.roll_deg),
+                camera: self.camera,
                 raw: m,
             });
         }

@@ -1,10 +1,10 @@
 //! One attempt (every point solved by LK from one start) and the robust combination of its
 //! points into one displacement.
 
+use super::reference::TrackPoint;
 use super::region::round_up;
 use super::TargetTracker;
 use crate::track::lk::{self, LevelOffset};
-use super::reference::TrackPoint;
 use crate::track::{Frame, Method, TargetModel};
 /// One point's result in one attempt.
 #[derive(Clone, Copy, Debug, Default)]
