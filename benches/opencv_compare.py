@@ -83,11 +83,30 @@ def score(errs):
     return f"{math.sqrt(sum(e * e for e in errs) / len(errs)):8.4f} {max(errs):8.4f}"
 
 
+def h264_round_trip(seq):
+    """The frames of `seq` through libx264 (CRF 23, yuv420p, GOP 60) and back, as PNGs in a
+    temporary copy of the folder (truth.csv and sequence.txt copied), like `bench accuracy`."""
+    import shutil, tempfile
+    out = tempfile.mkdtemp(prefix="dispwatch-h264-")
+    for f in ("truth.csv", "sequence.txt"):
+        shutil.copy(os.path.join(seq, f), out)
+    mkv = os.path.join(out, "v.mkv")
+    subprocess.run(["ffmpeg", "-y", "-loglevel", "error", "-framerate", "30", "-i", os.path.join(seq, "frame_%05d.png"),
+                    "-c:v", "libx264", "-crf", "23", "-g", "60", "-keyint_min", "60", "-sc_threshold", "0",
+                    "-pix_fmt", "yuv420p", mkv], check=True)
+    subprocess.run(["ffmpeg", "-y", "-loglevel", "error", "-i", mkv, "-pix_fmt", "gray",
+                    "-start_number", "0", os.path.join(out, "frame_%05d.png")], check=True)
+    os.remove(mkv)
+    return out
+
+
 def main():
     exe = os.environ.get("DISPWATCH", "target/release/dispwatch")
     print(f"| sequence | OpenCV from frame 0: RMS, max px | OpenCV frame to frame: RMS, max px | dispwatch: RMS, max px |")
     print("|---|---|---|---|")
     for seq in sys.argv[1:]:
+        if open(os.path.join(seq, "sequence.txt")).read().startswith("h264"):
+            seq = h264_round_trip(seq)
         o = opts(seq)
         targets, ref = rois(o)
         files = sorted(f for f in os.listdir(seq) if f.endswith(".png"))

@@ -74,6 +74,9 @@ pub const FLOORS: &[(&str, &str, f64)] = &[
     ("sine-brightness", "pyramid-warp (default)", 0.02),
 ];
 
+/// The label of the default configuration (the calibration table's rows).
+const DEFAULT_LABEL: &str = "pyramid-warp (default)";
+
 /// An ok sample should be within this of the truth, px.
 pub const OK_ERROR_PX: f64 = 0.1;
 
@@ -203,6 +206,9 @@ pub struct Score {
     pub occluded_flagged: f64,
     /// Samples scored.
     pub samples: usize,
+    /// RMS of the claimed standard error `sigma_px` over the samples that claim a value and
+    /// give a finite one, px (NaN when none does): beside `rms_px`, the calibration check.
+    pub sigma_rms_px: f64,
 }
 
 /// Tracks `seq` (frames already rendered) with `params`, scoring against the truth.
@@ -217,6 +223,7 @@ pub fn score(
     let (mut se, mut n_claim, mut n) = (0.0f64, 0usize, 0usize);
     let (mut ok, mut suspect, mut lost) = (0usize, 0usize, 0usize);
     let (mut occ, mut occ_flag, mut ok_off) = (0usize, 0usize, 0usize);
+    let (mut sig2, mut n_sig) = (0.0f64, 0usize);
     for (k, f) in frames.iter().enumerate().skip(1) {
         tr.track_into(f, &mut out).ok()?;
         for s in &out {
@@ -236,6 +243,10 @@ pub fn score(
                 }
                 Status::Suspect => suspect += 1,
                 Status::Lost => lost += 1,
+            }
+            if s.status != Status::Lost && s.sigma_px.is_finite() {
+                sig2 += s.sigma_px * s.sigma_px;
+                n_sig += 1;
             }
             if s.status != Status::Lost {
                 se += e * e;
@@ -264,6 +275,11 @@ pub fn score(
         f64::NAN
     };
     r.samples = n + occ;
+    r.sigma_rms_px = if n_sig > 0 {
+        (sig2 / n_sig as f64).sqrt()
+    } else {
+        f64::NAN
+    };
     Some(r)
 }
 
@@ -279,6 +295,9 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
             format!("{:.1} %", 100.0 * v)
         }
     };
+    let mut calib = String::from(
+        "\nCalibration of the default's sigma_px (1 sigma, radial) against its errors:\n\n| sequence | claimed sigma px (RMS) | measured RMS px | measured / claimed |\n|---|---|---|---|\n",
+    );
     for name in synth::names() {
         if only.is_some_and(|o| !name.contains(o)) {
             continue;
@@ -304,6 +323,14 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
                 .map(|f| f.2);
             let row = match score(&seq, &frames, &c.params) {
                 Some(r) => {
+                    if c.label == DEFAULT_LABEL {
+                        calib.push_str(&format!(
+                            "| {name} | {:.4} | {:.4} | {:.2} |\n",
+                            r.sigma_rms_px,
+                            r.rms_px,
+                            r.rms_px / r.sigma_rms_px
+                        ));
+                    }
                     let verdict = match floor {
                         Some(fl) if r.rms_px <= fl && r.lost_share == 0.0 => {
                             format!("≤ {fl} pass")
@@ -339,5 +366,6 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
             s.push_str(&row);
         }
     }
+    s.push_str(&calib);
     Ok(s)
 }

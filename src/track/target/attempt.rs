@@ -19,6 +19,8 @@ pub(super) struct PointResult {
     /// LK kept the point (correlation, forward-backward check, residual not outstanding),
     /// whether or not it agreed with the translation consensus.
     pub(super) lk_ok: bool,
+    /// An inlier of the translation consensus (restored when the similarity is not kept).
+    pub(super) cons_ok: bool,
 }
 
 /// The combined result of one attempt from one starting point.
@@ -45,6 +47,10 @@ impl Attempt {
         self.share(points) * self.zncc.max(0.0)
     }
 }
+
+/// A fitted rotation or scale is kept only when it moves the points by this much at their RMS
+/// distance from their centroid, px.
+const MIN_ROTATION_EFFECT_PX: f64 = 0.15;
 
 /// Extra reach of the current region beyond the windows, in level pixels.
 const REACH_LEVEL_PX: i64 = 4;
@@ -392,6 +398,9 @@ fn refine_similarity(
         let (ex, ey) = (r.dx - (a * u - b * v + tx), r.dy - (b * u + a * v + ty));
         ex.hypot(ey)
     };
+    for r in results.iter_mut() {
+        r.cons_ok = r.usable;
+    }
     let mut m = fit(results)?;
     for _ in 0..2 {
         buf.clear();
@@ -433,6 +442,31 @@ fn refine_similarity(
             .map(|(r, p)| residual(&m, r, p)),
     );
     let spread = (1.4826 * median(buf)) as f32;
+    // Kept only when the rotation or scale is significant (three standard errors) and moves
+    // the points by a measurable amount (`MIN_ROTATION_EFFECT_PX` at their RMS radius): a
+    // target that only
+    // translates keeps the translation consensus exactly.
+    // (0.01 and 0.05 px kept spurious similarities under exposure jumps and blur, where
+    // clipping and smear bias the outer windows: `exposure-steps` went from 0.082 to 0.110
+    // px RMS.)
+    let (mut ss, mut suu) = (0.0, 0.0);
+    for (r, p) in results.iter().zip(points) {
+        if r.usable {
+            let e = residual(&m, r, p);
+            ss += e * e;
+            suu += (p.x - cx).powi(2) + (p.y - cy).powi(2);
+        }
+    }
+    let sigma = (ss / (2.0 * n as f64 - 4.0).max(1.0)).sqrt();
+    let se = sigma / suu.max(1e-12).sqrt();
+    let size = a.abs().max(b.abs());
+    let effect_px = size * (suu / n as f64).sqrt();
+    if size <= 3.0 * se || effect_px < MIN_ROTATION_EFFECT_PX {
+        for r in results.iter_mut() {
+            r.usable = r.cons_ok;
+        }
+        return None;
+    }
     Some(SimilarityFit {
         dx: a * u - b * v + tx,
         dy: b * u + a * v + ty,

@@ -59,3 +59,39 @@ fn ok_samples_are_right_under_field_conditions() {
         assert!(share >= floor, "{name}: only {:.1} % ok", 100.0 * share);
     }
 }
+
+/// A target turning by up to 2 degrees about its centre while translating: the similarity
+/// model follows its centre (the translation model's mean is off by the rotation times the
+/// distance from the inliers' centroid to the centre), and its ok samples are right. On the
+/// first 90 frames of the Full sequence (76 and 68 px regions): the Small one's 36 px region
+/// turns its points by less than the 0.15 px the similarity needs to be kept.
+#[test]
+fn a_rotating_target_is_measured_at_its_centre() {
+    let seq = build("target-rotate", Scale::Full).unwrap();
+    let frames: Vec<_> = seq.frames().take(90).collect();
+    let p = TrackParams::default();
+    let mut tr = Tracker::new(&frames[0], seq.rois(), None, &p).unwrap();
+    let (mut se, mut n, mut ok, mut worst_ok, mut rot_err) = (0.0, 0usize, 0usize, 0.0f64, 0.0f64);
+    for (k, f) in frames.iter().enumerate().skip(1) {
+        for s in tr.track(f).unwrap() {
+            let (tx, ty) = seq.truth(k, s.target);
+            let e = (s.dx_px - tx).hypot(s.dy_px - ty);
+            se += e * e;
+            n += 1;
+            if s.status == Status::Ok {
+                ok += 1;
+                worst_ok = worst_ok.max(e);
+            }
+            let truth_deg = seq.target_rotation_rad(k, s.target).to_degrees();
+            if s.rot_deg != 0.0 {
+                rot_err = rot_err.max((s.rot_deg - truth_deg).abs());
+            }
+        }
+    }
+    let rms = (se / n as f64).sqrt();
+    eprintln!("target-rotate: RMS {rms:.4} px, worst ok {worst_ok:.4} px, {ok}/{n} ok, rot error {rot_err:.3} deg");
+    assert!(rms <= 0.05, "RMS {rms:.4} px");
+    assert!(worst_ok <= 0.1, "an ok sample is {worst_ok:.3} px off");
+    assert!(rot_err <= 0.2, "rotation off by {rot_err:.3} degrees");
+    assert!(ok as f64 >= 0.8 * n as f64, "only {ok}/{n} ok");
+}

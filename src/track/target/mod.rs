@@ -123,10 +123,12 @@ impl TargetTracker {
     }
 
     /// The frame-0 point whose displacement `m` (this target's last measurement) is: the
-    /// region's centre with the similarity model, else the inliers' centroid.
+    /// region's centre when the similarity model found a rotation, else the inliers'
+    /// centroid.
     pub fn measured_point(&self, m: &Measurement) -> (f64, f64) {
+        // The similarity was kept exactly when it found a rotation (see `attempt`).
         if self.params.target_model == crate::track::TargetModel::Similarity
-            && m.quality.inliers >= 4
+            && m.quality.rot_deg != 0.0
         {
             self.centre_px()
         } else {
