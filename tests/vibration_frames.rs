@@ -25,7 +25,7 @@ fn track(seq: &Sequence) -> (Vec<Observation>, f64) {
     analyze_frames(
         seq.frames().map(Ok),
         seq.rois(),
-        seq.reference_roi(),
+        seq.reference_roi().as_slice(),
         &TrackParams::default(),
         seq.fps(),
         |row| {

@@ -155,6 +155,9 @@ pub fn csv_of(r: &ExportRow) -> String {
         dx_px: nan(r.dx_px),
         dy_px: nan(r.dy_px),
         status,
+        sigma_px: f64::NAN,
+        rot_deg: f64::NAN,
+        camera: None,
         raw: Measurement {
             dx_px: nan(r.dx_px),
             dy_px: nan(r.dy_px),
@@ -329,7 +332,7 @@ mod tests {
         );
         assert_eq!(
             line,
-            "7,0.250000,1,1.500000,-0.250000,0.750000,-0.125000,suspect,0.9876,9,12,1.234,,0.0125,1"
+            "7,0.250000,1,1.500000,-0.250000,0.750000,-0.125000,suspect,0.9876,9,12,1.234,,0.0125,1,,,,,,"
         );
     }
 }

@@ -199,6 +199,8 @@ fn speckle_sequence_seeded(
         bit_depth: BitDepth::U8,
         seed,
         layers: vec![layer],
+        spins: Vec::new(),
+        h264: None,
     })
 }
 

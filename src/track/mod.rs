@@ -13,6 +13,7 @@
 //! (`synth`, the demo source, rendered checkerboards); [`testscene`] makes the core's own test
 //! and benchmark scenes.
 
+pub mod camera;
 pub mod centroid;
 pub mod corners;
 pub mod filter;
@@ -28,8 +29,9 @@ pub mod template;
 pub mod testscene;
 mod tracker;
 
+pub use camera::CameraMotion;
 pub use image::{Frame, FramePixels, Image, ImageF32};
-pub use params::{FeatureKind, Gradient, Interp, Method, TrackParams};
+pub use params::{FeatureKind, Gradient, Interp, Method, TargetModel, TrackParams};
 pub use target::{Measurement, Quality, Status, TargetTracker};
 pub use tracker::{Tracker, TrackerSample};
 

@@ -125,6 +125,61 @@ impl TargetTracker {
         self.aliases.iter().map(|a| a.0).collect()
     }
 
+    /// Centre of the region in frame 0 (continuous pixel coordinates, pixel `i` centred on
+    /// `i`): the point whose displacement the similarity model reports.
+    pub fn centre_px(&self) -> (f64, f64) {
+        (
+            self.roi.x as f64 + (self.roi.w as f64 - 1.0) / 2.0,
+            self.roi.y as f64 + (self.roi.h as f64 - 1.0) / 2.0,
+        )
+    }
+
+    /// The frame-0 point whose displacement `m` (this target's last measurement) is: the
+    /// region's centre when the similarity model found a rotation, else the inliers'
+    /// centroid.
+    pub fn measured_point(&self, m: &Measurement) -> (f64, f64) {
+        // The similarity was kept exactly when it found a rotation (see `attempt`).
+        if self.params.target_model == crate::track::TargetModel::Similarity
+            && m.quality.rot_deg != 0.0
+        {
+            self.centre_px()
+        } else {
+            self.inlier_centroid()
+        }
+    }
+
+    /// Frame-0 centroid of the points that were inliers in the last frame (the point whose
+    /// displacement the mean of the inliers measures); the centroid of all points before the
+    /// first frame or when none was an inlier.
+    pub fn inlier_centroid(&self) -> (f64, f64) {
+        let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+        for (p, c) in self.points.iter().zip(&self.current_xy) {
+            if c.2 {
+                sx += p.x;
+                sy += p.y;
+                n += 1;
+            }
+        }
+        if n == 0 {
+            for p in &self.points {
+                sx += p.x;
+                sy += p.y;
+            }
+            n = self.points.len().max(1);
+        }
+        (sx / n as f64, sy / n as f64)
+    }
+
+    /// Frame-0 position and last displacement of every point that was an inlier in the last
+    /// frame, appended to `out` (for fitting the camera's motion to a reference region).
+    pub fn inlier_pairs(&self, out: &mut Vec<crate::track::camera::PointPair>) {
+        for (p, c) in self.points.iter().zip(&self.current_xy) {
+            if c.2 {
+                out.push(((p.x, p.y), (c.0 - p.x, c.1 - p.y)));
+            }
+        }
+    }
+
     /// Size of the reference region kept per level-0 pixel count (for memory accounting).
     pub fn reference_size(&self) -> (usize, usize) {
         (self.ref_w, self.ref_h)
