@@ -202,7 +202,11 @@ drop_policy = "block"
             assert_eq!(s.status, w.status);
             assert_eq!(s.dx_mm, Some(w.dx_px * 0.5));
             assert_eq!(s.dy_mm, Some(w.dy_px * 0.25));
-            assert_eq!(s.quality, w.raw.quality.into());
+            let mut q: dispwatch::pipeline::SampleQuality = w.raw.quality.into();
+            // The sample's sigma and rotation include the camera's share (tracker level).
+            q.sigma_px = w.sigma_px as f32;
+            q.rot_deg = w.rot_deg as f32;
+            assert_eq!(s.quality, q);
         }
     }
     // The latest-value watches hold the last frame's samples.

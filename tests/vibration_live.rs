@@ -89,7 +89,9 @@ async fn the_demo_reports_both_modes_everywhere() {
     .await
     .unwrap();
     let app = dispwatch::api::app(daemon.api().unwrap().clone());
-    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/stream"))
+    // At 1 Hz: this client reads the stream only later, and a fast-paced replay at full rate
+    // would fill its buffer and get it closed as a slow client.
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/api/v1/stream?hz=1"))
         .await
         .unwrap();
 
