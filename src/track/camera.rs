@@ -18,10 +18,8 @@
 /// pure shake showed spurious "significant" rolls (the `shake` sequence went from 0.0035 to
 /// 0.010 px RMS); 0.01 px keeps it at 0.0027 px and still removes a 0.15-degree roll.
 const MIN_SCATTER_PX: f64 = 0.01;
-/// A roll or zoom is kept when it is this many standard errors from zero (the errors of
-/// neighbouring windows are correlated, so the fit's standard error is too small: at 3, the
-/// shaking demo camera showed spurious rolls that moved targets 900 px away by 0.14 px).
-const SIGNIFICANT: f64 = 5.0;
+/// A roll or zoom is kept when it is this many standard errors from zero.
+const SIGNIFICANT: f64 = 3.0;
 
 /// A point's frame-0 position and its displacement in the current frame, px.
 pub type PointPair = ((f64, f64), (f64, f64));
@@ -200,19 +198,13 @@ impl CameraMotion {
     }
 
     /// Standard error (radial: the RMS length of the error vector) of the camera's
-    /// displacement at the frame-0 point `p`, px: the shift's share plus, when a roll or zoom
-    /// is applied, theirs, which grows with the distance from the centre. A camera taken as
-    /// not rolling (roll and zoom not significant and never seen: both set to zero) moves
-    /// every point by its shift alone, so only the shift's error counts.
+    /// displacement at the frame-0 point `p`, px: the shift's share plus the roll and zoom's,
+    /// which grows with the distance from the centre.
     pub fn sigma_at(&self, p: (f64, f64)) -> f64 {
         if self.points == 0 {
             return 0.0;
         }
-        let r2 = if self.a == 0.0 && self.b == 0.0 {
-            0.0
-        } else {
-            (p.0 - self.centre_px.0).powi(2) + (p.1 - self.centre_px.1).powi(2)
-        };
+        let r2 = (p.0 - self.centre_px.0).powi(2) + (p.1 - self.centre_px.1).powi(2);
         let per_axis2 = self.point_sigma_px.powi(2)
             * (1.0 / self.points as f64 + r2 / self.spread_px2.max(1e-12));
         (2.0 * per_axis2).sqrt()
@@ -285,7 +277,7 @@ mod tests {
     }
 
     #[test]
-    fn noise_alone_keeps_a_translation_and_the_sigma_grows_with_distance_only_with_a_roll() {
+    fn noise_alone_keeps_a_translation_and_the_sigma_grows_with_distance() {
         let pairs = moved(0.0, 1.0, (0.4, 0.2), 0.01);
         let m = CameraMotion::fit(&pairs, &mut Vec::new(), false).unwrap();
         // 36 points, 0.01 px noise: the roll's standard error is far below 3 sigma of any
@@ -293,14 +285,9 @@ mod tests {
         assert_eq!(m.roll_deg, 0.0);
         assert_eq!(m.zoom, 1.0);
         assert!((m.shift_px.0 - 0.4).abs() < 0.01 && (m.shift_px.1 - 0.2).abs() < 0.01);
-        // A camera taken as not rolling moves every point by its shift: the same error
-        // everywhere. Once rolls are applied (`always`), the error grows with distance.
         let near = m.sigma_at(m.centre_px);
         let far = m.sigma_at((m.centre_px.0 + 200.0, m.centre_px.1));
-        assert!(near > 0.0 && (far - near).abs() < 1e-12, "{near} {far}");
-        let rolling = CameraMotion::fit(&pairs, &mut Vec::new(), true).unwrap();
-        let far = rolling.sigma_at((rolling.centre_px.0 + 200.0, rolling.centre_px.1));
-        assert!(far > 5.0 * rolling.sigma_at(rolling.centre_px), "{far}");
+        assert!(near > 0.0 && far > 5.0 * near, "{near} {far}");
         // Near the centre: the standard error of a mean of 36 points of 0.01 px per axis.
         assert!(
             (near - 0.01 * (2.0f64 / 36.0).sqrt()).abs() < 0.004,
