@@ -112,7 +112,7 @@ fn digest(c: &mut Criterion) {
     let mut g = c.benchmark_group("pipeline/frame_digest");
     g.throughput(Throughput::Elements(1));
     g.bench_function("1080p, 4 targets", |b| {
-        b.iter(|| dispwatch::pipeline::frame_digest(std::hint::black_box(&fr[0]), &rois, None))
+        b.iter(|| dispwatch::pipeline::frame_digest(std::hint::black_box(&fr[0]), &rois, &[]))
     });
     g.finish();
 }

@@ -146,7 +146,7 @@ pub fn check_config(args: &CheckConfigArgs) -> Result<(), ConfigError> {
         args.file.display(),
         cfg.source.kind(),
         cfg.targets.len(),
-        if cfg.reference_roi.is_some() {
+        if cfg.reference().is_some() {
             " + reference"
         } else {
             ""

@@ -21,7 +21,8 @@ pub use crate::api::settings::ServerSection;
 pub use crate::capture::settings::{Pace, ReplayConfig, SourceConfig, SyntheticConfig, V4l2Config};
 pub use crate::mqtt::MqttSection;
 pub use crate::pipeline::settings::{
-    DropPolicy, PipelineSection, ScaleSection, Settings, TargetConfig, TrackerSection,
+    DropPolicy, PipelineSection, ReferenceConfig, ScaleSection, Settings, TargetConfig,
+    TrackerSection,
 };
 pub use crate::secret::Secret;
 pub use crate::section::Problem;
@@ -49,6 +50,10 @@ pub struct Config {
     /// Region whose motion is the camera's (shake compensation), `[x, y, w, h]` px.
     #[serde(default)]
     pub reference_roi: Option<[u32; 4]>,
+    /// `[[reference]]` entries: several regions on the static scene (roll, zoom and shift
+    /// of the camera are fitted to all of them). Not together with `reference_roi`.
+    #[serde(default, rename = "reference")]
+    pub references: Vec<ReferenceConfig>,
     pub source: SourceConfig,
     #[serde(default)]
     pub tracker: TrackerSection,
@@ -95,6 +100,7 @@ impl From<&Config> for Settings {
             source: c.source.clone(),
             targets: c.targets.clone(),
             reference_roi: c.reference_roi,
+            references: c.references.clone(),
             tracker: c.tracker.clone(),
             scale: c.scale.clone(),
             pipeline: c.pipeline.clone(),
@@ -236,9 +242,11 @@ impl Config {
             .unwrap_or_else(|| "dispwatch".to_string())
     }
 
-    /// The reference region, if any.
+    /// The first reference region, if any (`reference_roi` or the first `[[reference]]`).
     pub fn reference(&self) -> Option<Roi> {
-        self.reference_roi.map(roi_of)
+        self.reference_roi
+            .or_else(|| self.references.first().map(|r| r.roi))
+            .map(roi_of)
     }
 
     /// The keys of sections outside the pipeline that differ between `self` and `new`: a
@@ -294,7 +302,7 @@ impl Config {
                 .map(|t| t.name.clone())
                 .collect::<Vec<_>>(),
             self.scale.factors().is_some(),
-            self.reference_roi.is_some(),
+            self.reference().is_some(),
         )?;
         crate::alarm::modal::check_against(&self.alarms, &self.vibration)
     }
@@ -349,6 +357,38 @@ impl Config {
         }
         if let Some(r) = self.reference_roi {
             self.check_roi("reference_roi".into(), r)?;
+        }
+        self.check_references()
+    }
+
+    /// `[[reference]]` entries: not beside `reference_roi`, at most 16, each region like a
+    /// target's (large enough, inside the frame), names non-empty when given.
+    fn check_references(&self) -> Result<(), Problem> {
+        if self.reference_roi.is_some() && !self.references.is_empty() {
+            return Err(Problem::new(
+                "reference",
+                "both reference_roi and [[reference]] are given, expected one or the other (move reference_roi into a [[reference]] roi = [x, y, w, h])",
+            ));
+        }
+        if self.references.len() > 16 {
+            return Err(Problem::new(
+                "reference",
+                format!(
+                    "{} [[reference]] entries, expected at most 16",
+                    self.references.len()
+                ),
+            ));
+        }
+        for (i, r) in self.references.iter().enumerate() {
+            if let Some(n) = &r.name {
+                if n.trim().is_empty() {
+                    return Err(Problem::new(
+                        format!("reference[{i}].name"),
+                        "expected a non-empty name (or no name key)",
+                    ));
+                }
+            }
+            self.check_roi(format!("reference[{i}].roi"), r.roi)?;
         }
         Ok(())
     }

@@ -394,7 +394,9 @@ impl Handle {
         }
         // A synthetic scene draws the targets, so its targets are part of the source.
         let synthetic_moved = new.source.kind() == "synthetic"
-            && (old.targets != new.targets || old.reference_roi != new.reference_roi);
+            && (old.targets != new.targets
+                || old.reference_roi != new.reference_roi
+                || old.references != new.references);
         let restart_source = old.source != new.source
             || synthetic_moved
             || capture_options(&old).stall_timeout != capture_options(&new).stall_timeout

@@ -1,6 +1,6 @@
 //! What the pipeline is asked to do: the `[pipeline]` section (ring, drop policy, retries,
 //! shutdown deadline, thread priority) and the sections it tracks with (`[[target]]`,
-//! `reference_roi`, `[tracker]`, `[scale]`), each checking itself. [`Settings`] gathers
+//! `reference_roi` or `[[reference]]`, `[tracker]`, `[scale]`), each checking itself. [`Settings`] gathers
 //! exactly what the pipeline reads, so it never sees the whole config (`config` builds one
 //! from a checked file).
 
@@ -145,6 +145,25 @@ pub struct TargetConfig {
 }
 
 impl TargetConfig {
+    /// The region as the tracker's type.
+    pub fn roi(&self) -> Roi {
+        roi_of(self.roi)
+    }
+}
+
+/// One `[[reference]]`: a region on the static scene whose motion is the camera's. The
+/// camera's roll, zoom and shift are fitted to the points of all of them together.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceConfig {
+    /// Optional label (logs, the API); need not be unique.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// Region `[x, y, w, h]`, px in the frame.
+    pub roi: [u32; 4],
+}
+
+impl ReferenceConfig {
     /// The region as the tracker's type.
     pub fn roi(&self) -> Roi {
         roi_of(self.roi)
@@ -386,6 +405,8 @@ pub struct Settings {
     pub targets: Vec<TargetConfig>,
     /// Region whose motion is the camera's (shake compensation), `[x, y, w, h]` px.
     pub reference_roi: Option<[u32; 4]>,
+    /// `[[reference]]` entries (never together with `reference_roi`: the config refuses it).
+    pub references: Vec<ReferenceConfig>,
     /// `[tracker]`, checked.
     pub tracker: TrackerSection,
     /// `[scale]`.
@@ -400,9 +421,18 @@ impl Settings {
         self.tracker.params().unwrap_or_default()
     }
 
-    /// The reference region, if any.
+    /// The first reference region, if any (`reference_roi` or the first `[[reference]]`).
     pub fn reference(&self) -> Option<Roi> {
-        self.reference_roi.map(roi_of)
+        self.reference_rois().first().copied()
+    }
+
+    /// Every reference region, in order: `reference_roi`, then the `[[reference]]` entries.
+    pub fn reference_rois(&self) -> Vec<Roi> {
+        self.reference_roi
+            .map(roi_of)
+            .into_iter()
+            .chain(self.references.iter().map(ReferenceConfig::roi))
+            .collect()
     }
 
     /// The target names, in order.

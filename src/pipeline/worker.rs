@@ -26,7 +26,8 @@ pub(crate) const IDLE_BEAT: Duration = Duration::from_millis(200);
 pub(crate) struct TrackSetup {
     pub names: Vec<Arc<str>>,
     pub rois: Vec<Roi>,
-    pub reference: Option<Roi>,
+    /// Reference regions (`reference_roi` or `[[reference]]`), in order.
+    pub references: Vec<Roi>,
     pub params: TrackParams,
     /// `[scale]` as `analyze --calibration` applies it (scale, lens, plane).
     pub calibration: Option<crate::calib::Calibration>,
@@ -42,7 +43,7 @@ impl TrackSetup {
                 .map(|t| Arc::from(t.name.as_str()))
                 .collect(),
             rois: cfg.targets.iter().map(|t| t.roi()).collect(),
-            reference: cfg.reference(),
+            references: cfg.reference_rois(),
             params: cfg.track_params(),
             calibration: cfg.scale.calibration(),
             reselect_after_lost_frames: cfg.pipeline.reselect_after_lost_frames,
@@ -101,10 +102,10 @@ const DIGEST_GRID: usize = 8;
 /// FNV-1a over an 8x8 grid of pixels in each target and reference region: 64 reads per
 /// region (well under a microsecond for a few targets), enough to tell a frozen source
 /// (the same buffer again) from a live one, whose sensor noise changes the grey levels.
-pub fn frame_digest(frame: &crate::track::Frame, rois: &[Roi], reference: Option<Roi>) -> u64 {
+pub fn frame_digest(frame: &crate::track::Frame, rois: &[Roi], references: &[Roi]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     let (w, hgt) = (frame.width(), frame.height());
-    for r in rois.iter().chain(reference.iter()) {
+    for r in rois.iter().chain(references) {
         for j in 0..DIGEST_GRID {
             let y = r.y as usize + (r.h as usize * (2 * j + 1)) / (2 * DIGEST_GRID);
             for i in 0..DIGEST_GRID {
@@ -224,7 +225,7 @@ struct Run {
 struct SetupJob {
     frame: Arc<Frame>,
     rois: Vec<Roi>,
-    reference: Option<Roi>,
+    references: Vec<Roi>,
     params: TrackParams,
     reply: std::sync::mpsc::Sender<Result<Tracker, String>>,
 }
@@ -236,7 +237,8 @@ fn spawn_setup_helper() -> std::io::Result<Sender<SetupJob>> {
         .name("dispwatch-setup".into())
         .spawn(move || {
             for job in rx {
-                let built = Tracker::new(&job.frame, &job.rois, job.reference, &job.params);
+                let built =
+                    Tracker::with_references(&job.frame, &job.rois, &job.references, &job.params);
                 // The worker may have moved on (shutdown): nobody to tell, which is fine.
                 let _ = job.reply.send(built.map_err(|e| e.to_string()));
             }
@@ -444,7 +446,7 @@ impl Worker {
         let job = SetupJob {
             frame: item.frame.clone(),
             rois: setup.rois.clone(),
-            reference: setup.reference,
+            references: setup.references.clone(),
             params: setup.params.clone(),
             reply: tx,
         };
@@ -653,7 +655,7 @@ impl Worker {
             dequeued,
             published: Instant::now(),
             samples,
-            frame_digest: frame_digest(frame, &self.setup.rois, self.setup.reference),
+            frame_digest: frame_digest(frame, &self.setup.rois, &self.setup.references),
             reference_px: t
                 .last_reference()
                 .filter(|m| m.status != Status::Lost)
@@ -695,13 +697,13 @@ mod digest_tests {
         let data: Vec<u8> = (0..w * h).map(|i| (i * 7 % 251) as u8).collect();
         let a = Frame::from_u8(w, h, data.clone()).unwrap();
         let rois = [roi(160, 240), roi(480, 240), roi(800, 240)];
-        let reference = Some(roi(1040, 560));
-        let d = frame_digest(&a, &rois, reference);
-        assert_eq!(d, frame_digest(&a.clone(), &rois, reference));
+        let reference = [roi(1040, 560)];
+        let d = frame_digest(&a, &rois, &reference);
+        assert_eq!(d, frame_digest(&a.clone(), &rois, &reference));
         // One grey level changed at a sampled pixel (the grid's first point of target 0).
         let mut changed = data;
         changed[(240 + 8) * w + 160 + 8] ^= 1;
         let b = Frame::from_u8(w, h, changed).unwrap();
-        assert_ne!(d, frame_digest(&b, &rois, reference));
+        assert_ne!(d, frame_digest(&b, &rois, &reference));
     }
 }
