@@ -39,7 +39,14 @@ pub fn document() -> Value {
                     "wall_time_ms": {"type": "integer"}, "target": {"type": "integer"},
                     "name": {"type": "string"}, "dx_px": {"type": "number"}, "dy_px": {"type": "number"},
                     "dx_mm": {"type": ["number", "null"]}, "dy_mm": {"type": ["number", "null"]},
-                    "status": {"enum": ["ok", "suspect", "lost"]}, "quality": {"type": "object"}}}
+                    "status": {"enum": ["ok", "suspect", "lost"]}, "quality": {"type": "object"},
+                    "camera": {"oneOf": [{"$ref": "#/components/schemas/Camera"}, {"type": "null"}],
+                        "description": "The camera's motion in the sample's frame (fitted to the reference regions, removed from every target); null without a reference region or when its fit failed. In /latest and the stream."}}},
+                "Camera": {"type": "object", "required": ["roll_deg", "zoom", "dx_px", "dy_px"], "properties": {
+                    "roll_deg": {"type": "number", "description": "Roll, degrees (+ turns +x towards +y); 0 when not significant."},
+                    "zoom": {"type": "number", "description": "Scale factor, 1 = none (1 when not significant)."},
+                    "dx_px": {"type": "number", "description": "Shift at the centre of the reference points, px (+x right)."},
+                    "dy_px": {"type": "number", "description": "Same, px (+y down)."}}}
             }
         },
         "security": [{"bearer": []}],
@@ -82,7 +89,7 @@ pub fn document() -> Value {
                 "responses": {"200": {"description": "PNG image.", "content": {"image/png": {}}}, "404": err("No frame yet."), "401": err("Missing or wrong token.")}}},
             "/api/v1/snapshot.jpg": {"get": {"summary": "As snapshot.png, JPEG.",
                 "responses": {"200": {"description": "JPEG image.", "content": {"image/jpeg": {}}}, "404": err("No frame yet."), "401": err("Missing or wrong token.")}}},
-            "/api/v1/stream": {"get": {"summary": "WebSocket: {type:hello}, then {type:sample,...Sample} per sample, {type:lag,skipped:N} when behind; closed with 1008 when behind too long.",
+            "/api/v1/stream": {"get": {"summary": "WebSocket: {type:hello}, then {type:sample,...Sample, camera} per sample (camera: the frame's Camera or null), {type:lag,skipped:N} when behind; closed with 1008 when behind too long.",
                 "parameters": [
                     {"name": "targets", "in": "query", "description": "Comma-separated target names (default all).", "schema": {"type": "string"}},
                     {"name": "hz", "in": "query", "description": "At most this many samples per second per target (0 < hz <= 1000).", "schema": {"type": "number"}}],

@@ -1,7 +1,9 @@
 //! `GET /api/v1/stream` (WebSocket): one JSON message per sample, optionally decimated
 //! (`?hz=`) and filtered (`?targets=a,b`).
 //!
-//! Messages: `{"type":"hello",...}` first, then `{"type":"sample",...sample fields}`, and
+//! Messages: `{"type":"hello",...}` first, then `{"type":"sample",...sample fields,
+//! "camera":{roll_deg,zoom,dx_px,dy_px} or null}` (the frame's camera motion, null without a
+//! reference region), and
 //! `{"type":"lag","skipped":N}` when this client fell `N` batches behind, and with
 //! `[vibration]` a `{"type":"modes",...}` per target after each vibration update. Each client has its
 //! own task reading the broadcast, so a slow client never slows the tracker or the others.
@@ -24,7 +26,7 @@ use tokio::time::Instant;
 use super::error::ApiError;
 use super::query::stream_params;
 use super::{ApiState, StreamStats};
-use crate::pipeline::{Sample, StreamItem};
+use crate::pipeline::{CameraSample, Sample, StreamItem};
 
 /// Close code for a client that stayed behind (policy violation).
 pub const CLOSE_TOO_SLOW: u16 = 1008;
@@ -37,6 +39,8 @@ struct SampleMsg<'a> {
     kind: &'static str,
     #[serde(flatten)]
     sample: &'a Sample,
+    /// The batch's camera motion (null without a reference region).
+    camera: Option<CameraSample>,
 }
 
 pub(crate) async fn stream(
@@ -167,6 +171,7 @@ async fn client(
                     let text = match serde_json::to_string(&SampleMsg {
                         kind: "sample",
                         sample: s,
+                        camera: b.camera,
                     }) {
                         Ok(t) => t,
                         Err(_) => continue,

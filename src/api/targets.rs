@@ -27,10 +27,28 @@ fn index_of(state: &ApiState, id: &str) -> Result<usize, ApiError> {
         .ok_or_else(|| ApiError::not_found(format!("target '{id}'")))
 }
 
+/// Target `i`'s latest sample with `camera`: the camera motion of the same frame (null
+/// without a reference region, or when the latest batch is of another frame).
 fn latest_of(state: &ApiState, i: usize) -> Value {
-    let rx = state.handle().watch_target_index(i);
-    let s = rx.and_then(|rx| rx.borrow().clone());
-    serde_json::to_value(s).unwrap_or(Value::Null)
+    let h = state.handle();
+    let s = h.watch_target_index(i).and_then(|rx| rx.borrow().clone());
+    let Some(s) = s else {
+        return Value::Null;
+    };
+    let camera = h
+        .latest()
+        .borrow()
+        .as_ref()
+        .filter(|b| b.frame_index == s.frame_index)
+        .and_then(|b| b.camera);
+    let mut v = serde_json::to_value(&s).unwrap_or(Value::Null);
+    if let Value::Object(m) = &mut v {
+        m.insert(
+            "camera".into(),
+            serde_json::to_value(camera).unwrap_or(Value::Null),
+        );
+    }
+    v
 }
 
 pub(crate) async fn list(State(state): State<ApiState>) -> Json<Value> {

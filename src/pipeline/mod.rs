@@ -33,7 +33,7 @@ use tokio::sync::watch;
 pub use capture::{SourceState, SourceStatus};
 pub use fanout::{LatestFrame, StreamItem, Subscriber};
 pub use ring::{Popped, Pushed, Ring, RingCounters};
-pub use sample::{Sample, SampleBatch, SampleQuality};
+pub use sample::{CameraSample, Sample, SampleBatch, SampleQuality};
 pub use settings::{DropPolicy, PipelineSection, Settings};
 pub use validate::InvalidFrame;
 pub use worker::frame_digest;

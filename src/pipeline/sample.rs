@@ -72,6 +72,31 @@ impl From<Quality> for SampleQuality {
     }
 }
 
+/// The camera's motion in one frame, fitted to the reference regions' points (see
+/// [`crate::track::CameraMotion`]): what was removed from every target of the frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct CameraSample {
+    /// Roll, degrees (+ turns +x towards +y); 0 when not significant.
+    pub roll_deg: f64,
+    /// Scale factor (1 = none); 1 when not significant.
+    pub zoom: f64,
+    /// Shift at the centre of the reference points, px (+x right).
+    pub dx_px: f64,
+    /// Same, px (+y down).
+    pub dy_px: f64,
+}
+
+impl From<&crate::track::CameraMotion> for CameraSample {
+    fn from(c: &crate::track::CameraMotion) -> Self {
+        Self {
+            roll_deg: c.roll_deg,
+            zoom: c.zoom,
+            dx_px: c.shift_px.0,
+            dy_px: c.shift_px.1,
+        }
+    }
+}
+
 /// Every target's sample of one frame.
 #[derive(Clone, Debug, Serialize)]
 pub struct SampleBatch {
@@ -91,6 +116,9 @@ pub struct SampleBatch {
     pub published: Instant,
     /// One per target, in target order.
     pub samples: Vec<Sample>,
+    /// The camera's motion in this frame; `None` (null) without a reference region or when
+    /// its fit failed.
+    pub camera: Option<CameraSample>,
     /// Cheap digest of the frame (a sparse grid of pixels in the target and reference
     /// regions): identical frames give identical digests, for the `frozen_frame` alarm.
     #[serde(skip)]
@@ -119,6 +147,7 @@ impl SampleBatch {
             dequeued: now,
             published: now,
             samples,
+            camera: None,
             frame_digest: 0,
             reference_px: None,
         }

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use super::capture::RingFrame;
 use super::fanout::Fanout;
 use super::ring::{Popped, Ring};
-use super::sample::{Sample, SampleBatch, SampleQuality};
+use super::sample::{CameraSample, Sample, SampleBatch, SampleQuality};
 use super::settings::{DropPolicy, Settings};
 use super::stop::StopSignal;
 use crate::track::{Frame, FramePixels, Roi, Status, TrackParams, Tracker, TrackerSample};
@@ -655,6 +655,7 @@ impl Worker {
             dequeued,
             published: Instant::now(),
             samples,
+            camera: t.camera().map(CameraSample::from),
             frame_digest: frame_digest(frame, &self.setup.rois, &self.setup.references),
             reference_px: t
                 .last_reference()

@@ -1,0 +1,136 @@
+//! The camera's motion in the API: `camera: {roll_deg, zoom, dx_px, dy_px}` in
+//! `/api/v1/targets/{id}/latest` and on every WebSocket sample message, fitted to the
+//! `[[reference]]` regions; null without a reference region; in the OpenAPI document.
+
+#![allow(clippy::unwrap_used)]
+
+mod api_server;
+mod config_toml;
+
+use std::time::Duration;
+
+use api_server::ApiServer;
+use config_toml::ConfigToml;
+use dispwatch::api::ApiState;
+use dispwatch::config::Config;
+use dispwatch::pipeline::{self, Handle};
+use futures_util::StreamExt;
+use serde_json::Value;
+use tokio_tungstenite::tungstenite::Message;
+
+fn scene() -> ConfigToml {
+    ConfigToml::synthetic(320, 240)
+        .realtime(100.0)
+        .mm_per_px(0.5)
+        .target("span-1", [40, 60, 48, 48])
+        .target("span-2", [160, 60, 48, 48])
+}
+
+/// Two `[[reference]]` regions in opposite corners.
+fn with_references(c: ConfigToml) -> ConfigToml {
+    c.raw("[[reference]]\nname = \"left\"\nroi = [8, 170, 64, 56]\n\n[[reference]]\nroi = [240, 170, 64, 56]\n")
+}
+
+async fn started(cfg: &Config) -> (Handle, ApiServer) {
+    let h = pipeline::start(cfg).unwrap();
+    let mut rx = h.latest();
+    tokio::time::timeout(Duration::from_secs(20), rx.wait_for(|b| b.is_some()))
+        .await
+        .expect("a batch within 20 s")
+        .unwrap();
+    let state = ApiState::new(h.clone(), &cfg.server, cfg.server.load_token().unwrap());
+    (h, ApiServer::start(state).await)
+}
+
+async fn get_json(api: &ApiServer, path: &str) -> Value {
+    let body = reqwest::get(format!("{}{path}", api.url()))
+        .await
+        .unwrap()
+        .error_for_status()
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    serde_json::from_str(&body).unwrap()
+}
+
+/// The first `{"type":"sample"}` message of the stream.
+async fn first_stream_sample(api: &ApiServer) -> Value {
+    let url = format!("ws://{}/api/v1/stream", api.addr);
+    let (mut ws, _) = tokio_tungstenite::connect_async(url).await.unwrap();
+    loop {
+        let m = tokio::time::timeout(Duration::from_secs(10), ws.next())
+            .await
+            .expect("a message within 10 s")
+            .unwrap()
+            .unwrap();
+        if let Message::Text(t) = m {
+            let v: Value = serde_json::from_str(&t).unwrap();
+            if v["type"] == "sample" {
+                return v;
+            }
+        }
+    }
+}
+
+fn assert_camera(c: &Value, origin: &str) {
+    assert!(c.is_object(), "{origin}: camera is {c}");
+    for k in ["roll_deg", "zoom", "dx_px", "dy_px"] {
+        assert!(c[k].is_f64(), "{origin}: camera.{k} is {}", c[k]);
+    }
+    // A still synthetic camera: no zoom, no roll, a shift well under a pixel.
+    let zoom = c["zoom"].as_f64().unwrap();
+    assert!((zoom - 1.0).abs() < 0.01, "{origin}: zoom {zoom}");
+    assert!(c["roll_deg"].as_f64().unwrap().abs() < 0.5, "{origin}: {c}");
+    assert!(c["dx_px"].as_f64().unwrap().abs() < 1.0, "{origin}: {c}");
+    assert!(c["dy_px"].as_f64().unwrap().abs() < 1.0, "{origin}: {c}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn camera_motion_is_in_latest_and_in_the_stream() {
+    let cfg = Config::parse(&with_references(scene()).text(), "test").unwrap();
+    assert_eq!(cfg.references.len(), 2);
+    let (h, api) = started(&cfg).await;
+    let batch = h.latest().borrow().clone().unwrap();
+    assert!(
+        batch.camera.is_some(),
+        "the tracker fitted no camera motion"
+    );
+    let latest = get_json(&api, "/api/v1/targets/span-1/latest").await;
+    assert_eq!(latest["name"], "span-1");
+    assert_camera(&latest["camera"], "/latest");
+    let list = get_json(&api, "/api/v1/targets").await;
+    assert_camera(&list["targets"][1]["latest"]["camera"], "/targets");
+    let s = first_stream_sample(&api).await;
+    assert_camera(&s["camera"], "stream");
+    assert!(s["dx_px"].is_f64(), "{s}");
+    api.stop(Duration::from_secs(5)).await;
+    h.shutdown(Duration::from_secs(5)).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn camera_is_null_without_a_reference_region() {
+    let cfg = Config::parse(&scene().text(), "test").unwrap();
+    let (h, api) = started(&cfg).await;
+    let latest = get_json(&api, "/api/v1/targets/span-1/latest").await;
+    assert!(latest.get("camera").is_some_and(Value::is_null), "{latest}");
+    let s = first_stream_sample(&api).await;
+    assert!(s.get("camera").is_some_and(Value::is_null), "{s}");
+    api.stop(Duration::from_secs(5)).await;
+    h.shutdown(Duration::from_secs(5)).await;
+}
+
+#[test]
+fn openapi_documents_the_camera() {
+    let doc = dispwatch::api::openapi_document();
+    let sample = &doc["components"]["schemas"]["Sample"]["properties"];
+    assert!(sample.get("camera").is_some(), "{sample}");
+    let cam = &doc["components"]["schemas"]["Camera"]["properties"];
+    for k in ["roll_deg", "zoom", "dx_px", "dy_px"] {
+        assert_eq!(cam[k]["type"], "number", "Camera.{k}");
+    }
+    let stream = doc["paths"]["/api/v1/stream"]["get"]["summary"]
+        .as_str()
+        .unwrap();
+    assert!(stream.contains("camera"), "{stream}");
+}
