@@ -1,6 +1,7 @@
 //! The camera's motion in the API: `camera: {roll_deg, zoom, dx_px, dy_px}` in
 //! `/api/v1/targets/{id}/latest` and on every WebSocket sample message, fitted to the
-//! `[[reference]]` regions; null without a reference region; in the OpenAPI document.
+//! `[[reference]]` regions; null without a reference region; in the OpenAPI document. And
+//! `quality.sigma_mm` beside `sigma_px` (null without a scale).
 
 #![allow(clippy::unwrap_used)]
 
@@ -19,9 +20,12 @@ use serde_json::Value;
 use tokio_tungstenite::tungstenite::Message;
 
 fn scene() -> ConfigToml {
+    unscaled().mm_per_px(0.5)
+}
+
+fn unscaled() -> ConfigToml {
     ConfigToml::synthetic(320, 240)
         .realtime(100.0)
-        .mm_per_px(0.5)
         .target("span-1", [40, 60, 48, 48])
         .target("span-2", [160, 60, 48, 48])
 }
@@ -99,6 +103,12 @@ async fn camera_motion_is_in_latest_and_in_the_stream() {
     let latest = get_json(&api, "/api/v1/targets/span-1/latest").await;
     assert_eq!(latest["name"], "span-1");
     assert_camera(&latest["camera"], "/latest");
+    // sigma_mm is sigma_px times the scale (0.5 mm/px) at the target.
+    let q = &latest["quality"];
+    let (px, mm) = (q["sigma_px"].as_f64(), q["sigma_mm"].as_f64());
+    let px = px.unwrap_or_else(|| panic!("no sigma_px: {q}"));
+    let mm = mm.unwrap_or_else(|| panic!("no sigma_mm beside sigma_px: {q}"));
+    assert!(px > 0.0 && (mm - 0.5 * px).abs() <= 1e-6 + 1e-5 * px, "{q}");
     let list = get_json(&api, "/api/v1/targets").await;
     assert_camera(&list["targets"][1]["latest"]["camera"], "/targets");
     let s = first_stream_sample(&api).await;
@@ -109,11 +119,13 @@ async fn camera_motion_is_in_latest_and_in_the_stream() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn camera_is_null_without_a_reference_region() {
-    let cfg = Config::parse(&scene().text(), "test").unwrap();
+async fn camera_and_sigma_mm_are_null_without_a_reference_region_and_a_scale() {
+    let cfg = Config::parse(&unscaled().text(), "test").unwrap();
     let (h, api) = started(&cfg).await;
     let latest = get_json(&api, "/api/v1/targets/span-1/latest").await;
     assert!(latest.get("camera").is_some_and(Value::is_null), "{latest}");
+    let q = &latest["quality"];
+    assert!(q.get("sigma_mm").is_some_and(Value::is_null), "{q}");
     let s = first_stream_sample(&api).await;
     assert!(s.get("camera").is_some_and(Value::is_null), "{s}");
     api.stop(Duration::from_secs(5)).await;

@@ -39,7 +39,8 @@ pub fn document() -> Value {
                     "wall_time_ms": {"type": "integer"}, "target": {"type": "integer"},
                     "name": {"type": "string"}, "dx_px": {"type": "number"}, "dy_px": {"type": "number"},
                     "dx_mm": {"type": ["number", "null"]}, "dy_mm": {"type": ["number", "null"]},
-                    "status": {"enum": ["ok", "suspect", "lost"]}, "quality": {"type": "object"},
+                    "status": {"enum": ["ok", "suspect", "lost"]},
+                    "quality": {"type": "object", "description": "The tracker's quality figures: inliers, points, zncc, residual, min_eig, fb_error_px, crosscheck_px, spread_px, reacquired, sigma_px (standard error, 1 sigma, radial, px), sigma_mm (sigma_px times the scale at the target, mm; null without a scale), rot_deg; NaN as null."},
                     "camera": {"oneOf": [{"$ref": "#/components/schemas/Camera"}, {"type": "null"}],
                         "description": "The camera's motion in the sample's frame (fitted to the reference regions, removed from every target); null without a reference region or when its fit failed. In /latest and the stream."}}},
                 "Camera": {"type": "object", "required": ["roll_deg", "zoom", "dx_px", "dy_px"], "properties": {

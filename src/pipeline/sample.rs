@@ -50,6 +50,8 @@ pub struct SampleQuality {
     /// Standard error of the displacement (camera motion at the target included), 1 sigma,
     /// radial, px; ok means three of these within 0.1 px.
     pub sigma_px: f32,
+    /// `sigma_px` times the scale at the target's centre, mm; `None` (null) without a scale.
+    pub sigma_mm: Option<f32>,
     /// Rotation of the target about its region's centre, degrees (camera roll removed).
     pub rot_deg: f32,
 }
@@ -67,6 +69,7 @@ impl From<Quality> for SampleQuality {
             spread_px: q.spread_px,
             reacquired: q.reacquired,
             sigma_px: q.sigma_px,
+            sigma_mm: None,
             rot_deg: q.rot_deg,
         }
     }
@@ -189,5 +192,7 @@ mod tests {
         assert_eq!(j["status"], "suspect");
         assert!(j["dx_mm"].is_null());
         assert!(j["quality"]["fb_error_px"].is_null());
+        assert!(j["quality"]["sigma_mm"].is_null());
+        assert!(j["quality"]["sigma_px"].is_number());
     }
 }

@@ -617,13 +617,19 @@ impl Worker {
             }
             // Converted at the region's centre, as `analyze` does (what lens distortion and a
             // plane need); a point the lens model cannot undistort carries px only.
+            let centre = self.setup.rois[s.target].centre();
             let (dx_mm, dy_mm) = match &self.setup.calibration {
-                Some(c) => match c.displacement_mm(self.setup.rois[s.target].centre(), (dx, dy)) {
+                Some(c) => match c.displacement_mm(centre, (dx, dy)) {
                     Ok((x, y)) => (Some(x), Some(y)),
                     Err(_) => (None, None),
                 },
                 None => (None, None),
             };
+            let sigma_mm = self
+                .setup
+                .calibration
+                .as_ref()
+                .and_then(|c| sigma_mm(c, centre, s.sigma_px));
             samples.push(Sample {
                 frame_index: item.frame_index,
                 source_time_s: item.source_time_s,
@@ -638,6 +644,7 @@ impl Worker {
                 quality: SampleQuality {
                     // With the camera's share at the target and its roll removed.
                     sigma_px: s.sigma_px as f32,
+                    sigma_mm,
                     rot_deg: s.rot_deg as f32,
                     ..s.raw.quality.into()
                 },
@@ -676,6 +683,19 @@ impl Worker {
         }
         Tracked::Ok
     }
+}
+
+/// `sigma_px` (radial, px) in mm at `centre`: the RMS of the lengths the calibration gives
+/// a step of `sigma_px` along x and along y there (the scale itself for an isotropic one).
+/// `None` for a sigma that is not finite or a point the lens model cannot undistort.
+fn sigma_mm(c: &crate::calib::Calibration, centre: (f64, f64), sigma_px: f64) -> Option<f32> {
+    if !sigma_px.is_finite() {
+        return None;
+    }
+    let (ax, ay) = c.displacement_mm(centre, (sigma_px, 0.0)).ok()?;
+    let (bx, by) = c.displacement_mm(centre, (0.0, sigma_px)).ok()?;
+    let v = ((ax * ax + ay * ay + bx * bx + by * by) / 2.0).sqrt();
+    v.is_finite().then_some(v as f32)
 }
 
 #[cfg(test)]

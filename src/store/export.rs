@@ -5,7 +5,7 @@ use rusqlite::{params, Connection};
 
 use super::query::{self, RollupPoint};
 use super::retention::{self, MINUTE_MS};
-use super::schema::{from_fixed, E3, E4, NM_PER_MM, UPX_PER_PX, US_PER_S};
+use super::schema::{from_fixed, E3, E4, NM_PER_MM, SIGMA_SINCE_VERSION, UPX_PER_PX, US_PER_S};
 use super::StoreError;
 
 /// One stored sample with every column the analyze CSV has.
@@ -30,6 +30,8 @@ pub struct ExportRow {
     pub crosscheck_px: Option<f64>,
     pub fb_px: Option<f64>,
     pub reacquired: bool,
+    /// Standard error of the displacement, px; `None` in rows of files older than schema 2.
+    pub sigma_px: Option<f64>,
 }
 
 /// A target of the file: row id, config index, name.
@@ -97,12 +99,18 @@ pub fn for_each<E>(
     to_ms: i64,
     mut f: impl FnMut(&ExportRow) -> Result<(), E>,
 ) -> Result<Result<u64, E>, StoreError> {
+    // A file of an older schema (opened read-only, never migrated) has no sigma column.
+    let sigma = if super::schema::version(conn)? >= SIGMA_SINCE_VERSION {
+        "sigma_e4"
+    } else {
+        "NULL"
+    };
     let mut st = conn
-        .prepare(
+        .prepare(&format!(
             "SELECT t_ms, run, frame, source_time_us, dx_upx, dy_upx, dx_nm, dy_nm, status,
-                zncc_e4, inliers, points, residual_e3, crosscheck_e4, fb_e4, reacquired
-             FROM samples WHERE target = ?1 AND t_ms BETWEEN ?2 AND ?3 ORDER BY t_ms, run, frame",
-        )
+                zncc_e4, inliers, points, residual_e3, crosscheck_e4, fb_e4, reacquired, {sigma}
+             FROM samples WHERE target = ?1 AND t_ms BETWEEN ?2 AND ?3 ORDER BY t_ms, run, frame"
+        ))
         .map_err(StoreError::sql("prepare the export"))?;
     let mut rows = st
         .query(params![target.id, from_ms, to_ms])
@@ -135,6 +143,7 @@ pub fn for_each<E>(
             crosscheck_px: from_fixed(get(13)?, E4),
             fb_px: from_fixed(get(14)?, E4),
             reacquired: get(15)?.unwrap_or(0) != 0,
+            sigma_px: from_fixed(get(16)?, E4),
         };
         if let Err(e) = f(&row) {
             return Ok(Err(e));

@@ -16,7 +16,11 @@ use rusqlite::{Connection, OpenFlags};
 use super::StoreError;
 
 /// The schema this program writes.
-pub const SCHEMA_VERSION: i64 = 1;
+pub const SCHEMA_VERSION: i64 = 2;
+
+/// The first schema whose `samples` have `sigma_e4` (sigma_px, 1e-4 px); files before it
+/// are read with NULL there.
+pub const SIGMA_SINCE_VERSION: i64 = 2;
 
 /// Scale of `*_upx` columns (micro-pixels).
 pub const UPX_PER_PX: f64 = 1e6;
@@ -24,12 +28,12 @@ pub const UPX_PER_PX: f64 = 1e6;
 pub const NM_PER_MM: f64 = 1e6;
 /// Scale of `source_time_us`.
 pub const US_PER_S: f64 = 1e6;
-/// Scale of the `*_e4` columns (zncc, crosscheck_px, fb_px) and `residual_e3`.
+/// Scale of the `*_e4` columns (zncc, crosscheck_px, fb_px, sigma_px) and `residual_e3`.
 pub const E4: f64 = 1e4;
 pub const E3: f64 = 1e3;
 
 /// Step `i` takes the schema from version `i` to `i + 1`.
-const MIGRATIONS: &[&str] = &[
+pub(crate) const MIGRATIONS: &[&str] = &[
     // 0 -> 1: samples, minute rollups, alarm transitions, runs, targets.
     r#"
     CREATE TABLE runs (
@@ -99,6 +103,10 @@ const MIGRATIONS: &[&str] = &[
         unit_name        TEXT NOT NULL
     );
     CREATE INDEX transitions_at ON transitions (at_ms);
+    "#,
+    // 1 -> 2: the standard error of each sample (issue 18), 1e-4 px; NULL in older rows.
+    r#"
+    ALTER TABLE samples ADD COLUMN sigma_e4 INTEGER;
     "#,
 ];
 

@@ -442,3 +442,63 @@ fn transitions_waiting_for_a_full_disk_are_bounded_and_the_drops_counted() {
     assert_eq!(keys.first(), Some(&"k49"), "the newest are kept: {keys:?}");
     assert_eq!(keys.last(), Some(&"k40"), "{keys:?}");
 }
+
+/// Every row of target `key` as `dispwatch export` reads it.
+fn exported(path: &std::path::Path, key: &str) -> Vec<export::ExportRow> {
+    let c = schema::open_ro(path).unwrap();
+    let t = export::find_target(&c, key, path).unwrap();
+    let mut rows = Vec::new();
+    export::for_each(&c, &t, i64::MIN, i64::MAX, |r| {
+        rows.push(r.clone());
+        Ok::<(), ()>(())
+    })
+    .unwrap()
+    .unwrap();
+    rows
+}
+
+#[test]
+fn a_schema_1_file_stays_readable_and_gains_the_sigma_column() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(HISTORY_FILE);
+    {
+        // A file as the previous version wrote it: schema 1, one sample, no sigma column.
+        let c = rusqlite::Connection::open(&path).unwrap();
+        c.execute_batch(&format!(
+            "{}\nPRAGMA user_version = 1;",
+            schema::MIGRATIONS[0]
+        ))
+        .unwrap();
+        c.execute_batch(
+            "INSERT INTO runs (started_ms, version) VALUES (1, '0.0.9');
+             INSERT INTO targets (id, name, idx) VALUES (1, 'a', 0);
+             INSERT INTO samples VALUES (1, 1700000000000, 1, 0, 0, 1500000, -1500000,
+                 750000, -750000, 0, 9876, 9, 12, 1234, NULL, 125, 0);",
+        )
+        .unwrap();
+    }
+    // Read-only (export, the API) on the old file: never migrated, sigma is missing.
+    let old = exported(&path, "a");
+    assert_eq!(old.len(), 1);
+    assert_eq!(old[0].dx_px, Some(1.5));
+    assert_eq!(old[0].sigma_px, None);
+    // The writer migrates it and stores sigma_px from then on.
+    let store = start(options(dir.path())).unwrap();
+    let mut b = (*batch(1, T0, &[(2.0, Status::Ok)])).clone();
+    b.samples[0].quality.sigma_px = 0.0312;
+    assert!(store.record_batch(Arc::new(b)));
+    assert!(store.flush_blocking(Duration::from_secs(10)));
+    assert!(store.close(Duration::from_secs(10)));
+    let c = schema::open_ro(&path).unwrap();
+    assert_eq!(schema::version(&c).unwrap(), schema::SCHEMA_VERSION);
+    drop(c);
+    let rows = exported(&path, "a");
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    assert_eq!(rows[0].sigma_px, None, "the old row keeps no sigma");
+    assert_eq!(rows[0].dx_px, Some(1.5));
+    assert_eq!(rows[1].sigma_px, Some(0.0312));
+    let line = crate::cmd::export::csv_of(&rows[1]);
+    let header: Vec<&str> = crate::cmd::analyze::CSV_HEADER.split(',').collect();
+    let col = header.iter().position(|h| *h == "sigma_px").unwrap();
+    assert_eq!(line.split(',').nth(col), Some("0.03120"), "{line}");
+}
