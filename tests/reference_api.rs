@@ -111,6 +111,9 @@ async fn camera_motion_is_in_latest_and_in_the_stream() {
     assert!(px > 0.0 && (mm - 0.5 * px).abs() <= 1e-6 + 1e-5 * px, "{q}");
     let list = get_json(&api, "/api/v1/targets").await;
     assert_camera(&list["targets"][1]["latest"]["camera"], "/targets");
+    assert_eq!(list["references"][0]["name"], "left", "{list}");
+    assert_eq!(list["references"][1]["roi"]["x"], 240, "{list}");
+    assert!(list["references"][1]["name"].is_null(), "{list}");
     let s = first_stream_sample(&api).await;
     assert_camera(&s["camera"], "stream");
     assert!(s["dx_px"].is_f64(), "{s}");

@@ -73,6 +73,10 @@ pub(crate) async fn list(State(state): State<ApiState>) -> Json<Value> {
     Json(json!({
         "targets": targets,
         "reference_roi": cfg.reference_roi.map(|r| json!({"x": r[0], "y": r[1], "w": r[2], "h": r[3]})),
+        "references": cfg.references.iter().map(|r| json!({
+            "name": r.name,
+            "roi": {"x": r.roi[0], "y": r.roi[1], "w": r.roi[2], "h": r.roi[3]},
+        })).collect::<Vec<_>>(),
     }))
 }
 
