@@ -33,7 +33,7 @@ use tokio::sync::watch;
 pub use capture::{SourceState, SourceStatus};
 pub use fanout::{LatestFrame, StreamItem, Subscriber};
 pub use ring::{Popped, Pushed, Ring, RingCounters};
-pub use sample::{Sample, SampleBatch, SampleQuality};
+pub use sample::{CameraSample, Sample, SampleBatch, SampleQuality};
 pub use settings::{DropPolicy, PipelineSection, Settings};
 pub use validate::InvalidFrame;
 pub use worker::frame_digest;
@@ -394,7 +394,9 @@ impl Handle {
         }
         // A synthetic scene draws the targets, so its targets are part of the source.
         let synthetic_moved = new.source.kind() == "synthetic"
-            && (old.targets != new.targets || old.reference_roi != new.reference_roi);
+            && (old.targets != new.targets
+                || old.reference_roi != new.reference_roi
+                || old.references != new.references);
         let restart_source = old.source != new.source
             || synthetic_moved
             || capture_options(&old).stall_timeout != capture_options(&new).stall_timeout

@@ -50,6 +50,8 @@ pub struct SampleQuality {
     /// Standard error of the displacement (camera motion at the target included), 1 sigma,
     /// radial, px; ok means three of these within 0.1 px.
     pub sigma_px: f32,
+    /// `sigma_px` times the scale at the target's centre, mm; `None` (null) without a scale.
+    pub sigma_mm: Option<f32>,
     /// Rotation of the target about its region's centre, degrees (camera roll removed).
     pub rot_deg: f32,
 }
@@ -67,7 +69,33 @@ impl From<Quality> for SampleQuality {
             spread_px: q.spread_px,
             reacquired: q.reacquired,
             sigma_px: q.sigma_px,
+            sigma_mm: None,
             rot_deg: q.rot_deg,
+        }
+    }
+}
+
+/// The camera's motion in one frame, fitted to the reference regions' points (see
+/// [`crate::track::CameraMotion`]): what was removed from every target of the frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct CameraSample {
+    /// Roll, degrees (+ turns +x towards +y); 0 when not significant.
+    pub roll_deg: f64,
+    /// Scale factor (1 = none); 1 when not significant.
+    pub zoom: f64,
+    /// Shift at the centre of the reference points, px (+x right).
+    pub dx_px: f64,
+    /// Same, px (+y down).
+    pub dy_px: f64,
+}
+
+impl From<&crate::track::CameraMotion> for CameraSample {
+    fn from(c: &crate::track::CameraMotion) -> Self {
+        Self {
+            roll_deg: c.roll_deg,
+            zoom: c.zoom,
+            dx_px: c.shift_px.0,
+            dy_px: c.shift_px.1,
         }
     }
 }
@@ -91,6 +119,9 @@ pub struct SampleBatch {
     pub published: Instant,
     /// One per target, in target order.
     pub samples: Vec<Sample>,
+    /// The camera's motion in this frame; `None` (null) without a reference region or when
+    /// its fit failed.
+    pub camera: Option<CameraSample>,
     /// Cheap digest of the frame (a sparse grid of pixels in the target and reference
     /// regions): identical frames give identical digests, for the `frozen_frame` alarm.
     #[serde(skip)]
@@ -119,6 +150,7 @@ impl SampleBatch {
             dequeued: now,
             published: now,
             samples,
+            camera: None,
             frame_digest: 0,
             reference_px: None,
         }
@@ -160,5 +192,7 @@ mod tests {
         assert_eq!(j["status"], "suspect");
         assert!(j["dx_mm"].is_null());
         assert!(j["quality"]["fb_error_px"].is_null());
+        assert!(j["quality"]["sigma_mm"].is_null());
+        assert!(j["quality"]["sigma_px"].is_number());
     }
 }

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use super::capture::RingFrame;
 use super::fanout::Fanout;
 use super::ring::{Popped, Ring};
-use super::sample::{Sample, SampleBatch, SampleQuality};
+use super::sample::{CameraSample, Sample, SampleBatch, SampleQuality};
 use super::settings::{DropPolicy, Settings};
 use super::stop::StopSignal;
 use crate::track::{Frame, FramePixels, Roi, Status, TrackParams, Tracker, TrackerSample};
@@ -26,7 +26,8 @@ pub(crate) const IDLE_BEAT: Duration = Duration::from_millis(200);
 pub(crate) struct TrackSetup {
     pub names: Vec<Arc<str>>,
     pub rois: Vec<Roi>,
-    pub reference: Option<Roi>,
+    /// Reference regions (`reference_roi` or `[[reference]]`), in order.
+    pub references: Vec<Roi>,
     pub params: TrackParams,
     /// `[scale]` as `analyze --calibration` applies it (scale, lens, plane).
     pub calibration: Option<crate::calib::Calibration>,
@@ -42,7 +43,7 @@ impl TrackSetup {
                 .map(|t| Arc::from(t.name.as_str()))
                 .collect(),
             rois: cfg.targets.iter().map(|t| t.roi()).collect(),
-            reference: cfg.reference(),
+            references: cfg.reference_rois(),
             params: cfg.track_params(),
             calibration: cfg.scale.calibration(),
             reselect_after_lost_frames: cfg.pipeline.reselect_after_lost_frames,
@@ -101,10 +102,10 @@ const DIGEST_GRID: usize = 8;
 /// FNV-1a over an 8x8 grid of pixels in each target and reference region: 64 reads per
 /// region (well under a microsecond for a few targets), enough to tell a frozen source
 /// (the same buffer again) from a live one, whose sensor noise changes the grey levels.
-pub fn frame_digest(frame: &crate::track::Frame, rois: &[Roi], reference: Option<Roi>) -> u64 {
+pub fn frame_digest(frame: &crate::track::Frame, rois: &[Roi], references: &[Roi]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     let (w, hgt) = (frame.width(), frame.height());
-    for r in rois.iter().chain(reference.iter()) {
+    for r in rois.iter().chain(references) {
         for j in 0..DIGEST_GRID {
             let y = r.y as usize + (r.h as usize * (2 * j + 1)) / (2 * DIGEST_GRID);
             for i in 0..DIGEST_GRID {
@@ -224,7 +225,7 @@ struct Run {
 struct SetupJob {
     frame: Arc<Frame>,
     rois: Vec<Roi>,
-    reference: Option<Roi>,
+    references: Vec<Roi>,
     params: TrackParams,
     reply: std::sync::mpsc::Sender<Result<Tracker, String>>,
 }
@@ -236,7 +237,8 @@ fn spawn_setup_helper() -> std::io::Result<Sender<SetupJob>> {
         .name("dispwatch-setup".into())
         .spawn(move || {
             for job in rx {
-                let built = Tracker::new(&job.frame, &job.rois, job.reference, &job.params);
+                let built =
+                    Tracker::with_references(&job.frame, &job.rois, &job.references, &job.params);
                 // The worker may have moved on (shutdown): nobody to tell, which is fine.
                 let _ = job.reply.send(built.map_err(|e| e.to_string()));
             }
@@ -444,7 +446,7 @@ impl Worker {
         let job = SetupJob {
             frame: item.frame.clone(),
             rois: setup.rois.clone(),
-            reference: setup.reference,
+            references: setup.references.clone(),
             params: setup.params.clone(),
             reply: tx,
         };
@@ -615,13 +617,19 @@ impl Worker {
             }
             // Converted at the region's centre, as `analyze` does (what lens distortion and a
             // plane need); a point the lens model cannot undistort carries px only.
+            let centre = self.setup.rois[s.target].centre();
             let (dx_mm, dy_mm) = match &self.setup.calibration {
-                Some(c) => match c.displacement_mm(self.setup.rois[s.target].centre(), (dx, dy)) {
+                Some(c) => match c.displacement_mm(centre, (dx, dy)) {
                     Ok((x, y)) => (Some(x), Some(y)),
                     Err(_) => (None, None),
                 },
                 None => (None, None),
             };
+            let sigma_mm = self
+                .setup
+                .calibration
+                .as_ref()
+                .and_then(|c| sigma_mm(c, centre, s.sigma_px));
             samples.push(Sample {
                 frame_index: item.frame_index,
                 source_time_s: item.source_time_s,
@@ -636,6 +644,7 @@ impl Worker {
                 quality: SampleQuality {
                     // With the camera's share at the target and its roll removed.
                     sigma_px: s.sigma_px as f32,
+                    sigma_mm,
                     rot_deg: s.rot_deg as f32,
                     ..s.raw.quality.into()
                 },
@@ -653,7 +662,8 @@ impl Worker {
             dequeued,
             published: Instant::now(),
             samples,
-            frame_digest: frame_digest(frame, &self.setup.rois, self.setup.reference),
+            camera: t.camera().map(CameraSample::from),
+            frame_digest: frame_digest(frame, &self.setup.rois, &self.setup.references),
             reference_px: t
                 .last_reference()
                 .filter(|m| m.status != Status::Lost)
@@ -673,6 +683,19 @@ impl Worker {
         }
         Tracked::Ok
     }
+}
+
+/// `sigma_px` (radial, px) in mm at `centre`: the RMS of the lengths the calibration gives
+/// a step of `sigma_px` along x and along y there (the scale itself for an isotropic one).
+/// `None` for a sigma that is not finite or a point the lens model cannot undistort.
+fn sigma_mm(c: &crate::calib::Calibration, centre: (f64, f64), sigma_px: f64) -> Option<f32> {
+    if !sigma_px.is_finite() {
+        return None;
+    }
+    let (ax, ay) = c.displacement_mm(centre, (sigma_px, 0.0)).ok()?;
+    let (bx, by) = c.displacement_mm(centre, (0.0, sigma_px)).ok()?;
+    let v = ((ax * ax + ay * ay + bx * bx + by * by) / 2.0).sqrt();
+    v.is_finite().then_some(v as f32)
 }
 
 #[cfg(test)]
@@ -695,13 +718,13 @@ mod digest_tests {
         let data: Vec<u8> = (0..w * h).map(|i| (i * 7 % 251) as u8).collect();
         let a = Frame::from_u8(w, h, data.clone()).unwrap();
         let rois = [roi(160, 240), roi(480, 240), roi(800, 240)];
-        let reference = Some(roi(1040, 560));
-        let d = frame_digest(&a, &rois, reference);
-        assert_eq!(d, frame_digest(&a.clone(), &rois, reference));
+        let reference = [roi(1040, 560)];
+        let d = frame_digest(&a, &rois, &reference);
+        assert_eq!(d, frame_digest(&a.clone(), &rois, &reference));
         // One grey level changed at a sampled pixel (the grid's first point of target 0).
         let mut changed = data;
         changed[(240 + 8) * w + 160 + 8] ^= 1;
         let b = Frame::from_u8(w, h, changed).unwrap();
-        assert_ne!(d, frame_digest(&b, &rois, reference));
+        assert_ne!(d, frame_digest(&b, &rois, &reference));
     }
 }
