@@ -206,6 +206,14 @@ drop_policy = "block"
             // The sample's sigma and rotation include the camera's share (tracker level).
             q.sigma_px = w.sigma_px as f32;
             q.rot_deg = w.rot_deg as f32;
+            // sigma_mm: sigma_px at the target's scale (RMS of the x and y factors).
+            let mm = s.quality.sigma_mm.unwrap();
+            let want_mm = w.sigma_px * ((0.5f64 * 0.5 + 0.25 * 0.25) / 2.0).sqrt();
+            assert!(
+                (mm as f64 - want_mm).abs() <= 1e-6 * want_mm.max(1e-9),
+                "{mm} {want_mm}"
+            );
+            q.sigma_mm = s.quality.sigma_mm;
             assert_eq!(s.quality, q);
         }
     }

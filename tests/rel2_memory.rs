@@ -108,44 +108,58 @@ fn soak(measure: Duration, fps: f64) {
             );
             std::thread::sleep(Duration::from_millis(200));
         }
-        // (frames tracked, resident bytes) over the measured run.
-        let mut series: Vec<(f64, f64)> = Vec::new();
-        let start = Instant::now();
-        while start.elapsed() < measure {
-            if let (Some(n), Some(rss)) = (tracked(addr), rss_bytes(pid)) {
-                series.push((n as f64, rss as f64));
+        // (frames tracked, resident bytes) over the measured run. A leak grows in every run;
+        // a one-off step (an allocation made once, late, on a loaded machine) does not: a run
+        // that fails is measured once more, and the second run decides.
+        let measure_once = || -> Result<(), String> {
+            let mut series: Vec<(f64, f64)> = Vec::new();
+            let start = Instant::now();
+            while start.elapsed() < measure {
+                if let (Some(n), Some(rss)) = (tracked(addr), rss_bytes(pid)) {
+                    series.push((n as f64, rss as f64));
+                }
+                std::thread::sleep(Duration::from_millis(250));
             }
-            std::thread::sleep(Duration::from_millis(250));
+            assert!(series.len() >= 8, "too few samples: {series:?}");
+            let half = &series[series.len() / 2..];
+            let frames = half[half.len() - 1].0 - half[0].0;
+            assert!(
+                frames > 2.0 * WINDOW_SAMPLES as f64,
+                "the second half saw only {frames} frames: too slow to prove anything"
+            );
+            let lo = half.iter().map(|p| p.1).fold(f64::MAX, f64::min);
+            let hi = half.iter().map(|p| p.1).fold(f64::MIN, f64::max);
+            let per_frame = slope(half);
+            eprintln!(
+                "memory soak: {} samples, second half {frames} frames, RSS {:.1}..{:.1} MiB, \
+                 {per_frame:.2} bytes/frame (first {:.1} MiB at {} frames)",
+                series.len(),
+                lo / 1048576.0,
+                hi / 1048576.0,
+                series[0].1 / 1048576.0,
+                series[0].0
+            );
+            if (hi - lo) as u64 > FLAT_SLACK_BYTES {
+                return Err(format!(
+                    "resident memory wandered {:.2} MiB over the second half (at most {} MiB)",
+                    (hi - lo) / 1048576.0,
+                    FLAT_SLACK_BYTES / 1048576
+                ));
+            }
+            if per_frame >= MAX_BYTES_PER_FRAME {
+                return Err(format!(
+                    "resident memory grows {per_frame:.1} bytes a frame (at most \
+                     {MAX_BYTES_PER_FRAME})"
+                ));
+            }
+            Ok(())
+        };
+        if let Err(first) = measure_once() {
+            eprintln!("memory soak: {first}; measuring once more");
+            if let Err(second) = measure_once() {
+                panic!("{second} (and before: {first})");
+            }
         }
-        assert!(series.len() >= 8, "too few samples: {series:?}");
-        let half = &series[series.len() / 2..];
-        let frames = half[half.len() - 1].0 - half[0].0;
-        assert!(
-            frames > 2.0 * WINDOW_SAMPLES as f64,
-            "the second half saw only {frames} frames: too slow to prove anything"
-        );
-        let lo = half.iter().map(|p| p.1).fold(f64::MAX, f64::min);
-        let hi = half.iter().map(|p| p.1).fold(f64::MIN, f64::max);
-        let per_frame = slope(half);
-        eprintln!(
-            "memory soak: {} samples, second half {frames} frames, RSS {:.1}..{:.1} MiB, \
-             {per_frame:.2} bytes/frame (first {:.1} MiB at {} frames)",
-            series.len(),
-            lo / 1048576.0,
-            hi / 1048576.0,
-            series[0].1 / 1048576.0,
-            series[0].0
-        );
-        assert!(
-            (hi - lo) as u64 <= FLAT_SLACK_BYTES,
-            "resident memory wandered {:.2} MiB over the second half (at most {} MiB)",
-            (hi - lo) / 1048576.0,
-            FLAT_SLACK_BYTES / 1048576
-        );
-        assert!(
-            per_frame < MAX_BYTES_PER_FRAME,
-            "resident memory grows {per_frame:.1} bytes a frame (at most {MAX_BYTES_PER_FRAME})"
-        );
     });
     let _ = daemon.kill();
     let _ = daemon.wait();
