@@ -402,16 +402,21 @@ fn refine_similarity(
         r.cons_ok = r.usable;
     }
     let mut m = fit(results)?;
+    // Median residual of the usable points under the model `m` (`buf` is scratch).
+    let median_residual =
+        |m: &(f64, f64, f64, f64, f64, f64, u32), results: &[PointResult], buf: &mut Vec<f64>| {
+            buf.clear();
+            buf.extend(
+                results
+                    .iter()
+                    .zip(points)
+                    .filter(|(r, _)| r.usable)
+                    .map(|(r, p)| residual(m, r, p)),
+            );
+            median(buf)
+        };
     for _ in 0..2 {
-        buf.clear();
-        buf.extend(
-            results
-                .iter()
-                .zip(points)
-                .filter(|(r, _)| r.usable)
-                .map(|(r, p)| residual(&m, r, p)),
-        );
-        let med = median(buf);
+        let med = median_residual(&m, results, buf);
         let thresh = (2.5 * med).clamp(0.05, inlier_px);
         // Points the consensus dropped but LK kept (the rotating target's outer points)
         // come back when the fit explains them.
@@ -433,15 +438,7 @@ fn refine_similarity(
     }
     let (cx, cy, tx, ty, a, b, n) = m;
     let (u, v) = (centre.0 - cx, centre.1 - cy);
-    buf.clear();
-    buf.extend(
-        results
-            .iter()
-            .zip(points)
-            .filter(|(r, _)| r.usable)
-            .map(|(r, p)| residual(&m, r, p)),
-    );
-    let spread = (1.4826 * median(buf)) as f32;
+    let spread = (1.4826 * median_residual(&m, results, buf)) as f32;
     // Kept only when the rotation or scale is significant (three standard errors) and moves
     // the points by a measurable amount (`MIN_ROTATION_EFFECT_PX` at their RMS radius): a
     // target that only
