@@ -252,6 +252,14 @@ async fn bad_input_gets_400_naming_the_field_and_nothing_is_written() {
             "targets",
         ),
         (json!({"targets": [{"name": "x"}]}), "request body"),
+        (
+            json!({"targets": [{"name": "span-1", "roi": [80, 120, 96, 96]}, {"name": "span-2", "roi": [320, 120, 96, 96]}], "references": [{"roi": [480, 200, 96, 96]}, {"roi": [600, 300, 64, 64]}]}),
+            "references[1].roi",
+        ),
+        (
+            json!({"targets": [{"name": "span-1", "roi": [80, 120, 96, 96]}, {"name": "span-2", "roi": [320, 120, 96, 96]}], "reference_roi": [8, 280, 64, 64], "references": [{"roi": [560, 280, 64, 64]}]}),
+            "references",
+        ),
     ];
     for (body, field) in cases {
         let (s, j) = call(PUT, &url, Some(ADMIN), None, Some(&body)).await;
@@ -348,6 +356,80 @@ async fn a_good_edit_is_written_with_comments_kept_reloaded_and_recorded() {
     assert_eq!(changes[0].who, "crew");
     assert_eq!(changes[0].action, "put_targets");
     assert!(changes[0].detail.contains("span-3"));
+    rig.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn several_reference_regions_are_saved_as_reference_tables_and_tracked() {
+    let rig = Rig::start(true, false).await;
+    // Two textured regions away from the targets: where span-3 goes in the test above, and
+    // the best the page's "suggest" finds elsewhere (the demo scene's background is mostly
+    // flat).
+    let (s, j) = call(
+        POST,
+        &rig.url("/api/v1/suggest"),
+        Some(ADMIN),
+        None,
+        Some(&json!({"size_px": [64, 64], "count": 1, "avoid": [[80, 120, 96, 96], [320, 120, 96, 96], [480, 200, 96, 96]]})),
+    )
+    .await;
+    assert_eq!(s, 200, "{j}");
+    let roi = |i: usize| -> Vec<u64> {
+        j["candidates"][i]["roi"]
+            .as_array()
+            .unwrap_or_else(|| panic!("a suggestion: {j}"))
+            .iter()
+            .map(|v| v.as_u64().unwrap())
+            .collect()
+    };
+    let (left, right) = (roi(0), vec![480, 200, 96, 96]);
+    let mut body = put_body(None);
+    body["references"] = json!([
+        {"name": "left pier", "roi": left},
+        {"roi": right},
+    ]);
+    let (s, j) = call(
+        PUT,
+        &rig.url("/api/v1/targets"),
+        Some(ADMIN),
+        None,
+        Some(&body),
+    )
+    .await;
+    assert_eq!(s, 200, "{j}");
+    assert_eq!(j["references"].as_array().map(Vec::len), Some(2), "{j}");
+    let now = rig.text();
+    assert_eq!(now.matches("[[reference]]").count(), 2, "{now}");
+    assert!(now.contains("# the midspan rule"), "{now}");
+    let cfg = Config::parse(&now, "written").unwrap();
+    assert_eq!(cfg.references[0].name.as_deref(), Some("left pier"));
+    assert_eq!(cfg.references[1].roi.map(u64::from).to_vec(), right);
+    // The pipeline runs with both, and the API lists them.
+    assert_eq!(rig.handle.settings().reference_rois().len(), 2);
+    let (s, list) = call(
+        reqwest::Method::GET,
+        &rig.url("/api/v1/targets"),
+        Some(READER),
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(s, 200);
+    assert_eq!(list["references"][0]["name"], "left pier", "{list}");
+    assert_eq!(list["references"][1]["roi"]["x"], right[0], "{list}");
+    // Back to none: every [[reference]] table goes.
+    body["references"] = json!([]);
+    let (s, j) = call(
+        PUT,
+        &rig.url("/api/v1/targets"),
+        Some(ADMIN),
+        None,
+        Some(&body),
+    )
+    .await;
+    assert_eq!(s, 200, "{j}");
+    assert!(!rig.text().contains("[[reference]]"), "{}", rig.text());
+    assert!(rig.handle.settings().reference_rois().is_empty());
     rig.stop().await;
 }
 

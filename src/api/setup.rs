@@ -43,14 +43,46 @@ pub struct TargetEdit {
     pub roi: [u32; 4],
 }
 
-/// The body of `PUT /api/v1/targets`: every target, in order, and the reference region
-/// (`null` or absent: none).
+/// One reference region as the browser sends it (a `[[reference]]` table).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceEdit {
+    /// Optional label.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// `[x, y, w, h]`, px.
+    pub roi: [u32; 4],
+}
+
+/// The body of `PUT /api/v1/targets`: every target, in order, and the reference region(s).
+/// Either `reference_roi` (one region; `null` or absent: none) or `references` (the whole
+/// list of reference regions, replacing `reference_roi` and every `[[reference]]` table; `[]`:
+/// none). Absent `references` leaves the file's `[[reference]]` tables as they are.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TargetsEdit {
     pub targets: Vec<TargetEdit>,
     #[serde(default)]
     pub reference_roi: Option<[u32; 4]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub references: Option<Vec<ReferenceEdit>>,
+}
+
+impl TargetsEdit {
+    /// Every reference region the edit names, in order, as (request field, region).
+    pub fn reference_regions(&self) -> Vec<(String, [u32; 4])> {
+        let mut out: Vec<(String, [u32; 4])> = self
+            .reference_roi
+            .map(|r| ("reference_roi".to_string(), r))
+            .into_iter()
+            .collect();
+        if let Some(list) = &self.references {
+            for (i, r) in list.iter().enumerate() {
+                out.push((format!("references[{i}].roi"), r.roi));
+            }
+        }
+        out
+    }
 }
 
 /// What writing an edit did.
@@ -119,9 +151,14 @@ fn check_texture(state: &ApiState, edit: &TargetsEdit) -> Result<(), ApiError> {
         .filter(|(_, t)| !running.targets.iter().any(|o| o.roi == t.roi))
         .map(|(i, t)| (format!("targets[{i}].roi"), t.roi))
         .collect();
-    if let Some(r) = edit.reference_roi {
-        if running.reference_roi != Some(r) {
-            regions.push(("reference_roi".into(), r));
+    let running_refs: Vec<[u32; 4]> = running
+        .reference_roi
+        .into_iter()
+        .chain(running.references.iter().map(|r| r.roi))
+        .collect();
+    for (field, r) in edit.reference_regions() {
+        if !running_refs.contains(&r) {
+            regions.push((field, r));
         }
     }
     for (field, roi) in regions {
@@ -156,6 +193,11 @@ pub(crate) async fn put_targets(
         return Err(ApiError::not_found("route"));
     };
     let edit: TargetsEdit = parse_body(&body)?;
+    if edit.reference_roi.is_some() && edit.references.as_ref().is_some_and(|l| !l.is_empty()) {
+        return Err(ApiError::bad_request(
+            "references: both reference_roi and references are given, expected one or the other (put every reference region in references)",
+        ));
+    }
     if let Err(e) = check_texture(&state, &edit) {
         tracing::info!(who = %who, error = %e, "target change refused");
         return Err(e);
@@ -224,6 +266,7 @@ pub(crate) async fn put_targets(
         "needs_restart": report.needs_restart,
         "targets": edit.targets,
         "reference_roi": edit.reference_roi,
+        "references": written.settings.references.iter().map(|r| json!({"name": r.name, "roi": r.roi})).collect::<Vec<_>>(),
     })))
 }
 

@@ -1,6 +1,6 @@
 //! `GET /api/v1/snapshot.png` and `.jpg`: the last tracked frame with every target's region
 //! (moved by its displacement) and centre marker drawn in its status colour (green ok, amber
-//! suspect, red lost, grey without a sample) and the reference region in blue.
+//! suspect, red lost, grey without a sample) and the reference region(s) in blue.
 
 use axum::extract::State;
 use axum::http::header;
@@ -75,13 +75,13 @@ pub(crate) fn render(state: &ApiState) -> Option<RgbImage> {
     let batch = h.latest().borrow().clone();
     let cfg = h.settings();
     let mut img = to_rgb(&frame.frame);
-    if let Some(r) = cfg.reference_roi {
+    for r in cfg.reference_rois() {
         rect(
             &mut img,
-            r[0].into(),
-            r[1].into(),
-            r[2].into(),
-            r[3].into(),
+            r.x.into(),
+            r.y.into(),
+            r.w.into(),
+            r.h.into(),
             2,
             BLUE,
         );

@@ -17,14 +17,21 @@ use std::sync::Mutex;
 use toml_edit::{value, Array, ArrayOfTables, DocumentMut, Item, Table, Value};
 
 use super::{Config, ConfigError};
-use crate::api::setup::{ConfigWriter, SetupError, TargetsEdit, Written};
+use crate::api::setup::{ConfigWriter, ReferenceEdit, SetupError, TargetsEdit, Written};
 
-/// The request field a config key is about (`target[2].roi` -> `targets[2].roi`).
+/// The request field a config key is about (`target[2].roi` -> `targets[2].roi`,
+/// `reference[1].roi` -> `references[1].roi`).
 fn field_of(key: &str) -> String {
-    match key.strip_prefix("target[") {
-        Some(rest) => format!("targets[{rest}"),
-        None if key == "target" => "targets".into(),
-        None => key.to_string(),
+    if let Some(rest) = key.strip_prefix("target[") {
+        format!("targets[{rest}")
+    } else if let Some(rest) = key.strip_prefix("reference[") {
+        format!("references[{rest}")
+    } else if key == "target" {
+        "targets".into()
+    } else if key == "reference" {
+        "references".into()
+    } else {
+        key.to_string()
     }
 }
 
@@ -59,19 +66,64 @@ fn set_keeping_decor(table: &mut Table, key: &str, mut new: Value) {
     }
 }
 
-/// The config text `text` with `edit`'s targets and reference region. Fails only when the
-/// file's `target` is not an array of tables (a hand-written inline array).
+fn set_reference_roi(doc: &mut DocumentMut, roi: Option<[u32; 4]>) {
+    match roi {
+        Some(r) => set_keeping_decor(doc.as_table_mut(), "reference_roi", roi_value(r)),
+        None => {
+            doc.as_table_mut().remove("reference_roi");
+        }
+    }
+}
+
+/// The reference regions := `list`. A file without `[[reference]]` tables keeps its style
+/// for one unnamed region (`reference_roi`); otherwise the list becomes `[[reference]]`
+/// tables, the i-th keeping the i-th old table (its comments and other keys), and
+/// `reference_roi` goes.
+fn set_references(doc: &mut DocumentMut, list: &[ReferenceEdit]) -> Result<(), SetupError> {
+    let old: Vec<Table> = match doc.get("reference") {
+        None => Vec::new(),
+        Some(Item::ArrayOfTables(a)) => a.iter().cloned().collect(),
+        Some(_) => return Err(invalid(
+            "references",
+            "the config file's `reference` is not written as [[reference]] tables: edit it by hand",
+        )),
+    };
+    if old.is_empty() && list.len() <= 1 && list.iter().all(|r| r.name.is_none()) {
+        set_reference_roi(doc, list.first().map(|r| r.roi));
+        return Ok(());
+    }
+    doc.as_table_mut().remove("reference_roi");
+    if list.is_empty() {
+        doc.as_table_mut().remove("reference");
+        return Ok(());
+    }
+    let mut next = ArrayOfTables::new();
+    for (i, r) in list.iter().enumerate() {
+        let mut table = old.get(i).cloned().unwrap_or_default();
+        match &r.name {
+            Some(n) => set_keeping_decor(&mut table, "name", n.as_str().into()),
+            None => {
+                table.remove("name");
+            }
+        }
+        set_keeping_decor(&mut table, "roi", roi_value(r.roi));
+        next.push(table);
+    }
+    doc.insert("reference", Item::ArrayOfTables(next));
+    Ok(())
+}
+
+/// The config text `text` with `edit`'s targets and reference region(s). Fails only when the
+/// file's `target` (or `reference`) is not an array of tables (a hand-written inline array).
 pub fn apply_targets(text: &str, edit: &TargetsEdit) -> Result<String, SetupError> {
     let mut doc: DocumentMut = text.parse().map_err(|e| SetupError::Write {
         detail: format!("the config file does not parse: {e}"),
     })?;
     // Top-level `reference_roi` must stay before the first table: toml_edit writes a root
     // key in the root table's body, which is printed first.
-    match edit.reference_roi {
-        Some(r) => set_keeping_decor(doc.as_table_mut(), "reference_roi", roi_value(r)),
-        None => {
-            doc.as_table_mut().remove("reference_roi");
-        }
+    match &edit.references {
+        None => set_reference_roi(&mut doc, edit.reference_roi),
+        Some(list) => set_references(&mut doc, list)?,
     }
     let old: Vec<Table> =
         match doc.get("target") {
@@ -290,7 +342,80 @@ listen = "127.0.0.1:0"
                 })
                 .collect(),
             reference_roi: reference,
+            references: None,
         }
+    }
+
+    fn refs(list: &[(Option<&str>, [u32; 4])]) -> Option<Vec<ReferenceEdit>> {
+        Some(
+            list.iter()
+                .map(|(n, r)| ReferenceEdit {
+                    name: n.map(str::to_string),
+                    roi: *r,
+                })
+                .collect(),
+        )
+    }
+
+    #[test]
+    fn several_references_become_reference_tables_and_one_stays_reference_roi() {
+        let mut e = edit(&[("a", [100, 100, 64, 64])], None);
+        // One unnamed region in a file that uses `reference_roi`: the file keeps its style.
+        e.references = refs(&[(None, [400, 40, 64, 64])]);
+        let out = apply_targets(TEXT, &e).unwrap();
+        assert!(out.contains("reference_roi = [400, 40, 64, 64]"), "{out}");
+        assert!(out.contains("# fixed to the pier"), "{out}");
+        assert!(!out.contains("[[reference]]"), "{out}");
+        // Two: `[[reference]]` tables, `reference_roi` gone, the result checks.
+        e.references = refs(&[(Some("pier"), [400, 40, 64, 64]), (None, [10, 400, 48, 48])]);
+        let two = apply_targets(TEXT, &e).unwrap();
+        assert!(!two.contains("reference_roi"), "{two}");
+        let cfg = Config::parse(&two, "t").unwrap();
+        assert_eq!(cfg.reference_roi, None);
+        assert_eq!(cfg.references.len(), 2);
+        assert_eq!(cfg.references[0].name.as_deref(), Some("pier"));
+        assert_eq!(cfg.references[1].roi, [10, 400, 48, 48]);
+        assert!(cfg.references[1].name.is_none());
+        // Editing that file again keeps a comment put in a reference table, drops a name.
+        let commented = two.replacen("[[reference]]", "# on the abutment\n[[reference]]", 1);
+        e.references = refs(&[(None, [402, 40, 64, 64]), (None, [10, 400, 48, 48])]);
+        let again = apply_targets(&commented, &e).unwrap();
+        assert!(again.contains("# on the abutment"), "{again}");
+        let cfg = Config::parse(&again, "t").unwrap();
+        assert_eq!(cfg.references[0].roi, [402, 40, 64, 64]);
+        assert!(cfg.references[0].name.is_none(), "{again}");
+        // An empty list removes every reference region.
+        e.references = refs(&[]);
+        let none = apply_targets(&again, &e).unwrap();
+        let cfg = Config::parse(&none, "t").unwrap();
+        assert!(
+            cfg.references.is_empty() && cfg.reference_roi.is_none(),
+            "{none}"
+        );
+        // Absent `references` leaves the tables alone.
+        e.references = None;
+        let kept = apply_targets(&again, &e).unwrap();
+        assert_eq!(Config::parse(&kept, "t").unwrap().references.len(), 2);
+    }
+
+    #[test]
+    fn a_reference_outside_the_frame_names_its_field() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("dispwatch.toml");
+        std::fs::write(&path, TEXT).unwrap();
+        let w = ConfigFile::on_disk(path.clone());
+        let mut e = edit(
+            &[("a", [100, 100, 64, 64]), ("b", [300, 100, 64, 64])],
+            None,
+        );
+        e.references = refs(&[(None, [400, 40, 64, 64]), (None, [600, 400, 64, 64])]);
+        match w.write_targets(&e) {
+            Err(SetupError::Invalid { field, message }) => {
+                assert_eq!(field, "references[1].roi", "{message}");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), TEXT);
     }
 
     #[test]
