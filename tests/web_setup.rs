@@ -356,6 +356,32 @@ async fn a_good_edit_is_written_with_comments_kept_reloaded_and_recorded() {
     assert_eq!(changes[0].who, "crew");
     assert_eq!(changes[0].action, "put_targets");
     assert!(changes[0].detail.contains("span-3"));
+    // The audit trail is served too (a read token may look).
+    let (s, j) = call(
+        reqwest::Method::GET,
+        &rig.url("/api/v1/changes?limit=5"),
+        Some(READER),
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(s, 200, "{j}");
+    assert_eq!(j["changes"][0]["who"], "crew", "{j}");
+    assert_eq!(j["changes"][0]["action"], "put_targets", "{j}");
+    assert_eq!(
+        j["changes"][0]["detail"]["targets"][2]["name"], "span-3",
+        "{j}"
+    );
+    let (s, j) = call(
+        reqwest::Method::GET,
+        &rig.url("/api/v1/changes?limit=0"),
+        Some(READER),
+        None,
+        None,
+    )
+    .await;
+    assert_eq!(s, 400, "{j}");
+    assert!(j["error"].as_str().unwrap().contains("limit '0'"), "{j}");
     rig.stop().await;
 }
 

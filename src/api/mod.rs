@@ -76,6 +76,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/api/v1/targets/{id}/spectrum"),
     ("GET", "/api/v1/modes"),
     ("GET", "/api/v1/targets/{id}/modes/history"),
+    ("GET", "/api/v1/changes"),
 ];
 
 /// The routes that exist only when setup is on (an admin token, or the demo on loopback:
@@ -399,6 +400,7 @@ pub fn app(state: ApiState) -> Router {
     router
         .route("/", get(dashboard::page))
         .route("/api/v1/setup", get(setup::setup_state))
+        .route("/api/v1/changes", get(setup::changes))
         .route("/api/v1/health", get(health::health))
         .route("/api/v1/targets", get(targets::list))
         .route("/api/v1/targets/{id}/latest", get(targets::latest))

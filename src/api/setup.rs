@@ -270,6 +270,73 @@ pub(crate) async fn put_targets(
     })))
 }
 
+/// Most changes `GET /api/v1/changes` returns at once.
+pub const MAX_CHANGES: usize = 1000;
+
+/// `limit` of `GET /api/v1/changes` (1..=[`MAX_CHANGES`], default 100).
+pub fn changes_limit(query: Option<&str>) -> Result<usize, String> {
+    let mut limit = None;
+    for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
+        let (k, v) = pair.split_once('=').unwrap_or((pair, ""));
+        match k {
+            "token" => continue,
+            "limit" if limit.is_some() => return Err("limit is given twice".into()),
+            "limit" => {
+                let n = v
+                    .trim()
+                    .parse::<usize>()
+                    .ok()
+                    .filter(|n| (1..=MAX_CHANGES).contains(n));
+                limit = Some(n.ok_or_else(|| {
+                    format!(
+                        "limit '{}' is not valid, expected a whole number from 1 to {MAX_CHANGES}",
+                        v.chars().take(40).collect::<String>()
+                    )
+                })?);
+            }
+            other => {
+                return Err(format!(
+                    "unknown parameter '{}', expected limit",
+                    other.chars().take(40).collect::<String>()
+                ))
+            }
+        }
+    }
+    Ok(limit.unwrap_or(100))
+}
+
+/// `GET /api/v1/changes`: the audit trail of setup changes (who, when, what), newest first.
+pub(crate) async fn changes(
+    State(state): State<ApiState>,
+    uri: axum::http::Uri,
+) -> Result<Json<Value>, ApiError> {
+    let limit = changes_limit(uri.query()).map_err(ApiError::bad_request)?;
+    let Some(store) = state.store().cloned() else {
+        return Err(ApiError::NotFound {
+            message: "the change record needs the history store: set [storage] enabled = true"
+                .into(),
+        });
+    };
+    let rows = tokio::task::spawn_blocking(move || store.changes(limit))
+        .await
+        .map_err(|e| ApiError::Internal {
+            detail: format!("change record task: {e}"),
+        })?
+        .map_err(|e| ApiError::Internal {
+            detail: format!("reading the change record: {e}"),
+        })?;
+    let rows: Vec<Value> = rows
+        .into_iter()
+        .map(|c| {
+            // The detail is the request as recorded (JSON); kept as text if it is not.
+            let detail =
+                serde_json::from_str::<Value>(&c.detail).unwrap_or(Value::String(c.detail));
+            json!({"at_ms": c.at_ms, "who": c.who, "action": c.action, "detail": detail})
+        })
+        .collect();
+    Ok(Json(json!({ "changes": rows })))
+}
+
 /// `GET /api/v1/setup`: whether the setup endpoints are on, and why not.
 pub(crate) async fn setup_state(State(state): State<ApiState>, ext: Extensions) -> Json<Value> {
     let role = ext.get::<Caller>().map(|c| c.role.name());
@@ -282,4 +349,26 @@ pub(crate) async fn setup_state(State(state): State<ApiState>, ext: Extensions) 
         },
         "body_limit_bytes": super::BODY_LIMIT_BYTES,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_changes_limit_is_read_and_refused_with_its_range() {
+        assert_eq!(changes_limit(None), Ok(100));
+        assert_eq!(changes_limit(Some("limit=5&token=x")), Ok(5));
+        for bad in [
+            "limit=0",
+            "limit=1001",
+            "limit=-3",
+            "limit=x",
+            "limit=2&limit=3",
+            "max=3",
+        ] {
+            let e = changes_limit(Some(bad)).unwrap_err();
+            assert!(e.contains("limit"), "{bad}: {e}");
+        }
+    }
 }
