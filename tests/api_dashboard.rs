@@ -29,17 +29,8 @@ const BROWSER_LIMIT: Duration = Duration::from_secs(25);
 fn chromium(url: &str, extra: &[&str]) -> String {
     let profile = tempfile::tempdir().unwrap();
     let mut child = Command::new(CHROMIUM)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--no-first-run",
-            "--window-size=1280,900",
-            "--virtual-time-budget=4000",
-        ])
+        .args(child::CHROMIUM_FLAGS)
+        .args(["--window-size=1280,900", "--virtual-time-budget=4000"])
         .arg(format!("--user-data-dir={}", profile.path().display()))
         .args(extra)
         .arg(url)

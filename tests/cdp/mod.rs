@@ -4,7 +4,8 @@
 //! `Page.navigate`, `Runtime.evaluate`, `Input.dispatchMouseEvent`,
 //! `Emulation.setDeviceMetricsOverride` and `Page.captureScreenshot`.
 //!
-//! The browser is killed when the [`Browser`] is dropped (also when a test panics).
+//! The browser is killed when the [`Browser`] is dropped (also when a test panics). A test
+//! file using it also has `mod child;` (the shared Chromium flags).
 #![allow(dead_code, clippy::unwrap_used)]
 
 use std::path::Path;
@@ -66,18 +67,8 @@ impl Browser {
     pub async fn launch(width: u32, height: u32) -> Self {
         let profile = tempfile::tempdir().unwrap();
         let child = Command::new(CHROMIUM)
-            .args([
-                "--headless",
-                "--no-sandbox",
-                "--disable-gpu",
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-                "--disable-extensions",
-                "--no-first-run",
-                "--remote-debugging-port=0",
-                "--remote-allow-origins=*",
-            ])
+            .args(crate::child::CHROMIUM_FLAGS)
+            .args(["--remote-debugging-port=0", "--remote-allow-origins=*"])
             .arg(format!("--window-size={width},{height}"))
             .arg(format!("--user-data-dir={}", profile.path().display()))
             .arg("about:blank")

@@ -8,6 +8,20 @@ use std::time::Duration;
 
 pub const BIN: &str = env!("CARGO_BIN_EXE_dispwatch");
 
+/// Flags every headless Chromium of the tests starts with: no sandbox (root in CI), no GPU,
+/// and none of the background connections this machine's closed network refuses, many at a
+/// time, at every start.
+pub const CHROMIUM_FLAGS: &[&str] = &[
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-extensions",
+    "--no-first-run",
+];
+
 /// A port nobody listens on right now (the daemon binds it a moment later).
 pub fn free_port() -> SocketAddr {
     std::net::TcpListener::bind("127.0.0.1:0")
