@@ -7,6 +7,7 @@ mod fast;
 mod field;
 mod light;
 mod motion;
+mod noise;
 mod occlusion;
 
 use super::sequence::Sequence;
@@ -43,6 +44,9 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("low-light", field::low_light),
     ("modal-free-decay", super::modal::free_decay_scaled),
     ("modal-random", super::modal::random_scaled),
+    ("h264-crf28", noise::h264_crf28),
+    ("dark-10", noise::dark_10),
+    ("noise-3", noise::noise_3),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth

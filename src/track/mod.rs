@@ -21,6 +21,7 @@ pub mod image;
 pub mod interp;
 pub mod lk;
 pub mod motion;
+pub mod noise;
 pub mod params;
 pub mod pyramid;
 pub mod rng;

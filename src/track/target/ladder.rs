@@ -143,17 +143,48 @@ impl TargetTracker {
                 ambiguous = !matches!(self.alias_verdict(frame, &best), AliasVerdict::Clear);
             }
         }
-        // The points scatter around their mean by `spread`; the mean of `n` of them is then
-        // uncertain by about `spread / sqrt(n)`. Three of those beyond `OK_ERROR_PX` is no
-        // longer a value to trust without a second look (noise at dusk, a shadow's edge or
-        // motion blur inside some windows).
-        // The scatter says little with few points, so the model's own figure counts too: a
-        // window of `m` pixels with residual `r` and smallest gradient eigenvalue `l` per pixel
-        // is uncertain by `r / sqrt(m l)` along its weakest direction (the LK covariance).
-        // Model errors (clipping, blur, compression) raise the residual, and with it this.
-        let n_in = best.inliers.max(1) as f64;
-        let model_se = best.rms as f64 / (self.win_px * self.min_eig.max(1e-6) as f64).sqrt();
-        let std_error = (best.spread as f64).max(model_se) / n_in.sqrt();
+        // The standard error of the mean, the largest of three figures (docs/tracker.md,
+        // "Noise"):
+        // - the scatter of the points: they scatter around their mean by `spread`, but their
+        //   windows overlap, so their errors are correlated (mean correlation `rho`): the mean
+        //   is uncertain by `sigma_point sqrt(rho)`, and the scatter shows only
+        //   `sigma_point sqrt(1 - rho)` of it (`1 / sqrt(n - 1)` for independent windows);
+        // - the model's own figure, which counts with few points: a window of `m` pixels with
+        //   residual `r` and smallest gradient eigenvalue `l` per pixel is uncertain by
+        //   `r / sqrt(m l)` along its weakest direction (the LK covariance); model errors
+        //   (clipping, blur, compression) raise the residual, and with it this;
+        // - the noise model: the measured white noise of frame 0 and of this frame through the
+        //   smoothing and the windows' gradients, overlaps included ([`NoiseModel`]).
+        if self.noise.is_none() {
+            self.noise = Some(self.noise_model());
+        }
+        let inliers = self.best_results.iter().map(|r| r.usable);
+        let rho = crate::track::noise::mean_correlation(
+            self.points
+                .iter()
+                .zip(inliers.clone())
+                .filter(|(_, u)| *u)
+                .filter_map(|(p, _)| {
+                    p.levels[0].as_ref().map(|t| crate::track::noise::Window {
+                        x: p.x,
+                        y: p.y,
+                        half: t.half as f64,
+                    })
+                }),
+            0.0,
+        );
+        let spread_se = best.spread as f64 * (rho / (1.0 - rho).max(0.1)).sqrt();
+        let model_se =
+            best.rms as f64 / (self.win_px * self.min_eig.max(1e-6) as f64).sqrt() * rho.sqrt();
+        let var = self.reference.noise_px.powi(2) + self.cur.noise_px.powi(2);
+        let noise_se = self
+            .noise
+            .as_ref()
+            .map_or(f64::NAN, |m| m.sigma_of_mean(inliers, var));
+        let mut std_error = spread_se.max(model_se);
+        if noise_se.is_finite() {
+            std_error = std_error.max(noise_se);
+        }
         quality.sigma_px = std_error as f32;
         // `None` (the region of the last attempt does not cover the result) is no verdict.
         let crosscheck_px = if self.params.crosscheck_px > 0.0 {
@@ -182,6 +213,33 @@ impl TargetTracker {
             status,
             quality,
         })
+    }
+
+    /// The white-noise model of this target's level-0 windows (empty for multi-channel
+    /// methods, whose noise is not that of one smoothed image).
+    fn noise_model(&self) -> crate::track::noise::NoiseModel {
+        use crate::track::noise::{NoiseModel, WindowGradients};
+        let wins: Vec<WindowGradients<'_>> = self
+            .points
+            .iter()
+            .filter_map(|p| p.levels[0].as_ref())
+            .filter(|t| t.nch == 1)
+            .map(|t| WindowGradients {
+                cx: t.cx as i64,
+                cy: t.cy as i64,
+                half: t.half,
+                gx: &t.gx,
+                gy: &t.gy,
+                hinv: t.hinv,
+            })
+            .collect();
+        if wins.len() != self.points.len() {
+            return NoiseModel::default();
+        }
+        NoiseModel::new(
+            &wins,
+            &crate::track::filter::gaussian_kernel(self.params.smooth_sigma_px),
+        )
     }
 
     /// Share of the region inside the frame at the attempt's result (NaN when not finite).

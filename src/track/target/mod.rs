@@ -77,6 +77,8 @@ pub struct TargetTracker {
     alias_reach: i64,
     /// Pixels in a typical (median) full-resolution window.
     win_px: f64,
+    /// What white noise does to the mean of the windows (built at the first frame).
+    noise: Option<crate::track::noise::NoiseModel>,
     // Motion state.
     frame_no: u64,
     motion: MotionModel,

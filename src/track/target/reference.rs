@@ -313,6 +313,7 @@ impl TargetTracker {
             aliases,
             alias_reach,
             win_px,
+            noise: None,
             frame_no: 0,
             motion: MotionModel::default(),
             cur: Region::default(),

@@ -6,6 +6,7 @@ use crate::track::filter::{
 };
 use crate::track::image::ImageF32;
 use crate::track::interp::bspline_prefilter;
+use crate::track::noise::noise_sigma_in;
 use crate::track::pyramid::Pyramid;
 use crate::track::{Frame, Gradient, Interp, TrackParams};
 /// A region of a frame prepared for tracking: smoothed pyramid, channels, coefficients.
@@ -22,6 +23,10 @@ pub(super) struct Region {
     pub(super) coeffs: Vec<Vec<ImageF32>>,
     pub(super) tmp: ImageF32,
     pub(super) line: Vec<f32>,
+    /// Standard deviation of the white noise of `raw` (grey levels; see
+    /// [`noise_sigma_in`]), estimated when the region is prepared with coefficients.
+    pub(super) noise_px: f64,
+    noise_buf: Vec<f32>,
 }
 
 impl Region {
@@ -41,6 +46,19 @@ impl Region {
         self.ox = ox;
         self.oy = oy;
         frame.read_region(ox, oy, w, h, &mut self.raw);
+        if with_coeffs {
+            // About 4000 samples: a noise figure within a few per cent at a few microseconds.
+            let step = ((w * h) as f64 / 4000.0).sqrt().floor().max(1.0) as usize;
+            // Over the part inside the frame only: the padding has no noise.
+            let (fw, fh) = (frame.width() as i64, frame.height() as i64);
+            let rect = (
+                (-ox).clamp(0, w as i64) as usize,
+                (-oy).clamp(0, h as i64) as usize,
+                (fw - ox).clamp(0, w as i64) as usize,
+                (fh - oy).clamp(0, h as i64) as usize,
+            );
+            self.noise_px = noise_sigma_in(&self.raw, rect, step, &mut self.noise_buf);
+        }
         gaussian_blur(
             &self.raw,
             p.smooth_sigma_px,
