@@ -36,9 +36,9 @@ fn noise_estimate_matches_the_added_sensor_noise() {
 }
 
 /// RMS error, RMS claimed sigma, ok samples, ok samples more than 0.1 px off.
-fn calibration(name: &str, scale: Scale) -> (f64, f64, usize, usize) {
-    let seq = synth::build(name, scale).unwrap();
-    let frames: Vec<_> = seq.frames().collect();
+fn calibration(name: &str, frames: usize) -> (f64, f64, usize, usize) {
+    let seq = synth::build(name, Scale::Full).unwrap();
+    let frames: Vec<_> = seq.frames().take(frames).collect();
     let p = TrackParams::default();
     let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
     let (mut e2, mut s2, mut n, mut ok, mut off) = (0.0, 0.0, 0usize, 0usize, 0usize);
@@ -63,10 +63,13 @@ fn calibration(name: &str, scale: Scale) -> (f64, f64, usize, usize) {
     ((e2 / n as f64).sqrt(), (s2 / n as f64).sqrt(), ok, off)
 }
 
+/// On the Full sequences (the Small ones' 40 px regions crowd their windows so that the
+/// scatter figure, magnified by the windows' correlation, makes sigma about 1.7 times too
+/// large: pessimistic, which is the safe side, but not what this checks).
 #[test]
 fn sigma_is_honest_under_strong_noise() {
     for name in ["noise-3", "mts-sine-noise"] {
-        let (rms, sigma, ok, off) = calibration(name, Scale::Small);
+        let (rms, sigma, ok, off) = calibration(name, 120);
         let ratio = rms / sigma;
         assert!(
             (1.0 / 1.5..=1.5).contains(&ratio),

@@ -113,6 +113,9 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("low-light", 0x987beea17ef9862a, 0x9f25991c5c836d16),
     ("modal-free-decay", 0x2c30922bf06cb9e1, 0x0f839f826837091d),
     ("modal-random", 0x26a2a1034d920aff, 0xd6d2e0b34310c48a),
+    ("h264-crf28", 0xab0fd842e8461f63, 0x5ee0fbba3116b20e),
+    ("dark-10", 0xe230f3d5a4bb8c53, 0xb0d2d74cb7d74367),
+    ("noise-3", 0xcd947e3002fbb3a7, 0x396c5f9f9fa8fb3f),
 ];
 
 #[test]

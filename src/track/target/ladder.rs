@@ -159,6 +159,7 @@ impl TargetTracker {
             self.noise = Some(self.noise_model());
         }
         let inliers = self.best_results.iter().map(|r| r.usable);
+        let n_in = best.inliers.max(1) as f64;
         let rho = crate::track::noise::mean_correlation(
             self.points
                 .iter()
@@ -173,7 +174,16 @@ impl TargetTracker {
                 }),
             0.0,
         );
-        let spread_se = best.spread as f64 * (rho / (1.0 - rho).max(0.1)).sqrt();
+        // (A kept similarity's residuals are mostly the windows' own unmodelled turn, a
+        // smooth field antisymmetric about the centre that the fit averages out, not local
+        // errors that overlapping windows share: there the plain `1 / sqrt(n)` holds; with
+        // `rho` the ok share of `target-rotate` fell from 93 % to 51 % at a calibration of
+        // 0.4.)
+        let spread_se = if best.rot_rad != 0.0 {
+            best.spread as f64 / n_in.sqrt()
+        } else {
+            best.spread as f64 * (rho / (1.0 - rho).max(0.1)).sqrt()
+        };
         let model_se =
             best.rms as f64 / (self.win_px * self.min_eig.max(1e-6) as f64).sqrt() * rho.sqrt();
         let var = self.reference.noise_px.powi(2) + self.cur.noise_px.powi(2);
