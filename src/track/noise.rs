@@ -107,6 +107,9 @@ pub struct WindowGradients<'a> {
     pub hinv: [f64; 3],
 }
 
+/// A window's `K * g`: origin (x, y), side, and the x and y gradient fields, row-major.
+type Field = (i64, i64, usize, Vec<f64>, Vec<f64>);
+
 /// What white noise in the two frames does to the mean displacement of a target's windows,
 /// exactly under the linearised LK model.
 ///
@@ -130,7 +133,7 @@ impl NoiseModel {
     pub fn new(wins: &[WindowGradients<'_>], kernel: &[f32]) -> Self {
         let r = kernel.len() / 2;
         // Each window's K * g on its window grown by the kernel's reach.
-        let fields: Vec<(i64, i64, usize, Vec<f64>, Vec<f64>)> = wins
+        let fields: Vec<Field> = wins
             .iter()
             .map(|w| {
                 let side = 2 * w.half + 1;
@@ -309,7 +312,7 @@ mod tests {
         let far: Vec<Window> = (0..4).map(|i| w(100.0 * i as f64, 0.0)).collect();
         assert!((mean_correlation(far.iter().copied(), 0.0) - 0.25).abs() < 1e-12);
         // The same window four times: no averaging at all.
-        let same = vec![w(5.0, 5.0); 4];
+        let same = [w(5.0, 5.0); 4];
         assert!((mean_correlation(same.iter().copied(), 0.0) - 1.0).abs() < 1e-12);
         // Two 21 px windows 7 px apart share two thirds of their pixels.
         let pair = [w(0.0, 0.0), w(7.0, 0.0)];

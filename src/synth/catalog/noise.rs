@@ -4,10 +4,11 @@
 
 use std::f64::consts::TAU;
 
-use crate::synth::recipe::{photo_layout, speckle, Scene};
+use crate::synth::recipe::{photo_layout, speckle, Path, Scene};
 use crate::synth::sequence::Sequence;
 use crate::synth::texture::SpeckleStyle;
 use crate::synth::{Scale, SynthError};
+use crate::track::Roi;
 
 /// Coarse speckle (blobs of 3 to 7 px radius) within grey levels 60..200.
 const COARSE: SpeckleStyle = SpeckleStyle {
@@ -24,7 +25,7 @@ fn speckle_scene(
     scale: Scale,
     seed: u64,
     f: impl Fn(f64) -> (f64, f64),
-) -> Result<(Scene, Vec<crate::track::Roi>, Vec<(f64, f64)>), SynthError> {
+) -> Result<(Scene, Vec<Roi>, Path), SynthError> {
     let (w, h, len, _, rois) = photo_layout(scale, 40, 240);
     let mut s = Scene::new(name, w, h, 30.0, len);
     let path = s.path(f);
