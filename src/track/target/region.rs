@@ -47,8 +47,9 @@ impl Region {
         self.oy = oy;
         frame.read_region(ox, oy, w, h, &mut self.raw);
         if with_coeffs {
-            // About 4000 samples: a noise figure within a few per cent at a few microseconds.
-            let step = ((w * h) as f64 / 4000.0).sqrt().floor().max(1.0) as usize;
+            // About 1000 samples: a noise figure within about 4 % (the median of 1000) for a
+            // few microseconds (4000 cost 10 % of the 4-target speed bench).
+            let step = ((w * h) as f64 / 1000.0).sqrt().floor().max(1.0) as usize;
             // Over the part inside the frame only: the padding has no noise.
             let (fw, fh) = (frame.width() as i64, frame.height() as i64);
             let rect = (
