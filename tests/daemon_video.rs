@@ -72,7 +72,7 @@ fn a_killed_decoder_and_a_broken_file_are_errors_naming_ffmpeg() {
     let broken = dir.path().join("broken.mp4");
     std::fs::write(&broken, b"this is not a video").unwrap();
     let e = VideoFrames::open(&broken).err().unwrap().to_string();
-    assert!(e.contains("ffprobe") && e.contains("broken.mp4"), "{e}");
+    assert!(e.contains("ffmpeg") && e.contains("broken.mp4"), "{e}");
 }
 
 #[test]

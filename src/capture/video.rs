@@ -1,11 +1,21 @@
-//! Video files through ffmpeg: `ffprobe` for the size and frame rate, then
-//! `ffmpeg -i FILE -f rawvideo -pix_fmt gray -` read in fixed-size frames.
+//! Video files through ffmpeg: one `ffmpeg -i FILE ... -f yuv4mpegpipe -` process whose
+//! stream header carries the size and frame rate (no `ffprobe` first), read frame by frame
+//! into the caller's buffers.
+//!
+//! The frames come in the decoder's own planar YUV (or grey) format, so ffmpeg converts
+//! nothing for the usual sources; only the luma (Y) plane is kept, the chroma planes are read
+//! into a scratch buffer and dropped. Grey levels are those `-pix_fmt gray` gave before:
+//! limited-range ("TV", 16-235) luma, which is what a YUV stream is unless it says otherwise,
+//! is mapped to 0-255 with the same rounding as ffmpeg's swscale (`round((y - 16) * 255 /
+//! 219)`, clamped; checked equal on all 256 levels), full-range luma and grey streams are
+//! kept as they are. Sources in another pixel format (RGB, packed YUV, more than 8 bits) are
+//! converted by ffmpeg to the nearest planar format first.
 //!
 //! A separate process keeps a codec crash out of the daemon and needs no libav headers at
 //! build time. Errors are the file reader's [`CaptureError`] and name ffmpeg when it is
 //! missing or fails.
 
-use std::io::Read;
+use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -137,30 +147,214 @@ impl VideoKiller {
     }
 }
 
+/// The pixel formats ffmpeg is asked for: what it can hand over without converting (the usual
+/// decoder outputs) and the YUV4MPEG muxer accepts. Anything else is converted to one of them.
+const PIX_FMTS: &str = "format=pix_fmts=gray|yuv420p|yuvj420p|yuv422p|yuvj422p|yuv444p|yuvj444p";
+
+/// ffmpeg's arguments after `-i FILE`: the first video stream, nothing else, in one of
+/// [`PIX_FMTS`], as a YUV4MPEG stream on stdout. (Public for `bench e2e`, which times this
+/// pipe alone.)
+pub const OUTPUT_ARGS: &[&str] = &[
+    "-map",
+    "0:v:0",
+    "-an",
+    "-sn",
+    "-dn",
+    "-vf",
+    PIX_FMTS,
+    "-f",
+    "yuv4mpegpipe",
+    "-",
+];
+
+/// Longest stream or frame header line accepted from ffmpeg, bytes.
+const MAX_HEADER: usize = 1024;
+
+/// Luma range of a YUV4MPEG stream.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Range {
+    /// 0-255: kept as is.
+    Full,
+    /// 16-235: mapped to 0-255.
+    Limited,
+}
+
+/// What the YUV4MPEG stream header says.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Y4mHeader {
+    info: VideoInfo,
+    /// Bytes of chroma after each frame's luma plane.
+    chroma_bytes: usize,
+    range: Range,
+}
+
+/// Parses a YUV4MPEG2 stream header line (without its newline).
+fn parse_y4m_header(line: &str) -> Result<Y4mHeader, String> {
+    let mut tokens = line.split(' ');
+    if tokens.next() != Some("YUV4MPEG2") {
+        return Err(format!(
+            "expected a YUV4MPEG2 stream header, got {:?}",
+            line.chars().take(40).collect::<String>()
+        ));
+    }
+    let (mut w, mut h, mut fps) = (None, None, None);
+    // The format's default colour space.
+    let mut colour = "420jpeg";
+    let mut range = None;
+    for t in tokens.filter(|t| !t.is_empty()) {
+        // The tag is one character (not necessarily ASCII in a corrupt header).
+        let Some(tag) = t.chars().next() else {
+            continue;
+        };
+        let v = &t[tag.len_utf8()..];
+        match tag {
+            'W' => w = v.parse::<usize>().ok().filter(|&w| w > 0),
+            'H' => h = v.parse::<usize>().ok().filter(|&h| h > 0),
+            'F' => {
+                fps = v.split_once(':').and_then(|(n, d)| {
+                    let (n, d): (f64, f64) = (n.parse().ok()?, d.parse().ok()?);
+                    (n > 0.0 && d > 0.0).then(|| n / d)
+                })
+            }
+            'C' => colour = v,
+            'X' => match v {
+                "COLORRANGE=FULL" => range = Some(Range::Full),
+                "COLORRANGE=LIMITED" => range = Some(Range::Limited),
+                _ => {}
+            },
+            _ => {}
+        }
+    }
+    let (Some(width), Some(height)) = (w, h) else {
+        return Err(format!("no frame size in the stream header {line:?}"));
+    };
+    // Frames this large would not fit in memory; refuse before allocating.
+    if width.checked_mul(height).is_none_or(|n| n > 1 << 30) {
+        return Err(format!("frame size {width}x{height} is too large"));
+    }
+    let (cw, ch) = (width.div_ceil(2), height.div_ceil(2));
+    let (chroma_bytes, default_range) = if colour == "mono" {
+        // A grey stream was passed through as is before (no conversion to grey), whatever
+        // range it states: so it still is.
+        range = None;
+        (0, Range::Full)
+    } else if colour.starts_with("420") {
+        (2 * cw * ch, Range::Limited)
+    } else if colour == "422" {
+        (2 * cw * height, Range::Limited)
+    } else if colour == "444" {
+        (2 * width * height, Range::Limited)
+    } else {
+        return Err(format!(
+            "unexpected colour space C{colour} (expected mono, 420, 422 or 444)"
+        ));
+    };
+    Ok(Y4mHeader {
+        info: VideoInfo { width, height, fps },
+        chroma_bytes,
+        range: range.unwrap_or(default_range),
+    })
+}
+
+/// Limited-range luma to 0-255, as swscale maps it for `-pix_fmt gray`.
+fn limited_to_full() -> [u8; 256] {
+    let mut lut = [0u8; 256];
+    for (y, v) in lut.iter_mut().enumerate() {
+        *v = ((y as f64 - 16.0) * 255.0 / 219.0)
+            .round()
+            .clamp(0.0, 255.0) as u8;
+    }
+    lut
+}
+
+/// Reads one line (up to `\n`, not kept) of at most `max` bytes into `out`. `Ok(false)` at
+/// the end of the stream before any byte.
+fn read_line_bounded(r: &mut impl BufRead, out: &mut Vec<u8>, max: usize) -> std::io::Result<bool> {
+    out.clear();
+    loop {
+        let buf = match r.fill_buf() {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(e),
+        };
+        if buf.is_empty() {
+            if out.is_empty() {
+                return Ok(false);
+            }
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::UnexpectedEof,
+                format!(
+                    "the stream ended inside a header line ({} bytes)",
+                    out.len()
+                ),
+            ));
+        }
+        let (take, done) = match buf.iter().position(|&b| b == b'\n') {
+            Some(i) => (i + 1, true),
+            None => (buf.len(), false),
+        };
+        out.extend_from_slice(&buf[..take]);
+        r.consume(take);
+        if done {
+            out.pop();
+            return Ok(true);
+        }
+        if out.len() > max {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("a header line longer than {max} bytes"),
+            ));
+        }
+    }
+}
+
+/// Reads until `buf` is full or the stream ends; the number of bytes read.
+fn read_full(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match r.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(got)
+}
+
 /// The frames of a video file, decoded by an ffmpeg child process, as 8-bit grey.
 pub struct VideoFrames {
     path: PathBuf,
-    info: VideoInfo,
+    header: Y4mHeader,
     child: Arc<Mutex<Child>>,
-    stdout: ChildStdout,
+    stdout: BufReader<ChildStdout>,
     stderr: Arc<Mutex<String>>,
     stderr_thread: Option<std::thread::JoinHandle<()>>,
+    /// The frame header line and the dropped chroma planes, reused.
+    line: Vec<u8>,
+    chroma: Vec<u8>,
+    lut: Option<[u8; 256]>,
     done: bool,
 }
 
 impl VideoFrames {
-    /// Probes and starts decoding `path` with the `ffmpeg` and `ffprobe` on PATH.
+    /// Starts decoding `path` with the `ffmpeg` on PATH; returns once ffmpeg has sent the
+    /// stream header (size and rate), i.e. once it has decoded the first frame.
     pub fn open(path: &Path) -> Result<Self, CaptureError> {
-        Self::open_with(path, "ffmpeg", "ffprobe")
+        Self::open_with(path, "ffmpeg")
     }
 
-    /// As [`VideoFrames::open`] with explicit program names (tests, unusual installs).
-    pub fn open_with(path: &Path, ffmpeg: &str, ffprobe: &str) -> Result<Self, CaptureError> {
-        let info = probe_with(path, ffprobe)?;
+    /// As [`VideoFrames::open`] with an explicit program name (tests, unusual installs).
+    pub fn open_with(path: &Path, ffmpeg: &str) -> Result<Self, CaptureError> {
+        if !path.exists() {
+            return Err(CaptureError::Missing {
+                path: path.to_path_buf(),
+            });
+        }
         let mut child = Command::new(ffmpeg)
             .args(["-v", "error", "-nostdin", "-i"])
             .arg(path)
-            .args(["-map", "0:v:0", "-f", "rawvideo", "-pix_fmt", "gray", "-"])
+            .args(OUTPUT_ARGS)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -192,25 +386,52 @@ impl VideoFrames {
                 }
             })
         });
-        Ok(Self {
+        let mut v = Self {
             path: path.to_path_buf(),
-            info,
+            header: Y4mHeader {
+                info: VideoInfo {
+                    width: 0,
+                    height: 0,
+                    fps: None,
+                },
+                chroma_bytes: 0,
+                range: Range::Full,
+            },
             child: Arc::new(Mutex::new(child)),
-            stdout,
+            stdout: BufReader::with_capacity(64 * 1024, stdout),
             stderr,
             stderr_thread,
+            line: Vec::new(),
+            chroma: Vec::new(),
+            lut: None,
             done: false,
-        })
+        };
+        let mut line = std::mem::take(&mut v.line);
+        let header = match read_line_bounded(&mut v.stdout, &mut line, MAX_HEADER) {
+            Ok(true) => parse_y4m_header(&String::from_utf8_lossy(&line))
+                .map_err(|e| unreadable(path, format!("reading ffmpeg output: {e}"))),
+            Ok(false) => Err(v
+                .finish()
+                .unwrap_or_else(|| unreadable(path, "ffmpeg found no video frame in it".into()))),
+            Err(e) => Err(v
+                .finish()
+                .unwrap_or_else(|| unreadable(path, format!("reading ffmpeg output: {e}")))),
+        }?;
+        v.line = line;
+        v.header = header;
+        v.lut = (header.range == Range::Limited).then(limited_to_full);
+        v.chroma.resize(header.chroma_bytes, 0);
+        Ok(v)
     }
 
-    /// Frames per second stated by the file.
+    /// Frames per second stated by the stream.
     pub fn fps(&self) -> Option<f64> {
-        self.info.fps
+        self.header.info.fps
     }
 
     /// Size and rate.
     pub fn info(&self) -> VideoInfo {
-        self.info
+        self.header.info
     }
 
     /// A handle that stops the decoder from another thread.
@@ -239,6 +460,12 @@ impl VideoFrames {
             _ => None,
         }
     }
+
+    /// An error that ends the stream: ffmpeg's own reason if it failed, else `what`.
+    fn fail(&mut self, what: String) -> CaptureError {
+        let failed = self.finish();
+        failed.unwrap_or_else(|| unreadable(&self.path, what))
+    }
 }
 
 impl VideoFrames {
@@ -248,37 +475,44 @@ impl VideoFrames {
         if self.done {
             return None;
         }
-        let len = self.info.width * self.info.height;
+        let mut line = std::mem::take(&mut self.line);
+        let started = read_line_bounded(&mut self.stdout, &mut line, MAX_HEADER);
+        let is_frame = line.starts_with(b"FRAME");
+        self.line = line;
+        match started {
+            Ok(false) => return self.finish().map(Err),
+            Err(e) => return Some(Err(self.fail(format!("reading ffmpeg output: {e}")))),
+            Ok(true) if !is_frame => {
+                return Some(Err(
+                    self.fail("reading ffmpeg output: expected a FRAME header".to_string())
+                ))
+            }
+            Ok(true) => {}
+        }
+        let info = self.header.info;
+        let len = info.width * info.height;
         buf.resize(len, 0);
-        let mut got = 0;
-        while got < len {
-            match self.stdout.read(&mut buf[got..]) {
-                Ok(0) => break,
-                Ok(n) => got += n,
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => {
-                    self.done = true;
-                    return Some(Err(unreadable(
-                        &self.path,
-                        format!("reading ffmpeg output: {e}"),
-                    )));
-                }
+        let mut chroma = std::mem::take(&mut self.chroma);
+        let got = read_full(&mut self.stdout, &mut buf)
+            .and_then(|y| Ok(y + read_full(&mut self.stdout, &mut chroma)?));
+        self.chroma = chroma;
+        let want = len + self.header.chroma_bytes;
+        match got {
+            Err(e) => return Some(Err(self.fail(format!("reading ffmpeg output: {e}")))),
+            Ok(n) if n < want => {
+                return Some(Err(
+                    self.fail(format!("ffmpeg ended inside a frame ({n} of {want} bytes)"))
+                ))
+            }
+            Ok(_) => {}
+        }
+        if let Some(lut) = &self.lut {
+            for v in buf.iter_mut() {
+                *v = lut[*v as usize];
             }
         }
-        if got == 0 {
-            return self.finish().map(Err);
-        }
-        if got < len {
-            let failed = self.finish();
-            return Some(Err(failed.unwrap_or_else(|| {
-                unreadable(
-                    &self.path,
-                    format!("ffmpeg ended inside a frame ({got} of {len} bytes)"),
-                )
-            })));
-        }
         Some(
-            Frame::from_u8(self.info.width, self.info.height, buf)
+            Frame::from_u8(info.width, info.height, buf)
                 .map_err(|e| unreadable(&self.path, e.to_string())),
         )
     }
@@ -317,6 +551,70 @@ mod tests {
     }
 
     #[test]
+    fn y4m_headers_give_size_rate_chroma_and_range() {
+        let h =
+            parse_y4m_header("YUV4MPEG2 W1920 H1080 F30000:1001 Ip A1:1 C420mpeg2 XYSCSS=420MPEG2")
+                .unwrap();
+        assert_eq!((h.info.width, h.info.height), (1920, 1080));
+        assert!((h.info.fps.unwrap() - 29.97).abs() < 0.01);
+        assert_eq!(h.chroma_bytes, 2 * 960 * 540);
+        assert_eq!(h.range, Range::Limited);
+        let h = parse_y4m_header("YUV4MPEG2 W65 H49 F0:0 C420jpeg XCOLORRANGE=FULL").unwrap();
+        assert_eq!(
+            (h.chroma_bytes, h.range, h.info.fps),
+            (2 * 33 * 25, Range::Full, None)
+        );
+        let h = parse_y4m_header("YUV4MPEG2 W64 H48 F5:1 Cmono").unwrap();
+        assert_eq!((h.chroma_bytes, h.range), (0, Range::Full));
+        let h = parse_y4m_header("YUV4MPEG2 W64 H48 F5:1 Cmono XCOLORRANGE=LIMITED").unwrap();
+        assert_eq!(h.range, Range::Full);
+        assert!(parse_y4m_header("YUV4MPEG2 W4 H4 \u{e9}x").is_ok());
+        let h = parse_y4m_header("YUV4MPEG2 W64 H48 C422").unwrap();
+        assert_eq!(h.chroma_bytes, 2 * 32 * 48);
+        let h = parse_y4m_header("YUV4MPEG2 W64 H48 C444 XCOLORRANGE=LIMITED").unwrap();
+        assert_eq!(h.chroma_bytes, 2 * 64 * 48);
+        // No colour space: the format's default, 4:2:0.
+        assert_eq!(parse_y4m_header("YUV4MPEG2 W4 H4").unwrap().chroma_bytes, 8);
+        for bad in [
+            "",
+            "YUV4MPEG W4 H4",
+            "YUV4MPEG2 W0 H4",
+            "YUV4MPEG2 W4",
+            "YUV4MPEG2 Wx H4",
+            "YUV4MPEG2 W4 H4 C411",
+            "YUV4MPEG2 W4000000 H4000000",
+        ] {
+            assert!(parse_y4m_header(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn limited_luma_maps_as_swscale_does() {
+        let lut = limited_to_full();
+        assert_eq!((lut[0], lut[16], lut[17], lut[18]), (0, 0, 1, 2));
+        assert_eq!(
+            (lut[126], lut[235], lut[236], lut[255]),
+            (128, 255, 255, 255)
+        );
+        assert!(lut.windows(2).all(|w| w[0] <= w[1]));
+    }
+
+    #[test]
+    fn header_lines_are_bounded() {
+        let mut r = BufReader::with_capacity(4, &b"FRAME\nab"[..]);
+        let mut line = Vec::new();
+        assert!(read_line_bounded(&mut r, &mut line, 16).unwrap());
+        assert_eq!(line, b"FRAME");
+        // The stream ends inside a line.
+        assert!(read_line_bounded(&mut r, &mut line, 16).is_err());
+        let mut r = BufReader::with_capacity(4, &b""[..]);
+        assert!(!read_line_bounded(&mut r, &mut line, 16).unwrap());
+        let long = vec![b'x'; 100];
+        let mut r = BufReader::with_capacity(8, &long[..]);
+        assert!(read_line_bounded(&mut r, &mut line, 16).is_err());
+    }
+
+    #[test]
     fn missing_file_and_missing_ffmpeg_are_named() {
         let e = VideoFrames::open(Path::new("/nonexistent/x.mp4"))
             .err()
@@ -324,12 +622,12 @@ mod tests {
             .to_string();
         assert!(e.contains("no such"), "{e}");
         let f = tempfile::NamedTempFile::new().unwrap();
-        let e = VideoFrames::open_with(f.path(), "ffmpeg-missing-x", "ffprobe-missing-x")
+        let e = VideoFrames::open_with(f.path(), "ffmpeg-missing-x")
             .err()
             .unwrap()
             .to_string();
         assert!(
-            e.contains("ffprobe-missing-x") && e.contains("apt-get install ffmpeg"),
+            e.contains("ffmpeg-missing-x") && e.contains("apt-get install ffmpeg"),
             "{e}"
         );
     }

@@ -8,8 +8,10 @@
 //! - `dispwatch analyze` (this executable, one 256x256 region) on each folder and on the mp4,
 //!   whole process (start, setup, reading, tracking, CSV);
 //! - the floors: plain reading of the PGM files (open + read into one buffer), and on the
-//!   mp4 `ffmpeg -i FILE -f null -` (decoding alone) and ffmpeg's grey frames through one
-//!   pipe, read and thrown away (what `analyze` asks of ffmpeg, without the tracking);
+//!   mp4 `ffmpeg -i FILE -f null -` (decoding alone), ffmpeg's YUV4MPEG frames through one
+//!   pipe, read and thrown away (what `analyze` asks of ffmpeg, without the tracking), and
+//!   for comparison the grey pipe `analyze` used before (`-pix_fmt gray`, a swscale
+//!   conversion per frame);
 //! - the OpenCV-on-Python baseline `benches/opencv_speed.py` on the same inputs, when the
 //!   Python (`$DISPWATCH_PYTHON`, else `python3`) imports cv2; "skipped" otherwise.
 //!
@@ -172,10 +174,14 @@ fn read_files(dir: &Path) -> Result<(), BenchE2eError> {
     Ok(())
 }
 
-/// What `analyze` asks of ffmpeg on a video, alone: decode to 8-bit grey and write it into
-/// one pipe, read here into one reused buffer and thrown away.
-fn ffmpeg_gray_pipe(video: &Path) -> Result<(), BenchE2eError> {
-    let shown = format!("ffmpeg -i {} -f rawvideo -pix_fmt gray -", video.display());
+/// The grey pipe `analyze` read before (ffmpeg converting every frame to grey in swscale).
+const GREY_PIPE_ARGS: &[&str] = &["-map", "0:v:0", "-f", "rawvideo", "-pix_fmt", "gray", "-"];
+
+/// `ffmpeg -i video ARGS` with its output pipe read here into one reused buffer and thrown
+/// away: with [`crate::capture::video::OUTPUT_ARGS`], what `analyze` asks of ffmpeg on a
+/// video, alone.
+fn ffmpeg_pipe(video: &Path, args: &[&str]) -> Result<(), BenchE2eError> {
+    let shown = format!("ffmpeg -i {} {}", video.display(), args.join(" "));
     let fail = |reason: String| BenchE2eError::Run {
         command: shown.clone(),
         reason,
@@ -183,7 +189,7 @@ fn ffmpeg_gray_pipe(video: &Path) -> Result<(), BenchE2eError> {
     let mut child = Command::new("ffmpeg")
         .args(["-v", "error", "-nostdin", "-i"])
         .arg(video)
-        .args(["-map", "0:v:0", "-f", "rawvideo", "-pix_fmt", "gray", "-"])
+        .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -334,7 +340,10 @@ pub fn run(quick: bool) -> Result<String, BenchE2eError> {
                 )
                 .map(|_| ())
             })?;
-            let pipe_s = best_of(rounds, || ffmpeg_gray_pipe(&mp4))?;
+            let pipe_s = best_of(rounds, || {
+                ffmpeg_pipe(&mp4, crate::capture::video::OUTPUT_ARGS)
+            })?;
+            let grey_s = best_of(rounds, || ffmpeg_pipe(&mp4, GREY_PIPE_ARGS))?;
             let analyze_s = best_of(rounds, || analyze(&mp4, &roi))?;
             let opencv_s = match &python {
                 Some(py) => Some(best_of(rounds, || opencv(py, &mp4, &roi))?),
@@ -352,8 +361,16 @@ pub fn run(quick: bool) -> Result<String, BenchE2eError> {
                 input: format!("{w}x{h} H.264 mp4"),
                 frames: n,
                 analyze_s,
-                floor_name: "ffmpeg grey pipe",
+                floor_name: "ffmpeg y4m pipe (analyze's)",
                 floor_s: Some(pipe_s),
+                opencv_s,
+            });
+            lines.push(Line {
+                input: format!("{w}x{h} H.264 mp4"),
+                frames: n,
+                analyze_s,
+                floor_name: "ffmpeg grey pipe (before)",
+                floor_s: Some(grey_s),
                 opencv_s,
             });
         }

@@ -24,14 +24,22 @@ impl TargetTracker {
         let oy = self.roi.y as i64 + cy - r;
         let w = round_up(self.roi.w as i64 + 2 * r, s) as usize;
         let h = round_up(self.roi.h as i64 + 2 * r, s) as usize;
-        self.search
-            .prepare(frame, ox, oy, w, h, ls, &self.params, false);
-        let img = self.search.pyr.level(ls);
+        // The search area (the region plus the radius on every side, up to four times the
+        // radius after a long loss) is prepared in buffers that live for this search only:
+        // kept in the tracker, every target that had been lost once held its last search's
+        // buffers for good (several MiB, more after a long loss), for a search that runs
+        // only while the target is not found. What stays is the empty `Region` `take` left.
+        let mut search = std::mem::take(&mut self.search);
+        search.prepare(frame, ox, oy, w, h, ls, &self.params, false);
+        let img = search.pyr.level(ls);
         let stride = if self.search_tmpl.width() * self.search_tmpl.height() > 2500 {
             2
         } else {
             1
         };
+        // Its own score map too: the FFT buffers of a wide search would otherwise stay in
+        // `self.map`, which the per-frame cross-check reuses at a few placements.
+        let mut map = ScoreMap::default();
         score_map(
             img,
             &self.search_tmpl,
@@ -41,11 +49,10 @@ impl TargetTracker {
             img.width() as i64,
             img.height() as i64,
             stride,
-            &mut self.map,
+            &mut map,
         );
         let sep = (self.search_tmpl.width().min(self.search_tmpl.height()) / 3).max(2);
-        self.map
-            .peaks(3, sep)
+        map.peaks(3, sep)
             .into_iter()
             .filter(|m| m.score > 0.3)
             .map(|m| {
