@@ -463,7 +463,11 @@ mod tests {
         let h = History::new(10);
         let vals = [0.123456789, -1234.56789, 3.0, 1e-7, -0.0, 0.5];
         for (i, v) in vals.iter().enumerate() {
-            h.push(&sample(1_000_000_000_000 + i as u64, 1_700_000_000_000 + i as i64, *v));
+            h.push(&sample(
+                1_000_000_000_000 + i as u64,
+                1_700_000_000_000 + i as i64,
+                *v,
+            ));
         }
         let got = h.query("a", i64::MIN, i64::MAX, 100);
         assert_eq!(got.len(), vals.len());
@@ -500,17 +504,28 @@ mod tests {
         h.push(&sample(0, 70 * day - 5, 4.0));
         let all = h.query("a", i64::MIN, i64::MAX, 100);
         assert_eq!(
-            all.iter().map(|p| (p.frame_index, p.t_ms, p.dx_px)).collect::<Vec<_>>(),
-            [(6, 40 * day, 2.0), (7, 70 * day, 3.0), (0, 70 * day - 5, 4.0)]
+            all.iter()
+                .map(|p| (p.frame_index, p.t_ms, p.dx_px))
+                .collect::<Vec<_>>(),
+            [
+                (6, 40 * day, 2.0),
+                (7, 70 * day, 3.0),
+                (0, 70 * day - 5, 4.0)
+            ]
         );
         h.push(&sample(8, 100 * day, 5.0));
         let all = h.query("a", i64::MIN, i64::MAX, 100);
-        assert_eq!(all.iter().map(|p| p.dx_px).collect::<Vec<_>>(), [3.0, 4.0, 5.0]);
+        assert_eq!(
+            all.iter().map(|p| p.dx_px).collect::<Vec<_>>(),
+            [3.0, 4.0, 5.0]
+        );
         // 2^33 frames on: no kept sample shares a base with it.
         h.push(&sample(8 + (1 << 33), 100 * day + 1, 6.0));
         let all = h.query("a", i64::MIN, i64::MAX, 100);
         assert_eq!(
-            all.iter().map(|p| (p.frame_index, p.dx_px)).collect::<Vec<_>>(),
+            all.iter()
+                .map(|p| (p.frame_index, p.dx_px))
+                .collect::<Vec<_>>(),
             [(8 + (1 << 33), 6.0)]
         );
     }
