@@ -483,7 +483,7 @@ mod tests {
         assert_eq!(got[0].dx_px, 0.12345679);
         assert_eq!(got[0].t_ms, 1_700_000_000_000);
         assert_eq!(got[5].frame_index, 1_000_000_000_005);
-        assert_eq!(widen(f32::NAN).is_nan(), true);
+        assert!(widen(f32::NAN).is_nan());
         assert_eq!(widen(1e-30), 1e-30);
     }
 

@@ -333,7 +333,7 @@ pub struct VideoFrames {
     /// The frame header line and the dropped chroma planes, reused.
     line: Vec<u8>,
     chroma: Vec<u8>,
-    lut: Option<[u8; 256]>,
+    lut: Option<Box<[u8; 256]>>,
     done: bool,
 }
 
@@ -419,7 +419,7 @@ impl VideoFrames {
         }?;
         v.line = line;
         v.header = header;
-        v.lut = (header.range == Range::Limited).then(limited_to_full);
+        v.lut = (header.range == Range::Limited).then(|| Box::new(limited_to_full()));
         v.chroma.resize(header.chroma_bytes, 0);
         Ok(v)
     }
@@ -609,7 +609,7 @@ mod tests {
         assert!(read_line_bounded(&mut r, &mut line, 16).is_err());
         let mut r = BufReader::with_capacity(4, &b""[..]);
         assert!(!read_line_bounded(&mut r, &mut line, 16).unwrap());
-        let long = vec![b'x'; 100];
+        let long = [b'x'; 100];
         let mut r = BufReader::with_capacity(8, &long[..]);
         assert!(read_line_bounded(&mut r, &mut line, 16).is_err());
     }
