@@ -50,7 +50,7 @@ pub struct ServerSection {
     /// machine's hostname (e.g. a DNS name of the unit); `["*"]` = any (check off).
     pub allowed_hosts: Vec<String>,
     /// Samples kept per target in the API's in-memory history window (100 to 10_000_000;
-    /// about 56 bytes each): 36000 is 20 min at 30 fps.
+    /// 28 bytes each): 36000 is 20 min at 30 fps.
     pub history_samples: usize,
     /// Named tokens with a role, beside `token` / `token_file` (which stays, as an admin
     /// token named `token`): `[{ name = "crew", token_file = "...", role = "admin" }]`.
