@@ -18,6 +18,9 @@ pub struct SpeedCase {
     pub height: usize,
     pub rois: Vec<Roi>,
     pub points_per_target: u32,
+    /// Reference regions (the camera's motion is fitted to them: the window grid, then the
+    /// dense similarity of all their pixels).
+    pub references: Vec<Roi>,
 }
 
 /// The scenarios of the README's speed table.
@@ -35,7 +38,30 @@ pub fn cases() -> Vec<SpeedCase> {
                 h: 120,
             }],
             points_per_target: 16,
+            references: Vec::new(),
         });
+        if w == 1920 {
+            for side in [64u32, 128] {
+                v.push(SpeedCase {
+                    name: format!("{w}x{h}, 1 target, 16 points, {side} px reference region"),
+                    width: w,
+                    height: h,
+                    rois: vec![Roi {
+                        x: (w / 2 - 60) as u32,
+                        y: (h / 2 - 60) as u32,
+                        w: 120,
+                        h: 120,
+                    }],
+                    points_per_target: 16,
+                    references: vec![Roi {
+                        x: (w / 2 + 300) as u32,
+                        y: (h / 2) as u32 - side / 2,
+                        w: side,
+                        h: side,
+                    }],
+                });
+            }
+        }
         v.push(SpeedCase {
             name: format!("{w}x{h}, 4 targets, 25 points each"),
             width: w,
@@ -49,6 +75,7 @@ pub fn cases() -> Vec<SpeedCase> {
                 })
                 .collect(),
             points_per_target: 25,
+            references: Vec::new(),
         });
     }
     v
@@ -101,6 +128,7 @@ pub fn frames_for(case: &SpeedCase, n: usize) -> Vec<Frame> {
     let patches: Vec<_> = case
         .rois
         .iter()
+        .chain(&case.references)
         .map(|r| {
             (
                 (r.x as usize).saturating_sub(margin),
@@ -131,7 +159,9 @@ pub fn run_case(case: &SpeedCase, frames: &[Frame], rounds: usize) -> SpeedResul
     let mut out: Vec<TrackerSample> = Vec::new();
     for round in 0..=rounds {
         // A fresh tracker per round, so every round replays the same motion from frame 0.
-        let Ok(mut tracker) = Tracker::new(&frames[0], &case.rois, None, &params) else {
+        let Ok(mut tracker) =
+            Tracker::with_references(&frames[0], &case.rois, &case.references, &params)
+        else {
             break;
         };
         points = tracker.targets().iter().map(|t| t.points().len()).sum();

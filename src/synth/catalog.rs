@@ -41,6 +41,8 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("target-rotate", field::target_rotate),
     ("h264", field::h264),
     ("low-light", field::low_light),
+    ("roll-far", field::roll_far),
+    ("roll-corner", field::roll_corner),
     ("modal-free-decay", super::modal::free_decay_scaled),
     ("modal-random", super::modal::random_scaled),
 ];

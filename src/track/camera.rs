@@ -13,6 +13,10 @@
 //! target, would be added to every sample of a camera that only shakes, and a camera that
 //! does roll would lose its small rolls (a zoom of 0.03 % dropped is 0.06 px 200 px away).
 
+mod dense;
+
+pub use dense::{DenseCamera, DenseFit};
+
 /// Residual scatter assumed at least, px: neighbouring windows share texture and noise, so
 /// their errors are correlated and the fit's own scatter understates them. With 0.002 px a
 /// pure shake showed spurious "significant" rolls (the `shake` sequence went from 0.0035 to
@@ -47,9 +51,20 @@ pub struct CameraMotion {
     pub spread_px2: f64,
     /// The roll or the zoom of this frame was beyond three standard errors.
     pub significant: bool,
+    /// Roll fitted, degrees, whether significant or not.
+    pub fitted_roll_deg: f64,
+    /// Scale factor fitted, whether significant or not.
+    pub fitted_zoom: f64,
+    /// The fit was the dense alignment of the reference pixels (else the windows' grid).
+    pub dense: bool,
+    /// Share of the points (windows' fit) or pixels (dense fit) within the fit's robust
+    /// bound.
+    pub inlier_share: f64,
     // Similarity coefficients (see the module doc), zero when not significant.
     a: f64,
     b: f64,
+    /// Covariance of (a, b, shift x, shift y).
+    cov: [[f64; 4]; 4],
 }
 
 impl CameraMotion {
@@ -66,9 +81,71 @@ impl CameraMotion {
             point_sigma_px: 0.0,
             spread_px2: 0.0,
             significant: false,
+            fitted_roll_deg: 0.0,
+            fitted_zoom: 1.0,
+            dense: false,
+            inlier_share: 1.0,
             a: 0.0,
             b: 0.0,
+            cov: [[0.0; 4]; 4],
         }
+    }
+
+    /// The camera motion of a dense fit; `window` is the windows' fit it started from (its
+    /// point counts are kept). Roll and zoom are kept as in [`CameraMotion::fit`].
+    pub fn from_dense(d: &DenseFit, window: Option<&CameraMotion>, always: bool) -> Self {
+        let se_a = d.cov[0][0].max(0.0).sqrt();
+        let se_b = d.cov[1][1].max(0.0).sqrt();
+        let (fa, fb) = (d.p[0], d.p[1]);
+        let significant = fa.abs() > SIGNIFICANT * se_a || fb.abs() > SIGNIFICANT * se_b;
+        let a = if always || fa.abs() > SIGNIFICANT * se_a {
+            fa
+        } else {
+            0.0
+        };
+        let b = if always || fb.abs() > SIGNIFICANT * se_b {
+            fb
+        } else {
+            0.0
+        };
+        let base = window.copied().unwrap_or_else(Self::identity);
+        let points = if window.is_some() { base.points } else { 1 };
+        CameraMotion {
+            centre_px: d.centre,
+            shift_px: (d.p[2], d.p[3]),
+            roll_deg: b.atan2(1.0 + a).to_degrees(),
+            zoom: ((1.0 + a).powi(2) + b * b).sqrt(),
+            residual_px: base.residual_px,
+            points,
+            offered: if window.is_some() { base.offered } else { 1 },
+            point_sigma_px: base.point_sigma_px,
+            spread_px2: base.spread_px2,
+            significant,
+            fitted_roll_deg: fb.atan2(1.0 + fa).to_degrees(),
+            fitted_zoom: ((1.0 + fa).powi(2) + fb * fb).sqrt(),
+            dense: true,
+            inlier_share: d.inlier_share,
+            a,
+            b,
+            cov: d.cov,
+        }
+    }
+
+    /// The similarity's parameters `[a, b, shift x, shift y]` as kept (see the module doc).
+    pub fn params(&self) -> [f64; 4] {
+        [self.a, self.b, self.shift_px.0, self.shift_px.1]
+    }
+
+    /// Covariance of [`CameraMotion::params`] (of the fitted roll and zoom, also when they
+    /// were not kept).
+    pub fn covariance(&self) -> [[f64; 4]; 4] {
+        self.cov
+    }
+
+    /// `[a, b, tx, ty]` of this motion expressed about the point `c` instead of its centre.
+    pub fn params_about(&self, c: (f64, f64)) -> [f64; 4] {
+        let t = self.displacement_at(c);
+        [self.a, self.b, t.0, t.1]
     }
 
     /// Fits the camera motion to `pairs` of (frame-0 position, displacement), px. With
@@ -98,6 +175,7 @@ impl CameraMotion {
         }
         let mut m = Self::fit_kept(pairs, &keep, always)?;
         m.offered = pairs.len() as u32;
+        m.inlier_share = m.points as f64 / m.offered.max(1) as f64;
         Some(m)
     }
 
@@ -139,8 +217,13 @@ impl CameraMotion {
             point_sigma_px: 0.0,
             spread_px2: suu,
             significant: false,
+            fitted_roll_deg: b.atan2(1.0 + a).to_degrees(),
+            fitted_zoom: ((1.0 + a).powi(2) + b * b).sqrt(),
+            dense: false,
+            inlier_share: 1.0,
             a,
             b,
+            cov: [[0.0; 4]; 4],
         };
         let ss: f64 = kept()
             .map(|p| {
@@ -159,6 +242,19 @@ impl CameraMotion {
             f64::INFINITY
         };
         m.significant = a.abs() > SIGNIFICANT * se_ab || b.abs() > SIGNIFICANT * se_ab;
+        // About the centroid the four unknowns are uncorrelated.
+        let var_ab = if suu > 0.0 {
+            sigma * sigma / suu
+        } else {
+            f64::INFINITY
+        };
+        let var_t = sigma * sigma / nf;
+        m.cov = [
+            [var_ab, 0.0, 0.0, 0.0],
+            [0.0, var_ab, 0.0, 0.0],
+            [0.0, 0.0, var_t, 0.0],
+            [0.0, 0.0, 0.0, var_t],
+        ];
         if !always && a.abs() <= SIGNIFICANT * se_ab {
             m.a = 0.0;
         }
@@ -204,10 +300,19 @@ impl CameraMotion {
         if self.points == 0 {
             return 0.0;
         }
-        let r2 = (p.0 - self.centre_px.0).powi(2) + (p.1 - self.centre_px.1).powi(2);
-        let per_axis2 = self.point_sigma_px.powi(2)
-            * (1.0 / self.points as f64 + r2 / self.spread_px2.max(1e-12));
-        (2.0 * per_axis2).sqrt()
+        let (u, v) = (p.0 - self.centre_px.0, p.1 - self.centre_px.1);
+        let c = &self.cov;
+        let quad = |j: [f64; 4]| -> f64 {
+            let mut s = 0.0;
+            for a in 0..4 {
+                for b in 0..4 {
+                    s += j[a] * c[a][b] * j[b];
+                }
+            }
+            s
+        };
+        let var = quad([u, -v, 1.0, 0.0]) + quad([v, u, 0.0, 1.0]);
+        var.max(0.0).sqrt()
     }
 }
 

@@ -1,6 +1,6 @@
 //! Many targets plus an optional reference region, tracked together frame by frame.
 
-use super::camera::{CameraMotion, PointPair};
+use super::camera::{CameraMotion, DenseCamera, PointPair};
 use super::target::{Measurement, Status, TargetTracker};
 use super::{FeatureKind, Frame, Method, Roi, TargetModel, TrackError, TrackParams};
 
@@ -9,6 +9,13 @@ const ROLL_EVIDENCE_RATE: f64 = 0.05;
 /// A camera whose share of significant frames reaches this rolls: its roll and zoom are kept
 /// in every frame. (Three-sigma noise alone is significant in well under 1 % of frames.)
 const ROLLS: f64 = 0.2;
+
+/// A dense fit is doubted when fewer of its pixels than this are within Huber's bound (a
+/// Gaussian residual has 82 % there).
+const MIN_PIXEL_INLIERS: f64 = 0.6;
+/// The dense fit and the windows' fit may differ by this much (px, at the corners of the
+/// reference regions) before the dense one is doubted, beside five of the windows' sigma.
+const AGREE_PX: f64 = 0.25;
 
 /// An ok sample must be within this of the truth at three standard errors, px.
 const OK_ERROR_PX: f64 = 0.1;
@@ -46,6 +53,8 @@ pub struct Tracker {
     references: Vec<TargetTracker>,
     last_reference: Option<Measurement>,
     camera: Option<CameraMotion>,
+    /// Dense alignment of the reference regions' pixels (refines the windows' fit).
+    dense: Option<DenseCamera>,
     pairs: Vec<PointPair>,
     buf: Vec<f64>,
     /// Running share of recent frames whose roll or zoom was significant (a camera that rolls
@@ -103,11 +112,18 @@ impl Tracker {
             .iter()
             .map(|roi| TargetTracker::new(frame0, *roi, &rp))
             .collect::<Result<Vec<_>, _>>()?;
+        let dense = if references.is_empty() {
+            None
+        } else {
+            let rois: Vec<Roi> = references.iter().map(|r| r.roi()).collect();
+            DenseCamera::new(frame0, &rois, params.smooth_sigma_px)
+        };
         Ok(Self {
             targets,
             references,
             last_reference: None,
             camera: None,
+            dense,
             pairs: Vec::new(),
             buf: Vec::new(),
             roll_evidence: 0.0,
@@ -177,11 +193,41 @@ impl Tracker {
                 first = Some(m);
             }
         }
-        self.camera = if seen_any {
-            CameraMotion::fit(&self.pairs, &mut self.buf, self.roll_evidence >= ROLLS)
+        let always = self.roll_evidence >= ROLLS;
+        let window = if seen_any {
+            CameraMotion::fit(&self.pairs, &mut self.buf, always)
         } else {
             None
         };
+        self.camera = window;
+        if let (Some(d), true) = (self.dense.as_mut(), seen_any) {
+            // Start from the windows' fit with its roll and zoom whatever their significance,
+            // or from the first region's translation (template-only methods have no points).
+            let c = d.centre();
+            let init = match CameraMotion::fit(&self.pairs, &mut self.buf, true) {
+                Some(w) => Some(w.params_about(c)),
+                None => first
+                    .as_ref()
+                    .filter(|r| r.status != Status::Lost)
+                    .map(|r| [0.0, 0.0, r.dx_px, r.dy_px]),
+            };
+            if let Some(f) = init.and_then(|i| d.fit(frame, i)) {
+                let m = CameraMotion::from_dense(&f, window.as_ref(), always);
+                // The windows' fit should agree at the regions' corners.
+                let agrees = window.as_ref().map_or(true, |w| {
+                    d.corners().iter().all(|&q| {
+                        let (a, b) = (m.displacement_at(q), w.displacement_at(q));
+                        (a.0 - b.0).hypot(a.1 - b.1) <= AGREE_PX.max(5.0 * w.sigma_at(q))
+                    })
+                });
+                if agrees {
+                    doubt |= f.inlier_share < MIN_PIXEL_INLIERS;
+                    self.camera = Some(m);
+                } else {
+                    doubt = true;
+                }
+            }
+        }
         if let Some(c) = &self.camera {
             self.roll_evidence +=
                 ROLL_EVIDENCE_RATE * (c.significant as u8 as f64 - self.roll_evidence);
@@ -191,6 +237,14 @@ impl Tracker {
             // No points to fit (a template-only method): the first region's translation.
             (None, Some(r)) if r.status != Status::Lost => r.status,
             (None, _) => Status::Lost,
+            // A dense fit from the first region's translation alone.
+            (Some(c), Some(r)) if c.dense && window.is_none() => {
+                if doubt {
+                    Status::Suspect
+                } else {
+                    r.status
+                }
+            }
             (Some(c), _) if doubt || 2 * c.points < c.offered || c.points < 6 => Status::Suspect,
             (Some(_), _) => Status::Ok,
         };

@@ -115,6 +115,147 @@ pub(super) fn roll_zoom(scale: Scale) -> Result<Sequence, SynthError> {
     Ok(s.finish(description, vec![roi], vec![truth]))
 }
 
+/// A camera rolling by 0.5 degree RMS and zooming by 0.2 % RMS (smooth) with 2 px of shake,
+/// the astronaut photograph as the background, a coarse-speckle target 300 px from a small
+/// (48 px) reference region: at the target the roll alone moves the image by several pixels.
+pub(super) fn roll_far(scale: Scale) -> Result<Sequence, SynthError> {
+    let (w, h, len, core, reference) = match scale {
+        Scale::Small => (
+            216,
+            112,
+            40,
+            (16, 24, 56, 56),
+            Roi {
+                x: 160,
+                y: 40,
+                w: 32,
+                h: 32,
+            },
+        ),
+        Scale::Full => (
+            480,
+            288,
+            300,
+            (48, 104, 80, 80),
+            Roi {
+                x: 364,
+                y: 120,
+                w: 48,
+                h: 48,
+            },
+        ),
+    };
+    let fps = 50.0;
+    let mut s = Scene::new("roll-far", w, h, fps, len);
+    let seed = s.seed();
+    let truth = s.path(|t| {
+        (
+            3.0 * (TAU * 0.6 * t).sin(),
+            -2.0 * (TAU * 0.9 * t).sin() + 0.5 * (TAU * 2.3 * t).sin(),
+        )
+    });
+    let camera = shake_path(len, fps, seed ^ 2, 2.0);
+    let roll_rad = smooth_signal(len, fps, seed ^ 4, 0.5f64.to_radians());
+    let zoom: Vec<f64> = smooth_signal(len, fps, seed ^ 5, 0.002)
+        .into_iter()
+        .map(|z| 1.0 + z)
+        .collect();
+    let astronaut = texture::astronaut()?;
+    s.moving_background(camera.clone(), 1, photo(&astronaut, (256, 256)))?;
+    s.object(
+        core,
+        plus(&truth, &camera),
+        speckle(seed, SpeckleStyle::COARSE),
+    )?;
+    let (cmx, cmy) = max_abs(&camera);
+    s.shaken(camera, reference);
+    s.roll_zoom(roll_rad, zoom);
+    let roi = inset_roi(core);
+    let dist = reference.x as f64 + reference.w as f64 / 2.0 - (roi.x as f64 + roi.w as f64 / 2.0);
+    let description = format!(
+        "A {}x{} coarse-speckle target on the astronaut photograph moves x = 3 px sin(2 pi \
+         0.6 Hz t), y = -2 px sin(2 pi 0.9 Hz t) + 0.5 px sin(2 pi 2.3 Hz t) while the camera \
+         shakes (up to {cmx:.1} px in x, {cmy:.1} px in y), rolls smoothly by 0.5 degree RMS \
+         and zooms by 0.2 % RMS about the frame centre (three 0.1-1 Hz sines each). The \
+         {}x{} reference region on the static background is {dist:.0} px from the target. \
+         {w}x{h}, {fps} fps, {len} frames; truth is the target's own translation in the \
+         scene.",
+        core.2, core.3, reference.w, reference.h,
+    );
+    Ok(s.finish(description, vec![roi], vec![truth]))
+}
+
+/// A camera rolling by 0.2 degree RMS and zooming by 0.15 % RMS with 1 px of shake and
+/// sensor noise, a coarse speckle as the background, the reference region in one corner of
+/// the frame and the fine-speckle target in the opposite one.
+pub(super) fn roll_corner(scale: Scale) -> Result<Sequence, SynthError> {
+    let (w, h, len, core, reference) = match scale {
+        Scale::Small => (
+            192,
+            128,
+            40,
+            (120, 64, 48, 48),
+            Roi {
+                x: 16,
+                y: 16,
+                w: 32,
+                h: 32,
+            },
+        ),
+        Scale::Full => (
+            400,
+            300,
+            300,
+            (264, 180, 80, 80),
+            Roi {
+                x: 24,
+                y: 24,
+                w: 56,
+                h: 56,
+            },
+        ),
+    };
+    let fps = 30.0;
+    let mut s = Scene::new("roll-corner", w, h, fps, len);
+    let seed = s.seed();
+    let truth = s.path(|t| {
+        (
+            2.5 * (TAU * 0.4 * t).sin() + 0.3 * (TAU * 1.9 * t).sin(),
+            4.0 * (TAU * 0.25 * t).sin(),
+        )
+    });
+    let camera = shake_path(len, fps, seed ^ 2, 1.0);
+    let roll_rad = smooth_signal(len, fps, seed ^ 4, 0.2f64.to_radians());
+    let zoom: Vec<f64> = smooth_signal(len, fps, seed ^ 5, 0.0015)
+        .into_iter()
+        .map(|z| 1.0 + z)
+        .collect();
+    s.moving_background(camera.clone(), 1, speckle(seed ^ 9, SpeckleStyle::COARSE))?;
+    s.object(
+        core,
+        plus(&truth, &camera),
+        speckle(seed, SpeckleStyle::FINE),
+    )?;
+    let (cmx, cmy) = max_abs(&camera);
+    s.shaken(camera, reference);
+    s.roll_zoom(roll_rad, zoom);
+    s.noise(1.0);
+    let roi = inset_roi(core);
+    let (tc, rc) = (roi.centre(), reference.centre());
+    let dist = (tc.0 - rc.0).hypot(tc.1 - rc.1);
+    let description = format!(
+        "A {}x{} fine-speckle target on a coarse speckle moves x = 2.5 px sin(2 pi 0.4 Hz t) \
+         + 0.3 px sin(2 pi 1.9 Hz t), y = 4 px sin(2 pi 0.25 Hz t) while the camera shakes \
+         (up to {cmx:.1} px in x, {cmy:.1} px in y), rolls smoothly by 0.2 degree RMS and \
+         zooms by 0.15 % RMS about the frame centre, with sensor noise (sigma 1 grey level). \
+         The {}x{} reference region in the opposite corner is {dist:.0} px from the target. \
+         {w}x{h}, {fps} fps, {len} frames; truth is the target's own translation in the \
+         scene.",
+        core.2, core.3, reference.w, reference.h,
+    );
+    Ok(s.finish(description, vec![roi], vec![truth]))
+}
+
 /// A target rotating by up to 2 degrees about its own centre while translating by 3 px.
 pub(super) fn target_rotate(scale: Scale) -> Result<Sequence, SynthError> {
     let (w, h, len, cores) = match scale {
