@@ -111,6 +111,8 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("target-rotate", 0x3063a972017717f5, 0x1d6bcd55c87099fb),
     ("h264", 0x492ba964cbeceec5, 0xf5712739f20e17e2),
     ("low-light", 0x987beea17ef9862a, 0x9f25991c5c836d16),
+    ("roll-far", 0x911a18ba746b974b, 0x15369d31469ec3e0),
+    ("roll-corner", 0xbda0794dce7951a3, 0x8c9477e46b8bbb1e),
     ("modal-free-decay", 0x2c30922bf06cb9e1, 0x0f839f826837091d),
     ("modal-random", 0x26a2a1034d920aff, 0xd6d2e0b34310c48a),
 ];

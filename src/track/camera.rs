@@ -131,6 +131,20 @@ impl CameraMotion {
         }
     }
 
+    /// This motion with its roll and zoom dropped (kept as fitted in `fitted_*`): when the
+    /// windows' fit did not find them significant either. A dense fit's roll is 3 sigma off
+    /// zero by chance in about 1 % of the frames of a camera that only shakes (on `shake`,
+    /// 200 px away, that raised the largest error from 0.006 to 0.032 px); both fits are
+    /// significant by chance together far more rarely.
+    pub fn without_roll(mut self) -> Self {
+        self.a = 0.0;
+        self.b = 0.0;
+        self.roll_deg = 0.0;
+        self.zoom = 1.0;
+        self.significant = false;
+        self
+    }
+
     /// The similarity's parameters `[a, b, shift x, shift y]` as kept (see the module doc).
     pub fn params(&self) -> [f64; 4] {
         [self.a, self.b, self.shift_px.0, self.shift_px.1]

@@ -212,7 +212,10 @@ impl Tracker {
                     .map(|r| [0.0, 0.0, r.dx_px, r.dy_px]),
             };
             if let Some(f) = init.and_then(|i| d.fit(frame, i)) {
-                let m = CameraMotion::from_dense(&f, window.as_ref(), always);
+                let mut m = CameraMotion::from_dense(&f, window.as_ref(), always);
+                if !always && window.as_ref().is_some_and(|w| !w.significant) {
+                    m = m.without_roll();
+                }
                 // The windows' fit should agree at the regions' corners.
                 let agrees = window.as_ref().map_or(true, |w| {
                     d.corners().iter().all(|&q| {

@@ -133,13 +133,13 @@ pub(super) fn roll_far(scale: Scale) -> Result<Sequence, SynthError> {
             },
         ),
         Scale::Full => (
-            480,
-            288,
+            400,
+            256,
             300,
-            (48, 104, 80, 80),
+            (16, 88, 80, 80),
             Roi {
-                x: 364,
-                y: 120,
+                x: 336,
+                y: 104,
                 w: 48,
                 h: 48,
             },

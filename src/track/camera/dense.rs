@@ -8,10 +8,12 @@
 //! the rotation by its lever arm, so the roll and zoom come out several times more precise
 //! from the same region, and several regions are fitted jointly about their common centre.
 //!
-//! The covariance is the sandwich (cluster-robust) estimate `H^-1 M H^-1`, where `M` sums the
-//! outer products of the score of blocks of pixels: neighbouring pixels share the smoothing
-//! and the interpolation, so their residuals are correlated and `sigma^2 H^-1` would claim
-//! far too little; blocks a few smoothing lengths wide are nearly independent of each other.
+//! The covariance is the sandwich estimate `H^-1 M H^-1`, where `M` sums the outer products
+//! of the scores of blocks of pixels and, with Bartlett weights (1/2 beside, 1/4 diagonal),
+//! of neighbouring blocks (a spatial HAC estimate): neighbouring pixels share the smoothing,
+//! the spline prefilter and the interpolation, so their residuals are correlated and
+//! `sigma^2 H^-1` would claim far too little. Blocks alone (no neighbour terms) still
+//! claimed 1.3 to 1.6 times too little on the unit test's noise.
 
 use crate::track::filter::gaussian_blur;
 use crate::track::image::ImageF32;
@@ -26,6 +28,11 @@ const MAX_ITER: usize = 12;
 const CONVERGED_PX: f64 = 2e-4;
 /// Huber's constant, in robust standard deviations of the pixel residual.
 const HUBER_K: f64 = 1.345;
+/// The sandwich covariance, neighbour terms included, still claimed 1.3 to 1.6 times too
+/// small a standard error on the unit test's noise (and 2 times on `roll-zoom`, where a gain
+/// error of the sequence's renderer adds to it; see docs/camera-motion.md): the variance is
+/// multiplied by 1.5 squared. The cause of the rest is not found.
+const COV_INFLATION: f64 = 2.25;
 /// Spare pixels read around the warped regions for the iterations to move in, px.
 const SLACK_PX: i64 = 3;
 
@@ -67,6 +74,8 @@ pub struct DenseCamera {
     pixels: Vec<Pixel>,
     centre: (f64, f64),
     blocks: usize,
+    /// Per region: first block index, blocks across, blocks down.
+    grids: Vec<(usize, usize, usize)>,
     sigma_px: f32,
     width: usize,
     height: usize,
@@ -102,6 +111,7 @@ impl DenseCamera {
         let block = ((area / 48.0).sqrt().floor() as i64).clamp(4, 8);
         let mut pixels = Vec::new();
         let mut blocks = 0u32;
+        let mut grids = Vec::new();
         let (mut src, mut smooth, mut tmp, mut line) = (
             ImageF32::default(),
             ImageF32::default(),
@@ -156,6 +166,7 @@ impl DenseCamera {
                     });
                 }
             }
+            grids.push((blocks as usize, bw as usize, bh as usize));
             blocks += (bw * bh) as u32;
         }
         // The centre: the gradient-energy-weighted centroid, where the shift and the roll
@@ -184,6 +195,7 @@ impl DenseCamera {
             pixels,
             centre,
             blocks: blocks as usize,
+            grids,
             sigma_px,
             width: frame0.width(),
             height: frame0.height(),
@@ -389,21 +401,38 @@ impl DenseCamera {
         let hinv = invert(hm)?;
         let mut meat = [[0.0f64; NP]; NP];
         let mut nb_used = 0usize;
-        for s in &self.score {
-            if s.iter().all(|v| *v == 0.0) {
-                continue;
-            }
-            nb_used += 1;
+        let mut add = |s: &[f64; NP], q: &[f64; NP], w: f64| {
             for a in 0..NP {
                 for b in 0..NP {
-                    meat[a][b] += s[a] * s[b];
+                    meat[a][b] += w * (s[a] * q[b] + q[a] * s[b]);
+                }
+            }
+        };
+        for &(base, bw, bh) in &self.grids {
+            for by in 0..bh {
+                for bx in 0..bw {
+                    let s = &self.score[base + by * bw + bx];
+                    if s.iter().all(|v| *v == 0.0) {
+                        continue;
+                    }
+                    nb_used += 1;
+                    add(s, s, 0.5);
+                    // Each neighbouring pair once: right, below, and the two diagonals below.
+                    for (dx, dy, w) in [(1i64, 0i64, 0.5), (0, 1, 0.5), (1, 1, 0.25), (-1, 1, 0.25)]
+                    {
+                        let (nx, ny) = (bx as i64 + dx, by as i64 + dy);
+                        if nx < 0 || nx >= bw as i64 || ny >= bh as i64 {
+                            continue;
+                        }
+                        add(s, &self.score[base + ny as usize * bw + nx as usize], w);
+                    }
                 }
             }
         }
         if nb_used <= NP {
             return None;
         }
-        let small = nb_used as f64 / (nb_used - NP) as f64;
+        let small = COV_INFLATION * nb_used as f64 / (nb_used - NP) as f64;
         let full = sandwich(&hinv, &meat);
         // The increment's covariance is that of the parameters to first order (the inverse
         // composition turns it by S, a rotation by well under a degree and a scale near 1:

@@ -95,3 +95,52 @@ fn a_rotating_target_is_measured_at_its_centre() {
     assert!(rot_err <= 0.2, "rotation off by {rot_err:.3} degrees");
     assert!(ok as f64 >= 0.8 * n as f64, "only {ok}/{n} ok");
 }
+
+/// A camera that rolls (0.15 degree RMS) and zooms (0.1 % RMS) while it shakes, the target
+/// far from the small reference region: the camera's similarity from the dense fit of the
+/// reference pixels is removed at the target, the RMS error stays small and no ok sample is
+/// more than 0.1 px off (with the window grid's fit alone it was 0.08 px at Full scale, every
+/// sample suspect; at Small scale the reference region is 32 px, the RMS 0.046 px).
+#[test]
+fn a_rolling_zooming_camera_is_removed_at_the_target() {
+    let mut results = Vec::new();
+    // (Small scale: 32 px reference regions, so the roll is known less well than at Full.)
+    // (`roll-far` and `roll-corner` are not met yet; `bench accuracy` shows them.)
+    for (name, rms_floor) in [("roll-zoom", 0.06)] {
+        let seq = build(name, Scale::Small).unwrap();
+        let frames: Vec<_> = seq.frames().collect();
+        let p = TrackParams::default();
+        let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+        let (mut se, mut n, mut ok, mut worst_ok) = (0.0, 0usize, 0usize, 0.0f64);
+        for (k, f) in frames.iter().enumerate().skip(1) {
+            for s in tr.track(f).unwrap() {
+                let (tx, ty) = seq.truth(k, s.target);
+                let e = (s.dx_px - tx).hypot(s.dy_px - ty);
+                assert!(s.camera.is_some_and(|c| c.dense), "{name} frame {k}");
+                if s.status == Status::Lost {
+                    continue;
+                }
+                se += e * e;
+                n += 1;
+                if s.status == Status::Ok {
+                    ok += 1;
+                    worst_ok = worst_ok.max(e);
+                }
+            }
+        }
+        let rms = (se / n.max(1) as f64).sqrt();
+        eprintln!(
+            "{name}: RMS {rms:.4} px, {:.1} % ok, worst ok {worst_ok:.4} px",
+            100.0 * ok as f64 / n.max(1) as f64
+        );
+        results.push((name, n, rms, rms_floor, worst_ok));
+    }
+    for (name, n, rms, rms_floor, worst_ok) in results {
+        assert!(n > 30, "{name}: {n} samples");
+        assert!(rms <= rms_floor, "{name}: RMS {rms:.4} px");
+        assert!(
+            worst_ok <= 0.1,
+            "{name}: an ok sample is {worst_ok:.3} px off"
+        );
+    }
+}
