@@ -310,6 +310,7 @@ impl CameraMotion {
     /// Standard error (radial: the RMS length of the error vector) of the camera's
     /// displacement at the frame-0 point `p`, px: the shift's share plus the roll and zoom's,
     /// which grows with the distance from the centre.
+    #[allow(clippy::needless_range_loop)] // A quadratic form over a 4x4 matrix.
     pub fn sigma_at(&self, p: (f64, f64)) -> f64 {
         if self.points == 0 {
             return 0.0;

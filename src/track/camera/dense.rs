@@ -15,6 +15,9 @@
 //! `sigma^2 H^-1` would claim far too little. Blocks alone (no neighbour terms) still
 //! claimed 1.3 to 1.6 times too little on the unit test's noise.
 
+// The 6x6 normal equations read best with indices.
+#![allow(clippy::needless_range_loop)]
+
 use crate::track::filter::gaussian_blur;
 use crate::track::image::ImageF32;
 use crate::track::interp::{bspline_prefilter, weights};
@@ -276,7 +279,7 @@ impl DenseCamera {
                 let (u, v) = (px.u as f64, px.v as f64);
                 let x = c0 + sa * u - sb * v + p[2];
                 let y = c1 + sb * u + sa * v + p[3];
-                *e = if x >= lo_x && x <= hi_x && y >= lo_y && y <= hi_y {
+                *e = if (lo_x..=hi_x).contains(&x) && (lo_y..=hi_y).contains(&y) {
                     valid += 1;
                     (sample(&self.cur, x - ox as f64, y - oy as f64) as f64
                         - gain * px.t as f64
@@ -370,7 +373,7 @@ impl DenseCamera {
             let (u, v) = (px.u as f64, px.v as f64);
             let x = c0 + sa * u - sb * v + p[2];
             let y = c1 + sb * u + sa * v + p[3];
-            if !(x >= lo_x && x <= hi_x && y >= lo_y && y <= hi_y) {
+            if !((lo_x..=hi_x).contains(&x) && (lo_y..=hi_y).contains(&y)) {
                 continue;
             }
             let e = sample(&self.cur, x - ox as f64, y - oy as f64) as f64
