@@ -259,7 +259,8 @@ impl Tracker {
                 (Some(c), false) => {
                     let p0 = t.measured_point(&m);
                     let (dx, dy) = c.remove(p0, (m.dx_px, m.dy_px));
-                    (dx, dy, own.hypot(c.sigma_at(p0)))
+                    let cam = c.sigma_at(p0).hypot(c.model_sigma_at(p0));
+                    (dx, dy, own.hypot(cam))
                 }
                 // The first region's translation, uncertain by its own standard error.
                 (None, false) => match &first {

@@ -1,0 +1,279 @@
+//! Tests of the dense camera fit (`dense.rs`), in a file of their own: they use the generated
+//! sequences (`crate::synth`), which the layout lists above `track`.
+#![allow(clippy::unwrap_used)] // Tests may panic on failure.
+
+use super::*;
+use crate::track::rng::SplitMix64;
+
+/// A band-limited texture: 24 plane waves of 0.15 to 0.9 rad/px.
+struct Texture(Vec<(f64, f64, f64, f64)>);
+
+impl Texture {
+    fn new(seed: u64) -> Self {
+        let mut g = SplitMix64::new(seed);
+        Texture(
+            (0..24)
+                .map(|_| {
+                    let (w, th) = (g.uniform(0.15, 0.9), g.uniform(0.0, std::f64::consts::TAU));
+                    (
+                        w * th.cos(),
+                        w * th.sin(),
+                        g.uniform(0.0, 6.3),
+                        g.uniform(4.0, 12.0),
+                    )
+                })
+                .collect(),
+        )
+    }
+    fn at(&self, x: f64, y: f64) -> f64 {
+        110.0
+            + self
+                .0
+                .iter()
+                .map(|&(a, b, p, amp)| amp * (a * x + b * y + p).sin())
+                .sum::<f64>()
+    }
+}
+
+/// A 160x120 frame of the scene seen through the similarity `(roll, zoom, shift)` about
+/// `c`: the scene point `q` is seen at `c + zoom R(roll) (q - c) + shift`; gain, offset and
+/// Gaussian noise of `noise` grey levels; an optional bright square (an intruder).
+#[allow(clippy::too_many_arguments)]
+fn frame(
+    tex: &Texture,
+    c: (f64, f64),
+    roll_deg: f64,
+    zoom: f64,
+    shift: (f64, f64),
+    gain: f64,
+    noise: f64,
+    seed: u64,
+    intruder: Option<(usize, usize)>,
+) -> Frame {
+    let (w, h) = (160usize, 120usize);
+    let (cs, sn) = (
+        roll_deg.to_radians().cos() / zoom,
+        roll_deg.to_radians().sin() / zoom,
+    );
+    let mut g = SplitMix64::new(seed);
+    let mut data = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            let (u, v) = (x as f64 - c.0 - shift.0, y as f64 - c.1 - shift.1);
+            let (qx, qy) = (c.0 + cs * u + sn * v, c.1 - sn * u + cs * v);
+            let mut val = gain * tex.at(qx, qy) + 5.0 * (gain - 1.0) + noise * g.normal_pair().0;
+            if let Some((ix, iy)) = intruder {
+                if (ix..ix + 12).contains(&x) && (iy..iy + 12).contains(&y) {
+                    val = 250.0;
+                }
+            }
+            data.push(val.round().clamp(0.0, 255.0) as u8);
+        }
+    }
+    Frame::from_u8(w, h, data).unwrap()
+}
+
+const ROI: Roi = Roi {
+    x: 56,
+    y: 36,
+    w: 48,
+    h: 48,
+};
+
+/// Truth `[a, b, tx, ty]` about the fit's centre for a similarity about `c`.
+fn truth_about(
+    centre: (f64, f64),
+    c: (f64, f64),
+    roll_deg: f64,
+    zoom: f64,
+    shift: (f64, f64),
+) -> [f64; 4] {
+    let (a, b) = (
+        zoom * roll_deg.to_radians().cos() - 1.0,
+        zoom * roll_deg.to_radians().sin(),
+    );
+    let (u, v) = (centre.0 - c.0, centre.1 - c.1);
+    [a, b, a * u - b * v + shift.0, b * u + a * v + shift.1]
+}
+
+#[test]
+fn a_similarity_is_recovered_from_the_pixels() {
+    let tex = Texture::new(1);
+    let c = (80.0, 60.0);
+    let f0 = frame(&tex, c, 0.0, 1.0, (0.0, 0.0), 1.0, 0.0, 1, None);
+    let mut d = DenseCamera::new(&f0, &[ROI], 1.0).unwrap();
+    for (roll, zoom, shift, gain) in [
+        (0.3, 1.002, (1.3, -0.6), 1.0),
+        (-0.5, 0.997, (-2.2, 0.8), 1.25),
+        (0.0, 1.0, (0.4, 0.3), 0.8),
+    ] {
+        let fk = frame(&tex, c, roll, zoom, shift, gain, 0.0, 2, None);
+        // Started half a pixel off and without roll or zoom.
+        let t = truth_about(d.centre(), c, roll, zoom, shift);
+        let f = d.fit(&fk, [0.0, 0.0, t[2] + 0.5, t[3] - 0.4]).unwrap();
+        let droll = (f.p[1] - t[1]).abs().to_degrees();
+        let dzoom = (f.p[0] - t[0]).abs();
+        let dt = (f.p[2] - t[2]).hypot(f.p[3] - t[3]);
+        eprintln!("roll {roll} zoom {zoom}: err roll {droll:.2e} deg zoom {dzoom:.2e} shift {dt:.2e} px, {} it", f.iterations);
+        assert!(droll < 0.01, "roll off by {droll} deg");
+        assert!(dzoom < 1e-4, "zoom off by {dzoom}");
+        assert!(dt < 0.005, "shift off by {dt} px");
+    }
+}
+
+#[test]
+fn the_covariance_matches_the_scatter_under_noise() {
+    let tex = Texture::new(3);
+    let c = (80.0, 60.0);
+    // The reference frame without noise: its noise would be one fixed bias for all trials.
+    let f0 = frame(&tex, c, 0.0, 1.0, (0.0, 0.0), 1.0, 0.0, 100, None);
+    let mut d = DenseCamera::new(&f0, &[ROI], 1.0).unwrap();
+    let (roll, zoom, shift) = (0.2, 1.001, (0.7, -1.1));
+    let t = truth_about(d.centre(), c, roll, zoom, shift);
+    let trials = 40;
+    let (mut se, mut claim) = ([0.0f64; 4], [0.0f64; 4]);
+    for k in 0..trials {
+        let fk = frame(&tex, c, roll, zoom, shift, 1.0, 2.0, 200 + k, None);
+        let f = d.fit(&fk, [0.0, 0.0, t[2], t[3]]).unwrap();
+        for i in 0..4 {
+            se[i] += (f.p[i] - t[i]).powi(2);
+            claim[i] += f.cov[i][i];
+        }
+    }
+    for i in 0..4 {
+        let ratio = (se[i] / claim[i]).sqrt();
+        eprintln!(
+            "param {i}: measured {:.2e} claimed {:.2e} ratio {ratio:.2}",
+            (se[i] / trials as f64).sqrt(),
+            (claim[i] / trials as f64).sqrt()
+        );
+        assert!(
+            (0.6..1.6).contains(&ratio),
+            "param {i}: measured / claimed {ratio}"
+        );
+    }
+}
+
+#[test]
+fn an_intruder_in_the_region_is_outweighed() {
+    let tex = Texture::new(5);
+    let c = (80.0, 60.0);
+    let f0 = frame(&tex, c, 0.0, 1.0, (0.0, 0.0), 1.0, 0.0, 1, None);
+    let mut d = DenseCamera::new(&f0, &[ROI], 1.0).unwrap();
+    let (roll, zoom, shift) = (0.25, 1.0015, (0.9, 0.2));
+    let fk = frame(&tex, c, roll, zoom, shift, 1.0, 0.0, 2, Some((60, 40)));
+    let t = truth_about(d.centre(), c, roll, zoom, shift);
+    let f = d.fit(&fk, [0.0, 0.0, t[2], t[3]]).unwrap();
+    let droll = (f.p[1] - t[1]).abs().to_degrees();
+    let dt = (f.p[2] - t[2]).hypot(f.p[3] - t[3]);
+    eprintln!(
+        "intruder: roll err {droll:.2e} deg, shift err {dt:.2e}, inliers {:.2}",
+        f.inlier_share
+    );
+    assert!(droll < 0.01 && dt < 0.01, "{droll} deg, {dt} px");
+    assert!(f.inlier_share < 0.98);
+}
+
+#[test]
+fn two_regions_apart_pin_the_roll_better_than_one() {
+    let tex = Texture::new(7);
+    let c = (80.0, 60.0);
+    let f0 = frame(&tex, c, 0.0, 1.0, (0.0, 0.0), 1.0, 2.0, 300, None);
+    let a = Roi {
+        x: 8,
+        y: 40,
+        w: 32,
+        h: 32,
+    };
+    let b = Roi {
+        x: 120,
+        y: 40,
+        w: 32,
+        h: 32,
+    };
+    let mut one = DenseCamera::new(&f0, &[a], 1.0).unwrap();
+    let mut two = DenseCamera::new(&f0, &[a, b], 1.0).unwrap();
+    let fk = frame(&tex, c, 0.3, 1.001, (0.5, 0.5), 1.0, 2.0, 301, None);
+    let t1 = truth_about(one.centre(), c, 0.3, 1.001, (0.5, 0.5));
+    let t2 = truth_about(two.centre(), c, 0.3, 1.001, (0.5, 0.5));
+    let f1 = one.fit(&fk, [0.0, 0.0, t1[2], t1[3]]).unwrap();
+    let f2 = two.fit(&fk, [0.0, 0.0, t2[2], t2[3]]).unwrap();
+    assert!(
+        f2.cov[1][1] < 0.25 * f1.cov[1][1],
+        "{:?} {:?}",
+        f2.cov[1][1],
+        f1.cov[1][1]
+    );
+    let droll = (f2.p[1] - t2[1]).abs();
+    assert!(droll < 4.0 * f2.cov[1][1].sqrt(), "{droll}");
+    // Nothing left in view: no fit.
+    assert!(two.fit(&fk, [0.0, 0.0, 500.0, 0.0]).is_none());
+}
+
+/// Where the error of the default tracker on `roll-zoom` comes from (run by hand:
+/// `cargo test --release --lib dense::tests::roll_zoom_budget -- --ignored --nocapture`).
+#[test]
+#[ignore]
+fn roll_zoom_budget() {
+    use crate::synth::{build, Scale};
+    use crate::track::{Status, TrackParams, Tracker};
+    let seq = build("roll-zoom", Scale::Full).unwrap();
+    let p = TrackParams::default();
+    let frames: Vec<_> = seq.frames().collect();
+    let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+    let (cx, cy) = (
+        (seq.width() as f64 - 1.0) / 2.0,
+        (seq.height() as f64 - 1.0) / 2.0,
+    );
+    let (mut e_cam, mut s_cam, mut e_own, mut s_own, mut e_tot, mut n) =
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut e_roll, mut e_zoom, mut dense, mut ok) = (0.0, 0.0, 0usize, 0usize);
+    // Regressions of the roll and zoom errors on the true roll and zoom (a gain error?),
+    // and the claimed standard errors of a and b.
+    let (mut rr, mut re, mut zz, mut ze, mut s_ab) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for (k, f) in frames.iter().enumerate().skip(1) {
+        let s = tr.track(f).unwrap().remove(0);
+        let (rot, zoom) = seq.roll_zoom(k);
+        let cam = seq.camera_px(k);
+        let (cs, sn) = (zoom * rot.cos(), zoom * rot.sin());
+        let seen = |q: (f64, f64)| {
+            let (u, v) = (q.0 + cam.0 - cx, q.1 + cam.1 - cy);
+            (cx + cs * u - sn * v - q.0, cy + sn * u + cs * v - q.1)
+        };
+        let p0 = tr.targets()[0].measured_point(&s.raw);
+        let tr_k = seq.truth(k, 0);
+        let c = s.camera.unwrap();
+        let cam_true = seen(p0);
+        let cam_est = c.displacement_at(p0);
+        e_cam += (cam_true.0 - cam_est.0).powi(2) + (cam_true.1 - cam_est.1).powi(2);
+        s_cam += c.sigma_at(p0).powi(2);
+        // What the target's own windows should have seen: its frame-0 point moved.
+        let q = (p0.0 + tr_k.0, p0.1 + tr_k.1);
+        let sq = seen(q);
+        let own_true = (q.0 + sq.0 - p0.0, q.1 + sq.1 - p0.1);
+        e_own += (s.raw.dx_px - own_true.0).powi(2) + (s.raw.dy_px - own_true.1).powi(2);
+        s_own += (s.raw.quality.sigma_px as f64).powi(2);
+        e_tot += (s.dx_px - tr_k.0).powi(2) + (s.dy_px - tr_k.1).powi(2);
+        e_roll += (c.fitted_roll_deg - rot.to_degrees()).powi(2);
+        rr += rot.to_degrees().powi(2);
+        re += rot.to_degrees() * (c.fitted_roll_deg - rot.to_degrees());
+        zz += (zoom - 1.0).powi(2);
+        ze += (zoom - 1.0) * (c.fitted_zoom - zoom);
+        s_ab += c.covariance()[1][1];
+        e_zoom += (c.fitted_zoom - zoom).powi(2);
+        dense += c.dense as usize;
+        ok += (s.status == Status::Ok) as usize;
+        n += 1.0;
+    }
+    let r = |v: f64| (v / n).sqrt();
+    eprintln!(
+        "camera at target: error {:.4} claimed {:.4}; own: error {:.4} claimed {:.4}; total {:.4}; roll err {:.5} deg, zoom err {:.2e}; dense {dense}, ok {ok} of {n}",
+        r(e_cam), r(s_cam), r(e_own), r(s_own), r(e_tot), r(e_roll), r(e_zoom)
+    );
+    eprintln!(
+        "roll error / roll slope {:.4}, zoom error / zoom slope {:.4}, claimed roll se {:.5} deg",
+        re / rr,
+        ze / zz,
+        r(s_ab).to_degrees()
+    );
+}
