@@ -217,7 +217,7 @@ impl Tracker {
                     m = m.without_roll();
                 }
                 // The windows' fit should agree at the regions' corners.
-                let agrees = window.as_ref().map_or(true, |w| {
+                let agrees = window.as_ref().is_none_or(|w| {
                     d.corners().iter().all(|&q| {
                         let (a, b) = (m.displacement_at(q), w.displacement_at(q));
                         (a.0 - b.0).hypot(a.1 - b.1) <= AGREE_PX.max(5.0 * w.sigma_at(q))
