@@ -36,6 +36,11 @@ const HUBER_K: f64 = 1.345;
 /// error of the sequence's renderer adds to it; see docs/camera-motion.md): the variance is
 /// multiplied by 1.5 squared. The cause of the rest is not found.
 const COV_INFLATION: f64 = 2.25;
+/// Most template pixels: larger reference regions are sampled on a regular grid (every
+/// `stride`-th pixel in x and y) so a wide region (the demo's 1120x120 strip: 134,400 pixels)
+/// costs a bounded time per frame; the blocks of the covariance grow with the stride, so each
+/// keeps as many samples. 16,384 is four 64x64 regions in full.
+const MAX_PIXELS: f64 = 16_384.0;
 /// Spare pixels read around the warped regions for the iterations to move in, px.
 const SLACK_PX: i64 = 3;
 
@@ -110,8 +115,10 @@ impl DenseCamera {
         let (fw, fh) = (frame0.width() as i64, frame0.height() as i64);
         let r = reach(sigma_px);
         let area: f64 = rois.iter().map(|q| q.w as f64 * q.h as f64).sum();
-        // Blocks a few smoothing lengths wide, and at least about 48 of them.
-        let block = ((area / 48.0).sqrt().floor() as i64).clamp(4, 8);
+        let stride = ((area / MAX_PIXELS).sqrt().ceil() as i64).max(1);
+        // Blocks a few smoothing lengths wide (in samples), and at least about 48 of them.
+        let block =
+            ((area / (48.0 * (stride * stride) as f64)).sqrt().floor() as i64).clamp(4, 8) * stride;
         let mut pixels = Vec::new();
         let mut blocks = 0u32;
         let mut grids = Vec::new();
@@ -137,6 +144,9 @@ impl DenseCamera {
             for y in roi.y as i64..(roi.y + roi.h) as i64 {
                 for x in roi.x as i64..(roi.x + roi.w) as i64 {
                     if x < r || y < r || x >= fw - r || y >= fh - r {
+                        continue;
+                    }
+                    if (x - roi.x as i64) % stride != 0 || (y - roi.y as i64) % stride != 0 {
                         continue;
                     }
                     let (lx, ly) = ((x - ox) as usize, (y - oy) as usize);

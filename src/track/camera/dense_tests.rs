@@ -122,6 +122,36 @@ fn a_similarity_is_recovered_from_the_pixels() {
 }
 
 #[test]
+fn a_region_over_the_pixel_cap_is_sampled_and_still_exact() {
+    let tex = Texture::new(5);
+    let c = (80.0, 60.0);
+    // 150 x 112 = 16,800 pixels, over MAX_PIXELS: every second pixel in x and y.
+    let wide = Roi {
+        x: 5,
+        y: 4,
+        w: 150,
+        h: 112,
+    };
+    let f0 = frame(&tex, c, 0.0, 1.0, (0.0, 0.0), 1.0, 0.0, 1, None);
+    let mut d = DenseCamera::new(&f0, &[wide], 1.0).unwrap();
+    let (roll, zoom, shift) = (0.3, 1.002, (1.1, -0.7));
+    let fk = frame(&tex, c, roll, zoom, shift, 1.0, 0.0, 2, None);
+    let t = truth_about(d.centre(), c, roll, zoom, shift);
+    let f = d.fit(&fk, [0.0, 0.0, t[2] + 0.5, t[3] - 0.4]).unwrap();
+    assert!(
+        f.pixels <= (16_800 / 4 + 200) && f.pixels > 3000,
+        "{} pixels used",
+        f.pixels
+    );
+    let droll = (f.p[1] - t[1]).abs().to_degrees();
+    let dzoom = (f.p[0] - t[0]).abs();
+    let dt = (f.p[2] - t[2]).hypot(f.p[3] - t[3]);
+    assert!(droll < 0.01, "roll off by {droll} deg");
+    assert!(dzoom < 1e-4, "zoom off by {dzoom}");
+    assert!(dt < 0.005, "shift off by {dt} px");
+}
+
+#[test]
 fn the_covariance_matches_the_scatter_under_noise() {
     let tex = Texture::new(3);
     let c = (80.0, 60.0);
