@@ -27,16 +27,18 @@ pub struct SpeedCase {
 pub fn cases() -> Vec<SpeedCase> {
     let mut v = Vec::new();
     for (w, h) in [(1920usize, 1080usize), (3840, 2160)] {
+        // One 120x120 target in the frame's centre.
+        let centre = Roi {
+            x: (w / 2 - 60) as u32,
+            y: (h / 2 - 60) as u32,
+            w: 120,
+            h: 120,
+        };
         v.push(SpeedCase {
             name: format!("{w}x{h}, 1 target, 16 points"),
             width: w,
             height: h,
-            rois: vec![Roi {
-                x: (w / 2 - 60) as u32,
-                y: (h / 2 - 60) as u32,
-                w: 120,
-                h: 120,
-            }],
+            rois: vec![centre],
             points_per_target: 16,
             references: Vec::new(),
         });
@@ -46,12 +48,7 @@ pub fn cases() -> Vec<SpeedCase> {
                     name: format!("{w}x{h}, 1 target, 16 points, {side} px reference region"),
                     width: w,
                     height: h,
-                    rois: vec![Roi {
-                        x: (w / 2 - 60) as u32,
-                        y: (h / 2 - 60) as u32,
-                        w: 120,
-                        h: 120,
-                    }],
+                    rois: vec![centre],
                     points_per_target: 16,
                     references: vec![Roi {
                         x: (w / 2 + 300) as u32,
