@@ -68,6 +68,11 @@ impl<T: Copy + Default> Image<T> {
         self.data
     }
 
+    /// Bytes held on the heap (the allocation's capacity, not just the pixels in use).
+    pub fn heap_bytes(&self) -> usize {
+        self.data.capacity() * std::mem::size_of::<T>()
+    }
+
     /// Pixel at `(x, y)`.
     ///
     /// # Panics

@@ -49,8 +49,16 @@ pub fn pyr_down(src: &ImageF32, tmp: &mut ImageF32, dst: &mut ImageF32) {
 #[derive(Clone, Debug, Default)]
 pub struct Pyramid {
     levels: Vec<ImageF32>,
-    tmp: ImageF32,
 }
+
+thread_local! {
+    /// `pyr_down`'s scratch (half a level), needed only while a pyramid is built: one per
+    /// thread for every pyramid, not one per target.
+    static DOWN_TMP: std::cell::RefCell<ImageF32> = std::cell::RefCell::new(ImageF32::default());
+}
+
+/// A scratch image larger than this is freed after use (a one-off large region).
+const MAX_KEPT_TMP_BYTES: usize = 2 << 20;
 
 impl Pyramid {
     /// Rebuilds levels `1..=top` from `levels[0]`, which the caller has filled through
@@ -62,10 +70,15 @@ impl Pyramid {
         while self.levels.len() < top + 1 {
             self.levels.push(ImageF32::default());
         }
-        for l in 1..=top {
-            let (lo, hi) = self.levels.split_at_mut(l);
-            pyr_down(&lo[l - 1], &mut self.tmp, &mut hi[0]);
-        }
+        DOWN_TMP.with_borrow_mut(|tmp| {
+            for l in 1..=top {
+                let (lo, hi) = self.levels.split_at_mut(l);
+                pyr_down(&lo[l - 1], tmp, &mut hi[0]);
+            }
+            if tmp.heap_bytes() > MAX_KEPT_TMP_BYTES {
+                *tmp = ImageF32::default();
+            }
+        });
         self.levels.truncate(top + 1);
     }
 
@@ -75,6 +88,11 @@ impl Pyramid {
             self.levels.push(ImageF32::default());
         }
         &mut self.levels[0]
+    }
+
+    /// Bytes held on the heap by the levels.
+    pub fn heap_bytes(&self) -> usize {
+        self.levels.iter().map(ImageF32::heap_bytes).sum::<usize>()
     }
 
     /// Number of levels built.

@@ -33,6 +33,7 @@ mod attempt;
 mod judge;
 mod ladder;
 pub mod measurement;
+mod memory;
 mod reference;
 mod region;
 mod search;
@@ -43,6 +44,7 @@ mod field_conditions;
 mod tests;
 
 pub use measurement::{Measurement, Quality, Status};
+pub use memory::TargetMemory;
 
 use super::image::ImageF32;
 use super::lk::LkScratch;

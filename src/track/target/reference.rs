@@ -123,6 +123,7 @@ impl TargetTracker {
         reference.prepare(frame0, ox, oy, ref_w, ref_h, lmax, params, true);
         let nch = channel_count(params);
         let (mut grads_x, mut grads_y) = (Vec::new(), Vec::new());
+        let mut tmp = ImageF32::default();
         for l in 0..=lmax {
             let (mut gx, mut gy) = (Vec::new(), Vec::new());
             for ch in 0..nch {
@@ -132,13 +133,7 @@ impl TargetTracker {
                 } else {
                     params.gradient
                 };
-                gradient(
-                    &reference.channels[l][ch],
-                    op,
-                    &mut reference.tmp,
-                    &mut a,
-                    &mut b,
-                );
+                gradient(&reference.channels(l)[ch], op, &mut tmp, &mut a, &mut b);
                 gx.push(a);
                 gy.push(b);
             }
@@ -193,7 +188,7 @@ impl TargetTracker {
                     qx >> l,
                     qy >> l,
                     lh,
-                    &reference.channels[l],
+                    reference.channels(l),
                     &grads_x[l],
                     &grads_y[l],
                 );
@@ -298,6 +293,7 @@ impl TargetTracker {
             .collect();
         let win_px = median(&mut sizes).max(1.0);
         let n = points.len();
+        reference.keep_level0_coeffs_only();
         Ok(Self {
             roi,
             params: params.clone(),

@@ -9,19 +9,30 @@ use crate::track::interp::bspline_prefilter;
 use crate::track::noise::noise_sigma_in;
 use crate::track::pyramid::Pyramid;
 use crate::track::{Frame, Gradient, Interp, TrackParams};
+use std::cell::RefCell;
+thread_local! {
+    /// The raw region as read from the frame and the filters' scratch image: needed only
+    /// while a region is prepared, so one pair per thread serves every target of a tracker
+    /// (as fields they were two full-size images per target and region: 16 targets at 4K
+    /// held 25 MiB of them).
+    static SCRATCH: RefCell<(ImageF32, ImageF32)> = RefCell::new(Default::default());
+}
+
+/// Scratch images larger than this (a 1024x1024 region) are freed after use.
+const MAX_KEPT_SCRATCH_BYTES: usize = 4 << 20;
+
 /// A region of a frame prepared for tracking: smoothed pyramid, channels, coefficients.
 #[derive(Clone, Debug, Default)]
 pub(super) struct Region {
     /// Frame coordinates of level-0 pixel (0, 0).
     pub(super) ox: i64,
     pub(super) oy: i64,
-    pub(super) raw: ImageF32,
     pub(super) pyr: Pyramid,
-    /// `[level][channel]` channel images (intensity, or the two derivative images).
-    pub(super) channels: Vec<Vec<ImageF32>>,
+    /// `[level][channel]` derivative channel images of `sobel2`; empty for the intensity
+    /// methods, whose one channel is the pyramid level itself (see [`Region::channels`]).
+    channels: Vec<Vec<ImageF32>>,
     /// `[level][channel]` interpolation sources (spline coefficients for the B-spline).
     pub(super) coeffs: Vec<Vec<ImageF32>>,
-    pub(super) tmp: ImageF32,
     pub(super) line: Vec<f32>,
     /// Standard deviation of the white noise of `raw` (grey levels; see
     /// [`noise_sigma_in`]), estimated when the region is prepared with coefficients.
@@ -45,7 +56,28 @@ impl Region {
     ) {
         self.ox = ox;
         self.oy = oy;
-        frame.read_region(ox, oy, w, h, &mut self.raw);
+        SCRATCH.with_borrow_mut(|(raw, tmp)| {
+            self.prepare_with(frame, raw, tmp, (w, h, top), p, with_coeffs);
+            // A reacquisition search reads a region up to 4x its radius on every side: such
+            // a one-off is not kept for the rest of the thread's life.
+            if raw.heap_bytes() > MAX_KEPT_SCRATCH_BYTES {
+                *raw = ImageF32::default();
+                *tmp = ImageF32::default();
+            }
+        });
+    }
+
+    fn prepare_with(
+        &mut self,
+        frame: &Frame,
+        raw: &mut ImageF32,
+        tmp: &mut ImageF32,
+        (w, h, top): (usize, usize, usize),
+        p: &TrackParams,
+        with_coeffs: bool,
+    ) {
+        let (ox, oy) = (self.ox, self.oy);
+        frame.read_region(ox, oy, w, h, raw);
         if with_coeffs {
             // About 1000 samples: a noise figure within about 4 % (the median of 1000) for a
             // few microseconds (4000 cost 10 % of the 4-target speed bench).
@@ -58,35 +90,40 @@ impl Region {
                 (fw - ox).clamp(0, w as i64) as usize,
                 (fh - oy).clamp(0, h as i64) as usize,
             );
-            self.noise_px = noise_sigma_in(&self.raw, rect, step, &mut self.noise_buf);
+            self.noise_px = noise_sigma_in(raw, rect, step, &mut self.noise_buf);
         }
-        gaussian_blur(
-            &self.raw,
-            p.smooth_sigma_px,
-            &mut self.tmp,
-            self.pyr.base_mut(),
-        );
+        gaussian_blur(raw, p.smooth_sigma_px, tmp, self.pyr.base_mut());
         self.pyr.build_from_base(top);
         let nch = channel_count(p);
-        self.channels.resize_with(top + 1, Vec::new);
+        if nch == 1 {
+            // The pyramid level is the channel: no copy (a copy per level was a quarter of
+            // a target's memory).
+            self.channels.clear();
+        } else {
+            self.channels.resize_with(top + 1, Vec::new);
+            self.channels.truncate(top + 1);
+        }
         self.coeffs.resize_with(top + 1, Vec::new);
         for l in 0..=top {
-            let chans = &mut self.channels[l];
-            chans.resize_with(nch, ImageF32::default);
-            let level = self.pyr.level(l);
-            if p.gradient == Gradient::SobelSecond {
+            if nch > 1 {
+                let chans = &mut self.channels[l];
+                chans.resize_with(nch, ImageF32::default);
+                let level = self.pyr.level(l);
                 let d = gaussian_derivative_kernel(SOBEL2_SIGMA);
                 let g = gaussian_kernel(SOBEL2_SIGMA);
-                correlate_rows(level, &d, &mut self.tmp);
-                correlate_cols(&self.tmp, &g, &mut chans[0]);
-                correlate_rows(level, &g, &mut self.tmp);
-                correlate_cols(&self.tmp, &d, &mut chans[1]);
-            } else {
-                chans[0].clone_from(level);
+                correlate_rows(level, &d, tmp);
+                correlate_cols(tmp, &g, &mut chans[0]);
+                correlate_rows(level, &g, tmp);
+                correlate_cols(tmp, &d, &mut chans[1]);
             }
             if with_coeffs {
                 let co = &mut self.coeffs[l];
                 co.resize_with(nch, ImageF32::default);
+                let chans = if nch == 1 {
+                    std::slice::from_ref(self.pyr.level(l))
+                } else {
+                    &self.channels[l][..]
+                };
                 for (c, src) in co.iter_mut().zip(chans.iter()) {
                     c.clone_from(src);
                     if p.interp == Interp::BSpline {
@@ -95,6 +132,45 @@ impl Region {
                 }
             }
         }
+    }
+
+    /// The channel images of level `l` (one for the intensity methods, the pyramid level
+    /// itself; two derivative images for `sobel2`).
+    ///
+    /// # Panics
+    /// When level `l` was not prepared.
+    pub(super) fn channels(&self, l: usize) -> &[ImageF32] {
+        if self.channels.is_empty() {
+            std::slice::from_ref(self.pyr.level(l))
+        } else {
+            &self.channels[l]
+        }
+    }
+
+    /// Frees everything but the level-0 interpolation coefficients, the origin and the noise
+    /// figure: all a reference region is used for once its windows are built (the
+    /// forward-backward check tracks back into level 0; the noise enters every sample's
+    /// sigma). About 80 % of a reference region's memory.
+    pub(super) fn keep_level0_coeffs_only(&mut self) {
+        self.pyr = Pyramid::default();
+        self.channels = Vec::new();
+        self.coeffs.truncate(1);
+        self.coeffs.shrink_to_fit();
+        self.line = Vec::new();
+        self.noise_buf = Vec::new();
+    }
+
+    /// Bytes this region holds on the heap (allocated capacity of every buffer).
+    pub(super) fn heap_bytes(&self) -> usize {
+        let imgs = |v: &Vec<Vec<ImageF32>>| -> usize {
+            v.iter()
+                .map(|l| l.iter().map(ImageF32::heap_bytes).sum::<usize>())
+                .sum()
+        };
+        self.pyr.heap_bytes()
+            + imgs(&self.channels)
+            + imgs(&self.coeffs)
+            + 4 * (self.line.capacity() + self.noise_buf.capacity())
     }
 }
 
