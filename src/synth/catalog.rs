@@ -49,6 +49,7 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("h264-crf28", noise::h264_crf28),
     ("dark-10", noise::dark_10),
     ("noise-3", noise::noise_3),
+    ("h264-drift", noise::h264_drift),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth

@@ -118,6 +118,7 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("h264-crf28", 0xab0fd842e8461f63, 0x5ee0fbba3116b20e),
     ("dark-10", 0xe230f3d5a4bb8c53, 0xb0d2d74cb7d74367),
     ("noise-3", 0xcd947e3002fbb3a7, 0x396c5f9f9fa8fb3f),
+    ("h264-drift", 0xc3f0dd66eb06c4b0, 0xb7bfcc9b3aeb360c),
 ];
 
 #[test]

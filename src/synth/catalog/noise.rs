@@ -1,6 +1,7 @@
 //! Noise and compression on a texture the tracker was not developed on (a coarse speckle, not
-//! the astronaut photograph): stronger H.264 than `h264`, a darker scene than `low-light`, and
-//! strong sensor noise at normal contrast. For checking that the noise handling is general.
+//! the astronaut photograph): stronger H.264 than `h264`, gentler H.264 with long key-frame
+//! intervals under a slow sub-pixel drift, a darker scene than `low-light`, and strong sensor
+//! noise at normal contrast. For checking that the noise handling is general.
 
 use std::f64::consts::TAU;
 
@@ -88,6 +89,28 @@ pub(super) fn noise_3(scale: Scale) -> Result<Sequence, SynthError> {
          sin(2 pi 0.2 Hz t) + 0.3 px sin(2 pi 2.3 Hz t), y = 1.5 px sin(2 pi 0.5 Hz t) with \
          strong sensor noise (sigma 3 grey levels). {fps} fps, {len} frames, {n_rois} \
          region(s) with the same truth."
+    );
+    Ok(s.finish_shared(description, rois, path))
+}
+
+/// H.264 at CRF 20 with a key frame every 120 frames under a slow sub-pixel drift: most frames
+/// are copies of a key frame moved by less than a pixel, sensor noise sigma 1.5.
+pub(super) fn h264_drift(scale: Scale) -> Result<Sequence, SynthError> {
+    let (mut s, rois, path) = speckle_scene("h264-drift", scale, 20, |t| {
+        (
+            0.12 * t + 0.08 * (TAU * 0.4 * t).sin(),
+            -0.07 * t + 0.05 * (TAU * 0.9 * t).sin(),
+        )
+    })?;
+    let (w, h, fps, len, n_rois) = (s.width(), s.height(), s.fps(), s.len(), rois.len());
+    s.noise(1.5).h264(20, 120);
+    let description = format!(
+        "A coarse speckle (grey levels 60 to 200) filling the {w}x{h} frame drifts slowly: x = \
+         0.12 px/s t + 0.08 px sin(2 pi 0.4 Hz t), y = -0.07 px/s t + 0.05 px sin(2 pi 0.9 Hz \
+         t), with sensor noise (sigma 1.5 grey levels); `dispwatch bench accuracy` encodes it \
+         as H.264 (libx264, CRF 20, yuv420p, a key frame every 120 frames) and decodes it \
+         again before tracking. {fps} fps, {len} frames, {n_rois} region(s) with the same \
+         truth."
     );
     Ok(s.finish_shared(description, rois, path))
 }
