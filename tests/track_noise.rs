@@ -3,6 +3,9 @@
 //! factor 1.5 of the measured error).
 #![allow(clippy::unwrap_used)] // Tests may panic on failure.
 
+mod child;
+
+use dispwatch::cmd::bench_accuracy::delivered_frames;
 use dispwatch::synth::{self, Scale};
 use dispwatch::track::noise::noise_sigma;
 use dispwatch::track::{ImageF32, Status, TrackParams, Tracker};
@@ -35,10 +38,19 @@ fn noise_estimate_matches_the_added_sensor_noise() {
     }
 }
 
+/// The first `n` frames of `seq` as the tracker would see them: H.264 sequences go through
+/// ffmpeg and back. One round trip at a time: its temporary files are named by process and
+/// sequence, so two tests encoding the same sequence at once would share them.
+fn delivered(seq: &synth::Sequence, n: usize) -> Vec<dispwatch::track::Frame> {
+    static FFMPEG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = FFMPEG.lock().unwrap_or_else(|e| e.into_inner());
+    delivered_frames(seq).unwrap().into_iter().take(n).collect()
+}
+
 /// RMS error, RMS claimed sigma, ok samples, ok samples more than 0.1 px off.
 fn calibration(name: &str, frames: usize) -> (f64, f64, usize, usize) {
     let seq = synth::build(name, Scale::Full).unwrap();
-    let frames: Vec<_> = seq.frames().take(frames).collect();
+    let frames = delivered(&seq, frames);
     let p = TrackParams::default();
     let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
     let (mut e2, mut s2, mut n, mut ok, mut off) = (0.0, 0.0, 0usize, 0usize, 0usize);
@@ -80,4 +92,71 @@ fn sigma_is_honest_under_strong_noise() {
             "{name}: {off} of {ok} ok samples more than 0.1 px off"
         );
     }
+}
+
+/// H.264 (libx264 through ffmpeg and back): what holds today. The claimed sigma is not too
+/// small by more than 1.5 (CRF 23) or 2.5 (CRF 28, CRF 20 with a slow drift), and no ok
+/// sample is more than 0.25 px off. That ok samples stay within 0.1 px does not hold yet
+/// (`h264_ok_samples_are_within_0_1_px`; docs/tracker.md, "Noise").
+#[test]
+fn h264_sigma_is_not_too_small_and_no_ok_sample_is_far_off() {
+    if !child::require_tools(&["ffmpeg"]) {
+        return;
+    }
+    for (name, too_small) in [("h264", 1.5), ("h264-crf28", 2.5), ("h264-drift", 2.5)] {
+        let (rms, sigma, ok, off) = calibration(name, 120);
+        assert!(
+            rms / sigma <= too_small,
+            "{name}: measured {rms:.4} px RMS, claimed {sigma:.4} px"
+        );
+        let (_, _, worst) = ok_errors(name, 120);
+        assert!(
+            worst <= 0.25,
+            "{name}: an ok sample {worst:.3} px off ({off} of {ok} beyond 0.1 px)"
+        );
+    }
+}
+
+/// The goal of issue 18 item 4 under H.264: at most 1 % of ok samples more than 0.1 px off.
+/// Not met: a motion-compensated copy is displaced as a whole by its motion vector's error,
+/// which no per-frame figure sees (docs/tracker.md, "Noise"). Run with `--ignored`.
+#[test]
+#[ignore = "open: H.264 copies' common error is not detected yet (docs/tracker.md, Noise)"]
+fn h264_ok_samples_are_within_0_1_px() {
+    if !child::require_tools(&["ffmpeg"]) {
+        return;
+    }
+    for name in ["h264", "h264-crf28", "h264-drift"] {
+        let (rms, sigma, ok, off) = calibration(name, 120);
+        assert!(
+            off as f64 <= 0.01 * ok as f64,
+            "{name}: {off} of {ok} ok samples more than 0.1 px off"
+        );
+        assert!(
+            (1.0 / 1.5..=1.5).contains(&(rms / sigma)),
+            "{name}: measured {rms:.4} px RMS, claimed {sigma:.4} px"
+        );
+    }
+}
+
+/// Ok samples: how many, how many more than 0.1 px off, and the largest error among them.
+fn ok_errors(name: &str, frames: usize) -> (usize, usize, f64) {
+    let seq = synth::build(name, Scale::Full).unwrap();
+    let frames = delivered(&seq, frames);
+    let p = TrackParams::default();
+    let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+    let (mut ok, mut off, mut worst) = (0usize, 0usize, 0.0f64);
+    for (k, f) in frames.iter().enumerate().skip(1) {
+        for s in tr.track(f).unwrap() {
+            if s.status != Status::Ok {
+                continue;
+            }
+            let (tx, ty) = seq.truth(k, s.target);
+            let e = (s.dx_px - tx).hypot(s.dy_px - ty);
+            ok += 1;
+            off += (e > 0.1) as usize;
+            worst = worst.max(e);
+        }
+    }
+    (ok, off, worst)
 }
