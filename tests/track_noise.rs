@@ -39,11 +39,8 @@ fn noise_estimate_matches_the_added_sensor_noise() {
 }
 
 /// The first `n` frames of `seq` as the tracker would see them: H.264 sequences go through
-/// ffmpeg and back. One round trip at a time: its temporary files are named by process and
-/// sequence, so two tests encoding the same sequence at once would share them.
+/// ffmpeg and back (each round trip in its own temporary folder).
 fn delivered(seq: &synth::Sequence, n: usize) -> Vec<dispwatch::track::Frame> {
-    static FFMPEG: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _one = FFMPEG.lock().unwrap_or_else(|e| e.into_inner());
     delivered_frames(seq).unwrap().into_iter().take(n).collect()
 }
 

@@ -104,7 +104,13 @@ pub fn h264_round_trip(
         return Ok(Vec::new());
     };
     let (w, h) = (f0.width(), f0.height());
-    let dir = std::env::temp_dir().join(format!("dispwatch-h264-{}-{name}", std::process::id()));
+    // Unique per call: two threads of one process may encode the same sequence at once.
+    static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!(
+        "dispwatch-h264-{}-{call}-{name}",
+        std::process::id()
+    ));
     std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     let raw_in = dir.join("in.gray");
     let video = dir.join("out.mkv");
