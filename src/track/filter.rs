@@ -168,6 +168,29 @@ pub fn gradient(
     separable(src, s, d, tmp, gy);
 }
 
+/// Variance of the x gradient (`op` after Gaussian smoothing with `sigma_px`) per unit variance
+/// of white noise in the image: the sum of the squared taps of the combined kernel, from its
+/// response to a unit impulse (so every operator, the spline's prefilter included, is exact).
+/// The y gradient's is the same by symmetry.
+pub fn gradient_noise_gain(sigma_px: f32, op: super::Gradient) -> f64 {
+    let op = if op == super::Gradient::SobelSecond {
+        super::Gradient::Sobel
+    } else {
+        op
+    };
+    // Far enough from the border for the widest kernel (sigma 10: 31 taps each side) and the
+    // spline prefilter's decay (0.268^k).
+    let r = (3.0 * sigma_px).ceil() as usize + 24;
+    let n = 2 * r + 1;
+    let mut img = ImageF32::new(n, n);
+    img.set(r, r, 1.0);
+    let (mut tmp, mut sm) = (ImageF32::default(), ImageF32::default());
+    gaussian_blur(&img, sigma_px, &mut tmp, &mut sm);
+    let (mut gx, mut gy) = (ImageF32::default(), ImageF32::default());
+    gradient(&sm, op, &mut tmp, &mut gx, &mut gy);
+    gx.data().iter().map(|&v| (v as f64) * (v as f64)).sum()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -253,5 +276,22 @@ mod tests {
                 .fold(0.0f32, f32::max)
         };
         assert!(err(Gradient::Central5) < 0.2 * err(Gradient::Central));
+    }
+
+    #[test]
+    fn gradient_noise_gain_matches_the_kernel_taps() {
+        // No smoothing, central difference: taps -1/2, 0, 1/2 -> 0.5.
+        assert!((gradient_noise_gain(0.0, Gradient::Central) - 0.5).abs() < 1e-6);
+        // Scharr: 0.5 x (9 + 100 + 9) / 256.
+        let want = 0.5 * 118.0 / 256.0;
+        assert!((gradient_noise_gain(0.0, Gradient::Scharr) - want).abs() < 1e-6);
+        // Smoothing lowers it (sigma 1: about a tenth of the unsmoothed Scharr's).
+        let g1 = gradient_noise_gain(1.0, Gradient::Scharr);
+        assert!(g1 < 0.15 * want && g1 > 0.05 * want, "{g1}");
+        // The spline's prefilter amplifies the noise.
+        assert!(
+            gradient_noise_gain(1.0, Gradient::Spline)
+                > gradient_noise_gain(1.0, Gradient::Central)
+        );
     }
 }

@@ -154,6 +154,11 @@ pub struct TrackParams {
     pub crosscheck_px: f32,
     /// How the points combine: translation only, or a similarity about the region's centre.
     pub target_model: TargetModel,
+    /// Choose the window from the measured noise of each target's region at setup: a
+    /// noise-limited region gets a larger window and a texture floor relative to its noise
+    /// (docs/tracker.md, "Noise-adaptive parameters"); other regions use exactly these
+    /// parameters. Off = these parameters whatever the noise.
+    pub adapt_to_noise: bool,
 }
 
 impl Default for TrackParams {
@@ -180,6 +185,7 @@ impl Default for TrackParams {
             reacquire: true,
             crosscheck_px: 1.0,
             target_model: TargetModel::Similarity,
+            adapt_to_noise: true,
         }
     }
 }

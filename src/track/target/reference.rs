@@ -7,7 +7,7 @@ use super::region::{channel_count, crop, round_up, Region};
 use super::TargetTracker;
 use crate::track::centroid;
 use crate::track::corners::{self, CornerParams};
-use crate::track::filter::gradient;
+use crate::track::filter::{gradient, gradient_noise_gain};
 use crate::track::image::ImageF32;
 use crate::track::lk::{LevelTemplate, LkScratch};
 use crate::track::motion::MotionModel;
@@ -22,13 +22,108 @@ pub(super) struct TrackPoint {
 }
 
 /// A target's windows must have at least this mean smallest eigenvalue (grey²/px²) to count as
-/// textured; below it, noise dominates the gradients.
+/// textured; below it, noise dominates the gradients (the fixed floor, kept for every region
+/// that has windows above it, so that those are set up exactly as before).
 const MIN_TEXTURE: f32 = 0.5;
+
+/// With noise-adaptive setup, a window counts as textured when its smallest eigenvalue is at
+/// least this many times what the measured white noise alone puts into the structure tensor
+/// (`noise² x` [`gradient_noise_gain`]): the texture's own gradient energy then stands at least
+/// three times above the noise's. A region of pure noise reads about 1 and is refused.
+const TEXTURE_SNR: f64 = 4.0;
+
+/// The relative floor never goes below this (grey²/px²): a region whose noise reads zero (a
+/// flat, noiseless patch) still needs some texture.
+const MIN_TEXTURE_ABS: f64 = 0.02;
+
+/// A region is noise-limited when the white noise alone would move one window by more than
+/// this (px, 1 sigma: `noise / sqrt(window pixels x smallest eigenvalue)`). Every clean
+/// sequence of the catalogue is at 0.003 to 0.0104 px with the default 21 px window.
+pub(super) const NOISE_LIMITED_PX: f64 = 0.015;
+
+/// A noise-limited region's window grows until one window's noise error is about this, px
+/// (the middle of the clean catalogue's 0.003 to 0.0104 px).
+pub(super) const NOISE_AIM_PX: f64 = 0.0075;
+
+/// Largest window the noise adaptation chooses, px (the region's size limits it further).
+pub(super) const MAX_ADAPTED_WINDOW_PX: u32 = 61;
+
+/// The texture floor of [`TargetTracker::build`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum TextureFloor {
+    /// [`MIN_TEXTURE`] whatever the noise.
+    Fixed,
+    /// [`TEXTURE_SNR`] times the measured noise's share of the structure tensor.
+    Relative,
+}
+
+/// The window side (odd, px) that brings one window's noise error from `noise_err_px` at the
+/// window `window_px` down to [`NOISE_AIM_PX`]: the LK error of a window scales like
+/// `noise / sqrt(sum of gradient² over it)`, that is like one over its side for a texture of
+/// even density, so the side grows in proportion. `window_px` itself when the region is not
+/// noise-limited ([`NOISE_LIMITED_PX`]); at most [`MAX_ADAPTED_WINDOW_PX`].
+pub(super) fn adapted_window_px(window_px: u32, noise_err_px: f64) -> u32 {
+    if !noise_err_px.is_finite() || noise_err_px <= NOISE_LIMITED_PX {
+        return window_px;
+    }
+    let w = (window_px as f64 * noise_err_px / NOISE_AIM_PX).min(MAX_ADAPTED_WINDOW_PX as f64);
+    let w = (w.round() as u32) | 1;
+    w.clamp(window_px, MAX_ADAPTED_WINDOW_PX.max(window_px))
+}
 
 impl TargetTracker {
     /// Chooses the feature points of `roi` in `frame0` and stores their reference windows.
     /// Errors when the region does not fit, is too small, or has no usable texture.
+    ///
+    /// With `params.adapt_to_noise` (the default) the window follows the measured noise of
+    /// the region (docs/tracker.md, "Noise-adaptive parameters"): a region that is not
+    /// noise-limited is set up exactly with `params`; a noise-limited one gets a larger window
+    /// ([`adapted_window_px`]) and a texture floor relative to its noise, so that a dark but
+    /// clean region is tracked and an untextured noisy one is still refused.
     pub fn new(frame0: &Frame, roi: Roi, params: &TrackParams) -> Result<Self, TrackError> {
+        let first = Self::build(frame0, roi, params, TextureFloor::Fixed);
+        if !params.adapt_to_noise {
+            return first;
+        }
+        let probe = match first {
+            Ok(t) if t.noise_error_px() <= NOISE_LIMITED_PX => return Ok(t),
+            Ok(t) => t,
+            Err(TrackError::NoTexture { .. }) => {
+                Self::build(frame0, roi, params, TextureFloor::Relative)?
+            }
+            Err(e) => return Err(e),
+        };
+        let err = probe.noise_error_px();
+        let window_px = adapted_window_px(params.window_px, err);
+        if window_px == params.window_px {
+            return Ok(probe);
+        }
+        let adapted = TrackParams {
+            window_px,
+            ..params.clone()
+        };
+        match Self::build(frame0, roi, &adapted, TextureFloor::Relative) {
+            Ok(t) if t.noise_error_px() < err => Ok(t),
+            _ => Ok(probe),
+        }
+    }
+
+    /// What the white noise of frame 0 alone does to one typical window, px (1 sigma along
+    /// its weakest direction): `noise / sqrt(window pixels x smallest eigenvalue)`, from the
+    /// region's measured noise and its median window.
+    pub fn noise_error_px(&self) -> f64 {
+        let nch = channel_count(&self.params) as f64;
+        let lam = (self.min_eig as f64 / nch).max(1e-12);
+        self.reference.noise_px / (self.win_px * lam).sqrt()
+    }
+
+    /// The setup itself, with the texture floor `floor`.
+    fn build(
+        frame0: &Frame,
+        roi: Roi,
+        params: &TrackParams,
+        floor: TextureFloor,
+    ) -> Result<Self, TrackError> {
         params.validate()?;
         if !roi.fits(frame0.width(), frame0.height()) {
             return Err(TrackError::RoiOutside {
@@ -122,6 +217,14 @@ impl TargetTracker {
         // Coefficients kept for the forward-backward check, which tracks back into frame 0.
         reference.prepare(frame0, ox, oy, ref_w, ref_h, lmax, params, true);
         let nch = channel_count(params);
+        // The smallest eigenvalue a window needs (grey²/px², per channel).
+        let min_texture = match floor {
+            TextureFloor::Relative if nch == 1 => {
+                let gain = gradient_noise_gain(params.smooth_sigma_px, params.gradient);
+                (TEXTURE_SNR * reference.noise_px.powi(2) * gain).max(MIN_TEXTURE_ABS) as f32
+            }
+            _ => MIN_TEXTURE,
+        };
         let (mut grads_x, mut grads_y) = (Vec::new(), Vec::new());
         for l in 0..=lmax {
             let (mut gx, mut gy) = (Vec::new(), Vec::new());
@@ -199,9 +302,9 @@ impl TargetTracker {
                 );
                 // A coarse level whose window has no texture left would only mislead.
                 let floor = if nch > 1 {
-                    MIN_TEXTURE * 0.05
+                    min_texture * 0.05
                 } else {
-                    MIN_TEXTURE
+                    min_texture
                 } * 0.25;
                 levels.push(t.filter(|t| l == 0 || t.min_eig / nch as f32 >= floor));
             }
@@ -212,9 +315,9 @@ impl TargetTracker {
             // The derivative channels of `sobel2` have second-derivative gradients, an order
             // of magnitude weaker than intensity gradients.
             let floor = if nch > 1 {
-                MIN_TEXTURE * 0.05
+                min_texture * 0.05
             } else {
-                MIN_TEXTURE
+                min_texture
             };
             if texture < floor {
                 continue;
