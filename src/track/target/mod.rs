@@ -38,6 +38,8 @@ mod region;
 mod search;
 
 #[cfg(test)]
+mod adapt_tests;
+#[cfg(test)]
 mod field_conditions;
 #[cfg(test)]
 mod tests;
@@ -77,6 +79,8 @@ pub struct TargetTracker {
     alias_reach: i64,
     /// Pixels in a typical (median) full-resolution window.
     win_px: f64,
+    /// White noise of frame 0's region for the setup's choices (its quietest blocks), grey.
+    setup_noise_px: f64,
     /// What white noise does to the mean of the windows (built at the first frame).
     noise: Option<crate::track::noise::NoiseModel>,
     // Motion state.

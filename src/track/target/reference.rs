@@ -11,6 +11,7 @@ use crate::track::filter::{gradient, gradient_noise_gain};
 use crate::track::image::ImageF32;
 use crate::track::lk::{LevelTemplate, LkScratch};
 use crate::track::motion::MotionModel;
+use crate::track::noise::noise_sigma_in;
 use crate::track::template::ScoreMap;
 use crate::track::{FeatureKind, Frame, Gradient, Method, Roi, TrackError, TrackParams};
 /// A feature point: its position in frame 0 and its reference windows per level.
@@ -29,8 +30,8 @@ const MIN_TEXTURE: f32 = 0.5;
 /// With noise-adaptive setup, a window counts as textured when its smallest eigenvalue is at
 /// least this many times what the measured white noise alone puts into the structure tensor
 /// (`noise² x` [`gradient_noise_gain`]): the texture's own gradient energy then stands at least
-/// three times above the noise's. A region of pure noise reads about 1 and is refused.
-const TEXTURE_SNR: f64 = 4.0;
+/// twice the noise's. A region of pure noise reads about 1 and is refused.
+const TEXTURE_SNR: f64 = 3.0;
 
 /// The relative floor never goes below this (grey²/px²): a region whose noise reads zero (a
 /// flat, noiseless patch) still needs some texture.
@@ -38,8 +39,11 @@ const MIN_TEXTURE_ABS: f64 = 0.02;
 
 /// A region is noise-limited when the white noise alone would move one window by more than
 /// this (px, 1 sigma: `noise / sqrt(window pixels x smallest eigenvalue)`). Every clean
-/// sequence of the catalogue is at 0.003 to 0.0104 px with the default 21 px window.
-pub(super) const NOISE_LIMITED_PX: f64 = 0.015;
+/// sequence of the catalogue is at 0.003 to 0.0104 px with the default 21 px window at full
+/// scale, but `photo-sine` at small scale reads 0.024 px: the noise estimate also answers to
+/// fine texture, so the limit keeps a margin above that (noise-3 at 0.021 and dusk at 0.028
+/// are therefore not adapted; low-light at 0.076 and dark-10 are).
+pub(super) const NOISE_LIMITED_PX: f64 = 0.03;
 
 /// A noise-limited region's window grows until one window's noise error is about this, px
 /// (the middle of the clean catalogue's 0.003 to 0.0104 px).
@@ -104,6 +108,8 @@ impl TargetTracker {
         };
         match Self::build(frame0, roi, &adapted, TextureFloor::Relative) {
             Ok(t) if t.noise_error_px() < err => Ok(t),
+            // No window stands above the noise: the fixed floor let noise pass for texture.
+            Err(e @ TrackError::NoTexture { .. }) => Err(e),
             _ => Ok(probe),
         }
     }
@@ -114,7 +120,7 @@ impl TargetTracker {
     pub fn noise_error_px(&self) -> f64 {
         let nch = channel_count(&self.params) as f64;
         let lam = (self.min_eig as f64 / nch).max(1e-12);
-        self.reference.noise_px / (self.win_px * lam).sqrt()
+        self.setup_noise_px / (self.win_px * lam).sqrt()
     }
 
     /// The setup itself, with the texture floor `floor`.
@@ -217,11 +223,12 @@ impl TargetTracker {
         // Coefficients kept for the forward-backward check, which tracks back into frame 0.
         reference.prepare(frame0, ox, oy, ref_w, ref_h, lmax, params, true);
         let nch = channel_count(params);
+        let setup_noise_px = quiet_noise_px(&reference, frame0);
         // The smallest eigenvalue a window needs (grey²/px², per channel).
         let min_texture = match floor {
             TextureFloor::Relative if nch == 1 => {
                 let gain = gradient_noise_gain(params.smooth_sigma_px, params.gradient);
-                (TEXTURE_SNR * reference.noise_px.powi(2) * gain).max(MIN_TEXTURE_ABS) as f32
+                (TEXTURE_SNR * setup_noise_px.powi(2) * gain).max(MIN_TEXTURE_ABS) as f32
             }
             _ => MIN_TEXTURE,
         };
@@ -416,6 +423,7 @@ impl TargetTracker {
             aliases,
             alias_reach,
             win_px,
+            setup_noise_px,
             noise: None,
             frame_no: 0,
             motion: MotionModel::default(),
@@ -453,4 +461,38 @@ fn push_grid(
         }
         y += step;
     }
+}
+
+/// Side of the blocks of [`quiet_noise_px`], px.
+const NOISE_BLOCK_PX: usize = 16;
+
+/// The white noise of the region's raw pixels for the setup's choices: the lower quartile of
+/// the noise estimates of its 16 px blocks inside the frame (the region's own median figure
+/// when it has fewer than four). Immerkær's operator also answers to fine texture; the quietest
+/// blocks of a textured region hold the least of it, while in a noise-limited region every
+/// block reads the noise (the quartile of 16x16 samples is about 5 % low).
+fn quiet_noise_px(reg: &Region, frame: &Frame) -> f64 {
+    let (w, h) = (reg.raw.width() as i64, reg.raw.height() as i64);
+    let (fw, fh) = (frame.width() as i64, frame.height() as i64);
+    let x0 = (-reg.ox).clamp(0, w) as usize;
+    let y0 = (-reg.oy).clamp(0, h) as usize;
+    let x1 = (fw - reg.ox).clamp(0, w) as usize;
+    let y1 = (fh - reg.oy).clamp(0, h) as usize;
+    let b = NOISE_BLOCK_PX;
+    let mut buf = Vec::new();
+    let mut ests = Vec::new();
+    let mut y = y0;
+    while y + b <= y1 {
+        let mut x = x0;
+        while x + b <= x1 {
+            ests.push(noise_sigma_in(&reg.raw, (x, y, x + b, y + b), 1, &mut buf));
+            x += b;
+        }
+        y += b;
+    }
+    if ests.len() < 4 {
+        return reg.noise_px;
+    }
+    ests.sort_by(f64::total_cmp);
+    ests[ests.len() / 4]
 }
