@@ -86,7 +86,8 @@ impl TargetTracker {
     /// clean region is tracked and an untextured noisy one is still refused.
     pub fn new(frame0: &Frame, roi: Roi, params: &TrackParams) -> Result<Self, TrackError> {
         let first = Self::build(frame0, roi, params, TextureFloor::Fixed);
-        if !params.adapt_to_noise {
+        // (The two derivative channels of `sobel2` are not one image's noise: not adapted.)
+        if !params.adapt_to_noise || channel_count(params) > 1 {
             return first;
         }
         let probe = match first {
