@@ -224,7 +224,7 @@ impl TargetTracker {
         // Coefficients kept for the forward-backward check, which tracks back into frame 0.
         reference.prepare(frame0, ox, oy, ref_w, ref_h, lmax, params, true);
         let nch = channel_count(params);
-        let setup_noise_px = quiet_noise_px(&reference, frame0);
+        let setup_noise_px = quiet_noise_px(&reference, frame0, ref_w, ref_h);
         // The smallest eigenvalue a window needs (grey²/px², per channel).
         let min_texture = match floor {
             TextureFloor::Relative if nch == 1 => {
@@ -468,8 +468,11 @@ const NOISE_BLOCK_PX: usize = 16;
 /// when it has fewer than four). Immerkær's operator also answers to fine texture; the quietest
 /// blocks of a textured region hold the least of it, while in a noise-limited region every
 /// block reads the noise (the quartile of 16x16 samples is about 5 % low).
-fn quiet_noise_px(reg: &Region, frame: &Frame) -> f64 {
-    let (w, h) = (reg.raw.width() as i64, reg.raw.height() as i64);
+fn quiet_noise_px(reg: &Region, frame: &Frame, ref_w: usize, ref_h: usize) -> f64 {
+    // The raw pixels are read again: a prepared region keeps only its smoothed images.
+    let mut raw = crate::track::image::ImageF32::default();
+    frame.read_region(reg.ox, reg.oy, ref_w, ref_h, &mut raw);
+    let (w, h) = (ref_w as i64, ref_h as i64);
     let (fw, fh) = (frame.width() as i64, frame.height() as i64);
     let x0 = (-reg.ox).clamp(0, w) as usize;
     let y0 = (-reg.oy).clamp(0, h) as usize;
@@ -482,7 +485,7 @@ fn quiet_noise_px(reg: &Region, frame: &Frame) -> f64 {
     while y + b <= y1 {
         let mut x = x0;
         while x + b <= x1 {
-            ests.push(noise_sigma_in(&reg.raw, (x, y, x + b, y + b), 1, &mut buf));
+            ests.push(noise_sigma_in(&raw, (x, y, x + b, y + b), 1, &mut buf));
             x += b;
         }
         y += b;
