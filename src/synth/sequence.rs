@@ -326,8 +326,12 @@ impl Sequence {
         assert!(k < self.len, "frame {k} of a {}-frame sequence", self.len);
         let (rot, zoom) = (self.rotation_rad[k], self.zoom[k]);
         let warped = rot != 0.0 || zoom != 1.0;
-        // A roll or zoom needs the scene a little beyond the frame.
-        let m = if warped { 16i64 } else { 0 };
+        // A roll or zoom needs the scene beyond the frame, as far as it reads.
+        let m = if warped {
+            warp_margin(self.width, self.height, rot, zoom)
+        } else {
+            0
+        };
         let origin = (-m, -m);
         let mut img = ImageF32::new(self.width + 2 * m as usize, self.height + 2 * m as usize);
         for (i, layer) in self.layers.iter().enumerate() {
@@ -430,8 +434,7 @@ impl Sequence {
 
 /// `src` (frame pixel `(0, 0)` at `src` pixel `(m, m)`) seen by a camera rolled by `rot` and
 /// zoomed by `zoom` about the frame centre: output pixel `x` shows the scene at
-/// `c + R(-rot) (x - c) / zoom`, sampled with a normalised Lanczos-3 kernel (the scene is
-/// band-limited, so this is close to exact).
+/// `c + R(-rot) (x - c) / zoom`, resampled band-limited ([`resample_affine`]).
 fn warp_similarity(
     src: &ImageF32,
     m: i64,
@@ -440,35 +443,206 @@ fn warp_similarity(
     rot: f64,
     zoom: f64,
 ) -> ImageF32 {
-    let lanczos = lanczos3;
     let (cx, cy) = ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0);
     let (c, s) = (rot.cos() / zoom, rot.sin() / zoom);
-    let (sw, sh) = (src.width() as i64, src.height() as i64);
-    let mut out = ImageF32::new(width, height);
-    let (mut wx, mut wy) = ([0.0f64; 6], [0.0f64; 6]);
-    for y in 0..height {
-        for x in 0..width {
-            let (u, v) = (x as f64 - cx, y as f64 - cy);
-            // Inverse roll: R(-rot) (u, v).
-            let sx = cx + c * u + s * v + m as f64;
-            let sy = cy - s * u + c * v + m as f64;
-            let (ix, iy) = (sx.floor() as i64, sy.floor() as i64);
-            for t in 0..6 {
-                wx[t] = lanczos(sx - (ix - 2 + t as i64) as f64);
-                wy[t] = lanczos(sy - (iy - 2 + t as i64) as f64);
-            }
-            let (mut acc, mut wsum) = (0.0f64, 0.0f64);
-            for (j, wyj) in wy.iter().enumerate() {
-                let yy = (iy - 2 + j as i64).clamp(0, sh - 1) as usize;
-                let row = src.row(yy);
-                for (i, wxi) in wx.iter().enumerate() {
-                    let xx = (ix - 2 + i as i64).clamp(0, sw - 1) as usize;
-                    let w = wxi * wyj;
-                    acc += w * row[xx] as f64;
-                    wsum += w;
+    let m = m as f64;
+    // sx = cx + c (x - cx) + s (y - cy) + m, sy = cy - s (x - cx) + c (y - cy) + m.
+    let map = [
+        [c, s, cx - c * cx - s * cy + m],
+        [-s, c, cy + s * cx - c * cy + m],
+    ];
+    resample_affine(src, width, height, map)
+}
+
+/// The margin, px, a frame of `width` x `height` needs around it for a roll by `rot` and a
+/// zoom by `zoom` about its centre to read only drawn pixels with the whole resampling
+/// kernel: the largest displacement of a corner, plus the kernel's reach.
+fn warp_margin(width: usize, height: usize, rot: f64, zoom: f64) -> i64 {
+    let (cx, cy) = ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0);
+    let (c, s) = (rot.cos() / zoom, rot.sin() / zoom);
+    let mut reach = 0.0f64;
+    for (u, v) in [(-cx, -cy), (cx, -cy), (-cx, cy), (cx, cy)] {
+        let (du, dv) = (c * u + s * v - u, -s * u + c * v - v);
+        reach = reach.max(du.abs()).max(dv.abs());
+    }
+    if !reach.is_finite() {
+        return WARP_HALF + 2;
+    }
+    reach.ceil().min(4096.0) as i64 + WARP_HALF + 2
+}
+
+/// Half-width of the resampling kernel of a roll, zoom or spin, px: a Kaiser-windowed sinc
+/// (beta [`WARP_BETA`]) of `2 * WARP_HALF` taps. Its displacement error is below 1e-4 of
+/// the sub-pixel offset up to 2 rad/px and 1e-3 at 2.5 rad/px (the Lanczos-3 kernel used
+/// before read small offsets of slowly varying detail 17 % short, 0.83 of the offset at
+/// 0.05 rad/px and 0.89 at 0.5 rad/px, which made the tracker's fitted roll of the brick
+/// photograph about 4 % low: docs/camera-motion.md).
+const WARP_HALF: i64 = 12;
+/// Kaiser window's shape parameter.
+const WARP_BETA: f64 = 8.0;
+/// Steps of the tabulated window over `0..=WARP_HALF`.
+const WARP_TABLE: usize = 4096;
+
+/// The Kaiser-windowed sinc kernel: the sinc exactly (one sine per sample), the window from
+/// a table with linear interpolation (error below 1e-6).
+struct Kernel {
+    window: Vec<f64>,
+}
+
+impl Kernel {
+    fn new() -> Self {
+        // Modified Bessel function of the first kind, order 0, by its series.
+        let i0 = |x: f64| {
+            let (mut sum, mut term) = (1.0f64, 1.0f64);
+            for k in 1..60 {
+                term *= (x / (2.0 * k as f64)).powi(2);
+                sum += term;
+                if term < 1e-17 * sum {
+                    break;
                 }
             }
-            out.set(x, y, (acc / wsum) as f32);
+            sum
+        };
+        let norm = i0(WARP_BETA);
+        let window = (0..=WARP_TABLE + 1)
+            .map(|i| {
+                let t = (i as f64 / WARP_TABLE as f64).min(1.0);
+                i0(WARP_BETA * (1.0 - t * t).max(0.0).sqrt()) / norm
+            })
+            .collect();
+        Kernel { window }
+    }
+
+    /// The normalised weights of the taps `first..first + 2 * WARP_HALF` for a sample at
+    /// `s`; returns `first`.
+    fn weights(&self, s: f64, w: &mut [f64; 2 * WARP_HALF as usize]) -> i64 {
+        let i0 = s.floor();
+        let f = s - i0;
+        let first = i0 as i64 - WARP_HALF + 1;
+        if f == 0.0 {
+            w.iter_mut().for_each(|v| *v = 0.0);
+            w[(WARP_HALF - 1) as usize] = 1.0;
+            return first;
+        }
+        // sin(pi (f - j)) = (-1)^j sin(pi f) for the tap j whole pixels from floor(s).
+        let sf = (std::f64::consts::PI * f).sin() / std::f64::consts::PI;
+        let scale = WARP_TABLE as f64 / WARP_HALF as f64;
+        let mut sum = 0.0;
+        for (t, wt) in w.iter_mut().enumerate() {
+            let j = t as i64 - WARP_HALF + 1;
+            let x = f - j as f64;
+            let sign = if j % 2 == 0 { 1.0 } else { -1.0 };
+            let pos = x.abs() * scale;
+            let k = (pos as usize).min(WARP_TABLE);
+            let frac = pos - k as f64;
+            let win = self.window[k] + frac * (self.window[k + 1] - self.window[k]);
+            *wt = sign * sf / x * win;
+            sum += *wt;
+        }
+        let inv = 1.0 / sum;
+        w.iter_mut().for_each(|v| *v *= inv);
+        first
+    }
+}
+
+/// `src` resampled at an affine map of the output pixels: output pixel `(x, y)` shows
+/// `src` at `(sx, sy) = (map[0][0] x + map[0][1] y + map[0][2], map[1][0] x + map[1][1] y +
+/// map[1][2])`, read from the band-limited interpolant of `src` (a Kaiser-windowed sinc,
+/// [`WARP_HALF`]; edge pixels repeated beyond `src`). In two one-dimensional passes (Catmull
+/// and Smith): along the rows of `src` to the output's columns, then along the columns to
+/// the output's rows; both passes interpolate along a line of a band-limited image, so the
+/// result is that of the two-dimensional interpolant. Maps that turn by more than 60
+/// degrees (not a camera's roll) are read tap by tap in two dimensions instead.
+fn resample_affine(src: &ImageF32, width: usize, height: usize, map: [[f64; 3]; 2]) -> ImageF32 {
+    let kernel = Kernel::new();
+    let mut out = ImageF32::new(width, height);
+    let (sw, sh) = (src.width() as i64, src.height() as i64);
+    if width == 0 || height == 0 || sw == 0 || sh == 0 {
+        return out;
+    }
+    let [[ax, bx, cx], [ay, by, cy]] = map;
+    let taps = 2 * WARP_HALF as usize;
+    let (mut wx, mut wy) = (
+        [0.0f64; 2 * WARP_HALF as usize],
+        [0.0f64; 2 * WARP_HALF as usize],
+    );
+    if by.abs() < 0.5 || map.iter().flatten().any(|v| !v.is_finite()) {
+        if map.iter().flatten().any(|v| !v.is_finite()) {
+            return out;
+        }
+        for y in 0..height {
+            for x in 0..width {
+                let (xf, yf) = (x as f64, y as f64);
+                let fx = kernel.weights(ax * xf + bx * yf + cx, &mut wx);
+                let fy = kernel.weights(ay * xf + by * yf + cy, &mut wy);
+                let mut acc = 0.0f64;
+                for (j, wyj) in wy.iter().enumerate() {
+                    let row = src.row((fy + j as i64).clamp(0, sh - 1) as usize);
+                    let mut r = 0.0f64;
+                    for (i, wxi) in wx.iter().enumerate() {
+                        r += wxi * row[(fx + i as i64).clamp(0, sw - 1) as usize] as f64;
+                    }
+                    acc += wyj * r;
+                }
+                out.set(x, y, acc as f32);
+            }
+        }
+        return out;
+    }
+    // The source rows the second pass reads: sy over the output's corners, plus the reach.
+    let corners = [
+        (0.0, 0.0),
+        (width as f64 - 1.0, 0.0),
+        (0.0, height as f64 - 1.0),
+    ];
+    let far = (width as f64 - 1.0, height as f64 - 1.0);
+    let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+    for (x, y) in corners.into_iter().chain(std::iter::once(far)) {
+        let s = ay * x + by * y + cy;
+        lo = lo.min(s);
+        hi = hi.max(s);
+    }
+    let (row_lo, row_hi) = (
+        lo.floor().max(-(1 << 20) as f64) as i64 - WARP_HALF,
+        hi.floor().min((1 << 20) as f64) as i64 + WARP_HALF + 1,
+    );
+    let rows = (row_hi - row_lo + 1).max(1) as usize;
+    // Pass 1: for each source row eta and output column x, the source at the column where
+    // the output pixel whose sy is eta reads: y* = (eta - ay x - cy) / by.
+    let mut mid = vec![0.0f64; width * rows];
+    for r in 0..rows {
+        let eta = row_lo + r as i64;
+        let row = src.row(eta.clamp(0, sh - 1) as usize);
+        for x in 0..width {
+            let xf = x as f64;
+            let ystar = (eta as f64 - ay * xf - cy) / by;
+            let fx = kernel.weights(ax * xf + bx * ystar + cx, &mut wx);
+            let mut acc = 0.0f64;
+            if fx >= 0 && fx + (taps as i64) <= sw {
+                let s = &row[fx as usize..fx as usize + taps];
+                for (wxi, v) in wx.iter().zip(s) {
+                    acc += wxi * *v as f64;
+                }
+            } else {
+                for (i, wxi) in wx.iter().enumerate() {
+                    acc += wxi * row[(fx + i as i64).clamp(0, sw - 1) as usize] as f64;
+                }
+            }
+            mid[x * rows + r] = acc;
+        }
+    }
+    // Pass 2: along each output column, at sy.
+    for y in 0..height {
+        let dst = out.row_mut(y);
+        for (x, d) in dst.iter_mut().enumerate() {
+            let sy = ay * x as f64 + by * y as f64 + cy;
+            let fy = kernel.weights(sy, &mut wy) - row_lo;
+            let col = &mid[x * rows..(x + 1) * rows];
+            let mut acc = 0.0f64;
+            for (j, wyj) in wy.iter().enumerate() {
+                acc += wyj * col[(fy + j as i64).clamp(0, rows as i64 - 1) as usize];
+            }
+            *d = acc as f32;
         }
     }
     out
@@ -567,5 +741,124 @@ pub(super) fn lanczos3(x: f64) -> f64 {
     } else {
         let p = std::f64::consts::PI * x;
         3.0 * p.sin() * (p / 3.0).sin() / (p * p)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may panic on failure.
+mod tests {
+    use super::*;
+    use crate::synth::scene::Content;
+    use crate::synth::spectrum::Spectrum;
+    use crate::track::rng::SplitMix64;
+    use std::f64::consts::TAU;
+
+    /// A periodic band-limited canvas: plane waves of whole cycles per `n` px, up to
+    /// `max_cycles` (40 cycles per 128 px is 1.96 rad/px); `(cycles x, cycles y, amplitude,
+    /// phase)`.
+    fn waves(seed: u64, max_cycles: i64) -> Vec<(f64, f64, f64, f64)> {
+        let mut g = SplitMix64::new(seed);
+        (0..30)
+            .map(|i| {
+                // Most of the energy low, as in a photograph; a few fine waves.
+                let top = if i < 20 { max_cycles / 4 } else { max_cycles };
+                let pick = |g: &mut SplitMix64| g.uniform(-(top as f64), top as f64).round();
+                let (nx, ny) = (pick(&mut g), pick(&mut g));
+                (nx, ny, g.uniform(2.0, 8.0), g.uniform(0.0, TAU))
+            })
+            .collect()
+    }
+
+    fn canvas_at(w: &[(f64, f64, f64, f64)], n: f64, x: f64, y: f64) -> f64 {
+        100.0
+            + w.iter()
+                .map(|&(a, b, amp, ph)| amp * (TAU * (a * x + b * y) / n + ph).cos())
+                .sum::<f64>()
+    }
+
+    /// A 2-frame sequence of one moving textured layer (the canvas `w` of `n` x `n` px),
+    /// rolled by `roll` and zoomed by `zoom` in frame 1.
+    fn rolled(
+        w: &[(f64, f64, f64, f64)],
+        n: usize,
+        shift: (f64, f64),
+        roll: f64,
+        zoom: f64,
+    ) -> Sequence {
+        let canvas: Vec<f32> = (0..n * n)
+            .map(|i| canvas_at(w, n as f64, (i % n) as f64, (i / n) as f64) as f32)
+            .collect();
+        let canvas = ImageF32::from_vec(n, n, canvas).unwrap();
+        Sequence {
+            name: "rolled",
+            description: String::new(),
+            width: 96,
+            height: 80,
+            fps: 1.0,
+            len: 2,
+            rois: Vec::new(),
+            reference_roi: None,
+            truth_px: Vec::new(),
+            camera_px: vec![(0.0, 0.0); 2],
+            occluders: Vec::new(),
+            gains: vec![1.0; 2],
+            gammas: vec![1.0; 2],
+            shadow: None,
+            rotation_rad: vec![0.0, roll],
+            zoom: vec![1.0, zoom],
+            jpeg_quality: vec![0; 2],
+            noise_sigma: 0.0,
+            bit_depth: BitDepth::U8,
+            seed: 1,
+            layers: vec![Layer {
+                content: Content::Texture {
+                    spectrum: Spectrum::new(&canvas, None),
+                    origin_px: (-16, -24),
+                },
+                mask: None,
+                path_px: vec![(0.0, 0.0), shift],
+                blur_px: Vec::new(),
+            }],
+            spins: Vec::new(),
+            h264: None,
+        }
+    }
+
+    #[test]
+    fn a_rolled_and_zoomed_frame_is_the_band_limited_scene_rolled() {
+        // Frame 1 against the scene evaluated exactly where each pixel looks: the frame
+        // pixel x shows the scene at c + R(-roll) (x - c) / zoom, the layer's canvas at that
+        // point minus its origin and shift. The Lanczos-3 resampling used before was off by
+        // up to about 1 grey level here (and read small offsets short, the roll gain error
+        // of docs/camera-motion.md).
+        let n = 128;
+        for (seed, roll_deg, zoom, shift) in [
+            (1, 0.6, 1.003, (0.37, -0.21)),
+            (2, -1.5, 0.996, (-2.6, 1.45)),
+            (3, 0.05, 1.0, (0.0, 0.0)),
+        ] {
+            let w = waves(seed, 40);
+            let s = rolled(&w, n, shift, f64::to_radians(roll_deg), zoom);
+            let f = s.frame_f32(1);
+            let (cx, cy) = (47.5, 39.5);
+            let (c, sn) = (
+                f64::to_radians(roll_deg).cos() / zoom,
+                f64::to_radians(roll_deg).sin() / zoom,
+            );
+            let mut worst = 0.0f64;
+            for y in 0..80 {
+                for x in 0..96 {
+                    let (u, v) = (x as f64 - cx, y as f64 - cy);
+                    let (qx, qy) = (cx + c * u + sn * v, cy - sn * u + c * v);
+                    let want = canvas_at(&w, n as f64, qx + 16.0 - shift.0, qy + 24.0 - shift.1);
+                    worst = worst.max((f.get(x, y) as f64 - want).abs());
+                }
+            }
+            eprintln!("roll {roll_deg} deg, zoom {zoom}: off by up to {worst:.5} grey levels");
+            assert!(
+                worst < 0.01,
+                "roll {roll_deg} deg: off by up to {worst:.4} grey levels"
+            );
+        }
     }
 }

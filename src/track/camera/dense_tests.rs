@@ -307,3 +307,63 @@ fn roll_zoom_budget() {
         r(s_ab).to_degrees()
     );
 }
+
+/// The dense fit's roll and zoom against the truth of the generated roll sequences: the
+/// regression slope of the fitted on the true roll and zoom (1 = no gain error), started
+/// from the truth. Run by hand: `cargo test --release --lib dense::tests::roll_gain_probe
+/// -- --ignored --nocapture` (`DISPWATCH_PROBE_SCALE=small` for the small sequences).
+#[test]
+#[ignore]
+fn roll_gain_probe() {
+    use crate::synth::{build, Scale};
+    let scale = match std::env::var("DISPWATCH_PROBE_SCALE").as_deref() {
+        Ok("small") => Scale::Small,
+        _ => Scale::Full,
+    };
+    for name in ["roll-zoom", "shake-rotate", "roll-far", "roll-corner"] {
+        let seq = build(name, scale).unwrap();
+        let slope = sequence_gain(&seq, 1.0, 1);
+        eprintln!(
+            "{name}: roll slope {:.4}, zoom slope {:.4}, roll rms err {:.5} deg over {} frames",
+            slope.0, slope.1, slope.2, slope.3
+        );
+    }
+}
+
+/// Regression slopes (fitted on true) of the roll and the zoom of the dense fit over the
+/// frames `1, 1 + every, ...` of `seq`, the RMS roll error (degree) and the frames used.
+fn sequence_gain(seq: &crate::synth::Sequence, sigma: f32, every: usize) -> (f64, f64, f64, usize) {
+    let f0 = seq.frame(0);
+    let roi = seq.reference_roi().unwrap();
+    let mut d = DenseCamera::new(&f0, &[roi], sigma).unwrap();
+    let (cx, cy) = (
+        (seq.width() as f64 - 1.0) / 2.0,
+        (seq.height() as f64 - 1.0) / 2.0,
+    );
+    let cam0 = seq.camera_px(0);
+    let (mut rr, mut rf, mut zz, mut zf, mut e2, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
+    for k in (1..seq.len()).step_by(every) {
+        let (rot, zoom) = seq.roll_zoom(k);
+        let cam = seq.camera_px(k);
+        // Frame-0 point x is the scene point x - cam0, seen at c + S (x - cam0 + cam - c).
+        let (a, b) = (zoom * rot.cos() - 1.0, zoom * rot.sin());
+        let q = d.centre();
+        let (u, v) = (q.0 - cam0.0 + cam.0 - cx, q.1 - cam0.1 + cam.1 - cy);
+        let t = (
+            cx + (1.0 + a) * u - b * v - q.0,
+            cy + b * u + (1.0 + a) * v - q.1,
+        );
+        let Some(f) = d.fit(&seq.frame(k), [a, b, t.0, t.1]) else {
+            continue;
+        };
+        let fitted_roll = f.p[1].atan2(1.0 + f.p[0]);
+        let fitted_zoom = ((1.0 + f.p[0]).powi(2) + f.p[1].powi(2)).sqrt();
+        rr += rot * rot;
+        rf += rot * fitted_roll;
+        zz += (zoom - 1.0).powi(2);
+        zf += (zoom - 1.0) * (fitted_zoom - 1.0);
+        e2 += (fitted_roll - rot).to_degrees().powi(2);
+        n += 1;
+    }
+    (rf / rr, zf / zz, (e2 / n.max(1) as f64).sqrt(), n)
+}
