@@ -22,14 +22,6 @@ pub use dense::{DenseCamera, DenseFit};
 /// pure shake showed spurious "significant" rolls (the `shake` sequence went from 0.0035 to
 /// 0.010 px RMS); 0.01 px keeps it at 0.0027 px and still removes a 0.15-degree roll.
 const MIN_SCATTER_PX: f64 = 0.01;
-/// Relative 1-sigma uncertainty counted on the roll and zoom's share of a target's
-/// displacement, beyond the fit's own covariance. On the generated roll sequences the fitted
-/// roll and zoom read 3-4.5 % low (`roll-zoom`, `roll-far`; not on the analytic unit-test
-/// frames, cause not found: docs/camera-motion.md), an error the covariance does not see and
-/// that grows with the distance from the reference: 300 px from it under a 0.5 degree roll
-/// it is 0.1 px, and `roll-far` had 77 % of its ok samples more than 0.1 px off without this
-/// term. Counting 5 % keeps such samples suspect until the cause is found.
-pub const ROLL_ZOOM_MODEL_REL: f64 = 0.05;
 /// A roll or zoom is kept when it is this many standard errors from zero.
 const SIGNIFICANT: f64 = 3.0;
 
@@ -287,13 +279,6 @@ impl CameraMotion {
         m.zoom = s;
         m.roll_deg = m.b.atan2(1.0 + m.a).to_degrees();
         Some(m)
-    }
-
-    /// Model uncertainty of the roll and zoom's share of the displacement at the frame-0 point
-    /// `p` (1 sigma, px): [`ROLL_ZOOM_MODEL_REL`] of it. Zero for a camera that only shakes.
-    pub fn model_sigma_at(&self, p: (f64, f64)) -> f64 {
-        let (u, v) = (p.0 - self.centre_px.0, p.1 - self.centre_px.1);
-        ROLL_ZOOM_MODEL_REL * (self.a * u - self.b * v).hypot(self.b * u + self.a * v)
     }
 
     /// Displacement the camera alone gives the frame-0 point `p`, px.

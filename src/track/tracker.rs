@@ -17,6 +17,14 @@ const MIN_PIXEL_INLIERS: f64 = 0.6;
 /// reference regions) before the dense one is doubted, beside five of the windows' sigma.
 const AGREE_PX: f64 = 0.25;
 
+/// A dense roll or zoom this many of its standard errors from zero is kept even when the
+/// windows' fit did not find it significant (their roll is several times less precise): on
+/// `roll-far` the first frames' roll of 0.02 to 0.06 degree was 10 to 30 standard errors of
+/// the dense fit, but dropped, and 300 px away that was 0.13 to 0.35 px in ok samples. On
+/// `shake` (no roll) the dense roll or zoom is at most 3.4 standard errors from zero (in 3
+/// frames of 299 beyond 3).
+const DENSE_ALONE_Z: f64 = 4.5;
+
 /// An ok sample must be within this of the truth at three standard errors, px.
 const OK_ERROR_PX: f64 = 0.1;
 
@@ -213,7 +221,10 @@ impl Tracker {
             };
             if let Some(f) = init.and_then(|i| d.fit(frame, i)) {
                 let mut m = CameraMotion::from_dense(&f, window.as_ref(), always);
-                if !always && window.as_ref().is_some_and(|w| !w.significant) {
+                if !always
+                    && window.as_ref().is_some_and(|w| !w.significant)
+                    && f.roll_zoom_z() < DENSE_ALONE_Z
+                {
                     m = m.without_roll();
                 }
                 // The windows' fit should agree at the regions' corners.
@@ -259,7 +270,7 @@ impl Tracker {
                 (Some(c), false) => {
                     let p0 = t.measured_point(&m);
                     let (dx, dy) = c.remove(p0, (m.dx_px, m.dy_px));
-                    let cam = c.sigma_at(p0).hypot(c.model_sigma_at(p0));
+                    let cam = c.sigma_at(p0);
                     (dx, dy, own.hypot(cam))
                 }
                 // The first region's translation, uncertain by its own standard error.

@@ -76,6 +76,23 @@ pub struct DenseFit {
     pub iterations: usize,
 }
 
+impl DenseFit {
+    /// How far the fitted roll or zoom is from zero, in its standard errors (the larger of
+    /// `|a| / se(a)` and `|b| / se(b)`); infinite with a zero standard error.
+    pub fn roll_zoom_z(&self) -> f64 {
+        let z = |v: f64, var: f64| {
+            if var > 0.0 {
+                v.abs() / var.sqrt()
+            } else if v == 0.0 {
+                0.0
+            } else {
+                f64::INFINITY
+            }
+        };
+        z(self.p[0], self.cov[0][0]).max(z(self.p[1], self.cov[1][1]))
+    }
+}
+
 /// The frame-0 reference regions, prepared for dense alignment, and reusable buffers.
 #[derive(Clone, Debug, Default)]
 pub struct DenseCamera {

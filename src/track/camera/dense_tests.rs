@@ -247,7 +247,8 @@ fn two_regions_apart_pin_the_roll_better_than_one() {
 fn roll_zoom_budget() {
     use crate::synth::{build, Scale};
     use crate::track::{Status, TrackParams, Tracker};
-    let seq = build("roll-zoom", Scale::Full).unwrap();
+    let name = std::env::var("DISPWATCH_PROBE_SEQ").unwrap_or_else(|_| "roll-zoom".into());
+    let seq = build(&name, Scale::Full).unwrap();
     let p = TrackParams::default();
     let frames: Vec<_> = seq.frames().collect();
     let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
@@ -258,6 +259,8 @@ fn roll_zoom_budget() {
     let (mut e_cam, mut s_cam, mut e_own, mut s_own, mut e_tot, mut n) =
         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut e_roll, mut e_zoom, mut dense, mut ok) = (0.0, 0.0, 0usize, 0usize);
+    // Significance of the fitted roll or zoom (the larger, in standard errors) per frame.
+    let mut zs = Vec::new();
     // Regressions of the roll and zoom errors on the true roll and zoom (a gain error?),
     // and the claimed standard errors of a and b.
     let (mut rr, mut re, mut zz, mut ze, mut s_ab) = (0.0, 0.0, 0.0, 0.0, 0.0);
@@ -283,7 +286,25 @@ fn roll_zoom_budget() {
         let own_true = (q.0 + sq.0 - p0.0, q.1 + sq.1 - p0.1);
         e_own += (s.raw.dx_px - own_true.0).powi(2) + (s.raw.dy_px - own_true.1).powi(2);
         s_own += (s.raw.quality.sigma_px as f64).powi(2);
-        e_tot += (s.dx_px - tr_k.0).powi(2) + (s.dy_px - tr_k.1).powi(2);
+        let tot = (s.dx_px - tr_k.0).hypot(s.dy_px - tr_k.1);
+        e_tot += tot * tot;
+        if s.status == Status::Ok && tot > 0.05 {
+            eprintln!(
+                "frame {k}: ok, off {tot:.3} px (camera {:.3}, own {:.3}), sigma {:.4} (camera {:.4}, own {:.4}), roll {:.3} deg, target rot {:.3} deg",
+                (cam_true.0 - cam_est.0).hypot(cam_true.1 - cam_est.1),
+                (s.raw.dx_px - own_true.0).hypot(s.raw.dy_px - own_true.1),
+                s.sigma_px,
+                c.sigma_at(p0),
+                s.raw.quality.sigma_px,
+                rot.to_degrees(),
+                s.raw.quality.rot_deg,
+            );
+        }
+        let (fr, fz) = (c.fitted_roll_deg.to_radians(), c.fitted_zoom);
+        let cv = c.covariance();
+        let z = ((fz * fr.cos() - 1.0).abs() / cv[0][0].sqrt())
+            .max((fz * fr.sin()).abs() / cv[1][1].sqrt());
+        zs.push(z);
         e_roll += (c.fitted_roll_deg - rot.to_degrees()).powi(2);
         rr += rot.to_degrees().powi(2);
         re += rot.to_degrees() * (c.fitted_roll_deg - rot.to_degrees());
@@ -305,6 +326,18 @@ fn roll_zoom_budget() {
         re / rr,
         ze / zz,
         r(s_ab).to_degrees()
+    );
+    zs.sort_by(f64::total_cmp);
+    let beyond = |t: f64| zs.iter().filter(|&&z| z > t).count();
+    eprintln!(
+        "significance of the fitted roll or zoom: median {:.1}, max {:.1}; beyond 3: {}, 4: {}, 5: {}, 6: {} of {}",
+        zs[zs.len() / 2],
+        zs[zs.len() - 1],
+        beyond(3.0),
+        beyond(4.0),
+        beyond(5.0),
+        beyond(6.0),
+        zs.len()
     );
 }
 
