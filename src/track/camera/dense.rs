@@ -32,9 +32,9 @@ const CONVERGED_PX: f64 = 2e-4;
 /// Huber's constant, in robust standard deviations of the pixel residual.
 const HUBER_K: f64 = 1.345;
 /// The sandwich covariance, neighbour terms included, still claimed 1.3 to 1.6 times too
-/// small a standard error on the unit test's noise (and 2 times on `roll-zoom`, where a gain
-/// error of the sequence's renderer adds to it; see docs/camera-motion.md): the variance is
-/// multiplied by 1.5 squared. The cause of the rest is not found.
+/// small a standard error on the unit test's noise: the variance is multiplied by 1.5
+/// squared. (With the renderer's roll exact, the camera's error at the target on `roll-far`
+/// is 0.86 of what this claims: docs/camera-motion.md.) The cause of the rest is not found.
 const COV_INFLATION: f64 = 2.25;
 /// Most template pixels: larger reference regions are sampled on a regular grid (every
 /// `stride`-th pixel in x and y) so a wide region (the demo's 1120x120 strip: 134,400 pixels)
