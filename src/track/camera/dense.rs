@@ -32,9 +32,9 @@ const CONVERGED_PX: f64 = 2e-4;
 /// Huber's constant, in robust standard deviations of the pixel residual.
 const HUBER_K: f64 = 1.345;
 /// The sandwich covariance, neighbour terms included, still claimed 1.3 to 1.6 times too
-/// small a standard error on the unit test's noise (and 2 times on `roll-zoom`, where a gain
-/// error of the sequence's renderer adds to it; see docs/camera-motion.md): the variance is
-/// multiplied by 1.5 squared. The cause of the rest is not found.
+/// small a standard error on the unit test's noise: the variance is multiplied by 1.5
+/// squared. (With the renderer's roll exact, the camera's error at the target on `roll-far`
+/// is 0.86 of what this claims: docs/camera-motion.md.) The cause of the rest is not found.
 const COV_INFLATION: f64 = 2.25;
 /// Most template pixels: larger reference regions are sampled on a regular grid (every
 /// `stride`-th pixel in x and y) so a wide region (the demo's 1120x120 strip: 134,400 pixels)
@@ -74,6 +74,23 @@ pub struct DenseFit {
     pub pixels: usize,
     /// Gauss-Newton iterations made.
     pub iterations: usize,
+}
+
+impl DenseFit {
+    /// How far the fitted roll or zoom is from zero, in its standard errors (the larger of
+    /// `|a| / se(a)` and `|b| / se(b)`); infinite with a zero standard error.
+    pub fn roll_zoom_z(&self) -> f64 {
+        let z = |v: f64, var: f64| {
+            if var > 0.0 {
+                v.abs() / var.sqrt()
+            } else if v == 0.0 {
+                0.0
+            } else {
+                f64::INFINITY
+            }
+        };
+        z(self.p[0], self.cov[0][0]).max(z(self.p[1], self.cov[1][1]))
+    }
 }
 
 /// The frame-0 reference regions, prepared for dense alignment, and reusable buffers.

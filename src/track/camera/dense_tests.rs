@@ -247,7 +247,8 @@ fn two_regions_apart_pin_the_roll_better_than_one() {
 fn roll_zoom_budget() {
     use crate::synth::{build, Scale};
     use crate::track::{Status, TrackParams, Tracker};
-    let seq = build("roll-zoom", Scale::Full).unwrap();
+    let name = std::env::var("DISPWATCH_PROBE_SEQ").unwrap_or_else(|_| "roll-zoom".into());
+    let seq = build(&name, Scale::Full).unwrap();
     let p = TrackParams::default();
     let frames: Vec<_> = seq.frames().collect();
     let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
@@ -258,6 +259,8 @@ fn roll_zoom_budget() {
     let (mut e_cam, mut s_cam, mut e_own, mut s_own, mut e_tot, mut n) =
         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut e_roll, mut e_zoom, mut dense, mut ok) = (0.0, 0.0, 0usize, 0usize);
+    // Significance of the fitted roll or zoom (the larger, in standard errors) per frame.
+    let mut zs = Vec::new();
     // Regressions of the roll and zoom errors on the true roll and zoom (a gain error?),
     // and the claimed standard errors of a and b.
     let (mut rr, mut re, mut zz, mut ze, mut s_ab) = (0.0, 0.0, 0.0, 0.0, 0.0);
@@ -283,7 +286,25 @@ fn roll_zoom_budget() {
         let own_true = (q.0 + sq.0 - p0.0, q.1 + sq.1 - p0.1);
         e_own += (s.raw.dx_px - own_true.0).powi(2) + (s.raw.dy_px - own_true.1).powi(2);
         s_own += (s.raw.quality.sigma_px as f64).powi(2);
-        e_tot += (s.dx_px - tr_k.0).powi(2) + (s.dy_px - tr_k.1).powi(2);
+        let tot = (s.dx_px - tr_k.0).hypot(s.dy_px - tr_k.1);
+        e_tot += tot * tot;
+        if s.status == Status::Ok && tot > 0.05 {
+            eprintln!(
+                "frame {k}: ok, off {tot:.3} px (camera {:.3}, own {:.3}), sigma {:.4} (camera {:.4}, own {:.4}), roll {:.3} deg, target rot {:.3} deg",
+                (cam_true.0 - cam_est.0).hypot(cam_true.1 - cam_est.1),
+                (s.raw.dx_px - own_true.0).hypot(s.raw.dy_px - own_true.1),
+                s.sigma_px,
+                c.sigma_at(p0),
+                s.raw.quality.sigma_px,
+                rot.to_degrees(),
+                s.raw.quality.rot_deg,
+            );
+        }
+        let (fr, fz) = (c.fitted_roll_deg.to_radians(), c.fitted_zoom);
+        let cv = c.covariance();
+        let z = ((fz * fr.cos() - 1.0).abs() / cv[0][0].sqrt())
+            .max((fz * fr.sin()).abs() / cv[1][1].sqrt());
+        zs.push(z);
         e_roll += (c.fitted_roll_deg - rot.to_degrees()).powi(2);
         rr += rot.to_degrees().powi(2);
         re += rot.to_degrees() * (c.fitted_roll_deg - rot.to_degrees());
@@ -306,4 +327,76 @@ fn roll_zoom_budget() {
         ze / zz,
         r(s_ab).to_degrees()
     );
+    zs.sort_by(f64::total_cmp);
+    let beyond = |t: f64| zs.iter().filter(|&&z| z > t).count();
+    eprintln!(
+        "significance of the fitted roll or zoom: median {:.1}, max {:.1}; beyond 3: {}, 4: {}, 5: {}, 6: {} of {}",
+        zs[zs.len() / 2],
+        zs[zs.len() - 1],
+        beyond(3.0),
+        beyond(4.0),
+        beyond(5.0),
+        beyond(6.0),
+        zs.len()
+    );
+}
+
+/// The dense fit's roll and zoom against the truth of the generated roll sequences: the
+/// regression slope of the fitted on the true roll and zoom (1 = no gain error), started
+/// from the truth. Run by hand: `cargo test --release --lib dense::tests::roll_gain_probe
+/// -- --ignored --nocapture` (`DISPWATCH_PROBE_SCALE=small` for the small sequences).
+#[test]
+#[ignore]
+fn roll_gain_probe() {
+    use crate::synth::{build, Scale};
+    let scale = match std::env::var("DISPWATCH_PROBE_SCALE").as_deref() {
+        Ok("small") => Scale::Small,
+        _ => Scale::Full,
+    };
+    for name in ["roll-zoom", "shake-rotate", "roll-far", "roll-corner"] {
+        let seq = build(name, scale).unwrap();
+        let slope = sequence_gain(&seq, 1.0, 1);
+        eprintln!(
+            "{name}: roll slope {:.4}, zoom slope {:.4}, roll rms err {:.5} deg over {} frames",
+            slope.0, slope.1, slope.2, slope.3
+        );
+    }
+}
+
+/// Regression slopes (fitted on true) of the roll and the zoom of the dense fit over the
+/// frames `1, 1 + every, ...` of `seq`, the RMS roll error (degree) and the frames used.
+fn sequence_gain(seq: &crate::synth::Sequence, sigma: f32, every: usize) -> (f64, f64, f64, usize) {
+    let f0 = seq.frame(0);
+    let roi = seq.reference_roi().unwrap();
+    let mut d = DenseCamera::new(&f0, &[roi], sigma).unwrap();
+    let (cx, cy) = (
+        (seq.width() as f64 - 1.0) / 2.0,
+        (seq.height() as f64 - 1.0) / 2.0,
+    );
+    let cam0 = seq.camera_px(0);
+    let (mut rr, mut rf, mut zz, mut zf, mut e2, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
+    for k in (1..seq.len()).step_by(every) {
+        let (rot, zoom) = seq.roll_zoom(k);
+        let cam = seq.camera_px(k);
+        // Frame-0 point x is the scene point x - cam0, seen at c + S (x - cam0 + cam - c).
+        let (a, b) = (zoom * rot.cos() - 1.0, zoom * rot.sin());
+        let q = d.centre();
+        let (u, v) = (q.0 - cam0.0 + cam.0 - cx, q.1 - cam0.1 + cam.1 - cy);
+        let t = (
+            cx + (1.0 + a) * u - b * v - q.0,
+            cy + b * u + (1.0 + a) * v - q.1,
+        );
+        let Some(f) = d.fit(&seq.frame(k), [a, b, t.0, t.1]) else {
+            continue;
+        };
+        let fitted_roll = f.p[1].atan2(1.0 + f.p[0]);
+        let fitted_zoom = ((1.0 + f.p[0]).powi(2) + f.p[1].powi(2)).sqrt();
+        rr += rot * rot;
+        rf += rot * fitted_roll;
+        zz += (zoom - 1.0).powi(2);
+        zf += (zoom - 1.0) * (fitted_zoom - 1.0);
+        e2 += (fitted_roll - rot).to_degrees().powi(2);
+        n += 1;
+    }
+    (rf / rr, zf / zz, (e2 / n.max(1) as f64).sqrt(), n)
 }
