@@ -238,6 +238,8 @@ struct HandleInner {
     tx: SyncSender<Msg>,
     shared: Arc<Shared>,
     writer: Mutex<Option<JoinHandle<()>>>,
+    /// The threads feeding the store from a pipeline's stream ([`StoreHandle::follow`]).
+    feeds: Mutex<Vec<JoinHandle<()>>>,
     /// One read-only connection for queries, opened on first use.
     reader: Mutex<Option<rusqlite::Connection>>,
     opts: StoreOptions,
@@ -296,6 +298,7 @@ pub fn start(opts: StoreOptions) -> Result<StoreHandle, StoreError> {
             tx,
             shared,
             writer: Mutex::new(Some(join)),
+            feeds: Mutex::new(Vec::new()),
             reader: Mutex::new(None),
             opts,
         }),
@@ -321,6 +324,7 @@ impl StoreHandle {
         std::thread::Builder::new()
             .name("dispwatch-store-feed".into())
             .spawn(move || {
+                // Until the stream has ended and every batch it still held is passed on.
                 while let Some(item) = sub.blocking_recv() {
                     match item {
                         StreamItem::Batch(b) => {
@@ -339,7 +343,7 @@ impl StoreHandle {
                     }
                 }
             })
-            .map(drop)
+            .map(|join| lock(&self.inner.feeds).push(join))
             .map_err(|e| StoreError::Thread {
                 thread: "store feed",
                 reason: e.to_string(),
@@ -398,7 +402,28 @@ impl StoreHandle {
 
     /// Commits what is queued, closes the file and ends the writer, waiting at most
     /// `deadline`; false when the writer did not end in time.
+    ///
+    /// A store fed from a pipeline ([`StoreHandle::follow`]) first waits for its feed to pass
+    /// on the batches the ended stream still holds (a stop under load had the writer stop
+    /// while the last frame's batch was still in the stream: tracked, published, not
+    /// stored). Close it after the pipeline has stopped; with the stream still open the wait
+    /// lasts the deadline.
     pub fn close(&self, deadline: Duration) -> bool {
+        let t0 = std::time::Instant::now();
+        let feeds = std::mem::take(&mut *lock(&self.inner.feeds));
+        if !feeds.is_empty() {
+            let (tx, rx) = mpsc::channel();
+            std::thread::spawn(move || {
+                for f in feeds {
+                    let _ = f.join();
+                }
+                let _ = tx.send(());
+            });
+            if rx.recv_timeout(deadline).is_err() {
+                tracing::warn!("the history store's feed did not end: closing without it");
+            }
+        }
+        let deadline = deadline.saturating_sub(t0.elapsed());
         let _ = self.inner.tx.send(Msg::Stop);
         let Some(join) = lock(&self.inner.writer).take() else {
             return true;
