@@ -6,6 +6,8 @@
 
 pub mod backoff;
 pub mod files;
+#[cfg(feature = "libav")]
+pub mod libav;
 pub mod pixel_format;
 pub mod replay;
 pub mod settings;
@@ -20,4 +22,4 @@ pub use settings::{
     Pace, ReplayConfig, SourceConfig, StreamConfig, SyntheticConfig, Transport, V4l2Config,
 };
 pub use source::{open_source, CapturedFrame, FrameSource, SourceError, SourceInfo, SourceReport};
-pub use video::VideoFrames;
+pub use video::{VideoDecoder, VideoFrames};

@@ -134,15 +134,28 @@ fn parse_probe(text: &str) -> Option<VideoInfo> {
     })
 }
 
-/// Stops the ffmpeg process of a [`VideoFrames`] from another thread (a blocked read then
-/// returns the end of the stream).
+/// Stops the decoder of a [`VideoFrames`] from another thread (a blocked read of the ffmpeg
+/// process then returns the end of the stream; libav stops before its next frame).
 #[derive(Clone)]
-pub struct VideoKiller(Arc<Mutex<Child>>);
+pub struct VideoKiller(Kill);
+
+#[derive(Clone)]
+enum Kill {
+    Process(Arc<Mutex<Child>>),
+    #[cfg(feature = "libav")]
+    Flag(Arc<std::sync::atomic::AtomicBool>),
+}
 
 impl VideoKiller {
     pub fn kill(&self) {
-        if let Ok(mut c) = self.0.lock() {
-            let _ = c.kill();
+        match &self.0 {
+            Kill::Process(child) => {
+                if let Ok(mut c) = child.lock() {
+                    let _ = c.kill();
+                }
+            }
+            #[cfg(feature = "libav")]
+            Kill::Flag(stop) => stop.store(true, std::sync::atomic::Ordering::Relaxed),
         }
     }
 }
@@ -257,7 +270,7 @@ fn parse_y4m_header(line: &str) -> Result<Y4mHeader, String> {
 }
 
 /// Limited-range luma to 0-255, as swscale maps it for `-pix_fmt gray`.
-fn limited_to_full() -> [u8; 256] {
+pub(super) fn limited_to_full() -> [u8; 256] {
     let mut lut = [0u8; 256];
     for (y, v) in lut.iter_mut().enumerate() {
         *v = ((y as f64 - 16.0) * 255.0 / 219.0)
@@ -323,7 +336,7 @@ fn read_full(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
 }
 
 /// The frames of a video file, decoded by an ffmpeg child process, as 8-bit grey.
-pub struct VideoFrames {
+pub struct ProcessFrames {
     path: PathBuf,
     header: Y4mHeader,
     child: Arc<Mutex<Child>>,
@@ -337,14 +350,14 @@ pub struct VideoFrames {
     done: bool,
 }
 
-impl VideoFrames {
+impl ProcessFrames {
     /// Starts decoding `path` with the `ffmpeg` on PATH; returns once ffmpeg has sent the
     /// stream header (size and rate), i.e. once it has decoded the first frame.
     pub fn open(path: &Path) -> Result<Self, CaptureError> {
         Self::open_with(path, "ffmpeg")
     }
 
-    /// As [`VideoFrames::open`] with an explicit program name (tests, unusual installs).
+    /// As [`ProcessFrames::open`] with an explicit program name (tests, unusual installs).
     pub fn open_with(path: &Path, ffmpeg: &str) -> Result<Self, CaptureError> {
         if !path.exists() {
             return Err(CaptureError::Missing {
@@ -436,7 +449,7 @@ impl VideoFrames {
 
     /// A handle that stops the decoder from another thread.
     pub fn killer(&self) -> VideoKiller {
-        VideoKiller(self.child.clone())
+        VideoKiller(Kill::Process(self.child.clone()))
     }
 
     fn finish(&mut self) -> Option<CaptureError> {
@@ -468,7 +481,7 @@ impl VideoFrames {
     }
 }
 
-impl VideoFrames {
+impl ProcessFrames {
     /// As [`Iterator::next`], into `buf` (resized to one frame): a caller that hands the
     /// buffers of finished frames back allocates nothing per frame.
     pub fn next_into(&mut self, mut buf: Vec<u8>) -> Option<Result<Frame, CaptureError>> {
@@ -518,7 +531,7 @@ impl VideoFrames {
     }
 }
 
-impl Iterator for VideoFrames {
+impl Iterator for ProcessFrames {
     type Item = Result<Frame, CaptureError>;
 
     fn next(&mut self) -> Option<Self::Item> {
@@ -526,12 +539,143 @@ impl Iterator for VideoFrames {
     }
 }
 
-impl Drop for VideoFrames {
+impl Drop for ProcessFrames {
     fn drop(&mut self) {
         if let Ok(mut c) = self.child.lock() {
             let _ = c.kill();
             let _ = c.wait();
         }
+    }
+}
+
+/// Which decoder reads a video file.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum VideoDecoder {
+    /// libav in this process when the build has it (cargo feature `libav`), else the
+    /// `ffmpeg` program; also the `ffmpeg` program for files libav does not take as it does
+    /// (rotated videos, paths that are not UTF-8).
+    #[default]
+    Auto,
+    /// An `ffmpeg` child process: a crashing codec stays out of this process.
+    Process,
+    /// libav in this process (cargo feature `libav`; an error in a build without it).
+    Libav,
+}
+
+impl VideoDecoder {
+    /// True when this build can decode in-process.
+    pub const LIBAV_BUILT: bool = cfg!(feature = "libav");
+}
+
+enum Backend {
+    Process(ProcessFrames),
+    #[cfg(feature = "libav")]
+    Libav(super::libav::LibavFrames),
+}
+
+/// The frames of a video file as 8-bit grey, decoded by an `ffmpeg` child process
+/// ([`ProcessFrames`]) or in this process by libav ([`super::libav::LibavFrames`], feature
+/// `libav`): the same frames, pixel for pixel (tests/video_pipe.rs).
+pub struct VideoFrames(Backend);
+
+impl VideoFrames {
+    /// Decoding by an `ffmpeg` child process (the daemon's replay: a codec crash stays out
+    /// of the daemon); see [`VideoFrames::open_decoder`].
+    pub fn open(path: &Path) -> Result<Self, CaptureError> {
+        ProcessFrames::open(path).map(|p| Self(Backend::Process(p)))
+    }
+
+    /// As [`VideoFrames::open`] with an explicit ffmpeg program name (tests, unusual
+    /// installs).
+    pub fn open_with(path: &Path, ffmpeg: &str) -> Result<Self, CaptureError> {
+        ProcessFrames::open_with(path, ffmpeg).map(|p| Self(Backend::Process(p)))
+    }
+
+    /// Opens `path` with the chosen decoder.
+    pub fn open_decoder(path: &Path, decoder: VideoDecoder) -> Result<Self, CaptureError> {
+        match decoder {
+            VideoDecoder::Process => Self::open(path),
+            #[cfg(feature = "libav")]
+            VideoDecoder::Auto | VideoDecoder::Libav => {
+                use super::libav::{LibavFrames, OpenError};
+                match LibavFrames::open(path) {
+                    Ok(l) => Ok(Self(Backend::Libav(l))),
+                    Err(OpenError::Unsupported(e)) if decoder == VideoDecoder::Auto => {
+                        tracing::info!("{e}: reading it with the ffmpeg program");
+                        Self::open(path)
+                    }
+                    Err(e) => Err(e.into_capture()),
+                }
+            }
+            #[cfg(not(feature = "libav"))]
+            VideoDecoder::Auto => Self::open(path),
+            #[cfg(not(feature = "libav"))]
+            VideoDecoder::Libav => Err(CaptureError::Unreadable {
+                path: path.to_path_buf(),
+                reason: "this dispwatch was built without in-process decoding (cargo feature \
+                         `libav`); use the ffmpeg program (decoder `process` or `auto`)"
+                    .into(),
+            }),
+        }
+    }
+
+    /// True when libav decodes in this process (else an `ffmpeg` child process).
+    pub fn in_process(&self) -> bool {
+        !matches!(self.0, Backend::Process(_))
+    }
+
+    /// The stream's codec as libav names it ("h264", "mjpeg"...), when the decoder tells.
+    pub fn codec_name(&self) -> Option<&str> {
+        match &self.0 {
+            Backend::Process(_) => None,
+            #[cfg(feature = "libav")]
+            Backend::Libav(l) => Some(l.codec_name()),
+        }
+    }
+
+    /// Frames per second stated by the stream.
+    pub fn fps(&self) -> Option<f64> {
+        match &self.0 {
+            Backend::Process(p) => p.fps(),
+            #[cfg(feature = "libav")]
+            Backend::Libav(l) => l.fps(),
+        }
+    }
+
+    /// Size and rate.
+    pub fn info(&self) -> VideoInfo {
+        match &self.0 {
+            Backend::Process(p) => p.info(),
+            #[cfg(feature = "libav")]
+            Backend::Libav(l) => l.info(),
+        }
+    }
+
+    /// A handle that stops the decoder from another thread.
+    pub fn killer(&self) -> VideoKiller {
+        match &self.0 {
+            Backend::Process(p) => p.killer(),
+            #[cfg(feature = "libav")]
+            Backend::Libav(l) => VideoKiller(Kill::Flag(l.stopper())),
+        }
+    }
+
+    /// As [`Iterator::next`], into `buf` (resized to one frame): a caller that hands the
+    /// buffers of finished frames back allocates nothing per frame.
+    pub fn next_into(&mut self, buf: Vec<u8>) -> Option<Result<Frame, CaptureError>> {
+        match &mut self.0 {
+            Backend::Process(p) => p.next_into(buf),
+            #[cfg(feature = "libav")]
+            Backend::Libav(l) => l.next_into(buf),
+        }
+    }
+}
+
+impl Iterator for VideoFrames {
+    type Item = Result<Frame, CaptureError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        self.next_into(Vec::new())
     }
 }
 

@@ -4,7 +4,7 @@ use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{channel, sync_channel, Receiver, Sender};
 
-use crate::capture::{CaptureError, FolderFrames, VideoFrames};
+use crate::capture::{CaptureError, FolderFrames, VideoDecoder, VideoFrames};
 use crate::track::{
     FeatureKind, Frame, FramePixels, Gradient, Interp, Method, Roi, Status, TrackError,
     TrackParams, Tracker, TrackerSample,
@@ -74,9 +74,32 @@ pub struct AnalyzeArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Video decoder: auto (libav in this process when built with the `libav` feature, else
+    /// the ffmpeg program), process (an ffmpeg child process), libav.
+    #[arg(long, value_enum, default_value_t = DecoderArg::Auto)]
+    pub decoder: DecoderArg,
     /// Vibration outputs (spectrum, modes).
     #[command(flatten)]
     pub vibration: super::analyze_spectrum::SpectrumArgs,
+}
+
+/// `--decoder`: which decoder reads a video file.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum DecoderArg {
+    #[default]
+    Auto,
+    Process,
+    Libav,
+}
+
+impl From<DecoderArg> for VideoDecoder {
+    fn from(d: DecoderArg) -> Self {
+        match d {
+            DecoderArg::Auto => VideoDecoder::Auto,
+            DecoderArg::Process => VideoDecoder::Process,
+            DecoderArg::Libav => VideoDecoder::Libav,
+        }
+    }
 }
 
 /// What can go wrong in `analyze`.
@@ -420,8 +443,13 @@ fn read_ahead(mut reader: Reader) -> Result<(ReadAhead, Recycler), AnalyzeError>
     Ok((ReadAhead { frames }, Recycler { spare }))
 }
 
-/// Opens a folder of frames or a video file.
+/// Opens a folder of frames or a video file (with [`VideoDecoder::Auto`]).
 pub fn open_input(path: &Path) -> Result<Input, AnalyzeError> {
+    open_input_with(path, VideoDecoder::Auto)
+}
+
+/// Opens a folder of frames or a video file, the video with `decoder`.
+pub fn open_input_with(path: &Path, decoder: VideoDecoder) -> Result<Input, AnalyzeError> {
     if !path.exists() {
         return Err(CaptureError::Missing {
             path: path.to_path_buf(),
@@ -433,7 +461,7 @@ pub fn open_input(path: &Path) -> Result<Input, AnalyzeError> {
         let len = f.len();
         (Reader::Folder(f), Some(len), None)
     } else {
-        let v = VideoFrames::open(path)?;
+        let v = VideoFrames::open_decoder(path, decoder)?;
         let fps = v.fps();
         (Reader::Video(v), None, fps)
     };
@@ -467,7 +495,7 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
             });
         }
     }
-    let input = open_input(&args.input)?;
+    let input = open_input_with(&args.input, args.decoder.into())?;
     let fps = args.fps.or(input.fps).unwrap_or(30.0);
     let calibration = match (&args.calibration, args.mm_per_px) {
         (Some(path), _) => Some(crate::calib::Calibration::load_toml(path)?),
