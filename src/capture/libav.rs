@@ -6,7 +6,7 @@
 //! (`threads=auto`, frame and slice threading, as the `ffmpeg` program does), and only its
 //! luma plane kept. For planar 8-bit YUV and grey frames (what H.264, HEVC, VP9, MJPEG, FFV1
 //! grey decode to) the Y plane is copied row by row (the frame's line size respected) into the
-//! caller's recycled buffer, limited-range ("TV", 16-235) luma mapped to 0-255 with the
+//! caller's recycled buffer, limited-range ("TV", 16-235) luma mapped to 0-255 exactly as the
 //! process path's table ([`super::video::limited_to_full`], swscale's own rounding), full
 //! range (yuvj formats, or a frame that says so) and grey kept as they are. Nothing is
 //! allocated per frame then, and swscale is not involved. Frames in any other format (RGB,
@@ -38,7 +38,7 @@ use ff::software::scaling;
 use ffmpeg_next as ff;
 
 use super::files::CaptureError;
-use super::video::{limited_to_full, VideoInfo};
+use super::video::VideoInfo;
 use crate::track::Frame;
 
 /// Why libav did not open a file.
@@ -144,13 +144,30 @@ fn guess_fps(r: ff::Rational, avg: ff::Rational) -> Option<f64> {
     }
 }
 
-/// Copies a `w` x `h` plane of line size `stride` from `src` into `dst`, through `lut`.
-fn copy_plane(dst: &mut [u8], src: &[u8], stride: usize, w: usize, lut: Option<&[u8; 256]>) {
+/// Limited-range luma to 0-255 as [`super::video::limited_to_full`]'s table maps it (equal on all 256
+/// levels: `limited_luma_arithmetic_equals_the_table`), in 16-bit arithmetic the compiler
+/// vectorises: `t + round(12 t / 73)` for `t = y - 16` (255 / 219 = 1 + 12 / 73), the rounded
+/// quotient as a high multiply, `floor((24 t + 73) * 57457 / 2^23)`. Twice as fast as the
+/// table's byte-by-byte lookups (0.24 vs 0.43-0.50 ms a 1080p frame, memcpy 0.20), which were
+/// the reader's largest cost.
+#[inline(always)]
+fn limited_to_full_px(y: u8) -> u8 {
+    let t = u16::from(y.saturating_sub(16));
+    let rounded = ((u32::from(24 * t + 73) * 57457) >> 23) as u16;
+    (t + rounded).min(255) as u8
+}
+
+/// Copies a `w` x `h` plane of line size `stride` from `src` into `dst`, limited-range luma
+/// mapped to 0-255 when `limited`.
+fn copy_plane(dst: &mut [u8], src: &[u8], stride: usize, w: usize, limited: bool) {
     for (d, s) in dst.chunks_exact_mut(w).zip(src.chunks(stride)) {
         let s = &s[..w];
-        match lut {
-            Some(lut) => d.iter_mut().zip(s).for_each(|(d, &s)| *d = lut[s as usize]),
-            None => d.copy_from_slice(s),
+        if limited {
+            d.iter_mut()
+                .zip(s)
+                .for_each(|(d, &s)| *d = limited_to_full_px(s));
+        } else {
+            d.copy_from_slice(s);
         }
     }
 }
@@ -190,7 +207,6 @@ pub struct LibavFrames {
     pending: bool,
     /// swscale's grey output for other formats, reused.
     grey: ff::frame::Video,
-    lut: Box<[u8; 256]>,
     state: State,
     /// Packets of the stream libav could not decode, and its last reason.
     bad_packets: usize,
@@ -289,7 +305,6 @@ impl LibavFrames {
             frame: ff::frame::Video::empty(),
             pending: false,
             grey: ff::frame::Video::empty(),
-            lut: Box::new(limited_to_full()),
             state: State::Reading,
             bad_packets: 0,
             last_bad: None,
@@ -494,7 +509,7 @@ impl LibavFrames {
             ));
         }
         buf.resize(w * h, 0);
-        copy_plane(&mut buf, data, stride, w, (!full).then_some(&*self.lut));
+        copy_plane(&mut buf, data, stride, w, !full);
         Frame::from_u8(w, h, buf).map_err(|e| unreadable(&self.path, e.to_string()))
     }
 
@@ -565,10 +580,18 @@ mod tests {
         // 3x2 pixels in lines of 5 bytes.
         let src = [16, 17, 235, 9, 9, 0, 255, 126, 9];
         let mut dst = [0u8; 6];
-        copy_plane(&mut dst, &src, 5, 3, None);
+        copy_plane(&mut dst, &src, 5, 3, false);
         assert_eq!(dst, [16, 17, 235, 0, 255, 126]);
-        copy_plane(&mut dst, &src, 5, 3, Some(&limited_to_full()));
+        copy_plane(&mut dst, &src, 5, 3, true);
         assert_eq!(dst, [0, 1, 255, 0, 255, 128]);
+    }
+
+    #[test]
+    fn limited_luma_arithmetic_equals_the_table() {
+        let lut = super::super::video::limited_to_full();
+        for y in 0..=255u8 {
+            assert_eq!(limited_to_full_px(y), lut[y as usize], "level {y}");
+        }
     }
 
     #[test]

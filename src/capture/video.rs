@@ -775,4 +775,24 @@ mod tests {
             "{e}"
         );
     }
+
+    #[test]
+    fn every_decoder_names_a_missing_file_and_libav_needs_its_feature() {
+        let path = Path::new("/nonexistent/x.mp4");
+        for d in [
+            VideoDecoder::Auto,
+            VideoDecoder::Process,
+            VideoDecoder::Libav,
+        ] {
+            let e = VideoFrames::open_decoder(path, d)
+                .err()
+                .unwrap()
+                .to_string();
+            if d == VideoDecoder::Libav && !VideoDecoder::LIBAV_BUILT {
+                assert!(e.contains("x.mp4") && e.contains("`libav`"), "{e}");
+            } else {
+                assert!(e.contains("x.mp4") && e.contains("no such"), "{e}");
+            }
+        }
+    }
 }

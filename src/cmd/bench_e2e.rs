@@ -6,7 +6,9 @@
 //! each the best of a few runs:
 //!
 //! - `dispwatch analyze` (this executable, one 256x256 region) on each folder and on the mp4,
-//!   whole process (start, setup, reading, tracking, CSV);
+//!   whole process (start, setup, reading, tracking, CSV); on the mp4 with the ffmpeg process
+//!   (`--decoder process`) and, in a build with the `libav` feature, with libav in-process
+//!   (`--decoder libav`), each timed alternately with `ffmpeg -f null` in the same rounds;
 //! - the floors: plain reading of the PGM files (open + read into one buffer), and on the
 //!   mp4 `ffmpeg -i FILE -f null -` (decoding alone), ffmpeg's YUV4MPEG frames through one
 //!   pipe, read and thrown away (what `analyze` asks of ffmpeg, without the tracking), and
@@ -215,6 +217,24 @@ fn ffmpeg_pipe(video: &Path, args: &[&str]) -> Result<(), BenchE2eError> {
     Ok(())
 }
 
+/// Every frame of `video` through the in-process decoder (what `analyze --decoder libav`
+/// reads), one recycled buffer.
+fn libav_decode(video: &Path) -> Result<(), BenchE2eError> {
+    use crate::capture::{VideoDecoder, VideoFrames};
+    let fail = |e: crate::capture::CaptureError| BenchE2eError::Read {
+        path: video.to_path_buf(),
+        reason: e.to_string(),
+    };
+    let mut v = VideoFrames::open_decoder(video, VideoDecoder::Libav).map_err(fail)?;
+    let mut buf = Vec::new();
+    while let Some(frame) = v.next_into(std::mem::take(&mut buf)) {
+        if let crate::track::FramePixels::U8(b) = frame.map_err(fail)?.into_pixels() {
+            buf = b;
+        }
+    }
+    Ok(())
+}
+
 fn tool_found(program: &str, arg: &str) -> bool {
     Command::new(program)
         .arg(arg)
@@ -275,16 +295,19 @@ pub fn run(quick: bool) -> Result<String, BenchE2eError> {
             h / 2 - ROI_SIDE_PX / 2
         )
     };
-    let analyze = |input: &Path, roi: &str| -> Result<(), BenchE2eError> {
+    let analyze_with = |input: &Path, roi: &str, extra: &[&str]| -> Result<(), BenchE2eError> {
         run_quiet(
             Command::new(&exe)
                 .arg("analyze")
                 .arg(input)
-                .args(["--roi", roi, "--quiet", "--out"])
+                .args(["--roi", roi, "--quiet"])
+                .args(extra)
+                .arg("--out")
                 .arg(root.join("out.csv")),
         )
         .map(|_| ())
     };
+    let analyze = |input: &Path, roi: &str| analyze_with(input, roi, &[]);
     let opencv = |py: &str, input: &Path, roi: &str| -> Result<(), BenchE2eError> {
         run_quiet(Command::new(py).arg(&script).arg(input).arg(roi)).map(|_| ())
     };
@@ -331,7 +354,7 @@ pub fn run(quick: bool) -> Result<String, BenchE2eError> {
                     ])
                     .arg(&mp4),
             )?;
-            let null_s = best_of(rounds, || {
+            let null = || {
                 run_quiet(
                     Command::new("ffmpeg")
                         .args(["-v", "error", "-nostdin", "-i"])
@@ -339,41 +362,76 @@ pub fn run(quick: bool) -> Result<String, BenchE2eError> {
                         .args(["-f", "null", "-"]),
                 )
                 .map(|_| ())
-            })?;
+            };
+            // `-f null` and the analyze runs by turns, round after round, so that each
+            // ratio is of figures taken under the same load.
+            let process = ["--decoder", "process"];
+            let libav = ["--decoder", "libav"];
+            let mut runs: Vec<&[&str]> = vec![&process];
+            if crate::capture::VideoDecoder::LIBAV_BUILT {
+                runs.push(&libav);
+            }
+            let (mut null_s, mut analyze_s) = (f64::INFINITY, vec![f64::INFINITY; runs.len()]);
+            for _ in 0..rounds.max(1) {
+                null_s = null_s.min(best_of(1, null)?);
+                for (best, extra) in analyze_s.iter_mut().zip(&runs) {
+                    *best = best.min(best_of(1, || analyze_with(&mp4, &roi, extra))?);
+                }
+            }
             let pipe_s = best_of(rounds, || {
                 ffmpeg_pipe(&mp4, crate::capture::video::OUTPUT_ARGS)
             })?;
             let grey_s = best_of(rounds, || ffmpeg_pipe(&mp4, GREY_PIPE_ARGS))?;
-            let analyze_s = best_of(rounds, || analyze(&mp4, &roi))?;
             let opencv_s = match &python {
                 Some(py) => Some(best_of(rounds, || opencv(py, &mp4, &roi))?),
                 None => None,
             };
-            lines.push(Line {
-                input: format!("{w}x{h} H.264 mp4"),
-                frames: n,
-                analyze_s,
-                floor_name: "ffmpeg -f null",
-                floor_s: Some(null_s),
-                opencv_s,
-            });
-            lines.push(Line {
-                input: format!("{w}x{h} H.264 mp4"),
-                frames: n,
-                analyze_s,
-                floor_name: "ffmpeg y4m pipe (analyze's)",
-                floor_s: Some(pipe_s),
-                opencv_s,
-            });
-            lines.push(Line {
-                input: format!("{w}x{h} H.264 mp4"),
-                frames: n,
-                analyze_s,
-                floor_name: "ffmpeg grey pipe (before)",
-                floor_s: Some(grey_s),
-                opencv_s,
-            });
+            if let Some(&libav_s) = analyze_s.get(1) {
+                let decode_s = best_of(rounds, || libav_decode(&mp4))?;
+                for (floor_name, floor_s) in [
+                    ("ffmpeg -f null", null_s),
+                    ("libav to grey, in the bench", decode_s),
+                ] {
+                    lines.push(Line {
+                        input: format!("{w}x{h} H.264 mp4, libav in-process"),
+                        frames: n,
+                        analyze_s: libav_s,
+                        floor_name,
+                        floor_s: Some(floor_s),
+                        opencv_s,
+                    });
+                }
+                notes.push(format!(
+                    "libav to grey, in the bench: the frames `analyze --decoder libav` reads, \
+                     decoded in this process (no start-up, no tracking): {:.2} ms/frame, {:.2}x \
+                     ffmpeg -f null (which includes its own start-up)",
+                    ms(decode_s, n),
+                    decode_s / null_s
+                ));
+            }
+            let process_s = analyze_s[0];
+            for (floor_name, floor_s) in [
+                ("ffmpeg -f null", null_s),
+                ("ffmpeg y4m pipe (its own)", pipe_s),
+                ("ffmpeg grey pipe (before)", grey_s),
+            ] {
+                lines.push(Line {
+                    input: format!("{w}x{h} H.264 mp4, ffmpeg process"),
+                    frames: n,
+                    analyze_s: process_s,
+                    floor_name,
+                    floor_s: Some(floor_s),
+                    opencv_s,
+                });
+            }
         }
+    }
+    if ffmpeg && !crate::capture::VideoDecoder::LIBAV_BUILT {
+        notes.push(
+            "H.264 with libav in-process: not in this build (cargo build --release --features \
+             libav)"
+                .to_string(),
+        );
     }
     if python.is_none() {
         notes.push(
@@ -411,7 +469,8 @@ pub fn run(quick: bool) -> Result<String, BenchE2eError> {
     }
     s.push_str(
         "\nGoals (issue #19): PGM folders OpenCV / analyze >= 5x; video analyze / \
-         (ffmpeg -f null) <= 1.10.\n",
+         (ffmpeg -f null) <= 1.10 (libav in-process; the ffmpeg process cannot beat its own \
+         pipe).\n",
     );
     for n in notes {
         s.push_str(&format!("{n}\n"));
