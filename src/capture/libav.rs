@@ -291,6 +291,14 @@ impl LibavFrames {
             .open_as_with(codec, opts)
             .and_then(|o| o.video())
             .map_err(|e| fail("cannot open the decoder", e))?;
+        let threading = decoder.threading();
+        tracing::debug!(
+            "libav: {} decoder for {}: {} thread(s), {:?} threading",
+            codec_id.name(),
+            path.display(),
+            threading.count,
+            threading.kind
+        );
         let mut v = Self {
             path: path.to_path_buf(),
             input,
@@ -365,7 +373,7 @@ impl LibavFrames {
         if self.bad_packets > 0 {
             parts.push(format!(
                 "{} packet(s) of the video stream could not be decoded and were skipped \
-                 (libav: {}), so the frames after the first are early by a frame period each",
+                 (libav: {}): each frame after a skipped one comes a frame period early",
                 self.bad_packets,
                 self.last_bad.take().unwrap_or_default()
             ));
