@@ -380,4 +380,19 @@ mod libav {
         let (auto, _) = read_all(&rotated, VideoDecoder::Process);
         assert_eq!(auto.len(), 3);
     }
+
+    #[test]
+    fn auto_decodes_in_process_and_the_killer_stops_it() {
+        if !child::require_tools(&["ffmpeg"]) {
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let video = make(dir.path(), "k.mkv", 64, 48, 10, &["-c:v", "ffv1"]);
+        let mut v = VideoFrames::open_decoder(&video, VideoDecoder::Auto).unwrap();
+        assert!(v.in_process());
+        assert_eq!(v.codec_name(), Some("ffv1"));
+        v.next().unwrap().unwrap();
+        v.killer().kill();
+        assert!(v.next().is_none());
+    }
 }
