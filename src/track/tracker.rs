@@ -262,8 +262,14 @@ impl Tracker {
             (Some(c), _) if doubt || 2 * c.points < c.offered || c.points < 6 => Status::Suspect,
             (Some(_), _) => Status::Ok,
         };
+        // The camera's roll and zoom as kept: each target's windows see them at their own
+        // positions (taken out of the scatter behind the target's standard error).
+        let linear = self.camera.map(|c| {
+            let p = c.params();
+            (p[0], p[1])
+        });
         for (i, t) in self.targets.iter_mut().enumerate() {
-            let m = t.track(frame)?;
+            let m = t.track_seen_by(frame, linear)?;
             let own = m.quality.sigma_px as f64;
             let (dx, dy, sigma) = match (&self.camera, self.references.is_empty()) {
                 (_, true) => (m.dx_px, m.dy_px, own),

@@ -12,6 +12,21 @@ const BASIN_LEVEL_PX: f64 = 2.5;
 impl TargetTracker {
     /// Tracks one frame (same size as frame 0; [`super::Tracker`] checks that).
     pub fn track(&mut self, frame: &Frame) -> Result<Measurement, TrackError> {
+        self.track_seen_by(frame, None)
+    }
+
+    /// [`TargetTracker::track`] in a frame whose camera has rolled or zoomed: `camera` is the
+    /// linear part `(a, b)` of the camera's similarity in this frame (`a = s cos(roll) - 1`,
+    /// `b = s sin(roll)`, [`crate::track::CameraMotion::params`]), which moves each window
+    /// by `[[a, -b], [b, a]] p` at its frame-0 position `p` besides the target's own motion.
+    /// That known motion is taken out of the windows' scatter before the standard error is
+    /// drawn from it; the displacement itself is measured exactly as by `track` (the mean of
+    /// the inliers is the displacement at their centroid, whatever the linear field).
+    pub fn track_seen_by(
+        &mut self,
+        frame: &Frame,
+        camera: Option<(f64, f64)>,
+    ) -> Result<Measurement, TrackError> {
         self.frame_no += 1;
         let pr = self.motion.predict(self.frame_no);
         let pred = pr.d;
@@ -158,6 +173,15 @@ impl TargetTracker {
         if self.noise.is_none() {
             self.noise = Some(self.noise_model());
         }
+        // Under a camera roll or zoom the windows spread by the camera's own linear field
+        // (0.08 px across a 64 px region at 0.15 degree), which is known, not error: it is
+        // removed at each window's position first (a kept similarity has absorbed it).
+        let spread = match camera {
+            Some((a, b)) if best.rot_rad == 0.0 && (a != 0.0 || b != 0.0) => {
+                self.spread_without(a, b)
+            }
+            _ => best.spread as f64,
+        };
         let inliers = self.best_results.iter().map(|r| r.usable);
         let n_in = best.inliers.max(1) as f64;
         let rho = crate::track::noise::mean_correlation(
@@ -180,9 +204,9 @@ impl TargetTracker {
         // `rho` the ok share of `target-rotate` fell from 93 % to 51 % at a calibration of
         // 0.4.)
         let spread_se = if best.rot_rad != 0.0 {
-            best.spread as f64 / n_in.sqrt()
+            spread / n_in.sqrt()
         } else {
-            best.spread as f64 * (rho / (1.0 - rho).max(0.1)).sqrt()
+            spread * (rho / (1.0 - rho).max(0.1)).sqrt()
         };
         let model_se =
             best.rms as f64 / (self.win_px * self.min_eig.max(1e-6) as f64).sqrt() * rho.sqrt();
@@ -223,6 +247,38 @@ impl TargetTracker {
             status,
             quality,
         })
+    }
+
+    /// The robust spread of the inliers of the last attempt kept (`best_results`) about their
+    /// mean, as [`super::attempt::combine`] takes it, after the linear field `[[a, -b], [b,
+    /// a]] p` has been taken from each one's displacement at its frame-0 position `p`.
+    fn spread_without(&mut self, a: f64, b: f64) -> f64 {
+        let (x0, y0) = self.centre_px();
+        let own = |p: &super::reference::TrackPoint, r: &super::attempt::PointResult| {
+            let (u, v) = (p.x - x0, p.y - y0);
+            (r.dx - (a * u - b * v), r.dy - (b * u + a * v))
+        };
+        let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+        for (p, r) in self.points.iter().zip(&self.best_results) {
+            if r.usable {
+                let e = own(p, r);
+                sx += e.0;
+                sy += e.1;
+                n += 1;
+            }
+        }
+        if n == 0 {
+            return 0.0;
+        }
+        let (mx, my) = (sx / n as f64, sy / n as f64);
+        self.sort_buf.clear();
+        for (p, r) in self.points.iter().zip(&self.best_results) {
+            if r.usable {
+                let e = own(p, r);
+                self.sort_buf.push((e.0 - mx).hypot(e.1 - my));
+            }
+        }
+        1.4826 * super::attempt::median(&mut self.sort_buf)
     }
 
     /// The white-noise model of this target's level-0 windows (empty for multi-channel
