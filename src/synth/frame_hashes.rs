@@ -108,7 +108,7 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("jpeg-noise", 0x14908da488acf6bc, 0x18d85915c03a0054),
     ("dusk", 0x7ff737b113657417, 0x99c14b9ef06bae51),
     ("roll-zoom", 0x7e1cdf1a62e507f5, 0xdf6e057626bbd053),
-    ("target-rotate", 0x3063a972017717f5, 0x1d6bcd55c87099fb),
+    ("target-rotate", 0x690846d444abc09b, 0x1d6bcd55c87099fb),
     ("h264", 0x492ba964cbeceec5, 0xf5712739f20e17e2),
     ("low-light", 0x987beea17ef9862a, 0x9f25991c5c836d16),
     ("roll-far", 0x2ce64b8a72675432, 0x15369d31469ec3e0),

@@ -650,9 +650,12 @@ fn resample_affine(src: &ImageF32, width: usize, height: usize, map: [[f64; 3]; 
 
 /// Composites `layer` (displaced by `d`) over `img` (pixel `(0, 0)` at frame pixel
 /// `origin`) turned by `angle` about the frame point `centre`: output pixel `x` shows the
-/// layer at `centre + R(-angle) (x - centre)`. The layer is drawn over black and over white,
-/// which gives its premultiplied colour and its alpha; both are resampled with the normalised
-/// Lanczos-3 kernel (band-limited texture, feathered mask) and composited.
+/// layer at `centre + R(-angle) (x - centre)`. The layer is drawn over black and over white
+/// (with a margin, so that the turn reads drawn pixels with its whole kernel), which gives its
+/// premultiplied colour and its alpha; both are resampled band-limited like a camera's roll
+/// ([`resample_affine`]: the Lanczos-3 kernel used before moved slowly varying detail by only
+/// 0.83-0.89 of a small sub-pixel offset) and composited (compositing is linear in the two,
+/// so this is the turned layer composited).
 fn draw_spun(
     layer: &Layer,
     d: (f64, f64),
@@ -662,53 +665,61 @@ fn draw_spun(
     img: &mut ImageF32,
 ) {
     let (w, h) = (img.width(), img.height());
-    let mut black = ImageF32::new(w, h);
-    layer.draw_at(d, origin, &mut black);
-    let mut white = ImageF32::new(w, h);
-    white.data_mut().iter_mut().for_each(|v| *v = 1.0);
-    layer.draw_at(d, origin, &mut white);
-    // alpha = 1 - (white - black), premultiplied colour = black.
-    let alpha: Vec<f32> = white
-        .data()
-        .iter()
-        .zip(black.data())
-        .map(|(wv, b)| 1.0 - (wv - b))
-        .collect();
+    if w == 0 || h == 0 {
+        return;
+    }
     let (cx, cy) = (centre.0 - origin.0 as f64, centre.1 - origin.1 as f64);
     let (c, s) = (angle.cos(), angle.sin());
-    let (wi, hi) = (w as i64, h as i64);
-    let (mut wx, mut wy) = ([0.0f64; 6], [0.0f64; 6]);
+    // The margin: the largest displacement of a corner of `img` by the turn, plus the
+    // kernel's reach.
+    let mut reach = 0.0f64;
+    for (x, y) in [(0.0, 0.0), (w as f64 - 1.0, 0.0), (0.0, h as f64 - 1.0)]
+        .into_iter()
+        .chain(std::iter::once((w as f64 - 1.0, h as f64 - 1.0)))
+    {
+        let (u, v) = (x - cx, y - cy);
+        reach = reach
+            .max((c * u + s * v - u).abs())
+            .max((-s * u + c * v - v).abs());
+    }
+    let m = if reach.is_finite() {
+        reach.ceil().min(4096.0) as i64
+    } else {
+        0
+    } + WARP_HALF
+        + 2;
+    let (pw, ph) = (w + 2 * m as usize, h + 2 * m as usize);
+    let padded = (origin.0 - m, origin.1 - m);
+    let mut black = ImageF32::new(pw, ph);
+    layer.draw_at(d, padded, &mut black);
+    let mut white = ImageF32::new(pw, ph);
+    white.data_mut().iter_mut().for_each(|v| *v = 1.0);
+    layer.draw_at(d, padded, &mut white);
+    // alpha = 1 - (white - black), premultiplied colour = black.
+    white
+        .data_mut()
+        .iter_mut()
+        .zip(black.data())
+        .for_each(|(wv, b)| *wv = 1.0 - (*wv - b));
+    let alpha = white;
+    // Output pixel (x, y) reads the padded images at (sx + m, sy + m), with sx = cx + c (x -
+    // cx) + s (y - cy) and sy = cy - s (x - cx) + c (y - cy).
+    let mf = m as f64;
+    let map = [
+        [c, s, cx - c * cx - s * cy + mf],
+        [-s, c, cy + s * cx - c * cy + mf],
+    ];
+    let col = resample_affine(&black, w, h, map);
+    let a = resample_affine(&alpha, w, h, map);
     for y in 0..h {
-        for x in 0..w {
-            let (u, v) = (x as f64 - cx, y as f64 - cy);
-            let sx = cx + c * u + s * v;
-            let sy = cy - s * u + c * v;
-            let (ix, iy) = (sx.floor() as i64, sy.floor() as i64);
-            if ix < -3 || iy < -3 || ix > wi + 2 || iy > hi + 2 {
+        let (cr, ar) = (col.row(y), a.row(y));
+        let p = img.row_mut(y);
+        for ((v, &cv), &av) in p.iter_mut().zip(cr).zip(ar) {
+            let av = av.clamp(0.0, 1.0);
+            if av <= 0.0 && cv == 0.0 {
                 continue;
             }
-            for t in 0..6 {
-                wx[t] = lanczos3(sx - (ix - 2 + t as i64) as f64);
-                wy[t] = lanczos3(sy - (iy - 2 + t as i64) as f64);
-            }
-            let (mut acc, mut acc_a, mut wsum) = (0.0f64, 0.0f64, 0.0f64);
-            for (j, wyj) in wy.iter().enumerate() {
-                let yy = (iy - 2 + j as i64).clamp(0, hi - 1) as usize;
-                let row = yy * w;
-                for (i, wxi) in wx.iter().enumerate() {
-                    let xx = (ix - 2 + i as i64).clamp(0, wi - 1) as usize;
-                    let wt = wxi * wyj;
-                    acc += wt * black.data()[row + xx] as f64;
-                    acc_a += wt * alpha[row + xx] as f64;
-                    wsum += wt;
-                }
-            }
-            let (col, a) = ((acc / wsum) as f32, (acc_a / wsum).clamp(0.0, 1.0) as f32);
-            if a <= 0.0 && col == 0.0 {
-                continue;
-            }
-            let p = img.row_mut(y);
-            p[x] = p[x] * (1.0 - a) + col;
+            *v = *v * (1.0 - av) + cv;
         }
     }
 }
@@ -732,7 +743,8 @@ fn jpeg_round_trip(f: &Frame, q: u8) -> Option<Frame> {
     Frame::from_u8(f.width(), f.height(), img.into_raw()).ok()
 }
 
-/// The Lanczos-3 kernel.
+/// The Lanczos-3 kernel (the synthesis tests' resampler of frame 0).
+#[cfg(test)]
 pub(super) fn lanczos3(x: f64) -> f64 {
     if x.abs() < 1e-12 {
         1.0
@@ -858,6 +870,84 @@ mod tests {
             assert!(
                 worst < 0.01,
                 "roll {roll_deg} deg: off by up to {worst:.4} grey levels"
+            );
+        }
+    }
+
+    /// A 2-frame sequence of one textured layer (the canvas `w` of `n` x `n` px) over a flat
+    /// grey, its region `mask` (everywhere with `None`), moved by `shift` and turned by
+    /// `angle` about `centre` (frame px at zero displacement) in frame 1.
+    fn spun(
+        w: &[(f64, f64, f64, f64)],
+        n: usize,
+        shift: (f64, f64),
+        angle: f64,
+        centre: (f64, f64),
+        mask: Option<crate::synth::scene::SoftBox>,
+    ) -> Sequence {
+        let mut s = rolled(w, n, shift, 0.0, 1.0);
+        s.name = "spun";
+        s.layers[0].mask = mask;
+        s.layers.insert(
+            0,
+            Layer {
+                content: Content::Flat(60.0),
+                mask: None,
+                path_px: vec![(0.0, 0.0); 2],
+                blur_px: Vec::new(),
+            },
+        );
+        s.spins = vec![Spin {
+            layer: 1,
+            target: 0,
+            centre_px: centre,
+            angle_rad: vec![0.0, angle],
+        }];
+        s
+    }
+
+    #[test]
+    fn a_spun_target_is_the_band_limited_layer_turned() {
+        // Frame 1 against the layer evaluated exactly where each pixel looks: pixel x shows
+        // the layer at q = c + R(-angle) (x - c), c the centre moved with the layer, its
+        // canvas at q minus its origin and shift, composited over the grey by the mask's
+        // alpha at q minus the shift. The Lanczos-3 resampling used before read small offsets
+        // of slowly varying detail short (0.83-0.89 of them) and was off by 0.09 to 1.2 grey
+        // levels here even 16 px inside the frame (0.28 with the mask).
+        let n = 128;
+        for (seed, angle_deg, centre, shift, masked) in [
+            (4, 2.0, (40.3, 37.8), (0.37, -0.21), false),
+            (5, -3.5, (60.0, 20.5), (-2.6, 1.45), false),
+            (6, 0.05, (47.5, 39.5), (0.0, 0.0), false),
+            (7, 1.7, (47.0, 40.0), (0.61, 0.3), true),
+        ] {
+            // A feathered box is not band-limited with the fine waves inside it: the masked
+            // case has coarser detail (10 cycles per 128 px at most, 0.5 rad/px).
+            let w = waves(seed, if masked { 10 } else { 40 });
+            let mask = masked.then(|| crate::synth::scene::SoftBox::pixels(22, 16, 52, 48, 1.5));
+            let s = spun(&w, n, shift, f64::to_radians(angle_deg), centre, mask);
+            let f = s.frame_f32(1);
+            let (cx, cy) = (centre.0 + shift.0, centre.1 + shift.1);
+            let (c, sn) = (
+                f64::to_radians(angle_deg).cos(),
+                f64::to_radians(angle_deg).sin(),
+            );
+            let mut worst = 0.0f64;
+            for y in 0..80 {
+                for x in 0..96 {
+                    let (u, v) = (x as f64 - cx, y as f64 - cy);
+                    let (qx, qy) = (cx + c * u + sn * v, cy - sn * u + c * v);
+                    let tex = canvas_at(&w, n as f64, qx + 16.0 - shift.0, qy + 24.0 - shift.1);
+                    let alpha =
+                        mask.map_or(1.0, |m| m.alpha_x(qx, shift.0) * m.alpha_y(qy, shift.1));
+                    let want = 60.0 * (1.0 - alpha) + alpha * tex;
+                    worst = worst.max((f.get(x, y) as f64 - want).abs());
+                }
+            }
+            eprintln!("spin {angle_deg} deg (mask {masked}): off by up to {worst:.5} grey levels");
+            assert!(
+                worst < 0.01,
+                "spin {angle_deg} deg (mask {masked}): off by up to {worst:.4} grey levels"
             );
         }
     }
