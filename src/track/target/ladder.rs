@@ -8,6 +8,9 @@ use super::{Measurement, Quality, Status, TargetTracker};
 use crate::track::{Frame, Method, TrackError, TrackParams};
 /// Basin of attraction assumed per level, level px: how far off a start may be at a level.
 const BASIN_LEVEL_PX: f64 = 2.5;
+/// Radial RMS of a 2-D Gaussian scatter per unit of the robust spread `1.4826 median |r|`
+/// (the median length is `sqrt(2 ln 2)` sigma per axis, the radial RMS `sqrt(2)` sigma).
+const RADIAL_PER_SPREAD: f64 = std::f64::consts::SQRT_2 / (1.4826 * 1.177_410_022_515_474_6);
 
 impl TargetTracker {
     /// Tracks one frame (same size as frame 0; [`super::Tracker`] checks that).
@@ -203,8 +206,13 @@ impl TargetTracker {
         // errors that overlapping windows share: there the plain `1 / sqrt(n)` holds; with
         // `rho` the ok share of `target-rotate` fell from 93 % to 51 % at a calibration of
         // 0.4.)
+        // (About a kept similarity, `n` points leave `2 n - 4` degrees of freedom to the
+        // residuals, and the robust spread, 1.4826 times the median residual length, is 1.23
+        // times their radial RMS for a Gaussian scatter: the standard error of the fit at the
+        // centre is the radial RMS over the square root of `n` when the centre is near the
+        // points' centroid.)
         let spread_se = if best.rot_rad != 0.0 {
-            spread / n_in.sqrt()
+            spread * RADIAL_PER_SPREAD * (2.0 / (2.0 * n_in - 4.0).max(1.0)).sqrt()
         } else {
             spread * (rho / (1.0 - rho).max(0.1)).sqrt()
         };
