@@ -144,3 +144,51 @@ fn a_rolling_zooming_camera_is_removed_at_the_target() {
         );
     }
 }
+
+/// Under a camera roll and zoom a target's windows spread by the camera's own linear field
+/// (0.08 px across a 64 px region at 0.15 degree): given to the target, that field no longer
+/// counts as scatter. The displacement is exactly the same, the standard error falls to what
+/// the windows' errors give (on `roll-zoom` it was 28 times the error of the target's own
+/// measurement) and stays above it.
+#[test]
+fn the_cameras_roll_is_not_counted_as_the_targets_scatter() {
+    use crate::track::target::TargetTracker;
+    let seq = build("roll-zoom", Scale::Full).unwrap();
+    let frames: Vec<_> = seq.frames().take(80).collect();
+    let p = TrackParams::default();
+    let roi = seq.rois()[0];
+    let mut plain = TargetTracker::new(&frames[0], roi, &p).unwrap();
+    let mut seen = TargetTracker::new(&frames[0], roi, &p).unwrap();
+    let (cx, cy) = (
+        (seq.width() as f64 - 1.0) / 2.0,
+        (seq.height() as f64 - 1.0) / 2.0,
+    );
+    let (mut s_plain, mut s_seen, mut e_own, mut n) = (0.0, 0.0, 0.0, 0.0);
+    for (k, f) in frames.iter().enumerate().skip(1) {
+        let (rot, zoom) = seq.roll_zoom(k);
+        let (c, s) = (zoom * rot.cos(), zoom * rot.sin());
+        let m0 = plain.track(f).unwrap();
+        let m1 = seen.track_seen_by(f, Some((c - 1.0, s))).unwrap();
+        assert_eq!((m0.dx_px, m0.dy_px), (m1.dx_px, m1.dy_px), "frame {k}");
+        assert!(m1.quality.sigma_px <= m0.quality.sigma_px, "frame {k}");
+        // What the windows should have seen at the measured point: the target's frame-0
+        // point moved in the scene, then seen by the shaken, rolled and zoomed camera.
+        let cam = seq.camera_px(k);
+        let p0 = seen.measured_point(&m1);
+        let tr = seq.truth(k, 0);
+        let q = (p0.0 + tr.0 + cam.0 - cx, p0.1 + tr.1 + cam.1 - cy);
+        let want = (cx + c * q.0 - s * q.1 - p0.0, cy + s * q.0 + c * q.1 - p0.1);
+        e_own += (m1.dx_px - want.0).powi(2) + (m1.dy_px - want.1).powi(2);
+        s_plain += (m0.quality.sigma_px as f64).powi(2);
+        s_seen += (m1.quality.sigma_px as f64).powi(2);
+        n += 1.0;
+    }
+    let (e_own, s_plain, s_seen) = (
+        (e_own / n).sqrt(),
+        (s_plain / n).sqrt(),
+        (s_seen / n).sqrt(),
+    );
+    eprintln!("roll-zoom target: error {e_own:.4} px, sigma {s_seen:.4} px (without the camera's field {s_plain:.4} px)");
+    assert!(s_seen < 0.3 * s_plain, "{s_seen} vs {s_plain}");
+    assert!(e_own <= 1.5 * s_seen, "error {e_own} vs sigma {s_seen}");
+}
