@@ -217,12 +217,24 @@ pub struct Score {
     pub sigma_rms_px: f64,
 }
 
-/// Tracks `seq` (frames already rendered) with `params`, scoring against the truth.
+/// Tracks `seq` (frames already rendered) with `params`, scoring against the truth. A
+/// sequence delivered as H.264 is tracked as inter-coded ([`TrackParams::inter_coded`]): the
+/// round trip knows it encoded with libx264.
 pub fn score(
     seq: &Sequence,
     frames: &[crate::track::Frame],
     params: &TrackParams,
 ) -> Option<Score> {
+    let coded;
+    let params = if seq.h264().is_some() && !params.inter_coded {
+        coded = TrackParams {
+            inter_coded: true,
+            ..params.clone()
+        };
+        &coded
+    } else {
+        params
+    };
     let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), params).ok()?;
     let mut out: Vec<TrackerSample> = Vec::new();
     let mut r = Score::default();

@@ -126,6 +126,67 @@ pub struct NoiseModel {
     n: usize,
     /// `Q_ij` row-major over the windows, each `[xx, xy, yx, yy]`.
     q: Vec<[f64; 4]>,
+    /// The target's recent displacements, for the error inter-coded frames add
+    /// ([`CodedMotion`]; kept here, beside the noise, as the other error the windows share).
+    pub coded: CodedMotion,
+}
+
+/// How many frames back (and, with B-frames, ahead) an inter-coded frame's prediction is
+/// assumed to reach: libx264's defaults (3 B-frames, 3 reference pictures) reach 4 frames
+/// either way; twice that covers a longer reference list. Without picture types from the
+/// decoder, the largest motion over this reach stands for the motion since the picture the
+/// frame was predicted from.
+pub const CODED_REACH_FRAMES: usize = 8;
+
+/// What an inter-frame codec adds to a target's error: a P or B frame is a reference picture
+/// moved by motion vectors of quarter-pel precision (H.264, HEVC; VP9 and AV1 go to 1/8 but
+/// may code 1/4), so the whole target can be off by the vector's rounding, up to 1/8 px per
+/// axis, however well its windows agree. A copy of a picture the target has not moved in is
+/// exact; a target moving by `Δ` (per axis) since the reference picture is off by up to
+/// `min(|Δ|, 1/8)`, uniformly at worst: a standard error of `min(|Δ|, 1/8) / sqrt(3)` per
+/// axis (the coded residual corrects part of it, more at low CRF: the safe side).
+#[derive(Clone, Debug, Default)]
+pub struct CodedMotion {
+    /// The last [`CODED_REACH_FRAMES`] displacements (image motion, camera included), oldest
+    /// first; empty until the first sample (frame 0's zero displacement is implied).
+    recent: std::collections::VecDeque<(f64, f64)>,
+}
+
+impl CodedMotion {
+    /// The radial standard error (px) the codec adds to the displacement `d` (image motion
+    /// since frame 0) whose own standard error is `own` (radial, px), and remembers `d`.
+    /// The recent motion `Δ` per axis is the largest difference to the last
+    /// [`CODED_REACH_FRAMES`] displacements (frame 0 at first), less what the measurement's
+    /// own errors make of a static target (the largest of 8 differences of errors of radial
+    /// standard error `own` stays within `2.7 own` per axis in 95 % of frames).
+    pub fn sigma(&mut self, d: (f64, f64), own: f64) -> f64 {
+        let own = if own.is_finite() { own.max(0.0) } else { 0.0 };
+        let mut delta = (0.0f64, 0.0f64);
+        let origin = self.recent.is_empty().then_some((0.0, 0.0));
+        for p in self.recent.iter().copied().chain(origin) {
+            delta.0 = delta.0.max((d.0 - p.0).abs());
+            delta.1 = delta.1.max((d.1 - p.1).abs());
+        }
+        if d.0.is_finite() && d.1.is_finite() {
+            if self.recent.len() == CODED_REACH_FRAMES {
+                self.recent.pop_front();
+            }
+            self.recent.push_back(d);
+        }
+        let slack = 2.7 * own;
+        quarter_pel_sigma(((delta.0 - slack).max(0.0), (delta.1 - slack).max(0.0)))
+    }
+}
+
+/// Radial standard error (px) of a displacement through quarter-pel motion vectors when the
+/// target moved by `delta` (per axis, px) since the reference picture: `min(|Δ|, 1/8) /
+/// sqrt(3)` per axis (see [`CodedMotion`]); 1/8 px per axis for a motion that is not finite.
+pub fn quarter_pel_sigma(delta: (f64, f64)) -> f64 {
+    let axis = |v: f64| {
+        let v = if v.is_nan() { f64::INFINITY } else { v.abs() };
+        v.min(0.125) / 3f64.sqrt()
+    };
+    axis(delta.0).hypot(axis(delta.1))
 }
 
 impl NoiseModel {
@@ -206,7 +267,11 @@ impl NoiseModel {
                 q[j * n + i] = [m[0], m[2], m[1], m[3]];
             }
         }
-        Self { n, q }
+        Self {
+            n,
+            q,
+            coded: CodedMotion::default(),
+        }
     }
 
     /// Radial standard error (px) of the mean of the windows marked in `inlier` under white

@@ -159,6 +159,13 @@ pub struct TrackParams {
     /// (docs/tracker.md, "Noise-adaptive parameters"); other regions use exactly these
     /// parameters. Off = these parameters whatever the noise.
     pub adapt_to_noise: bool,
+    /// The frames went through an inter-frame codec (H.264, HEVC, VP9...) or nothing says
+    /// they did not: a frame may be a previous picture moved by quantised motion vectors, an
+    /// error common to all windows of a target that their scatter cannot show. Each sample's
+    /// standard error then carries the motion-vector rounding for the target's recent motion
+    /// (docs/tracker.md, "Noise", inter-coded frames). Set by whoever builds the tracker from
+    /// the source's coding (`capture::Coding`); off for raw and intra-coded frames.
+    pub inter_coded: bool,
 }
 
 impl Default for TrackParams {
@@ -186,6 +193,7 @@ impl Default for TrackParams {
             crosscheck_px: 1.0,
             target_model: TargetModel::Similarity,
             adapt_to_noise: true,
+            inter_coded: false,
         }
     }
 }

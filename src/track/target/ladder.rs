@@ -195,6 +195,7 @@ impl TargetTracker {
         if noise_se.is_finite() {
             std_error = std_error.max(noise_se);
         }
+        let std_error = self.with_codec_term(std_error, (best.dx, best.dy));
         quality.sigma_px = std_error as f32;
         // `None` (the region of the last attempt does not cover the result) is no verdict.
         let crosscheck_px = if self.params.crosscheck_px > 0.0 {
@@ -223,6 +224,18 @@ impl TargetTracker {
             status,
             quality,
         })
+    }
+
+    /// `own` (the radial standard error of the windows' mean) with, for inter-coded frames
+    /// ([`TrackParams::inter_coded`]), the motion vectors' rounding for the target's recent
+    /// image motion `d` added in quadrature: an error common to all windows that neither
+    /// their scatter, their residual nor the noise shows ([`crate::track::noise::CodedMotion`]).
+    /// Raw and intra-coded frames keep `own`.
+    fn with_codec_term(&mut self, own: f64, d: (f64, f64)) -> f64 {
+        match self.noise.as_mut() {
+            Some(m) if self.params.inter_coded => own.hypot(m.coded.sigma(d, own)),
+            _ => own,
+        }
     }
 
     /// The white-noise model of this target's level-0 windows (empty for multi-channel
