@@ -96,6 +96,7 @@ impl FrameSource for Source {
             height: self.frame.height(),
             fps: Some(50.0),
             pace: Pace::Realtime,
+            coding: dispwatch::capture::Coding::Raw,
         })
     }
     fn next_frame(&mut self, _t: Duration) -> Result<Option<CapturedFrame>, SourceError> {

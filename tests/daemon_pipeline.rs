@@ -277,6 +277,7 @@ impl FrameSource for Flaky {
             height: self.frame.height(),
             fps: Some(200.0),
             pace: Pace::Realtime,
+            coding: dispwatch::capture::Coding::Raw,
         })
     }
     fn next_frame(&mut self, _t: Duration) -> Result<Option<CapturedFrame>, SourceError> {
@@ -361,6 +362,7 @@ impl FrameSource for Silent {
             height: 240,
             fps: None,
             pace: Pace::Fast,
+            coding: dispwatch::capture::Coding::Raw,
         })
     }
     fn next_frame(&mut self, t: Duration) -> Result<Option<CapturedFrame>, SourceError> {

@@ -258,6 +258,7 @@ impl FrameSource for Switch {
             height: self.frame.height(),
             fps: Some(100.0),
             pace: Pace::Realtime,
+            coding: dispwatch::capture::Coding::Raw,
         })
     }
     fn next_frame(&mut self, t: Duration) -> Result<Option<CapturedFrame>, SourceError> {
@@ -541,6 +542,7 @@ impl FrameSource for Cycling {
             height: self.frame.height(),
             fps: None,
             pace: Pace::Fast,
+            coding: dispwatch::capture::Coding::Raw,
         })
     }
     fn next_frame(&mut self, _t: Duration) -> Result<Option<CapturedFrame>, SourceError> {

@@ -77,6 +77,7 @@ impl FrameSource for ProgramSource {
             height: 120,
             fps: Some(FPS),
             pace: Pace::Fast,
+            coding: dispwatch::capture::Coding::Raw,
         })
     }
 

@@ -19,5 +19,8 @@ pub use files::{CaptureError, FolderFrames};
 pub use settings::{
     Pace, ReplayConfig, SourceConfig, StreamConfig, SyntheticConfig, Transport, V4l2Config,
 };
-pub use source::{open_source, CapturedFrame, FrameSource, SourceError, SourceInfo, SourceReport};
+pub use source::{
+    open_source, CapturedFrame, Coding, CodingReport, FrameSource, SourceError, SourceInfo,
+    SourceReport,
+};
 pub use video::VideoFrames;

@@ -7,7 +7,9 @@ use std::time::Duration;
 
 use super::files::{list_frame_files, CaptureError, FolderFrames};
 use super::settings::{Pace, ReplayConfig};
-use super::source::{CapturedFrame, FrameSource, SourceError, SourceInfo};
+use super::source::{
+    CapturedFrame, Coding, CodingReport, FrameSource, SourceError, SourceInfo, SourceReport,
+};
 use super::video::{VideoFrames, VideoKiller};
 use crate::track::Frame;
 
@@ -33,6 +35,9 @@ pub struct ReplaySource {
     size: Option<(usize, usize)>,
     /// Folder files in a row that could not be used, across loops (reset by a good one).
     bad_run: usize,
+    /// How the frames were coded: a folder's images raw (JPEG files intra), a video file's
+    /// from its codec.
+    coding: Coding,
 }
 
 impl ReplaySource {
@@ -44,6 +49,7 @@ impl ReplaySource {
             index: 0,
             size: None,
             bad_run: 0,
+            coding: Coding::Unknown,
         }
     }
 
@@ -59,9 +65,11 @@ impl ReplaySource {
         let path = &self.cfg.path;
         if path.is_dir() {
             let folder = FolderFrames::open(path).map_err(open_err)?;
+            self.coding = super::source::folder_coding(path);
             self.input = Some(Input::Folder(folder));
         } else {
             let video = VideoFrames::open(path).map_err(open_err)?;
+            self.coding = video.coding();
             if self.cfg.fps.is_none() {
                 self.fps = video.fps().unwrap_or(DEFAULT_FOLDER_FPS);
             }
@@ -159,6 +167,23 @@ impl FrameSource for ReplaySource {
         self.what()
     }
 
+    fn report(&self) -> SourceReport {
+        SourceReport {
+            clock: Some("frame-index"),
+            coding: Some(CodingReport {
+                coding: self.coding,
+                from: if self.cfg.path.is_dir() {
+                    "frame files".to_string()
+                } else if self.coding == Coding::Unknown {
+                    "not found".to_string()
+                } else {
+                    "ffmpeg's codec name".to_string()
+                },
+            }),
+            ..SourceReport::default()
+        }
+    }
+
     fn open(&mut self) -> Result<SourceInfo, SourceError> {
         self.close();
         self.bad_run = 0;
@@ -169,6 +194,7 @@ impl FrameSource for ReplaySource {
             height,
             fps: Some(self.fps),
             pace: self.cfg.pace,
+            coding: self.coding,
         })
     }
 
@@ -234,6 +260,7 @@ impl FrameSource for MemoryReplay {
             height: first.height(),
             fps: Some(self.fps),
             pace: self.pace,
+            coding: Coding::Raw,
         })
     }
 

@@ -15,7 +15,7 @@
 //! errors, logs, health and metrics see, and every message from ffmpeg has the password
 //! replaced by `***` before it is kept.
 
-use std::io::{BufRead, BufReader, Read};
+use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError};
@@ -23,7 +23,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use super::settings::{Pace, StreamConfig, Transport};
-use super::source::{CapturedFrame, FrameSource, SourceError, SourceInfo, SourceReport};
+use super::source::{
+    CapturedFrame, Coding, CodingReport, FrameSource, SourceError, SourceInfo, SourceReport,
+};
 use crate::track::Frame;
 
 /// A stream URL split where the password goes.
@@ -202,8 +204,10 @@ fn ffmpeg_args(url: &StreamUrl, cfg: &StreamConfig) -> Vec<String> {
     // Half a second of probing finds a camera's codec parameters (the default 5 s would
     // delay every (re)connect by seconds); nobuffer hands frames on as they arrive.
     let mut a: Vec<String> = [
-        "-v",
-        "error",
+        "-loglevel",
+        "level+info",
+        "-hide_banner",
+        "-nostats",
         "-nostdin",
         "-fflags",
         "nobuffer",
@@ -307,6 +311,8 @@ struct Decoder {
     child: Arc<Mutex<Child>>,
     frames: Receiver<Result<(Frame, Instant), String>>,
     stderr: Arc<Mutex<String>>,
+    /// The stream's codec, from ffmpeg's log (known once it has connected).
+    codec: Arc<super::video::CodecProbe>,
 }
 
 impl Decoder {
@@ -398,6 +404,17 @@ impl StreamSource {
     }
 }
 
+impl StreamSource {
+    /// The stream's coding from the codec ffmpeg named for it; `Unknown` until it has (a
+    /// camera connects after `open` returns: the tracker treats it as inter-coded).
+    pub fn coding(&self) -> Coding {
+        self.decoder
+            .as_ref()
+            .and_then(|d| d.codec.now())
+            .map_or(Coding::Unknown, |n| Coding::of_codec(&n))
+    }
+}
+
 impl FrameSource for StreamSource {
     fn describe(&self) -> String {
         self.what.clone()
@@ -425,24 +442,11 @@ impl FrameSource for StreamSource {
             .take()
             .ok_or_else(|| self.open_err("ffmpeg gave no output pipe".into()))?;
         let stderr = Arc::new(Mutex::new(String::new()));
-        if let Some(mut pipe) = child.stderr.take() {
-            let sink = stderr.clone();
+        let codec = Arc::new(super::video::CodecProbe::default());
+        if let Some(pipe) = child.stderr.take() {
             let scrub = url.clone();
-            std::thread::spawn(move || {
-                let mut chunk = [0u8; 1024];
-                while let Ok(n) = pipe.read(&mut chunk) {
-                    if n == 0 {
-                        break;
-                    }
-                    if let Ok(mut s) = sink.lock() {
-                        s.push_str(&scrub.scrub(&String::from_utf8_lossy(&chunk[..n])));
-                        if s.len() > 4096 {
-                            let cut = s.len() - 2048;
-                            let cut = (cut..s.len()).find(|&i| s.is_char_boundary(i)).unwrap_or(0);
-                            s.drain(..cut);
-                        }
-                    }
-                }
+            super::video::drain_ffmpeg_log(pipe, stderr.clone(), codec.clone(), move |s| {
+                scrub.scrub(&s)
             });
         }
         // Two frames of slack: the pipeline's ring does the real buffering, and a full
@@ -469,6 +473,7 @@ impl FrameSource for StreamSource {
             child: Arc::new(Mutex::new(child)),
             frames: rx,
             stderr,
+            codec,
         });
         tracing::info!(source = %self.what, transport = ?self.cfg.transport, "stream opened");
         Ok(SourceInfo {
@@ -476,6 +481,7 @@ impl FrameSource for StreamSource {
             height: 0,
             fps: None,
             pace: Pace::Fast,
+            coding: self.coding(),
         })
     }
 
@@ -523,8 +529,13 @@ impl FrameSource for StreamSource {
     }
 
     fn report(&self) -> SourceReport {
+        let name = self.decoder.as_ref().and_then(|d| d.codec.now());
         SourceReport {
             clock: Some("receive"),
+            coding: Some(CodingReport {
+                coding: self.coding(),
+                from: name.unwrap_or_else(|| "not known yet".to_string()),
+            }),
             ..SourceReport::default()
         }
     }

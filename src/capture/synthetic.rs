@@ -372,6 +372,7 @@ impl FrameSource for SyntheticSource {
             height: self.cfg.height_px as usize,
             fps: Some(self.cfg.fps),
             pace: self.cfg.pace,
+            coding: super::source::Coding::Raw,
         })
     }
 

@@ -21,7 +21,143 @@ use std::process::{Child, ChildStdout, Command, Stdio};
 use std::sync::{Arc, Mutex};
 
 use super::files::CaptureError;
+use super::source::{codec_in_ffmpeg_log, Coding};
 use crate::track::Frame;
+
+/// ffmpeg's log options: level `info` for the input's stream line (the codec), each line
+/// tagged with its level so that only warnings and errors are kept as failure reasons; no
+/// banner, no progress lines.
+pub const LOG_ARGS: &[&str] = &["-loglevel", "level+info", "-hide_banner", "-nostats"];
+
+/// The codec an ffmpeg child names for its input: filled by [`drain_ffmpeg_log`].
+#[derive(Debug, Default)]
+pub struct CodecProbe {
+    /// `None` while the log has not reached the output's description; then the name, if any.
+    state: Mutex<Option<Option<String>>>,
+    ready: std::sync::Condvar,
+}
+
+impl CodecProbe {
+    fn settle(&self, name: Option<String>) {
+        if let Ok(mut s) = self.state.lock() {
+            if s.is_none() {
+                *s = Some(name);
+                self.ready.notify_all();
+            }
+        }
+    }
+
+    /// The codec's name, waiting at most `timeout` for ffmpeg's log to say it.
+    pub fn wait(&self, timeout: std::time::Duration) -> Option<String> {
+        let Ok(guard) = self.state.lock() else {
+            return None;
+        };
+        match self
+            .ready
+            .wait_timeout_while(guard, timeout, |s| s.is_none())
+        {
+            Ok((s, _)) => s.clone().flatten(),
+            Err(_) => None,
+        }
+    }
+
+    /// The codec's name if the log has said it by now (no waiting).
+    pub fn now(&self) -> Option<String> {
+        self.state.lock().ok().and_then(|s| s.clone().flatten())
+    }
+}
+
+/// Drains an ffmpeg child's log (started with [`LOG_ARGS`]) on its own thread, so that a
+/// chatty ffmpeg can never block on a full pipe: `[info]` lines up to the output's
+/// description go to `codec` (the input's codec), warnings and errors (level tag removed,
+/// passed through `clean`) to the tail kept in `tail`, which holds the reason of a failure.
+pub fn drain_ffmpeg_log(
+    mut pipe: impl Read + Send + 'static,
+    tail: Arc<Mutex<String>>,
+    codec: Arc<CodecProbe>,
+    clean: impl Fn(String) -> String + Send + 'static,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let mut chunk = [0u8; 1024];
+        let mut pending: Vec<u8> = Vec::new();
+        let mut head = String::new();
+        let mut settled = false;
+        let take = |line: &str, head: &mut String, settled: &mut bool| {
+            if let Some(info) = line.strip_prefix("[info]") {
+                if !*settled {
+                    head.push_str(info);
+                    head.push('\n');
+                    let t = info.trim_start();
+                    if let Some(n) = codec_in_ffmpeg_log(head) {
+                        codec.settle(Some(n));
+                        *settled = true;
+                    } else if t.starts_with("Output #") || t.starts_with("Stream mapping") {
+                        codec.settle(None);
+                        *settled = true;
+                    }
+                    if head.len() > 64 * 1024 {
+                        head.clear();
+                    }
+                }
+                return;
+            }
+            let line = line
+                .strip_prefix("[error] ")
+                .or_else(|| line.strip_prefix("[warning] "))
+                .or_else(|| line.strip_prefix("[fatal] "))
+                .or_else(|| line.strip_prefix("[panic] "))
+                .unwrap_or(line);
+            if let Ok(mut s) = tail.lock() {
+                s.push_str(&clean(line.to_string()));
+                s.push('\n');
+                // Keep the tail only: it holds the reason.
+                if s.len() > 4096 {
+                    let cut = s.len() - 2048;
+                    let cut = (cut..s.len()).find(|&i| s.is_char_boundary(i)).unwrap_or(0);
+                    s.drain(..cut);
+                }
+            }
+        };
+        while let Ok(n) = pipe.read(&mut chunk) {
+            if n == 0 {
+                break;
+            }
+            pending.extend_from_slice(&chunk[..n]);
+            while let Some(i) = pending.iter().position(|&b| b == b'\n' || b == b'\r') {
+                let line = String::from_utf8_lossy(&pending[..i]).into_owned();
+                pending.drain(..=i);
+                if !line.trim().is_empty() {
+                    take(&line, &mut head, &mut settled);
+                }
+            }
+            if pending.len() > 64 * 1024 {
+                let line = String::from_utf8_lossy(&pending).into_owned();
+                pending.clear();
+                take(&line, &mut head, &mut settled);
+            }
+        }
+        if !pending.is_empty() {
+            let line = String::from_utf8_lossy(&pending).into_owned();
+            take(&line, &mut head, &mut settled);
+        }
+        codec.settle(None);
+    })
+}
+
+/// The codec of the first video stream of `path` by `ffprobe` (`program`): `None` when ffprobe
+/// is missing or fails (the caller then says `Unknown`).
+pub fn probe_codec_with(path: &Path, program: &str) -> Option<String> {
+    let out = Command::new(program)
+        .args(["-v", "error", "-select_streams", "v:0"])
+        .args(["-show_entries", "stream=codec_name", "-of", "csv=p=0"])
+        .arg(path)
+        .stdin(Stdio::null())
+        .output()
+        .ok()?;
+    let name = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    (out.status.success() && !name.is_empty() && !name.contains(char::is_whitespace))
+        .then_some(name)
+}
 
 /// Size and rate of a video's first video stream.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -330,6 +466,8 @@ pub struct VideoFrames {
     stdout: BufReader<ChildStdout>,
     stderr: Arc<Mutex<String>>,
     stderr_thread: Option<std::thread::JoinHandle<()>>,
+    /// The input's codec, from ffmpeg's log.
+    codec: Arc<CodecProbe>,
     /// The frame header line and the dropped chroma planes, reused.
     line: Vec<u8>,
     chroma: Vec<u8>,
@@ -352,7 +490,8 @@ impl VideoFrames {
             });
         }
         let mut child = Command::new(ffmpeg)
-            .args(["-v", "error", "-nostdin", "-i"])
+            .args(LOG_ARGS)
+            .args(["-nostdin", "-i"])
             .arg(path)
             .args(OUTPUT_ARGS)
             .stdin(Stdio::null())
@@ -365,27 +504,11 @@ impl VideoFrames {
             .take()
             .ok_or_else(|| unreadable(path, "ffmpeg gave no output pipe".into()))?;
         let stderr = Arc::new(Mutex::new(String::new()));
-        // Drained on its own thread so a chatty ffmpeg can never block on a full pipe.
-        let stderr_thread = child.stderr.take().map(|mut pipe| {
-            let sink = stderr.clone();
-            std::thread::spawn(move || {
-                let mut chunk = [0u8; 1024];
-                while let Ok(n) = pipe.read(&mut chunk) {
-                    if n == 0 {
-                        break;
-                    }
-                    if let Ok(mut s) = sink.lock() {
-                        s.push_str(&String::from_utf8_lossy(&chunk[..n]));
-                        // Keep the tail only: it holds the reason.
-                        if s.len() > 4096 {
-                            let cut = s.len() - 2048;
-                            let cut = (cut..s.len()).find(|&i| s.is_char_boundary(i)).unwrap_or(0);
-                            s.drain(..cut);
-                        }
-                    }
-                }
-            })
-        });
+        let codec = Arc::new(CodecProbe::default());
+        let stderr_thread = child
+            .stderr
+            .take()
+            .map(|pipe| drain_ffmpeg_log(pipe, stderr.clone(), codec.clone(), |s| s));
         let mut v = Self {
             path: path.to_path_buf(),
             header: Y4mHeader {
@@ -401,6 +524,7 @@ impl VideoFrames {
             stdout: BufReader::with_capacity(64 * 1024, stdout),
             stderr,
             stderr_thread,
+            codec,
             line: Vec::new(),
             chroma: Vec::new(),
             lut: None,
@@ -422,6 +546,18 @@ impl VideoFrames {
         v.lut = (header.range == Range::Limited).then(|| Box::new(limited_to_full()));
         v.chroma.resize(header.chroma_bytes, 0);
         Ok(v)
+    }
+
+    /// How the file's video was coded, from the codec ffmpeg names for it (`Unknown` when
+    /// its log did not say within a second of the first frame).
+    pub fn coding(&self) -> Coding {
+        self.codec_name()
+            .map_or(Coding::Unknown, |n| Coding::of_codec(&n))
+    }
+
+    /// The codec ffmpeg names for the first video stream (`h264`, `mjpeg`...), when it did.
+    pub fn codec_name(&self) -> Option<String> {
+        self.codec.wait(std::time::Duration::from_secs(1))
     }
 
     /// Frames per second stated by the stream.

@@ -4,7 +4,7 @@ use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{channel, sync_channel, Receiver, Sender};
 
-use crate::capture::{CaptureError, FolderFrames, VideoFrames};
+use crate::capture::{CaptureError, Coding, FolderFrames, VideoFrames};
 use crate::track::{
     FeatureKind, Frame, FramePixels, Gradient, Interp, Method, Roi, Status, TrackError,
     TrackParams, Tracker, TrackerSample,
@@ -347,6 +347,10 @@ pub struct Input {
     pub recycler: Recycler,
     pub len: Option<usize>,
     pub fps: Option<f64>,
+    /// How the frames were coded (a folder's raw or JPEG files, a video's codec).
+    pub coding: Coding,
+    /// What said so: `frame files`, or the codec ffmpeg named (`h264`), or `not found`.
+    pub coding_from: String,
 }
 
 /// Frames decoded ahead of the tracker: two waiting hide the jitter of either side, and the
@@ -428,14 +432,24 @@ pub fn open_input(path: &Path) -> Result<Input, AnalyzeError> {
         }
         .into());
     }
-    let (reader, len, fps) = if path.is_dir() {
+    let (reader, len, fps, coding, coding_from) = if path.is_dir() {
         let f = FolderFrames::open(path)?;
         let len = f.len();
-        (Reader::Folder(f), Some(len), None)
+        let coding = crate::capture::source::folder_coding(path);
+        (
+            Reader::Folder(f),
+            Some(len),
+            None,
+            coding,
+            "frame files".into(),
+        )
     } else {
         let v = VideoFrames::open(path)?;
         let fps = v.fps();
-        (Reader::Video(v), None, fps)
+        let name = v.codec_name();
+        let coding = name.as_deref().map_or(Coding::Unknown, Coding::of_codec);
+        let from = name.unwrap_or_else(|| "not found".into());
+        (Reader::Video(v), None, fps, coding, from)
     };
     let (frames, recycler) = read_ahead(reader)?;
     Ok(Input {
@@ -443,6 +457,8 @@ pub fn open_input(path: &Path) -> Result<Input, AnalyzeError> {
         recycler,
         len,
         fps,
+        coding,
+        coding_from,
     })
 }
 
@@ -468,6 +484,24 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
         }
     }
     let input = open_input(&args.input)?;
+    // Inter-coded (or unknown) frames: sigma_px carries the motion vectors' rounding.
+    let params = TrackParams {
+        inter_coded: params.inter_coded || input.coding.may_be_inter(),
+        ..params
+    };
+    if !args.quiet {
+        eprintln!(
+            "{}: frames coded {} ({}){}",
+            args.input.display(),
+            input.coding.name(),
+            input.coding_from,
+            if params.inter_coded {
+                "; sigma_px includes the motion vectors' rounding of an inter-frame codec"
+            } else {
+                ""
+            }
+        );
+    }
     let fps = args.fps.or(input.fps).unwrap_or(30.0);
     let calibration = match (&args.calibration, args.mm_per_px) {
         (Some(path), _) => Some(crate::calib::Calibration::load_toml(path)?),

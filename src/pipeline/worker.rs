@@ -44,7 +44,12 @@ impl TrackSetup {
                 .collect(),
             rois: cfg.targets.iter().map(|t| t.roi()).collect(),
             references: cfg.reference_rois(),
-            params: cfg.track_params(),
+            // Inter-coded (or unknown) frames: each sample's sigma carries the motion vectors'
+            // rounding (docs/tracker.md, "Noise").
+            params: crate::track::TrackParams {
+                inter_coded: crate::capture::source::expected_coding(&cfg.source).may_be_inter(),
+                ..cfg.track_params()
+            },
             calibration: cfg.scale.calibration(),
             reselect_after_lost_frames: cfg.pipeline.reselect_after_lost_frames,
         }

@@ -194,10 +194,15 @@ impl FrameSource for V4l2Source {
         for w in &warnings {
             tracing::warn!(device = %self.cfg.device.display(), "{w}");
         }
+        let coding = crate::capture::Coding::of_pixel_format(n.format);
         self.report = SourceReport {
             controls,
             warnings,
             clock: Some("driver"),
+            coding: Some(crate::capture::CodingReport {
+                coding,
+                from: n.format.to_string(),
+            }),
         };
         let fps = self.cfg.fps.round().max(1.0) as u32;
         if let Err(e) = dev.set_params(&Parameters::with_fps(fps)) {
@@ -215,6 +220,7 @@ impl FrameSource for V4l2Source {
             fps: Some(self.cfg.fps),
             // The device paces itself.
             pace: Pace::Fast,
+            coding,
         })
     }
 
