@@ -44,11 +44,19 @@ fn delivered(seq: &synth::Sequence, n: usize) -> Vec<dispwatch::track::Frame> {
     delivered_frames(seq).unwrap().into_iter().take(n).collect()
 }
 
+/// The defaults, told that H.264 sequences are inter-coded (as the source reports it).
+fn params_for(seq: &synth::Sequence) -> TrackParams {
+    TrackParams {
+        inter_coded: seq.h264().is_some(),
+        ..TrackParams::default()
+    }
+}
+
 /// RMS error, RMS claimed sigma, ok samples, ok samples more than 0.1 px off.
 fn calibration(name: &str, frames: usize) -> (f64, f64, usize, usize) {
     let seq = synth::build(name, Scale::Full).unwrap();
     let frames = delivered(&seq, frames);
-    let p = TrackParams::default();
+    let p = params_for(&seq);
     let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
     let (mut e2, mut s2, mut n, mut ok, mut off) = (0.0, 0.0, 0usize, 0usize, 0usize);
     for (k, f) in frames.iter().enumerate().skip(1) {
@@ -91,56 +99,75 @@ fn sigma_is_honest_under_strong_noise() {
     }
 }
 
-/// H.264 (libx264 through ffmpeg and back): what holds today. The claimed sigma is not too
-/// small by more than 1.5 (CRF 23) or 2.5 (CRF 28, CRF 20 with a slow drift), and no ok
-/// sample is more than 0.25 px off. That ok samples stay within 0.1 px does not hold yet
-/// (`h264_ok_samples_are_within_0_1_px`; docs/tracker.md, "Noise").
+/// The goal of issue 18 item 4 under H.264: at most 1 % of ok samples more than 0.1 px off,
+/// on CRF 23, 28 and 20 (slow drift) and the IP-camera baseline stream (`h264-ip`). The
+/// tracker knows the frames are inter-coded, and each sample's sigma carries the quarter-pel
+/// rounding of the motion vectors for the target's recent motion (docs/tracker.md, "Noise").
+/// That bound is the codec's worst case: the coded residual corrects part of it, more at low
+/// CRF, so the claimed sigma may be up to 2.5 times the measured error (CRF 23 reads 2.0),
+/// never too small by more than 1.5.
 #[test]
-fn h264_sigma_is_not_too_small_and_no_ok_sample_is_far_off() {
-    if !child::require_tools(&["ffmpeg"]) {
-        return;
-    }
-    for (name, too_small) in [("h264", 1.5), ("h264-crf28", 2.5), ("h264-drift", 2.5)] {
-        let (rms, sigma, ok, off) = calibration(name, 120);
-        assert!(
-            rms / sigma <= too_small,
-            "{name}: measured {rms:.4} px RMS, claimed {sigma:.4} px"
-        );
-        let (_, _, worst) = ok_errors(name, 120);
-        assert!(
-            worst <= 0.25,
-            "{name}: an ok sample {worst:.3} px off ({off} of {ok} beyond 0.1 px)"
-        );
-    }
-}
-
-/// The goal of issue 18 item 4 under H.264: at most 1 % of ok samples more than 0.1 px off.
-/// Not met: a motion-compensated copy is displaced as a whole by its motion vector's error,
-/// which no per-frame figure sees (docs/tracker.md, "Noise"). Run with `--ignored`.
-#[test]
-#[ignore = "open: H.264 copies' common error is not detected yet (docs/tracker.md, Noise)"]
 fn h264_ok_samples_are_within_0_1_px() {
     if !child::require_tools(&["ffmpeg"]) {
         return;
     }
-    for name in ["h264", "h264-crf28", "h264-drift"] {
+    for name in H264_SEQUENCES {
         let (rms, sigma, ok, off) = calibration(name, 120);
         assert!(
             off as f64 <= 0.01 * ok as f64,
             "{name}: {off} of {ok} ok samples more than 0.1 px off"
         );
         assert!(
-            (1.0 / 1.5..=1.5).contains(&(rms / sigma)),
+            (1.0 / 2.5..=1.5).contains(&(rms / sigma)),
             "{name}: measured {rms:.4} px RMS, claimed {sigma:.4} px"
+        );
+        let (_, _, worst) = ok_errors(name, 120);
+        assert!(
+            worst <= 0.1 + 0.05,
+            "{name}: an ok sample {worst:.3} px off"
         );
     }
 }
+
+/// Raw frames keep today's sigma: the codec term is only for inter-coded sources.
+#[test]
+fn the_codec_term_only_applies_to_inter_coded_frames() {
+    let seq = synth::build("noise-3", Scale::Small).unwrap();
+    let frames = delivered(&seq, 40);
+    let sig = |inter: bool| {
+        let p = TrackParams {
+            inter_coded: inter,
+            ..TrackParams::default()
+        };
+        let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+        let mut s2 = Vec::new();
+        for f in &frames[1..] {
+            for s in tr.track(f).unwrap() {
+                s2.push(s.sigma_px);
+            }
+        }
+        s2
+    };
+    let (raw, inter) = (sig(false), sig(true));
+    let default = TrackParams::default();
+    assert!(!default.inter_coded);
+    // noise-3 moves by up to 0.1 px a frame: the inter-coded sigma is larger, by at least
+    // the bound in most frames; never smaller.
+    let mut larger = 0;
+    for (r, i) in raw.iter().zip(&inter) {
+        assert!(i >= r, "{i} < {r}");
+        larger += (*i > r.hypot(0.05)) as usize;
+    }
+    assert!(2 * larger > raw.len(), "{larger} of {}", raw.len());
+}
+
+const H264_SEQUENCES: [&str; 4] = ["h264", "h264-crf28", "h264-drift", "h264-ip"];
 
 /// Ok samples: how many, how many more than 0.1 px off, and the largest error among them.
 fn ok_errors(name: &str, frames: usize) -> (usize, usize, f64) {
     let seq = synth::build(name, Scale::Full).unwrap();
     let frames = delivered(&seq, frames);
-    let p = TrackParams::default();
+    let p = params_for(&seq);
     let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
     let (mut ok, mut off, mut worst) = (0usize, 0usize, 0.0f64);
     for (k, f) in frames.iter().enumerate().skip(1) {

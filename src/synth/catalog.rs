@@ -50,6 +50,7 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("dark-10", noise::dark_10),
     ("noise-3", noise::noise_3),
     ("h264-drift", noise::h264_drift),
+    ("h264-ip", noise::h264_ip),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth

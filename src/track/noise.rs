@@ -148,7 +148,7 @@ pub const CODED_REACH_FRAMES: usize = 8;
 #[derive(Clone, Debug, Default)]
 pub struct CodedMotion {
     /// The last [`CODED_REACH_FRAMES`] displacements (image motion, camera included), oldest
-    /// first; empty until the first sample (frame 0's zero displacement is implied).
+    /// first, starting with frame 0's zero; empty until the first sample.
     recent: std::collections::VecDeque<(f64, f64)>,
 }
 
@@ -162,8 +162,11 @@ impl CodedMotion {
     pub fn sigma(&mut self, d: (f64, f64), own: f64) -> f64 {
         let own = if own.is_finite() { own.max(0.0) } else { 0.0 };
         let mut delta = (0.0f64, 0.0f64);
-        let origin = self.recent.is_empty().then_some((0.0, 0.0));
-        for p in self.recent.iter().copied().chain(origin) {
+        if self.recent.is_empty() {
+            // Frame 0: the reference, displacement zero by definition.
+            self.recent.push_back((0.0, 0.0));
+        }
+        for p in &self.recent {
             delta.0 = delta.0.max((d.0 - p.0).abs());
             delta.1 = delta.1.max((d.1 - p.1).abs());
         }
@@ -384,5 +387,43 @@ mod tests {
         let rho = mean_correlation(pair.iter().copied(), 0.0);
         assert!((rho - 0.5 * (1.0 + 14.0 / 21.0)).abs() < 1e-12, "{rho}");
         assert_eq!(mean_correlation(std::iter::empty(), 0.0), 1.0);
+    }
+
+    #[test]
+    fn a_static_target_gets_no_codec_term_and_a_moving_one_the_quarter_pel_bound() {
+        // Static, with measurement noise of 0.01 px radial: within the slack, nothing added.
+        let mut m = CodedMotion::default();
+        let own = 0.01;
+        for k in 0..50 {
+            let j = (k as f64 * 0.7).sin() * 0.007;
+            assert_eq!(m.sigma((j, -j), own), 0.0, "frame {k}");
+        }
+        // Moving 0.3 px a frame: the full bound, 1/8 px per axis over sqrt(3).
+        let full = (0.125f64 / 3f64.sqrt()) * 2f64.sqrt();
+        let mut m = CodedMotion::default();
+        for k in 1..30 {
+            let d = (0.3 * k as f64, 0.2 * k as f64);
+            let s = m.sigma(d, own);
+            assert!((s - full).abs() < 1e-12, "frame {k}: {s}");
+        }
+        // One axis at 0.05 px a frame, the other still: Δ over the reach is at least that.
+        let mut m = CodedMotion::default();
+        let mut s = 0.0;
+        for k in 1..30 {
+            s = m.sigma((0.05 * k as f64, 0.0), 0.0);
+        }
+        assert!((s - 0.125 / 3f64.sqrt()).abs() < 1e-12, "{s}");
+        // A move that stops: the term holds for the reach, then is gone.
+        let mut m = CodedMotion::default();
+        m.sigma((0.5, 0.0), 0.0);
+        for k in 0..CODED_REACH_FRAMES - 1 {
+            assert!(m.sigma((0.5, 0.0), 0.0) > 0.0, "frame {k}");
+        }
+        assert_eq!(m.sigma((0.5, 0.0), 0.0), 0.0);
+        // Not finite: the bound, never NaN from the motion.
+        assert!((quarter_pel_sigma((f64::NAN, 0.0)) - 0.125 / 3f64.sqrt()).abs() < 1e-12);
+        assert_eq!(quarter_pel_sigma((0.0, 0.0)), 0.0);
+        let mut m = CodedMotion::default();
+        assert!(m.sigma((f64::NAN, 0.0), f64::NAN).is_finite());
     }
 }

@@ -114,3 +114,34 @@ pub(super) fn h264_drift(scale: Scale) -> Result<Sequence, SynthError> {
     );
     Ok(s.finish_shared(description, rois, path))
 }
+
+/// Settles in steps: one second's step of `(0.35, -0.2)` px done in 0.2 s (smoothstep), held
+/// for the rest of the second, with a 0.03 px sway in y at 0.3 Hz.
+fn steps_and_holds(t: f64) -> (f64, f64) {
+    let n = t.floor();
+    let u = ((t - n) / 0.2).clamp(0.0, 1.0);
+    let s = n + u * u * (3.0 - 2.0 * u);
+    (0.35 * s, -0.2 * s + 0.03 * (TAU * 0.3 * t).sin())
+}
+
+/// H.264 as an IP camera's main stream might send it (CRF 25, a key frame every 50 frames)
+/// of a fine speckle settling in steps and holding between them: the copies made
+/// while it holds carry whatever the last moving frames' motion vectors left.
+pub(super) fn h264_ip(scale: Scale) -> Result<Sequence, SynthError> {
+    let (w, h, len, _, rois) = photo_layout(scale, 40, 240);
+    let mut s = Scene::new("h264-ip", w, h, 30.0, len);
+    let path = s.path(steps_and_holds);
+    s.moving_background(path.clone(), 16, speckle(25, SpeckleStyle::FINE))?;
+    let (fps, n_rois) = (s.fps(), rois.len());
+    s.noise(1.0).h264(25, 50);
+    let description = format!(
+        "A fine speckle filling the {w}x{h} frame settles in steps: each second it \
+         moves by (0.35, -0.2) px within 0.2 s (smoothstep) and holds still for the rest of \
+         the second, with a 0.03 px sway in y (sin(2 pi 0.3 Hz t)); sensor noise sigma 1 \
+         grey level. `dispwatch bench accuracy` encodes it as H.264 (libx264, CRF 25, \
+         yuv420p, a key frame every 50 frames, libx264's default B-frames) and decodes it \
+         again before tracking. {fps} fps, {len} frames, {n_rois} region(s) with the same \
+         truth."
+    );
+    Ok(s.finish_shared(description, rois, path))
+}
