@@ -138,6 +138,13 @@ pub struct NoiseModel {
 /// frame was predicted from.
 pub const CODED_REACH_FRAMES: usize = 8;
 
+/// How long the term of a frame is held, frames: a picture copied while the target holds
+/// still (skipped blocks) carries the error of the last moving frame's vectors on until the
+/// next key frame or until the coded residual has refined it. On `h264-ip` (steps, then 0.8 s
+/// holds) an ok sample 0.103 px off came more than 12 frames into a hold; holding 30 frames
+/// (one second at 30 fps, a usual IP-camera key-frame interval) leaves none.
+pub const CODED_HOLD_FRAMES: usize = 30;
+
 /// What an inter-frame codec adds to a target's error: a P or B frame is a reference picture
 /// moved by motion vectors of quarter-pel precision (H.264, HEVC; VP9 and AV1 go to 1/8 but
 /// may code 1/4), so the whole target can be off by the vector's rounding, up to 1/8 px per
@@ -150,11 +157,14 @@ pub struct CodedMotion {
     /// The last [`CODED_REACH_FRAMES`] displacements (image motion, camera included), oldest
     /// first, starting with frame 0's zero; empty until the first sample.
     recent: std::collections::VecDeque<(f64, f64)>,
+    /// The last [`CODED_HOLD_FRAMES`] frames' terms, of which the largest is claimed.
+    held: std::collections::VecDeque<f64>,
 }
 
 impl CodedMotion {
     /// The radial standard error (px) the codec adds to the displacement `d` (image motion
-    /// since frame 0) whose own standard error is `own` (radial, px), and remembers `d`.
+    /// since frame 0) whose own standard error is `own` (radial, px), and remembers `d`: the
+    /// largest of this frame's and the last [`CODED_HOLD_FRAMES`] frames' terms.
     /// The recent motion `Δ` per axis is the largest difference to the last
     /// [`CODED_REACH_FRAMES`] displacements (frame 0 at first), less what the measurement's
     /// own errors make of a static target (the largest of 8 differences of errors of radial
@@ -177,7 +187,12 @@ impl CodedMotion {
             self.recent.push_back(d);
         }
         let slack = 2.7 * own;
-        quarter_pel_sigma(((delta.0 - slack).max(0.0), (delta.1 - slack).max(0.0)))
+        let t = quarter_pel_sigma(((delta.0 - slack).max(0.0), (delta.1 - slack).max(0.0)));
+        if self.held.len() == CODED_HOLD_FRAMES {
+            self.held.pop_front();
+        }
+        self.held.push_back(t);
+        self.held.iter().copied().fold(0.0, f64::max)
     }
 }
 
@@ -413,10 +428,13 @@ mod tests {
             s = m.sigma((0.05 * k as f64, 0.0), 0.0);
         }
         assert!((s - 0.125 / 3f64.sqrt()).abs() < 1e-12, "{s}");
-        // A move that stops: the term holds for the reach, then is gone.
+        // A move that stops: the term is held, then is gone.
         let mut m = CodedMotion::default();
-        m.sigma((0.5, 0.0), 0.0);
-        for k in 0..CODED_REACH_FRAMES - 1 {
+        let first = m.sigma((0.5, 0.0), 0.0);
+        for k in 0..CODED_HOLD_FRAMES - 1 {
+            assert_eq!(m.sigma((0.5, 0.0), 0.0), first, "frame {k}");
+        }
+        for k in CODED_HOLD_FRAMES..CODED_REACH_FRAMES + CODED_HOLD_FRAMES - 1 {
             assert!(m.sigma((0.5, 0.0), 0.0) > 0.0, "frame {k}");
         }
         assert_eq!(m.sigma((0.5, 0.0), 0.0), 0.0);
