@@ -129,3 +129,42 @@ fn a_file_without_video_is_an_error_naming_it_and_ffmpeg() {
     let e = VideoFrames::open(&wav).err().unwrap().to_string();
     assert!(e.contains("tone.wav") && e.contains("ffmpeg"), "{e}");
 }
+
+/// The coding of a video file comes from the codec ffmpeg names (H.264 inter, MJPEG intra,
+/// FFV1 raw), and ffprobe says the same before opening (what the daemon builds its tracker
+/// for); the frames still decode exactly as before.
+#[test]
+fn the_coding_is_read_from_the_codec() {
+    use dispwatch::capture::source::expected_coding;
+    use dispwatch::capture::video::probe_codec_with;
+    use dispwatch::capture::Coding;
+    if !child::require_tools(&["ffmpeg", "ffprobe"]) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    for (name, codec, coding) in [
+        ("a.mp4", &["-c:v", "libx264", "-pix_fmt", "yuv420p"][..], Coding::Inter),
+        ("b.avi", &["-c:v", "mjpeg", "-pix_fmt", "yuvj420p"][..], Coding::Intra),
+        ("c.mkv", &["-c:v", "ffv1"][..], Coding::Raw),
+    ] {
+        let video = make(dir.path(), name, 64, 48, 5, codec);
+        let v = VideoFrames::open(&video).unwrap();
+        assert_eq!(v.coding(), coding, "{name}: {:?}", v.codec_name());
+        assert_eq!(v.map(|f| f.unwrap()).count(), 5, "{name}");
+        let probed = probe_codec_with(&video, "ffprobe").unwrap();
+        assert_eq!(Coding::of_codec(&probed), coding, "{name}: {probed}");
+        let cfg = dispwatch::capture::settings::SourceConfig::Replay(
+            dispwatch::capture::settings::ReplayConfig {
+                path: video.clone(),
+                fps: None,
+                pace: Default::default(),
+                looping: false,
+            },
+        );
+        assert_eq!(expected_coding(&cfg), coding, "{name}");
+    }
+    // Without ffprobe: unknown, which the tracker treats as inter-coded.
+    let video = make(dir.path(), "d.mkv", 64, 48, 2, &["-c:v", "ffv1"]);
+    assert_eq!(probe_codec_with(&video, "ffprobe-missing-x"), None);
+    assert!(Coding::Unknown.may_be_inter());
+}
