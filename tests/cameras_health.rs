@@ -90,6 +90,7 @@ impl FrameSource for Source {
             controls,
             warnings,
             clock: Some("driver"),
+            coding: None,
         };
         Ok(SourceInfo {
             width: self.frame.width(),

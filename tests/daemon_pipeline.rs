@@ -426,6 +426,7 @@ async fn a_replayed_folder_that_vanishes_is_down_and_returns() {
         fps: Some(500.0),
         pace: Pace::Realtime,
         looping: true,
+        coding: "auto".into(),
     });
     let h = pipeline::start(&cfg).unwrap();
     wait_state(&h, SourceState::Up).await;
@@ -491,6 +492,7 @@ async fn reload_of_tracking_keys_only_keeps_a_replay_source() {
         fps: Some(200.0),
         pace: Pace::Realtime,
         looping: true,
+        coding: "auto".into(),
     });
     let h = pipeline::start(&cfg).unwrap();
     wait_state(&h, SourceState::Up).await;

@@ -103,6 +103,7 @@ fn replay(cfg: &mut Config, path: PathBuf, fps: f64, pace: Pace, looping: bool) 
         fps: Some(fps),
         pace,
         looping,
+        coding: "auto".into(),
     });
 }
 

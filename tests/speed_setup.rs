@@ -116,6 +116,7 @@ fn as_replay(mut cfg: Config) -> Config {
         fps: Some(MIN_FPS),
         pace: Pace::Realtime,
         looping: false,
+        coding: "auto".into(),
     });
     cfg
 }

@@ -143,8 +143,16 @@ fn the_coding_is_read_from_the_codec() {
     }
     let dir = tempfile::tempdir().unwrap();
     for (name, codec, coding) in [
-        ("a.mp4", &["-c:v", "libx264", "-pix_fmt", "yuv420p"][..], Coding::Inter),
-        ("b.avi", &["-c:v", "mjpeg", "-pix_fmt", "yuvj420p"][..], Coding::Intra),
+        (
+            "a.mp4",
+            &["-c:v", "libx264", "-pix_fmt", "yuv420p"][..],
+            Coding::Inter,
+        ),
+        (
+            "b.avi",
+            &["-c:v", "mjpeg", "-pix_fmt", "yuvj420p"][..],
+            Coding::Intra,
+        ),
         ("c.mkv", &["-c:v", "ffv1"][..], Coding::Raw),
     ] {
         let video = make(dir.path(), name, 64, 48, 5, codec);
@@ -159,6 +167,7 @@ fn the_coding_is_read_from_the_codec() {
                 fps: None,
                 pace: Default::default(),
                 looping: false,
+                coding: "auto".into(),
             },
         );
         assert_eq!(expected_coding(&cfg), coding, "{name}");

@@ -172,7 +172,9 @@ impl FrameSource for ReplaySource {
             clock: Some("frame-index"),
             coding: Some(CodingReport {
                 coding: self.coding,
-                from: if self.cfg.path.is_dir() {
+                from: if self.cfg.coding != "auto" {
+                    "config".to_string()
+                } else if self.cfg.path.is_dir() {
                     "frame files".to_string()
                 } else if self.coding == Coding::Unknown {
                     "not found".to_string()
@@ -188,6 +190,9 @@ impl FrameSource for ReplaySource {
         self.close();
         self.bad_run = 0;
         self.start()?;
+        if let Ok(Some(c)) = super::settings::coding_override(&self.cfg.coding) {
+            self.coding = c;
+        }
         let (width, height) = self.size.unwrap_or((0, 0));
         Ok(SourceInfo {
             width,
@@ -300,6 +305,7 @@ mod tests {
             fps: Some(10.0),
             pace: Pace::Fast,
             looping: true,
+            coding: "auto".into(),
         });
         src.open().unwrap();
         let t = Duration::from_secs(1);
@@ -325,6 +331,7 @@ mod tests {
             fps: None,
             pace: Pace::Fast,
             looping: false,
+            coding: "auto".into(),
         });
         src.open().unwrap();
         let t = Duration::from_secs(1);
@@ -336,6 +343,7 @@ mod tests {
             fps: None,
             pace: Pace::Fast,
             looping: false,
+            coding: "auto".into(),
         });
         let e = src.open().unwrap_err().to_string();
         assert!(e.contains("gone"), "{e}");
@@ -352,6 +360,7 @@ mod tests {
             fps: Some(10.0),
             pace: Pace::Fast,
             looping: false,
+            coding: "auto".into(),
         };
         let mut src = ReplaySource::new(cfg.clone());
         src.open().unwrap();

@@ -114,6 +114,7 @@ impl SourceConfig {
                         "expected a folder or video file",
                     ));
                 }
+                coding_override(&r.coding).map_err(|e| Problem::new("source.coding", e))?;
                 match r.fps {
                     Some(f) => range("source.fps", f, 0.1, 10000.0, " frames/s"),
                     None => Ok(()),
@@ -205,6 +206,29 @@ pub struct ReplayConfig {
     /// Start again at the first frame after the last one.
     #[serde(default, rename = "loop")]
     pub looping: bool,
+    /// How the frames were coded: `auto` (from the files or the video's codec), or `raw`,
+    /// `intra`, `inter` for a pipeline that hides it (a re-encoded H.264 in a lossless
+    /// container). `inter` puts the motion vectors' rounding into every sample's sigma.
+    #[serde(default = "auto_coding")]
+    pub coding: String,
+}
+
+fn auto_coding() -> String {
+    "auto".to_string()
+}
+
+/// `source.coding`: `None` for `auto`, else the coding given; the error names the values.
+pub fn coding_override(value: &str) -> Result<Option<super::source::Coding>, String> {
+    use super::source::Coding;
+    match value {
+        "auto" => Ok(None),
+        "raw" => Ok(Some(Coding::Raw)),
+        "intra" => Ok(Some(Coding::Intra)),
+        "inter" => Ok(Some(Coding::Inter)),
+        other => Err(format!(
+            "\"{other}\" is not a coding, expected auto, raw, intra or inter"
+        )),
+    }
 }
 
 /// A V4L2 camera.
@@ -295,6 +319,10 @@ pub struct StreamConfig {
     /// delivers nothing for `[pipeline] stall_timeout_s` is marked down and reopened anyway.
     #[serde(default = "default_stream_timeout_s")]
     pub timeout_s: f64,
+    /// How the stream was coded: `auto` (the codec ffmpeg names once connected; unknown
+    /// until then, which counts as inter-coded), or `raw`, `intra`, `inter`.
+    #[serde(default = "auto_coding")]
+    pub coding: String,
 }
 
 fn default_stream_timeout_s() -> f64 {
@@ -332,6 +360,54 @@ impl StreamConfig {
             }
             (None, Some(_)) => {}
         }
+        coding_override(&self.coding).map_err(|e| Problem::new("source.coding", e))?;
         range("source.timeout_s", self.timeout_s, 1.0, 300.0, " s")
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may panic on failure.
+mod tests {
+    use super::*;
+    use crate::capture::Coding;
+
+    fn source(text: &str) -> SourceConfig {
+        toml::from_str(text).unwrap()
+    }
+
+    #[test]
+    fn the_coding_override_is_checked_and_names_the_values() {
+        assert_eq!(coding_override("auto"), Ok(None));
+        assert_eq!(coding_override("inter"), Ok(Some(Coding::Inter)));
+        assert_eq!(coding_override("raw"), Ok(Some(Coding::Raw)));
+        assert_eq!(coding_override("intra"), Ok(Some(Coding::Intra)));
+        let r = source("kind = \"replay\"\npath = \"x.mp4\"\n");
+        let SourceConfig::Replay(rc) = &r else {
+            panic!("{r:?}")
+        };
+        assert_eq!(rc.coding, "auto");
+        r.check().unwrap();
+        for text in [
+            "kind = \"replay\"\npath = \"x.mp4\"\ncoding = \"h264\"\n",
+            "kind = \"stream\"\nurl = \"rtsp://cam/1\"\ncoding = \"Inter\"\n",
+        ] {
+            let p = source(text).check().unwrap_err();
+            assert_eq!(p.key, "source.coding", "{text}");
+            assert!(
+                p.message.contains("auto, raw, intra or inter"),
+                "{}",
+                p.message
+            );
+        }
+        let st = source("kind = \"stream\"\nurl = \"rtsp://cam/1\"\ncoding = \"inter\"\n");
+        st.check().unwrap();
+        assert_eq!(crate::capture::source::expected_coding(&st), Coding::Inter);
+        let st = source("kind = \"stream\"\nurl = \"rtsp://cam/1\"\n");
+        assert_eq!(
+            crate::capture::source::expected_coding(&st),
+            Coding::Unknown
+        );
+        let r = source("kind = \"replay\"\npath = \"/nonexistent.mp4\"\ncoding = \"raw\"\n");
+        assert_eq!(crate::capture::source::expected_coding(&r), Coding::Raw);
     }
 }

@@ -210,12 +210,21 @@ pub fn folder_coding(path: &std::path::Path) -> Coding {
 }
 
 /// What `cfg`'s source is expected to deliver, before it is opened (what the daemon's tracker
-/// is built for): the synthetic scene raw, a folder's frames raw (JPEG files intra), a video
+/// is built for): `source.coding` when given (replays, streams), else the synthetic scene raw, a folder's frames raw (JPEG files intra), a video
 /// file from `ffprobe`'s codec name (`Unknown` without ffprobe), a V4L2 camera's formats raw
 /// or MJPEG (intra), a network stream `Unknown` (its codec is only known once connected:
 /// inter-coded for the tracker, the safe side).
 pub fn expected_coding(cfg: &SourceConfig) -> Coding {
     use super::pixel_format::{FormatChoice, PixelFormat};
+    use super::settings::coding_override;
+    let given = match cfg {
+        SourceConfig::Replay(r) => coding_override(&r.coding).ok().flatten(),
+        SourceConfig::Stream(st) => coding_override(&st.coding).ok().flatten(),
+        _ => None,
+    };
+    if let Some(c) = given {
+        return c;
+    }
     match cfg {
         SourceConfig::Synthetic(_) => Coding::Raw,
         SourceConfig::Replay(r) if r.path.is_dir() => folder_coding(&r.path),

@@ -405,9 +405,13 @@ impl StreamSource {
 }
 
 impl StreamSource {
-    /// The stream's coding from the codec ffmpeg named for it; `Unknown` until it has (a
-    /// camera connects after `open` returns: the tracker treats it as inter-coded).
+    /// The stream's coding: `source.coding` when given, else from the codec ffmpeg named for
+    /// it; `Unknown` until it has (a camera connects after `open` returns: the tracker
+    /// treats it as inter-coded).
     pub fn coding(&self) -> Coding {
+        if let Ok(Some(c)) = super::settings::coding_override(&self.cfg.coding) {
+            return c;
+        }
         self.decoder
             .as_ref()
             .and_then(|d| d.codec.now())
@@ -529,7 +533,11 @@ impl FrameSource for StreamSource {
     }
 
     fn report(&self) -> SourceReport {
-        let name = self.decoder.as_ref().and_then(|d| d.codec.now());
+        let name = if self.cfg.coding != "auto" {
+            Some("config".to_string())
+        } else {
+            self.decoder.as_ref().and_then(|d| d.codec.now())
+        };
         SourceReport {
             clock: Some("receive"),
             coding: Some(CodingReport {
@@ -582,6 +590,7 @@ mod tests {
             password_file: None,
             transport: Transport::Tcp,
             timeout_s: 2.0,
+            coding: "auto".into(),
         };
         let u = resolve_url(&cfg).unwrap();
         let a = ffmpeg_args(&u, &cfg).join(" ");
@@ -616,6 +625,7 @@ mod tests {
             password_file: Some(pw),
             transport: Transport::Tcp,
             timeout_s: 10.0,
+            coding: "auto".into(),
         };
         let u = resolve_url(&cfg).unwrap();
         assert_eq!(u.full(), "rtsp://cam:hunter2@10.1.1.1/live");
@@ -658,6 +668,7 @@ mod tests {
             password_file: None,
             transport: Transport::Tcp,
             timeout_s: 10.0,
+            coding: "auto".into(),
         };
         let mut s = StreamSource::with_program(cfg, "ffmpeg-not-installed-here");
         let e = s.open().unwrap_err().to_string();
