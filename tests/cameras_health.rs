@@ -90,12 +90,14 @@ impl FrameSource for Source {
             controls,
             warnings,
             clock: Some("driver"),
+            coding: None,
         };
         Ok(SourceInfo {
             width: self.frame.width(),
             height: self.frame.height(),
             fps: Some(50.0),
             pace: Pace::Realtime,
+            coding: dispwatch::capture::Coding::Raw,
         })
     }
     fn next_frame(&mut self, _t: Duration) -> Result<Option<CapturedFrame>, SourceError> {

@@ -277,6 +277,7 @@ impl FrameSource for Flaky {
             height: self.frame.height(),
             fps: Some(200.0),
             pace: Pace::Realtime,
+            coding: dispwatch::capture::Coding::Raw,
         })
     }
     fn next_frame(&mut self, _t: Duration) -> Result<Option<CapturedFrame>, SourceError> {
@@ -361,6 +362,7 @@ impl FrameSource for Silent {
             height: 240,
             fps: None,
             pace: Pace::Fast,
+            coding: dispwatch::capture::Coding::Raw,
         })
     }
     fn next_frame(&mut self, t: Duration) -> Result<Option<CapturedFrame>, SourceError> {
@@ -424,6 +426,7 @@ async fn a_replayed_folder_that_vanishes_is_down_and_returns() {
         fps: Some(500.0),
         pace: Pace::Realtime,
         looping: true,
+        coding: "auto".into(),
     });
     let h = pipeline::start(&cfg).unwrap();
     wait_state(&h, SourceState::Up).await;
@@ -489,6 +492,7 @@ async fn reload_of_tracking_keys_only_keeps_a_replay_source() {
         fps: Some(200.0),
         pace: Pace::Realtime,
         looping: true,
+        coding: "auto".into(),
     });
     let h = pipeline::start(&cfg).unwrap();
     wait_state(&h, SourceState::Up).await;

@@ -103,6 +103,7 @@ fn replay(cfg: &mut Config, path: PathBuf, fps: f64, pace: Pace, looping: bool) 
         fps: Some(fps),
         pace,
         looping,
+        coding: "auto".into(),
     });
 }
 
@@ -258,6 +259,7 @@ impl FrameSource for Switch {
             height: self.frame.height(),
             fps: Some(100.0),
             pace: Pace::Realtime,
+            coding: dispwatch::capture::Coding::Raw,
         })
     }
     fn next_frame(&mut self, t: Duration) -> Result<Option<CapturedFrame>, SourceError> {
@@ -541,6 +543,7 @@ impl FrameSource for Cycling {
             height: self.frame.height(),
             fps: None,
             pace: Pace::Fast,
+            coding: dispwatch::capture::Coding::Raw,
         })
     }
     fn next_frame(&mut self, _t: Duration) -> Result<Option<CapturedFrame>, SourceError> {

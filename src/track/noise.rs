@@ -126,6 +126,85 @@ pub struct NoiseModel {
     n: usize,
     /// `Q_ij` row-major over the windows, each `[xx, xy, yx, yy]`.
     q: Vec<[f64; 4]>,
+    /// The target's recent displacements, for the error inter-coded frames add
+    /// ([`CodedMotion`]; kept here, beside the noise, as the other error the windows share).
+    pub coded: CodedMotion,
+}
+
+/// How many frames back (and, with B-frames, ahead) an inter-coded frame's prediction is
+/// assumed to reach: libx264's defaults (3 B-frames, 3 reference pictures) reach 4 frames
+/// either way; twice that covers a longer reference list. Without picture types from the
+/// decoder, the largest motion over this reach stands for the motion since the picture the
+/// frame was predicted from.
+pub const CODED_REACH_FRAMES: usize = 8;
+
+/// How long the term of a frame is held, frames: a picture copied while the target holds
+/// still (skipped blocks) carries the error of the last moving frame's vectors on until the
+/// next key frame or until the coded residual has refined it. On `h264-ip` (steps, then 0.8 s
+/// holds) an ok sample 0.103 px off came more than 12 frames into a hold; holding 30 frames
+/// (one second at 30 fps, a usual IP-camera key-frame interval) leaves none.
+pub const CODED_HOLD_FRAMES: usize = 30;
+
+/// What an inter-frame codec adds to a target's error: a P or B frame is a reference picture
+/// moved by motion vectors of quarter-pel precision (H.264, HEVC; VP9 and AV1 go to 1/8 but
+/// may code 1/4), so the whole target can be off by the vector's rounding, up to 1/8 px per
+/// axis, however well its windows agree. A copy of a picture the target has not moved in is
+/// exact; a target moving by `Δ` (per axis) since the reference picture is off by up to
+/// `min(|Δ|, 1/8)`, uniformly at worst: a standard error of `min(|Δ|, 1/8) / sqrt(3)` per
+/// axis (the coded residual corrects part of it, more at low CRF: the safe side).
+#[derive(Clone, Debug, Default)]
+pub struct CodedMotion {
+    /// The last [`CODED_REACH_FRAMES`] displacements (image motion, camera included), oldest
+    /// first, starting with frame 0's zero; empty until the first sample.
+    recent: std::collections::VecDeque<(f64, f64)>,
+    /// The last [`CODED_HOLD_FRAMES`] frames' terms, of which the largest is claimed.
+    held: std::collections::VecDeque<f64>,
+}
+
+impl CodedMotion {
+    /// The radial standard error (px) the codec adds to the displacement `d` (image motion
+    /// since frame 0) whose own standard error is `own` (radial, px), and remembers `d`: the
+    /// largest of this frame's and the last [`CODED_HOLD_FRAMES`] frames' terms.
+    /// The recent motion `Δ` per axis is the largest difference to the last
+    /// [`CODED_REACH_FRAMES`] displacements (frame 0 at first), less what the measurement's
+    /// own errors make of a static target (the largest of 8 differences of errors of radial
+    /// standard error `own` stays within `2.7 own` per axis in 95 % of frames).
+    pub fn sigma(&mut self, d: (f64, f64), own: f64) -> f64 {
+        let own = if own.is_finite() { own.max(0.0) } else { 0.0 };
+        let mut delta = (0.0f64, 0.0f64);
+        if self.recent.is_empty() {
+            // Frame 0: the reference, displacement zero by definition.
+            self.recent.push_back((0.0, 0.0));
+        }
+        for p in &self.recent {
+            delta.0 = delta.0.max((d.0 - p.0).abs());
+            delta.1 = delta.1.max((d.1 - p.1).abs());
+        }
+        if d.0.is_finite() && d.1.is_finite() {
+            if self.recent.len() == CODED_REACH_FRAMES {
+                self.recent.pop_front();
+            }
+            self.recent.push_back(d);
+        }
+        let slack = 2.7 * own;
+        let t = quarter_pel_sigma(((delta.0 - slack).max(0.0), (delta.1 - slack).max(0.0)));
+        if self.held.len() == CODED_HOLD_FRAMES {
+            self.held.pop_front();
+        }
+        self.held.push_back(t);
+        self.held.iter().copied().fold(0.0, f64::max)
+    }
+}
+
+/// Radial standard error (px) of a displacement through quarter-pel motion vectors when the
+/// target moved by `delta` (per axis, px) since the reference picture: `min(|Δ|, 1/8) /
+/// sqrt(3)` per axis (see [`CodedMotion`]); 1/8 px per axis for a motion that is not finite.
+pub fn quarter_pel_sigma(delta: (f64, f64)) -> f64 {
+    let axis = |v: f64| {
+        let v = if v.is_nan() { f64::INFINITY } else { v.abs() };
+        v.min(0.125) / 3f64.sqrt()
+    };
+    axis(delta.0).hypot(axis(delta.1))
 }
 
 impl NoiseModel {
@@ -206,7 +285,11 @@ impl NoiseModel {
                 q[j * n + i] = [m[0], m[2], m[1], m[3]];
             }
         }
-        Self { n, q }
+        Self {
+            n,
+            q,
+            coded: CodedMotion::default(),
+        }
     }
 
     /// Radial standard error (px) of the mean of the windows marked in `inlier` under white
@@ -319,5 +402,46 @@ mod tests {
         let rho = mean_correlation(pair.iter().copied(), 0.0);
         assert!((rho - 0.5 * (1.0 + 14.0 / 21.0)).abs() < 1e-12, "{rho}");
         assert_eq!(mean_correlation(std::iter::empty(), 0.0), 1.0);
+    }
+
+    #[test]
+    fn a_static_target_gets_no_codec_term_and_a_moving_one_the_quarter_pel_bound() {
+        // Static, with measurement noise of 0.01 px radial: within the slack, nothing added.
+        let mut m = CodedMotion::default();
+        let own = 0.01;
+        for k in 0..50 {
+            let j = (k as f64 * 0.7).sin() * 0.007;
+            assert_eq!(m.sigma((j, -j), own), 0.0, "frame {k}");
+        }
+        // Moving 0.3 px a frame: the full bound, 1/8 px per axis over sqrt(3).
+        let full = (0.125f64 / 3f64.sqrt()) * 2f64.sqrt();
+        let mut m = CodedMotion::default();
+        for k in 1..30 {
+            let d = (0.3 * k as f64, 0.2 * k as f64);
+            let s = m.sigma(d, own);
+            assert!((s - full).abs() < 1e-12, "frame {k}: {s}");
+        }
+        // One axis at 0.05 px a frame, the other still: Δ over the reach is at least that.
+        let mut m = CodedMotion::default();
+        let mut s = 0.0;
+        for k in 1..30 {
+            s = m.sigma((0.05 * k as f64, 0.0), 0.0);
+        }
+        assert!((s - 0.125 / 3f64.sqrt()).abs() < 1e-12, "{s}");
+        // A move that stops: the term is held, then is gone.
+        let mut m = CodedMotion::default();
+        let first = m.sigma((0.5, 0.0), 0.0);
+        for k in 0..CODED_HOLD_FRAMES - 1 {
+            assert_eq!(m.sigma((0.5, 0.0), 0.0), first, "frame {k}");
+        }
+        for k in CODED_HOLD_FRAMES..CODED_REACH_FRAMES + CODED_HOLD_FRAMES - 1 {
+            assert!(m.sigma((0.5, 0.0), 0.0) > 0.0, "frame {k}");
+        }
+        assert_eq!(m.sigma((0.5, 0.0), 0.0), 0.0);
+        // Not finite: the bound, never NaN from the motion.
+        assert!((quarter_pel_sigma((f64::NAN, 0.0)) - 0.125 / 3f64.sqrt()).abs() < 1e-12);
+        assert_eq!(quarter_pel_sigma((0.0, 0.0)), 0.0);
+        let mut m = CodedMotion::default();
+        assert!(m.sigma((f64::NAN, 0.0), f64::NAN).is_finite());
     }
 }
