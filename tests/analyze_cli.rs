@@ -157,6 +157,17 @@ fn bad_input_is_one_clear_line_and_a_nonzero_exit() {
         "2",
     ]);
     assert!(e.contains("window_px"), "{e}");
+    let (_, e) = analyze_err(&[
+        dir.to_str().unwrap(),
+        "--roi",
+        "40,40,40,40",
+        "--ok-error-px",
+        "0",
+    ]);
+    assert!(
+        e.contains("ok_error_px") && e.contains("0.01 to 10 px"),
+        "{e}"
+    );
 
     // A flat region has nothing to track.
     let flat = tmp.path().join("flat");

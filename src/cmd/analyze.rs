@@ -58,6 +58,10 @@ pub struct AnalyzeArgs {
     /// (0 = off).
     #[arg(long, value_name = "PX")]
     pub fb_max: Option<f32>,
+    /// A sample is ok only when 3 sigma_px is within this, px (default 0.1; e.g. 0.5 for an
+    /// H.264 video whose alarm thresholds are millimetres).
+    #[arg(long, value_name = "PX")]
+    pub ok_error_px: Option<f32>,
     /// A calibration written by `dispwatch calibrate --out` (scale, optional lens distortion);
     /// instead of --mm-per-px.
     #[arg(long, value_name = "FILE.toml", conflicts_with = "mm_per_px")]
@@ -225,6 +229,7 @@ pub fn params_from(args: &AnalyzeArgs) -> Result<TrackParams, AnalyzeError> {
         max_points: args.max_points,
         reacquire: !args.no_reacquire,
         fb_max_px: args.fb_max.unwrap_or(base.fb_max_px),
+        ok_error_px: args.ok_error_px.unwrap_or(base.ok_error_px),
         ..base
     };
     p.validate().map_err(|e| match e {

@@ -204,6 +204,7 @@ pub struct TrackerSection {
     pub fb_max_px: Option<f32>,
     pub search_radius_px: Option<u32>,
     pub crosscheck_px: Option<f32>,
+    pub ok_error_px: Option<f32>,
 }
 
 impl TrackerSection {
@@ -244,7 +245,8 @@ impl TrackerSection {
             min_inlier_share,
             fb_max_px,
             search_radius_px,
-            crosscheck_px
+            crosscheck_px,
+            ok_error_px
         );
         p.validate().map_err(|e| match e {
             TrackError::BadParam {
@@ -472,5 +474,12 @@ mod tests {
         let e = t.check().unwrap_err();
         assert_eq!(e.key, "tracker.window_px");
         assert!(e.message.contains("5 to 101"), "{e}");
+        let t = TrackerSection {
+            ok_error_px: Some(0.0),
+            ..Default::default()
+        };
+        let e = t.check().unwrap_err();
+        assert_eq!(e.key, "tracker.ok_error_px");
+        assert!(e.message.contains("0.01 to 10 px"), "{e}");
     }
 }

@@ -152,6 +152,11 @@ pub struct TrackParams {
     /// Template cross-check: the LK result and the ZNCC template match must agree within
     /// this, px, or the sample is suspect (0 = no cross-check).
     pub crosscheck_px: f32,
+    /// A sample is ok only when three of its standard errors (`sigma_px`) are within this,
+    /// px (default 0.1). Raise it where the alarm thresholds are far above a tenth of a pixel
+    /// and the frames cannot be that precise (an H.264 network camera: its moving targets'
+    /// sigma carries the motion vectors' rounding, about 0.1 px).
+    pub ok_error_px: f32,
     /// How the points combine: translation only, or a similarity about the region's centre.
     pub target_model: TargetModel,
     /// Choose the window from the measured noise of each target's region at setup: a
@@ -191,6 +196,7 @@ impl Default for TrackParams {
             search_radius_px: 200,
             reacquire: true,
             crosscheck_px: 1.0,
+            ok_error_px: 0.1,
             target_model: TargetModel::Similarity,
             adapt_to_noise: true,
             inter_coded: false,
@@ -282,6 +288,9 @@ impl TrackParams {
                 self.crosscheck_px,
                 "0 (off) to 100 px",
             ));
+        }
+        if !finite(self.ok_error_px) || !(0.01..=10.0).contains(&self.ok_error_px) {
+            return Err(bad("ok_error_px", self.ok_error_px, "0.01 to 10 px"));
         }
         Ok(())
     }

@@ -25,9 +25,6 @@ const AGREE_PX: f64 = 0.25;
 /// frames of 299 beyond 3).
 const DENSE_ALONE_Z: f64 = 4.5;
 
-/// An ok sample must be within this of the truth at three standard errors, px.
-const OK_ERROR_PX: f64 = 0.1;
-
 /// One frame's result for one target: the target's own measurement, and the displacement after
 /// the camera's motion (shake, roll, zoom; from the reference regions) has been removed at the
 /// target's own position.
@@ -291,7 +288,7 @@ impl Tracker {
             };
             let mut status = m.status.worst(cam_status);
             // (NaN: a method without a standard error, judged by its own rules.)
-            if status == Status::Ok && 3.0 * sigma > OK_ERROR_PX {
+            if status == Status::Ok && 3.0 * sigma > t.params().ok_error_px as f64 {
                 status = Status::Suspect;
             }
             out.push(TrackerSample {

@@ -6,9 +6,6 @@
 use super::Status;
 use crate::track::TrackParams;
 
-/// An ok sample's error should stay below this, px: a sample whose points disagree so much
-/// that three standard errors of their mean exceed it is suspect.
-const OK_ERROR_PX: f64 = 0.1;
 /// Fewer than this share of the points agreeing is no measurement at all.
 const MIN_SEEN_SHARE: f32 = 0.25;
 /// A region that would lie less than this share inside the frame was not seen: whatever
@@ -71,7 +68,9 @@ pub(super) fn judge(e: &Evidence, p: &TrackParams) -> Status {
         return Status::Lost;
     }
     let agreeing = agrees(e.share, e.zncc, p);
-    let precise = 3.0 * e.std_error_px <= OK_ERROR_PX;
+    // An ok sample's error should stay below `ok_error_px`: three standard errors of the
+    // mean beyond it are suspect.
+    let precise = 3.0 * e.std_error_px <= p.ok_error_px as f64;
     let disputed = e.crosscheck_px.is_some_and(|d| d > p.crosscheck_px as f64);
     if agreeing && !e.period_ambiguous && precise && !disputed {
         Status::Ok
@@ -170,7 +169,7 @@ mod tests {
                 ..clean()
             },
             Evidence {
-                std_error_px: OK_ERROR_PX / 3.0 + 1e-3,
+                std_error_px: p.ok_error_px as f64 / 3.0 + 1e-3,
                 ..clean()
             },
             Evidence {
@@ -193,7 +192,7 @@ mod tests {
         let e = Evidence {
             share: p.min_inlier_share,
             zncc: p.ok_zncc,
-            std_error_px: 0.99 * OK_ERROR_PX / 3.0,
+            std_error_px: 0.99 * p.ok_error_px as f64 / 3.0,
             crosscheck_px: Some(p.crosscheck_px as f64),
             ..clean()
         };
@@ -204,5 +203,20 @@ mod tests {
             ..clean()
         };
         assert_eq!(judge(&e, &p), Status::Ok);
+    }
+
+    #[test]
+    fn the_ok_limit_is_the_users() {
+        // 0.05 px standard error: suspect at the default 0.1 px limit, ok at 0.2 px.
+        let e = Evidence {
+            std_error_px: 0.05,
+            ..clean()
+        };
+        assert_eq!(judge(&e, &p()), Status::Suspect);
+        let wide = TrackParams {
+            ok_error_px: 0.2,
+            ..p()
+        };
+        assert_eq!(judge(&e, &wide), Status::Ok);
     }
 }
