@@ -105,13 +105,9 @@ fn an_rgb_source_is_converted_by_ffmpeg_within_a_grey_level() {
     assert!(max_difference(&rgb, 64, 48, 3) <= 1);
 }
 
-#[test]
-fn a_file_without_video_is_an_error_naming_it_and_ffmpeg() {
-    if !child::require_tools(&["ffmpeg"]) {
-        return;
-    }
-    let dir = tempfile::tempdir().unwrap();
-    let wav = dir.path().join("tone.wav");
+/// A 0.2 s sine tone as `dir/tone.wav`: a file ffmpeg reads that has no video stream.
+fn tone_wav(dir: &Path) -> PathBuf {
+    let wav = dir.join("tone.wav");
     let st = Command::new("ffmpeg")
         .args([
             "-v",
@@ -126,6 +122,16 @@ fn a_file_without_video_is_an_error_naming_it_and_ffmpeg() {
         .status()
         .unwrap();
     assert!(st.success());
+    wav
+}
+
+#[test]
+fn a_file_without_video_is_an_error_naming_it_and_ffmpeg() {
+    if !child::require_tools(&["ffmpeg"]) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let wav = tone_wav(dir.path());
     let e = VideoFrames::open(&wav).err().unwrap().to_string();
     assert!(e.contains("tone.wav") && e.contains("ffmpeg"), "{e}");
 }
@@ -320,21 +326,7 @@ mod libav {
             .unwrap()
             .to_string();
         assert!(e.contains("junk.mkv"), "{e}");
-        let wav = dir.path().join("tone.wav");
-        let st = Command::new("ffmpeg")
-            .args([
-                "-v",
-                "error",
-                "-y",
-                "-f",
-                "lavfi",
-                "-i",
-                "sine=duration=0.2",
-            ])
-            .arg(&wav)
-            .status()
-            .unwrap();
-        assert!(st.success());
+        let wav = tone_wav(dir.path());
         let e = VideoFrames::open_decoder(&wav, VideoDecoder::Libav)
             .err()
             .unwrap()
