@@ -427,6 +427,7 @@ fn latency_and_overload() {
         Box::new(src),
         PipelineOptions {
             throttle: Duration::from_millis(1),
+            ..Default::default()
         },
     )
     .expect("start");

@@ -80,6 +80,7 @@ fn slow_tracker_drops_oldest_and_the_books_balance() {
         Box::new(src),
         PipelineOptions {
             throttle: Duration::from_millis(2),
+            ..Default::default()
         },
     )
     .unwrap();
@@ -113,6 +114,7 @@ fn block_policy_tracks_every_frame() {
         Box::new(src),
         PipelineOptions {
             throttle: Duration::from_micros(300),
+            ..Default::default()
         },
     )
     .unwrap();

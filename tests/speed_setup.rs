@@ -1,9 +1,10 @@
 //! Target setup never costs a frame (issue #19): the tracker is set up off the tracker thread,
 //! frames that arrive before the first one is ready are tracked once it is, and a reload keeps
 //! the old targets tracking until the new ones swap in. The slow setup is a large region
-//! (512x512), the frame rate is chosen from its measured setup time so that the setup spans
-//! several ring lengths, the ring is small and its policy drop-oldest, so setup on the tracker
-//! thread would drop frames.
+//! (512x512) whose setup is further delayed by the pipeline's test hook, so that it spans
+//! several ring lengths whatever this machine's speed; the frame rate leaves the tracker five
+//! times the time it needs a frame; the ring is small and its policy drop-oldest, so setup on
+//! the tracker thread would drop frames.
 
 #![allow(clippy::unwrap_used)]
 
@@ -13,14 +14,14 @@ use std::time::Duration;
 use dispwatch::capture::replay::MemoryReplay;
 use dispwatch::capture::synthetic::SyntheticScene;
 use dispwatch::config::{Config, Pace, ReplayConfig, SourceConfig};
-use dispwatch::pipeline::{self, PipelineOptions, SampleBatch, StreamItem};
+use dispwatch::pipeline::{self, Handle, PipelineOptions, SampleBatch, StreamItem};
 use dispwatch::track::{Frame, Roi};
 
 /// Generous bound for things that happen within milliseconds; never a timing assertion.
 const PATIENCE: Duration = Duration::from_secs(60);
 
-/// The replays' frame rate when the machine allows it (see [`paced_fps`]).
-const MIN_FPS: f64 = 40.0;
+/// The replays' highest frame rate (see [`pacing`]).
+const MAX_FPS: f64 = 40.0;
 
 const RING: usize = 2;
 
@@ -47,51 +48,51 @@ drop_policy = "drop-oldest"
     Config::parse(&text, "test").unwrap()
 }
 
-/// A frame rate for the replays, from this machine's own times (best of 3) for `cfg`'s
-/// targets on `frames`: the setup must span the ring and more (1.5 x (ring + 2) frames) (else the test would
-/// pass without testing anything), and tracking a frame must take at most half the frame
-/// period (else the tracker could not catch up with the frames held during the setup, and
-/// drop-oldest would rightly drop). Panics when no rate satisfies both: the region is then not
-/// slow enough to set up compared with tracking it.
-fn paced_fps(cfg: &Config, frames: &[Frame]) -> f64 {
+/// The replays' frame period and the setup delay, from this machine's own tracking time
+/// (best of 3) for `cfg`'s targets on `frames`. Tracking a frame takes at most a fifth of the
+/// period, so the tracker keeps up with the frames held during the setup with room for a
+/// loaded machine (2 cores, the other test beside it); the setup is slowed by a delay
+/// ([`PipelineOptions::setup_delay`]) to span 3 x (ring + 2) periods on top of its own time,
+/// so setup on the tracker thread would certainly overflow the drop-oldest ring. Neither
+/// depends on how fast this machine sets up a region compared with tracking it.
+fn pacing(cfg: &Config, frames: &[Frame]) -> (f64, PipelineOptions) {
     let rois: Vec<Roi> = cfg.targets.iter().map(|t| t.roi()).collect();
-    let best = |f: &mut dyn FnMut()| {
-        (0..3)
-            .map(|_| {
-                let t0 = std::time::Instant::now();
-                f();
-                t0.elapsed().as_secs_f64()
-            })
-            .fold(f64::MAX, f64::min)
-    };
     let params = cfg.track_params();
-    let setup_s = best(&mut || {
-        dispwatch::track::Tracker::new(&frames[0], &rois, None, &params).unwrap();
-    });
     let mut tracker = dispwatch::track::Tracker::new(&frames[0], &rois, None, &params).unwrap();
-    let mut i = 0;
-    let track_s = best(&mut || {
-        i += 1;
-        tracker.track(&frames[i % frames.len()]).unwrap();
-    });
-    let fastest = 1.0 / (2.0 * track_s);
-    let slowest = 1.5 * (RING + 2) as f64 / setup_s;
-    assert!(
-        slowest <= fastest,
-        "setup {setup_s:.4} s and tracking {track_s:.4} s a frame: no frame rate makes the \
-         setup span 1.5 x (ring + 2) frames while the tracker keeps up"
+    let track_s = (1..=3)
+        .map(|i| {
+            let t0 = std::time::Instant::now();
+            tracker.track(&frames[i % frames.len()]).unwrap();
+            t0.elapsed().as_secs_f64()
+        })
+        .fold(f64::MAX, f64::min);
+    let period = (5.0 * track_s).max(1.0 / MAX_FPS);
+    let delay = Duration::from_secs_f64(3.0 * (RING + 2) as f64 * period);
+    eprintln!(
+        "tracking {:.2} ms a frame: replay at {:.1} frames/s, setup delayed {delay:?}",
+        track_s * 1e3,
+        1.0 / period
     );
-    slowest.max(MIN_FPS.min(fastest))
+    let opts = PipelineOptions {
+        setup_delay: delay,
+        ..Default::default()
+    };
+    (1.0 / period, opts)
 }
 
 /// Ends the test process if `what` has not finished within [`PATIENCE`]: a dropped frame
 /// would leave the test waiting for a batch that never comes, and a hang is worse than a
-/// failure. Drop the returned guard when done.
-fn watchdog(what: &'static str) -> std::sync::mpsc::Sender<()> {
+/// failure. The pipeline's counters are printed, so a drop and a hang tell apart. Drop the
+/// returned guard when done.
+fn watchdog(what: &'static str, h: &Handle) -> std::sync::mpsc::Sender<()> {
     let (tx, rx) = std::sync::mpsc::channel::<()>();
+    let h = h.clone();
     std::thread::spawn(move || {
         if let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = rx.recv_timeout(PATIENCE) {
-            eprintln!("{what}: no batch for {PATIENCE:?} (a frame was dropped?): failing");
+            eprintln!(
+                "{what}: not done within {PATIENCE:?} (a frame was dropped?): failing; {:?}",
+                h.counters()
+            );
             std::process::exit(101);
         }
     });
@@ -113,7 +114,7 @@ fn scene_frames(cfg: &Config, n: u64) -> Vec<Frame> {
 fn as_replay(mut cfg: Config) -> Config {
     cfg.source = SourceConfig::Replay(ReplayConfig {
         path: PathBuf::from("unused-frames"),
-        fps: Some(MIN_FPS),
+        fps: Some(MAX_FPS),
         pace: Pace::Realtime,
         looping: false,
         coding: "auto".into(),
@@ -130,13 +131,12 @@ fn a_slow_setup_at_start_drops_no_frame() {
     let total = 80;
     let cfg = config(BIG);
     let frames = scene_frames(&cfg, 4);
-    let fps = paced_fps(&cfg, &frames);
-    eprintln!("replay at {fps:.1} frames/s");
+    let (fps, opts) = pacing(&cfg, &frames);
     let src = MemoryReplay::new(frames, fps, Pace::Realtime, Some(total));
-    let p = pipeline::prepare(&cfg, Box::new(src), PipelineOptions::default()).unwrap();
+    let p = pipeline::prepare(&cfg, Box::new(src), opts).unwrap();
     let mut sub = p.handle().subscribe();
     let h = p.start().unwrap();
-    let guard = watchdog("a_slow_setup_at_start_drops_no_frame");
+    let guard = watchdog("a_slow_setup_at_start_drops_no_frame", &h);
     let mut seen = Vec::new();
     let mut produced_at_first = None;
     while seen.len() < total as usize {
@@ -174,12 +174,15 @@ fn a_reload_swaps_targets_without_drops_and_old_targets_track_until_then() {
     let old = as_replay(config(SMALL));
     let new = as_replay(config(&format!("{SMALL}\n{BIG}")));
     let frames = scene_frames(&config(&format!("{SMALL}\n{BIG}")), 4);
-    let fps = paced_fps(&config(&format!("{SMALL}\n{BIG}")), &frames);
+    let (fps, opts) = pacing(&config(&format!("{SMALL}\n{BIG}")), &frames);
     let src = MemoryReplay::new(frames, fps, Pace::Realtime, Some(total));
-    let p = pipeline::prepare(&old, Box::new(src), PipelineOptions::default()).unwrap();
+    let p = pipeline::prepare(&old, Box::new(src), opts).unwrap();
     let mut sub = p.handle().subscribe();
     let h = p.start().unwrap();
-    let guard = watchdog("a_reload_swaps_targets_without_drops_and_old_targets_track_until_then");
+    let guard = watchdog(
+        "a_reload_swaps_targets_without_drops_and_old_targets_track_until_then",
+        &h,
+    );
     let mut batches = Vec::new();
     let mut reloaded_after = None;
     while batches.len() < total as usize {

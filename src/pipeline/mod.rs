@@ -60,6 +60,10 @@ pub struct PipelineOptions {
     /// Time the tracker worker wastes per frame: an artificially slow tracker for tests and
     /// benchmarks of the drop policy. Zero in production.
     pub throttle: Duration,
+    /// Time every tracker setup waits on its thread before it starts: an artificially slow
+    /// setup, so tests of start and reload without drops do not depend on how fast the
+    /// machine sets up a region compared with tracking it. Zero in production.
+    pub setup_delay: Duration,
 }
 
 /// Every counter of the pipeline. `produced == tracked + dropped + in_flight` holds exactly
@@ -218,6 +222,7 @@ pub fn prepare(
         heartbeat: heartbeat.clone(),
         stats: stats.clone(),
         throttle: opts.throttle,
+        setup_delay: opts.setup_delay,
         realtime_priority: cfg.pipeline.realtime_priority,
     };
     let worker = std::thread::Builder::new()

@@ -134,6 +134,8 @@ pub(crate) struct Worker {
     pub stats: Arc<WorkerStats>,
     /// Test and benchmark hook: extra time spent per frame (an artificially slow tracker).
     pub throttle: Duration,
+    /// Test hook: extra time every setup waits before it starts (an artificially slow setup).
+    pub setup_delay: Duration,
     /// `SCHED_FIFO` priority of the thread (0 = default scheduler).
     pub realtime_priority: u8,
 }
@@ -232,6 +234,8 @@ struct SetupJob {
     rois: Vec<Roi>,
     references: Vec<Roi>,
     params: TrackParams,
+    /// Waited before the build (the test hook [`Worker::setup_delay`]).
+    delay: Duration,
     reply: std::sync::mpsc::Sender<Result<Tracker, String>>,
 }
 
@@ -242,6 +246,9 @@ fn spawn_setup_helper() -> std::io::Result<Sender<SetupJob>> {
         .name("dispwatch-setup".into())
         .spawn(move || {
             for job in rx {
+                if !job.delay.is_zero() {
+                    std::thread::sleep(job.delay);
+                }
                 let built =
                     Tracker::with_references(&job.frame, &job.rois, &job.references, &job.params);
                 // The worker may have moved on (shutdown): nobody to tell, which is fine.
@@ -453,6 +460,7 @@ impl Worker {
             rois: setup.rois.clone(),
             references: setup.references.clone(),
             params: setup.params.clone(),
+            delay: self.setup_delay,
             reply: tx,
         };
         let unsent = match run.helper.as_ref() {
