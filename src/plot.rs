@@ -22,6 +22,27 @@ const Y_TICKS: usize = 10;
 const FONT_FAMILY: &str = "sans-serif";
 static FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans-subset.ttf");
 
+/// Black text of `size` px in the embedded font.
+fn text(size: u32) -> TextStyle<'static> {
+    (FONT_FAMILY, size).into_font().color(&BLACK)
+}
+
+/// The grid, labels and axes every plot of this file shares.
+fn house_mesh<'a, 'b, X, Y, DB>(m: &mut plotters::chart::MeshStyle<'a, 'b, X, Y, DB>)
+where
+    X: plotters::coord::ranged1d::Ranged,
+    Y: plotters::coord::ranged1d::Ranged,
+    DB: DrawingBackend,
+{
+    m.axis_desc_style(text(18))
+        .label_style(text(15))
+        .x_labels(X_TICKS)
+        .y_labels(Y_TICKS)
+        .bold_line_style(RGBColor(205, 205, 205).stroke_width(1))
+        .light_line_style(RGBColor(243, 243, 243).stroke_width(1))
+        .axis_style(BLACK.stroke_width(1));
+}
+
 /// Distinct line colours (Tableau 10), used in order and then repeated.
 const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
@@ -173,7 +194,6 @@ fn draw(
     x_range: (f64, f64),
     y_range: (f64, f64),
 ) -> Result<(), String> {
-    let text = |size: u32| (FONT_FAMILY, size).into_font().color(&BLACK);
     let root = BitMapBackend::new(path, PLOT_SIZE_PX).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
 
@@ -201,19 +221,12 @@ fn draw(
         .y_label_area_size(80)
         .build_cartesian_2d(x_range.0..x_range.1, y_range.0..y_range.1)
         .map_err(|e| e.to_string())?;
-    chart
-        .configure_mesh()
-        .x_desc("time (s)")
+    let mut mesh = chart.configure_mesh();
+    house_mesh(&mut mesh);
+    mesh.x_desc("time (s)")
         .y_desc(y_label)
-        .axis_desc_style(text(18))
-        .label_style(text(15))
-        .x_labels(X_TICKS)
-        .y_labels(Y_TICKS)
         .x_label_formatter(&x_fmt)
         .y_label_formatter(&y_fmt)
-        .bold_line_style(RGBColor(205, 205, 205).stroke_width(1))
-        .light_line_style(RGBColor(243, 243, 243).stroke_width(1))
-        .axis_style(BLACK.stroke_width(1))
         .draw()
         .map_err(|e| e.to_string())?;
 
@@ -330,7 +343,6 @@ fn draw_spectrum(
     x_range: (f64, f64),
     y_range: (f64, f64),
 ) -> Result<(), String> {
-    let text = |size: u32| (FONT_FAMILY, size).into_font().color(&BLACK);
     let root = BitMapBackend::new(path, PLOT_SIZE_PX).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let x_dec = tick_decimals(x_range.1 - x_range.0, X_TICKS);
@@ -343,19 +355,12 @@ fn draw_spectrum(
         .y_label_area_size(90)
         .build_cartesian_2d(x_range.0..x_range.1, (y_range.0..y_range.1).log_scale())
         .map_err(|e| e.to_string())?;
-    chart
-        .configure_mesh()
-        .x_desc("frequency (Hz)")
+    let mut mesh = chart.configure_mesh();
+    house_mesh(&mut mesh);
+    mesh.x_desc("frequency (Hz)")
         .y_desc(format!("PSD ({unit}^2/Hz)"))
-        .axis_desc_style(text(18))
-        .label_style(text(15))
-        .x_labels(X_TICKS)
-        .y_labels(Y_TICKS)
         .x_label_formatter(&x_fmt)
         .y_label_formatter(&y_fmt)
-        .bold_line_style(RGBColor(205, 205, 205).stroke_width(1))
-        .light_line_style(RGBColor(243, 243, 243).stroke_width(1))
-        .axis_style(BLACK.stroke_width(1))
         .draw()
         .map_err(|e| e.to_string())?;
     let mut colour_at = 0usize;
