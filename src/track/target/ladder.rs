@@ -227,6 +227,13 @@ impl TargetTracker {
         if noise_se.is_finite() {
             std_error = std_error.max(noise_se);
         }
+        // A noise-limited target: the dense fit over the whole region, from the windows'
+        // result, replaces it and its standard error when it agrees ([`super::dense`]).
+        if let Some(s) = self.dense_refine(frame, &best, camera, std_error) {
+            best.dx = s.d.0;
+            best.dy = s.d.1;
+            std_error = s.sigma_px;
+        }
         let std_error = self.with_codec_term(std_error, (best.dx, best.dy));
         quality.sigma_px = std_error as f32;
         // `None` (the region of the last attempt does not cover the result) is no verdict.
@@ -288,6 +295,31 @@ impl TargetTracker {
             }
         }
         1.4826 * super::attempt::median(&mut self.sort_buf)
+    }
+
+    /// The dense fit of a noise-limited target's region from the attempt `best` (standard
+    /// error `window_sigma_px`), seen by a camera with linear part `camera`; `None` for any
+    /// other target or when the fit fails or disagrees ([`super::dense::DenseTarget::refine`]).
+    fn dense_refine(
+        &mut self,
+        frame: &Frame,
+        best: &Attempt,
+        camera: Option<(f64, f64)>,
+        window_sigma_px: f64,
+    ) -> Option<super::dense::DenseSample> {
+        self.dense.as_ref()?;
+        // The point the windows' result is the displacement of, and their linear part there.
+        let (at, ab) = if best.rot_rad != 0.0 {
+            (
+                self.centre_px(),
+                (best.rot_rad.cos() - 1.0, best.rot_rad.sin()),
+            )
+        } else {
+            (self.inlier_centroid(), camera.unwrap_or((0.0, 0.0)))
+        };
+        self.dense
+            .as_mut()?
+            .refine(frame, at, (best.dx, best.dy), ab, window_sigma_px)
     }
 
     /// `own` (the radial standard error of the windows' mean) with, for inter-coded frames

@@ -26,10 +26,12 @@
 //! frame), `reference` (choosing points and windows in frame 0), `ladder` (the steps above for
 //! one frame), `attempt` (one LK attempt and the robust combination), `judge` (ok / suspect /
 //! lost, one pure function), `alias` (periodic textures) and `search` (whole-region template
-//! matching: the search fallback, the cross-check, the template-only methods).
+//! matching: the search fallback, the cross-check, the template-only methods); `dense` (a
+//! noise-limited target's result refined by a fit over its whole region).
 
 mod alias;
 mod attempt;
+mod dense;
 mod judge;
 mod ladder;
 pub mod measurement;
@@ -85,6 +87,9 @@ pub struct TargetTracker {
     setup_noise_px: f64,
     /// What white noise does to the mean of the windows (built at the first frame).
     noise: Option<crate::track::noise::NoiseModel>,
+    /// The whole region prepared for the dense fit, for a noise-limited target only
+    /// ([`dense`]).
+    dense: Option<dense::DenseTarget>,
     // Motion state.
     frame_no: u64,
     motion: MotionModel,

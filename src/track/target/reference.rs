@@ -100,19 +100,32 @@ impl TargetTracker {
         };
         let err = probe.noise_error_px();
         let window_px = adapted_window_px(params.window_px, err);
-        if window_px == params.window_px {
-            return Ok(probe);
-        }
-        let adapted = TrackParams {
-            window_px,
-            ..params.clone()
+        let chosen = if window_px == params.window_px {
+            probe
+        } else {
+            let adapted = TrackParams {
+                window_px,
+                ..params.clone()
+            };
+            match Self::build(frame0, roi, &adapted, TextureFloor::Relative) {
+                Ok(t) if t.noise_error_px() < err => t,
+                // No window stands above the noise: the fixed floor let noise pass for texture.
+                Err(e @ TrackError::NoTexture { .. }) => return Err(e),
+                _ => probe,
+            }
         };
-        match Self::build(frame0, roi, &adapted, TextureFloor::Relative) {
-            Ok(t) if t.noise_error_px() < err => Ok(t),
-            // No window stands above the noise: the fixed floor let noise pass for texture.
-            Err(e @ TrackError::NoTexture { .. }) => Err(e),
-            _ => Ok(probe),
+        Ok(chosen.with_dense_fit(frame0, err))
+    }
+
+    /// A noise-limited target (`noise_err_px` above [`NOISE_LIMITED_PX`]) with the dense fit
+    /// of its whole region prepared; any other unchanged.
+    fn with_dense_fit(mut self, frame0: &Frame, noise_err_px: f64) -> Self {
+        let iterative = matches!(self.params.method, Method::Warp | Method::PyramidWarp);
+        if noise_err_px > NOISE_LIMITED_PX && iterative {
+            self.dense =
+                super::dense::DenseTarget::new(frame0, self.roi, self.params.smooth_sigma_px);
         }
+        self
     }
 
     /// What the white noise of frame 0 alone does to one typical window, px (1 sigma along
@@ -422,6 +435,7 @@ impl TargetTracker {
             win_px,
             setup_noise_px,
             noise: None,
+            dense: None,
             frame_no: 0,
             motion: MotionModel::default(),
             cur: Region::default(),
