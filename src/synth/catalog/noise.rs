@@ -145,3 +145,30 @@ pub(super) fn h264_ip(scale: Scale) -> Result<Sequence, SynthError> {
     );
     Ok(s.finish_shared(description, rois, path))
 }
+
+/// A dark fine speckle (about 5 to 25 grey levels, noise sigma 2) swaying and stepping: for
+/// checking the low-light handling on another texture and motion than `low-light`'s.
+pub(super) fn dark_step(scale: Scale) -> Result<Sequence, SynthError> {
+    // A sway, and a step of (2.5, -1.5) px from one frame to the next at 1 s.
+    let f = |t: f64| {
+        let step = if t >= 1.0 { 1.0 } else { 0.0 };
+        (
+            1.5 * (TAU * 0.35 * t).sin() + 2.5 * step,
+            2.0 * (TAU * 0.25 * t).sin() - 1.5 * step,
+        )
+    };
+    let (w, h, len, _, rois) = photo_layout(scale, 40, 240);
+    let mut s = Scene::new("dark-step", w, h, 30.0, len);
+    let path = s.path(f);
+    s.moving_background(path.clone(), 16, speckle(41, SpeckleStyle::FINE))?;
+    let (fps, n_rois) = (s.fps(), rois.len());
+    s.gains(vec![25.0 / 190.0; len]).noise(2.0);
+    let description = format!(
+        "A fine speckle (blobs of 2 to 4 px radius) filling the {w}x{h} frame sways x = 1.5 \
+         px sin(2 pi 0.35 Hz t), y = 2 px sin(2 pi 0.25 Hz t) and steps by (2.5, -1.5) px \
+         from one frame to the next at 1 s, in a dark scene: scaled to span about 5 to 25 \
+         grey levels, with sensor noise of sigma 2 grey levels and 8-bit quantisation. {fps} \
+         fps, {len} frames, {n_rois} region(s) with the same truth."
+    );
+    Ok(s.finish_shared(description, rois, path))
+}

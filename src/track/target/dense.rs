@@ -11,7 +11,13 @@
 //! both frames' noise: frame 0's noise is in every residual as much as the current frame's,
 //! so its share of the error (common to all samples of the target) is counted.
 
+// Small matrices read best with indices.
+#![allow(clippy::needless_range_loop)]
+
 use crate::track::camera::{DenseCamera, DenseFit};
+use crate::track::filter::gaussian_blur;
+use crate::track::image::ImageF32;
+use crate::track::interp::bspline_prefilter;
 use crate::track::{Frame, Roi};
 
 /// A dense fit may move the windows' result by at most this many of the windows' own
@@ -28,6 +34,9 @@ const MIN_INLIER_SHARE: f64 = 0.6;
 #[derive(Clone, Debug)]
 pub(super) struct DenseTarget {
     cam: DenseCamera,
+    /// `H_c^-1 H_n`: what the noise of frame 0 does to the fit's normal matrix (see
+    /// [`noise_free_correction`]).
+    correction: [[f64; 2]; 2],
 }
 
 /// The dense fit's displacement of a frame-0 point and its standard error.
@@ -40,10 +49,12 @@ pub(super) struct DenseSample {
 }
 
 impl DenseTarget {
-    /// Prepares `roi` of `frame0`, smoothed with `sigma_px` as the windows are; `None` when
-    /// the region has no gradient.
-    pub(super) fn new(frame0: &Frame, roi: Roi, sigma_px: f32) -> Option<Self> {
-        DenseCamera::new(frame0, &[roi], sigma_px).map(|cam| DenseTarget { cam })
+    /// Prepares `roi` of `frame0`, smoothed with `sigma_px` as the windows are; `noise0_px` is
+    /// frame 0's white noise there (grey). `None` when the region has no gradient.
+    pub(super) fn new(frame0: &Frame, roi: Roi, sigma_px: f32, noise0_px: f64) -> Option<Self> {
+        let cam = DenseCamera::new(frame0, &[roi], sigma_px)?;
+        let correction = noise_free_correction(frame0, roi, sigma_px, noise0_px)?;
+        Some(DenseTarget { cam, correction })
     }
 
     /// Fits `frame` from the windows' result: the displacement `d` of the frame-0 point `at`
@@ -67,7 +78,7 @@ impl DenseTarget {
         if fit.inlier_share < MIN_INLIER_SHARE {
             return None;
         }
-        let s = at_point(&fit, u, v);
+        let s = at_point(&fit, u, v, &self.correction);
         let moved = (s.d.0 - d.0).hypot(s.d.1 - d.1);
         let allowed = (AGREE_SIGMAS * window_sigma_px).max(MIN_AGREE_PX);
         if !(moved <= allowed) || !s.sigma_px.is_finite() {
@@ -77,18 +88,140 @@ impl DenseTarget {
     }
 }
 
+/// The noise of frame 0 is in the template's gradients too: their normal matrix `H_n` holds,
+/// besides the texture's `H_c`, the noise's own `sigma0^2 G` per pixel (`G` the gain of
+/// smoothing, spline prefilter and derivative on white noise). The fit's error is
+/// `(sum (g + dn0) g_true^T)^-1 sum (g + dn0) e`, whose normal matrix is the texture's alone
+/// (the noise's gradients are uncorrelated with the texture's), while the sandwich
+/// covariance is built with `H_n`: the error's covariance is `A C A^T` with
+/// `A = H_c^-1 H_n`. (`dark-10`: `H_n` is about 1.3 times `H_c`.) The noise's share is held
+/// to at most two thirds of `H_n`'s smaller eigenvalue (the setup refuses regions whose
+/// texture is not well above the noise). `None` when the region has no gradient.
+fn noise_free_correction(
+    frame0: &Frame,
+    roi: Roi,
+    sigma_px: f32,
+    noise0_px: f64,
+) -> Option<[[f64; 2]; 2]> {
+    let r = reach(sigma_px);
+    let m = r + 2;
+    let (ox, oy) = (roi.x as i64 - m, roi.y as i64 - m);
+    let (w, h) = (
+        roi.w as usize + 2 * m as usize,
+        roi.h as usize + 2 * m as usize,
+    );
+    let mut src = ImageF32::default();
+    frame0.read_region(ox, oy, w, h, &mut src);
+    let coeffs = smoothed_coefficients(&src, sigma_px);
+    let (fw, fh) = (frame0.width() as i64, frame0.height() as i64);
+    let (mut hxx, mut hxy, mut hyy, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for y in roi.y as i64..(roi.y + roi.h) as i64 {
+        for x in roi.x as i64..(roi.x + roi.w) as i64 {
+            if x < r || y < r || x >= fw - r || y >= fh - r {
+                continue;
+            }
+            let (gx, gy) = spline_gradient(&coeffs, (x - ox) as usize, (y - oy) as usize);
+            hxx += gx * gx;
+            hxy += gx * gy;
+            hyy += gy * gy;
+            n += 1.0;
+        }
+    }
+    if n < 16.0 {
+        return None;
+    }
+    let (hxx, hxy, hyy) = (hxx / n, hxy / n, hyy / n);
+    let tr = hxx + hyy;
+    let det = hxx * hyy - hxy * hxy;
+    let lmin = 0.5 * tr - (0.25 * tr * tr - det).max(0.0).sqrt();
+    if lmin.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+        return None;
+    }
+    let q = (noise0_px.max(0.0).powi(2) * noise_gain(sigma_px)).min(2.0 / 3.0 * lmin);
+    // H_c = H_n - q I; A = H_c^-1 H_n = I + q H_c^-1.
+    let (cxx, cyy) = (hxx - q, hyy - q);
+    let cdet = cxx * cyy - hxy * hxy;
+    if cdet.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+        return None;
+    }
+    Some([
+        [1.0 + q * cyy / cdet, -q * hxy / cdet],
+        [-q * hxy / cdet, 1.0 + q * cxx / cdet],
+    ])
+}
+
+/// Pixels a blur of `sigma_px` reaches, plus one (at least the spline's taps), as the dense
+/// aligner reads them.
+fn reach(sigma_px: f32) -> i64 {
+    if sigma_px > 0.0 {
+        ((3.0 * sigma_px).ceil() as i64 + 1).max(3)
+    } else {
+        3
+    }
+}
+
+/// `src` smoothed by the Gaussian of `sigma_px` and turned into cubic B-spline coefficients.
+fn smoothed_coefficients(src: &ImageF32, sigma_px: f32) -> ImageF32 {
+    let (mut tmp, mut out, mut line) = (ImageF32::default(), ImageF32::default(), Vec::new());
+    gaussian_blur(src, sigma_px, &mut tmp, &mut out);
+    bspline_prefilter(&mut out, &mut line);
+    out
+}
+
+/// The derivative of the spline interpolant at the knot `(x, y)` of the coefficients `c`
+/// (central difference along the axis, `[1, 4, 1] / 6` across it), as the dense aligner
+/// takes the template's gradient.
+fn spline_gradient(c: &ImageF32, x: usize, y: usize) -> (f64, f64) {
+    let at = |dx: i64, dy: i64| c.get((x as i64 + dx) as usize, (y as i64 + dy) as usize) as f64;
+    let (mut gx, mut gy) = (0.0, 0.0);
+    for (k, wk) in [(-1i64, 1.0 / 6.0), (0, 4.0 / 6.0), (1, 1.0 / 6.0)] {
+        gx += wk * 0.5 * (at(1, k) - at(-1, k));
+        gy += wk * 0.5 * (at(k, 1) - at(k, -1));
+    }
+    (gx, gy)
+}
+
+/// What unit white noise puts into one axis of the template's gradient, per pixel (grey²/px²
+/// per grey²): the sum of the squared taps of smoothing, prefilter and spline derivative,
+/// from their response to an impulse.
+fn noise_gain(sigma_px: f32) -> f64 {
+    let n = 2 * (reach(sigma_px) as usize + 12) + 1;
+    let mut img = ImageF32::new(n, n);
+    img.data_mut()[(n / 2) * n + n / 2] = 1.0;
+    let c = smoothed_coefficients(&img, sigma_px);
+    let mut s = 0.0;
+    for y in 1..n - 1 {
+        for x in 1..n - 1 {
+            s += spline_gradient(&c, x, y).0.powi(2);
+        }
+    }
+    s
+}
+
 /// The displacement and its radial standard error at the offset `(u, v)` from the fit's
-/// centre: `J p` with `J = [[u, -v, 1, 0], [v, u, 0, 1]]`, covariance `J C Jᵀ`.
-fn at_point(fit: &DenseFit, u: f64, v: f64) -> DenseSample {
+/// centre: `J p` with `J = [[u, -v, 1, 0], [v, u, 0, 1]]`, covariance `A J C Jᵀ Aᵀ` with
+/// the noise correction `A` ([`noise_free_correction`]).
+fn at_point(fit: &DenseFit, u: f64, v: f64, a: &[[f64; 2]; 2]) -> DenseSample {
     let p = fit.p;
     let j = [[u, -v, 1.0, 0.0], [v, u, 0.0, 1.0]];
     let mut d = [0.0; 2];
+    let mut c = [[0.0; 2]; 2];
+    for r in 0..2 {
+        d[r] = (0..4).map(|k| j[r][k] * p[k]).sum();
+        for s in 0..2 {
+            for x in 0..4 {
+                for y in 0..4 {
+                    c[r][s] += j[r][x] * fit.cov[x][y] * j[s][y];
+                }
+            }
+        }
+    }
+    // A C Aᵀ: only its trace is needed.
     let mut var = 0.0;
-    for (r, jr) in j.iter().enumerate() {
-        d[r] = (0..4).map(|k| jr[k] * p[k]).sum();
-        for a in 0..4 {
-            for b in 0..4 {
-                var += jr[a] * fit.cov[a][b] * jr[b];
+    for r in 0..2 {
+        for x in 0..2 {
+            for y in 0..2 {
+                var += a[r][x] * c[x][y] * a[r][y];
             }
         }
     }

@@ -122,8 +122,12 @@ impl TargetTracker {
     fn with_dense_fit(mut self, frame0: &Frame, noise_err_px: f64) -> Self {
         let iterative = matches!(self.params.method, Method::Warp | Method::PyramidWarp);
         if noise_err_px > NOISE_LIMITED_PX && iterative {
-            self.dense =
-                super::dense::DenseTarget::new(frame0, self.roi, self.params.smooth_sigma_px);
+            self.dense = super::dense::DenseTarget::new(
+                frame0,
+                self.roi,
+                self.params.smooth_sigma_px,
+                self.reference.noise_px,
+            );
         }
         self
     }
