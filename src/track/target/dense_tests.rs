@@ -64,7 +64,7 @@ fn score(name: &str) -> (f64, f64, f64, usize) {
             let (tx, ty) = seq.truth(k, s.target);
             let e = (s.dx_px - tx).hypot(s.dy_px - ty);
             e2 += e * e;
-            s2 += (s.quality.sigma_px as f64).powi(2);
+            s2 += s.sigma_px.powi(2);
             n += 1;
             if s.status == Status::Ok {
                 ok += 1;
