@@ -35,8 +35,10 @@ const MIN_INLIER_SHARE: f64 = 0.6;
 pub(super) struct DenseTarget {
     cam: DenseCamera,
     /// `H_c^-1 H_n`: what the noise of frame 0 does to the fit's normal matrix (see
-    /// [`noise_free_correction`]).
+    /// [`Figures::correction`]).
     correction: [[f64; 2]; 2],
+    /// Smoothing of the fit, px ([`SMOOTH_FACTORS`]).
+    smooth_px: f32,
 }
 
 /// The dense fit's displacement of a frame-0 point and its standard error.
@@ -49,12 +51,25 @@ pub(super) struct DenseSample {
 }
 
 impl DenseTarget {
-    /// Prepares `roi` of `frame0`, smoothed with `sigma_px` as the windows are; `noise0_px` is
-    /// frame 0's white noise there (grey). `None` when the region has no gradient.
+    /// Prepares `roi` of `frame0` for the windows' smoothing `sigma_px`; `noise0_px` is frame
+    /// 0's white noise there (grey). `None` when the region has no gradient.
     pub(super) fn new(frame0: &Frame, roi: Roi, sigma_px: f32, noise0_px: f64) -> Option<Self> {
-        let cam = DenseCamera::new(frame0, &[roi], sigma_px)?;
-        let correction = noise_free_correction(frame0, roi, sigma_px, noise0_px)?;
-        Some(DenseTarget { cam, correction })
+        let (smooth_px, fig) = SMOOTH_FACTORS
+            .iter()
+            .filter_map(|f| {
+                let s = f * sigma_px;
+                let fig = figures(frame0, roi, s, noise0_px)?;
+                Some((s, fig, fig.predicted_var()?))
+            })
+            .min_by(|a, b| a.2.total_cmp(&b.2))
+            .map(|(s, fig, _)| (s, fig))?;
+        let cam = DenseCamera::new(frame0, &[roi], smooth_px)?;
+        let correction = fig.correction()?;
+        Some(DenseTarget {
+            cam,
+            correction,
+            smooth_px,
+        })
     }
 
     /// Fits `frame` from the windows' result: the displacement `d` of the frame-0 point `at`
@@ -88,23 +103,74 @@ impl DenseTarget {
     }
 }
 
-/// The noise of frame 0 is in the template's gradients too: their normal matrix `H_n` holds,
-/// besides the texture's `H_c`, the noise's own `sigma0^2 G` per pixel (`G` the gain of
-/// smoothing, spline prefilter and derivative on white noise). The fit's error is
-/// `(sum (g + dn0) g_true^T)^-1 sum (g + dn0) e`, whose normal matrix is the texture's alone
-/// (the noise's gradients are uncorrelated with the texture's), while the sandwich
-/// covariance is built with `H_n`: the error's covariance is `A C A^T` with
-/// `A = H_c^-1 H_n`. (`dark-10`: `H_n` is about 1.3 times `H_c`.) The noise's share is held
-/// to at most two thirds of `H_n`'s smaller eigenvalue (the setup refuses regions whose
-/// texture is not well above the noise). `None` when the region has no gradient.
-fn noise_free_correction(
-    frame0: &Frame,
-    roi: Roi,
-    sigma_px: f32,
-    noise0_px: f64,
-) -> Option<[[f64; 2]; 2]> {
+/// Smoothing of the dense fit, relative to the windows': the candidate whose white-noise
+/// error, predicted from frame 0 ([`Figures::predicted_var`]), is least. Fine textures lose
+/// more to smoothing than coarse ones (docs/tracker.md, "Low light: the dense fit").
+const SMOOTH_FACTORS: [f32; 3] = [0.7, 1.0, 1.4];
+
+/// What frame 0's region says about the dense fit at one smoothing: the template's normal
+/// matrix (noise included), the noise's share of it, and the normal matrix of the smoothed
+/// gradients the residual's white noise passes through.
+#[derive(Clone, Copy, Debug)]
+struct Figures {
+    /// `sum g g^T` over the region's pixels: `[xx, xy, yy]`.
+    hn: [f64; 3],
+    /// The noise's share of `hn`'s diagonal, `n sigma0^2 G`, held to two thirds of `hn`'s
+    /// smaller eigenvalue.
+    q: f64,
+    /// `sum (K g)(K g)^T` (`K` the smoothing): `[xx, xy, yy]`.
+    m: [f64; 3],
+}
+
+impl Figures {
+    /// `H_c = H_n - q I`, the texture's own normal matrix; `None` when not positive.
+    fn hc(&self) -> Option<[f64; 3]> {
+        let c = [self.hn[0] - self.q, self.hn[1], self.hn[2] - self.q];
+        (c[0] > 0.0 && c[0] * c[2] - c[1] * c[1] > 0.0).then_some(c)
+    }
+
+    /// `A = H_c^-1 H_n = I + q H_c^-1`. The noise of frame 0 is in the template's gradients
+    /// too: their normal matrix `H_n` holds, besides the texture's `H_c`, the noise's own
+    /// `sigma0^2 G` per pixel (`G` the gain of smoothing, spline prefilter and derivative on
+    /// white noise). The fit's error is `(sum (g + dn0) g_true^T)^-1 sum (g + dn0) e`, whose
+    /// normal matrix is the texture's alone (the noise's gradients are uncorrelated with the
+    /// texture's), while the sandwich covariance is built with `H_n`: the error's
+    /// covariance is `A C A^T`. (`dark-10`: `H_n` is about 1.3 times `H_c`.)
+    fn correction(&self) -> Option<[[f64; 2]; 2]> {
+        let c = self.hc()?;
+        let det = c[0] * c[2] - c[1] * c[1];
+        let q = self.q;
+        Some([
+            [1.0 + q * c[2] / det, -q * c[1] / det],
+            [-q * c[1] / det, 1.0 + q * c[0] / det],
+        ])
+    }
+
+    /// The white noise's variance of the fitted shift per unit noise variance in each frame
+    /// (radial): `2 tr(H_c^-1 M H_c^-1)`.
+    fn predicted_var(&self) -> Option<f64> {
+        let c = self.hc()?;
+        let det = c[0] * c[2] - c[1] * c[1];
+        let inv = [[c[2] / det, -c[1] / det], [-c[1] / det, c[0] / det]];
+        let m = [[self.m[0], self.m[1]], [self.m[1], self.m[2]]];
+        let mut tr = 0.0;
+        for i in 0..2 {
+            for j in 0..2 {
+                for k in 0..2 {
+                    tr += inv[i][j] * m[j][k] * inv[k][i];
+                }
+            }
+        }
+        Some(2.0 * tr)
+    }
+}
+
+/// [`Figures`] of `roi` of `frame0` smoothed with `sigma_px`, frame 0's noise `noise0_px`;
+/// `None` when the region has no gradient. The pixels are those the dense aligner uses
+/// (its smoothing inside the frame), the gradient its (the spline's derivative).
+fn figures(frame0: &Frame, roi: Roi, sigma_px: f32, noise0_px: f64) -> Option<Figures> {
     let r = reach(sigma_px);
-    let m = r + 2;
+    let m = 2 * r + 2;
     let (ox, oy) = (roi.x as i64 - m, roi.y as i64 - m);
     let (w, h) = (
         roi.w as usize + 2 * m as usize,
@@ -114,40 +180,47 @@ fn noise_free_correction(
     frame0.read_region(ox, oy, w, h, &mut src);
     let coeffs = smoothed_coefficients(&src, sigma_px);
     let (fw, fh) = (frame0.width() as i64, frame0.height() as i64);
-    let (mut hxx, mut hxy, mut hyy, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let (mut gxi, mut gyi) = (ImageF32::new(w, h), ImageF32::new(w, h));
+    let mut hn = [0.0f64; 3];
+    let mut n = 0.0f64;
     for y in roi.y as i64..(roi.y + roi.h) as i64 {
         for x in roi.x as i64..(roi.x + roi.w) as i64 {
             if x < r || y < r || x >= fw - r || y >= fh - r {
                 continue;
             }
-            let (gx, gy) = spline_gradient(&coeffs, (x - ox) as usize, (y - oy) as usize);
-            hxx += gx * gx;
-            hxy += gx * gy;
-            hyy += gy * gy;
+            let (lx, ly) = ((x - ox) as usize, (y - oy) as usize);
+            let (gx, gy) = spline_gradient(&coeffs, lx, ly);
+            hn[0] += gx * gx;
+            hn[1] += gx * gy;
+            hn[2] += gy * gy;
             n += 1.0;
+            gxi.set(lx, ly, gx as f32);
+            gyi.set(lx, ly, gy as f32);
         }
     }
     if n < 16.0 {
         return None;
     }
-    let (hxx, hxy, hyy) = (hxx / n, hxy / n, hyy / n);
-    let tr = hxx + hyy;
-    let det = hxx * hyy - hxy * hxy;
+    let tr = hn[0] + hn[2];
+    let det = hn[0] * hn[2] - hn[1] * hn[1];
     let lmin = 0.5 * tr - (0.25 * tr * tr - det).max(0.0).sqrt();
     if lmin.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return None;
     }
-    let q = (noise0_px.max(0.0).powi(2) * noise_gain(sigma_px)).min(2.0 / 3.0 * lmin);
-    // H_c = H_n - q I; A = H_c^-1 H_n = I + q H_c^-1.
-    let (cxx, cyy) = (hxx - q, hyy - q);
-    let cdet = cxx * cyy - hxy * hxy;
-    if cdet.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
-        return None;
+    let q = (n * noise0_px.max(0.0).powi(2) * noise_gain(sigma_px)).min(2.0 / 3.0 * lmin);
+    // The residual's noise is `K n`: its score `sum_p g_p (K n)_p = sum_q n_q (K g)_q`.
+    let mut tmp = ImageF32::default();
+    let (mut kx, mut ky) = (ImageF32::default(), ImageF32::default());
+    gaussian_blur(&gxi, sigma_px, &mut tmp, &mut kx);
+    gaussian_blur(&gyi, sigma_px, &mut tmp, &mut ky);
+    let mut mm = [0.0f64; 3];
+    for (a, b) in kx.data().iter().zip(ky.data()) {
+        let (a, b) = (*a as f64, *b as f64);
+        mm[0] += a * a;
+        mm[1] += a * b;
+        mm[2] += b * b;
     }
-    Some([
-        [1.0 + q * cyy / cdet, -q * hxy / cdet],
-        [-q * hxy / cdet, 1.0 + q * cxx / cdet],
-    ])
+    Some(Figures { hn, q, m: mm })
 }
 
 /// Pixels a blur of `sigma_px` reaches, plus one (at least the spline's taps), as the dense
@@ -200,7 +273,7 @@ fn noise_gain(sigma_px: f32) -> f64 {
 
 /// The displacement and its radial standard error at the offset `(u, v)` from the fit's
 /// centre: `J p` with `J = [[u, -v, 1, 0], [v, u, 0, 1]]`, covariance `A J C Jᵀ Aᵀ` with
-/// the noise correction `A` ([`noise_free_correction`]).
+/// the noise correction `A` ([`Figures::correction`]).
 fn at_point(fit: &DenseFit, u: f64, v: f64, a: &[[f64; 2]; 2]) -> DenseSample {
     let p = fit.p;
     let j = [[u, -v, 1.0, 0.0], [v, u, 0.0, 1.0]];

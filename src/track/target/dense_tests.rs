@@ -42,8 +42,24 @@ fn only_a_noise_limited_target_gets_the_dense_fit() {
     ] {
         let seq = build(name, Scale::Full).unwrap();
         let f0 = seq.frame(0);
-        let t = TargetTracker::new(&f0, seq.rois()[0], &p).unwrap();
-        assert_eq!(t.dense.is_some(), dense, "{name}");
+        for roi in seq.rois() {
+            let t = TargetTracker::new(&f0, *roi, &p).unwrap();
+            assert_eq!(t.dense.is_some(), dense, "{name}");
+            if let Some(d) = &t.dense {
+                // The smoothing chosen is the candidate with the least predicted error.
+                let var = |f: f32| {
+                    figures(&f0, *roi, f, seq.noise_sigma() as f64)
+                        .and_then(|g| g.predicted_var())
+                        .unwrap()
+                };
+                let best = var(d.smooth_px);
+                assert!(SMOOTH_FACTORS.iter().all(|f| var(*f) >= best), "{name}");
+                // The prediction is near the Cramer-Rao floor of a 72 px region at this
+                // noise, 0.03 to 0.09 px (docs/tracker.md).
+                let sd = best.sqrt() * seq.noise_sigma() as f64;
+                assert!((0.02..0.1).contains(&sd), "{name}: {sd}");
+            }
+        }
     }
 }
 
