@@ -37,7 +37,8 @@ pub(super) struct DenseTarget {
     /// `H_c^-1 H_n`: what the noise of frame 0 does to the fit's normal matrix (see
     /// [`Figures::correction`]).
     correction: [[f64; 2]; 2],
-    /// Smoothing of the fit, px ([`SMOOTH_FACTORS`]).
+    /// Smoothing of the fit, px ([`SMOOTH_FACTORS`]; the aligner holds it, the tests read it).
+    #[cfg(test)]
     smooth_px: f32,
 }
 
@@ -68,6 +69,7 @@ impl DenseTarget {
         Some(DenseTarget {
             cam,
             correction,
+            #[cfg(test)]
             smooth_px,
         })
     }
@@ -96,7 +98,7 @@ impl DenseTarget {
         let s = at_point(&fit, u, v, &self.correction);
         let moved = (s.d.0 - d.0).hypot(s.d.1 - d.1);
         let allowed = (AGREE_SIGMAS * window_sigma_px).max(MIN_AGREE_PX);
-        if !(moved <= allowed) || !s.sigma_px.is_finite() {
+        if moved.is_nan() || moved > allowed || !s.sigma_px.is_finite() {
             return None;
         }
         Some(s)

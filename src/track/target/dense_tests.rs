@@ -113,3 +113,34 @@ fn the_dense_fit_claims_an_honest_sigma_in_low_light() {
         );
     }
 }
+
+#[test]
+fn the_dense_fit_is_closer_to_the_truth_than_the_windows() {
+    // The same targets tracked with and without the dense fit, every frame at full scale.
+    let p = TrackParams::default();
+    for name in ["dark-step", "low-light", "dark-10"] {
+        let seq = build(name, Scale::Full).unwrap();
+        let f0 = seq.frame(0);
+        let mut e2 = [0.0f64; 2];
+        for (t, roi) in seq.rois().iter().enumerate() {
+            let mut with = TargetTracker::new(&f0, *roi, &p).unwrap();
+            let mut without = TargetTracker::new(&f0, *roi, &p).unwrap();
+            without.dense = None;
+            for k in 1..seq.len() {
+                let f = seq.frame(k);
+                let truth = seq.truth(k, t);
+                for (i, tr) in [&mut with, &mut without].into_iter().enumerate() {
+                    let m = tr.track(&f).unwrap();
+                    e2[i] += (m.dx_px - truth.0).powi(2) + (m.dy_px - truth.1).powi(2);
+                }
+            }
+        }
+        let n = ((seq.len() - 1) * seq.rois().len()) as f64;
+        let (dense, windows) = ((e2[0] / n).sqrt(), (e2[1] / n).sqrt());
+        eprintln!("{name}: dense {dense:.4} px, windows {windows:.4} px RMS");
+        assert!(
+            dense < windows,
+            "{name}: dense {dense} vs windows {windows}"
+        );
+    }
+}
