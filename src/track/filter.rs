@@ -75,13 +75,7 @@ pub fn correlate_rows(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
         // Interior: no clamping, tap by tap over the whole row so the loop vectorises.
         if w > 2 * r {
             let n = w - 2 * r;
-            let out = &mut d[r..r + n];
-            out.fill(0.0);
-            for (i, kv) in kernel.iter().enumerate() {
-                for (o, sv) in out.iter_mut().zip(&s[i..i + n]) {
-                    *o += kv * sv;
-                }
-            }
+            correlate_inner(&s[..n + 2 * r], kernel, &mut d[r..r + n]);
         }
         let edge = |x: usize| {
             let mut acc = 0.0f32;
@@ -105,15 +99,58 @@ pub fn correlate_cols(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
     if w == 0 || h == 0 {
         return;
     }
+    let blocked = w - w % LANES;
     for y in 0..h {
         let d = &mut dst.data_mut()[y * w..(y + 1) * w];
+        let src_row = |i: usize| {
+            let sy = (y as isize + i as isize - r as isize).clamp(0, h as isize - 1) as usize;
+            &src.data()[sy * w..(sy + 1) * w]
+        };
+        // LANES columns at a time, their sums kept in registers over all taps.
+        for x0 in (0..blocked).step_by(LANES) {
+            let mut acc = [0.0f32; LANES];
+            for (i, kv) in kernel.iter().enumerate() {
+                let s = &src_row(i)[x0..x0 + LANES];
+                for (a, sv) in acc.iter_mut().zip(s) {
+                    *a += kv * sv;
+                }
+            }
+            d[x0..x0 + LANES].copy_from_slice(&acc);
+        }
+        let d = &mut d[blocked..];
         d.fill(0.0);
         for (i, kv) in kernel.iter().enumerate() {
-            let sy = (y as isize + i as isize - r as isize).clamp(0, h as isize - 1) as usize;
-            let s = &src.data()[sy * w..(sy + 1) * w];
-            for (dv, sv) in d.iter_mut().zip(s) {
+            for (dv, sv) in d.iter_mut().zip(&src_row(i)[blocked..]) {
                 *dv += kv * sv;
             }
+        }
+    }
+}
+
+/// Outputs summed at once by the correlations, in registers over all the taps (two SSE
+/// vectors): each output is still `0 + k0 s0 + k1 s1 + ...` in tap order, the same bits as
+/// a pass per tap over the whole row, without storing and reloading the row at every tap.
+const LANES: usize = 8;
+
+/// `out[x] = sum_i kernel[i] s[x + i]` (from 0, in tap order) for `x < out.len()`, with
+/// `s.len() == out.len() + kernel.len() - 1`.
+fn correlate_inner(s: &[f32], kernel: &[f32], out: &mut [f32]) {
+    let n = out.len();
+    let blocked = n - n % LANES;
+    for x0 in (0..blocked).step_by(LANES) {
+        let mut acc = [0.0f32; LANES];
+        for (i, kv) in kernel.iter().enumerate() {
+            for (a, sv) in acc.iter_mut().zip(&s[x0 + i..x0 + i + LANES]) {
+                *a += kv * sv;
+            }
+        }
+        out[x0..x0 + LANES].copy_from_slice(&acc);
+    }
+    let out = &mut out[blocked..];
+    out.fill(0.0);
+    for (i, kv) in kernel.iter().enumerate() {
+        for (o, sv) in out.iter_mut().zip(&s[blocked + i..]) {
+            *o += kv * sv;
         }
     }
 }
@@ -293,5 +330,76 @@ mod tests {
             gradient_noise_gain(1.0, Gradient::Spline)
                 > gradient_noise_gain(1.0, Gradient::Central)
         );
+    }
+
+    /// The correlations as they were (one pass per tap over the whole row): the register-
+    /// blocked ones must give the same bits.
+    fn reference_rows(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
+        let (w, h) = (src.width(), src.height());
+        dst.resize(w, h);
+        let r = kernel.len() / 2;
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0f32;
+                for (i, kv) in kernel.iter().enumerate() {
+                    let sx = (x as isize + i as isize - r as isize).clamp(0, w as isize - 1);
+                    acc += kv * src.get(sx as usize, y);
+                }
+                dst.set(x, y, acc);
+            }
+        }
+    }
+
+    fn reference_cols(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
+        let (w, h) = (src.width(), src.height());
+        dst.resize(w, h);
+        let r = kernel.len() / 2;
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0f32;
+                for (i, kv) in kernel.iter().enumerate() {
+                    let sy = (y as isize + i as isize - r as isize).clamp(0, h as isize - 1);
+                    acc += kv * src.get(x, sy as usize);
+                }
+                dst.set(x, y, acc);
+            }
+        }
+    }
+
+    #[test]
+    fn blocked_correlations_equal_the_tap_by_tap_sums_bit_for_bit() {
+        let mut rng = crate::track::rng::SplitMix64::new(3);
+        let kernels = [
+            gaussian_kernel(1.0),
+            gaussian_kernel(2.5),
+            gaussian_derivative_kernel(0.707),
+            vec![1.0],
+            vec![0.25, 0.5, 0.25],
+        ];
+        for (w, h) in [
+            (1, 1),
+            (2, 5),
+            (5, 2),
+            (7, 9),
+            (8, 8),
+            (17, 3),
+            (23, 40),
+            (290, 31),
+        ] {
+            let mut src = ImageF32::new(w, h);
+            for v in src.data_mut() {
+                *v = (255.0 * rng.next_f64()) as f32;
+            }
+            let bits = |i: &ImageF32| i.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            for k in &kernels {
+                let (mut want, mut got) = (ImageF32::default(), ImageF32::new(2, 2));
+                reference_rows(&src, k, &mut want);
+                correlate_rows(&src, k, &mut got);
+                assert_eq!(bits(&got), bits(&want), "rows {w}x{h}, {} taps", k.len());
+                reference_cols(&src, k, &mut want);
+                correlate_cols(&src, k, &mut got);
+                assert_eq!(bits(&got), bits(&want), "cols {w}x{h}, {} taps", k.len());
+            }
+        }
     }
 }

@@ -20,67 +20,134 @@ const POLE: f32 = -0.267_949_2; // sqrt(3) - 2
 /// Turns `img` into cubic B-spline coefficients in place (mirror boundary), so that
 /// [`sample_window`] with [`Interp::BSpline`] reproduces `img` exactly at integer positions.
 pub fn bspline_prefilter(img: &mut ImageF32, line: &mut Vec<f32>) {
-    prefilter_rows(img, line);
-    prefilter_columns(img, line);
+    let scaled = prefilter_rows(None, img, line);
+    prefilter_columns(img, line, scaled);
 }
 
-/// The row pass, run column by column across all rows: the recursion along x is a chain of
-/// dependent operations within a row, so stepping through the rows in the inner loop keeps
-/// independent work in flight instead of waiting on each step.
-fn prefilter_rows(img: &mut ImageF32, init: &mut Vec<f32>) {
-    let (w, h) = (img.width(), img.height());
-    if w < 2 {
-        return;
+/// [`bspline_prefilter`] of `src` into `dst` (resized): the same values to the last bit as
+/// `dst.clone_from(src)` followed by [`bspline_prefilter`], without the copy.
+pub fn bspline_coefficients(src: &ImageF32, dst: &mut ImageF32, line: &mut Vec<f32>) {
+    let scaled = prefilter_rows(Some(src), dst, line);
+    prefilter_columns(dst, line, scaled);
+}
+
+/// The prefilter's gain `(1 - z) (1 - 1 / z)`, applied once per pass.
+fn prefilter_gain() -> f32 {
+    let z = POLE;
+    (1.0 - z) * (1.0 - 1.0 / z)
+}
+
+/// Rows filtered at once by the row pass: one lane each, so the recursion along x runs on
+/// whole vectors (the rows are independent), four SSE vectors of independent work in flight.
+const STRIP: usize = 16;
+
+/// The row pass of the prefilter, into `dst` from `src` (or in place when `src` is `None`).
+/// The rows are taken 16 at a time, transposed into a strip buffer (x outer, row inner), so
+/// the recursion along x, a chain of dependent steps within a row, runs across 16 rows per
+/// step as vector operations; then they are written back. Every value goes through the same
+/// operations in the same order as a row-by-row recursion, so the results are the same to
+/// the last bit. Returns whether the column pass's gain was applied on the way back (it is
+/// when there is a column pass to come, `h >= 2`), so that pass skips its own.
+fn prefilter_rows(src: Option<&ImageF32>, dst: &mut ImageF32, buf: &mut Vec<f32>) -> bool {
+    let (w, h) = match src {
+        Some(s) => (s.width(), s.height()),
+        None => (dst.width(), dst.height()),
+    };
+    if let Some(s) = src {
+        dst.resize(w, h);
+        if w < 2 {
+            dst.data_mut().copy_from_slice(s.data());
+        }
+    }
+    if w < 2 || h == 0 {
+        return false;
     }
     let z = POLE;
-    let lambda = (1.0 - z) * (1.0 - 1.0 / z);
-    let data = img.data_mut();
-    data.iter_mut().for_each(|v| *v *= lambda);
+    let lambda = prefilter_gain();
+    let k_end = z / (z * z - 1.0);
     let horizon = w.min(30);
-    init.clear();
-    for r in 0..h {
-        let row = &data[r * w..r * w + horizon];
+    let col_gain = h >= 2;
+    buf.clear();
+    buf.resize(w * STRIP, 0.0);
+    for r0 in (0..h).step_by(STRIP) {
+        let n = STRIP.min(h - r0);
+        {
+            let data = match src {
+                Some(s) => s.data(),
+                None => dst.data(),
+            };
+            for l in 0..n {
+                let row = &data[(r0 + l) * w..(r0 + l + 1) * w];
+                for (b, v) in buf.chunks_exact_mut(STRIP).zip(row) {
+                    b[l] = v * lambda;
+                }
+            }
+        }
+        if n < STRIP {
+            // Lanes past the last row: computed on zeros, never written back.
+            for b in buf.chunks_exact_mut(STRIP) {
+                b[n..].fill(0.0);
+            }
+        }
+        // Causal initialisation (mirror boundary): sum of z^k v[k] over the horizon.
+        let mut acc = [0.0f32; STRIP];
         let mut zk = 1.0f32;
-        let mut acc = 0.0f32;
-        for v in row {
-            acc += zk * v;
+        for b in buf.chunks_exact(STRIP).take(horizon) {
+            for (a, v) in acc.iter_mut().zip(b) {
+                *a += zk * v;
+            }
             zk *= z;
         }
-        init.push(acc);
-    }
-    for (r, v) in init.iter().enumerate() {
-        data[r * w] = *v;
-    }
-    for x in 1..w {
-        for r in 0..h {
-            let i = r * w + x;
-            data[i] += z * data[i - 1];
+        buf[..STRIP].copy_from_slice(&acc);
+        for x in 1..w {
+            let (prev, cur) = buf[(x - 1) * STRIP..(x + 1) * STRIP].split_at_mut(STRIP);
+            for (c, p) in cur.iter_mut().zip(prev.iter()) {
+                *c += z * *p;
+            }
+        }
+        {
+            let (prev, last) = buf[(w - 2) * STRIP..w * STRIP].split_at_mut(STRIP);
+            for (l, p) in last.iter_mut().zip(prev.iter()) {
+                *l = k_end * (z * *p + *l);
+            }
+        }
+        for x in (0..w - 1).rev() {
+            let (cur, next) = buf[x * STRIP..(x + 2) * STRIP].split_at_mut(STRIP);
+            for (c, nx) in cur.iter_mut().zip(next.iter()) {
+                *c = z * (*nx - *c);
+            }
+        }
+        let data = dst.data_mut();
+        for l in 0..n {
+            let row = &mut data[(r0 + l) * w..(r0 + l + 1) * w];
+            if col_gain {
+                for (b, v) in buf.chunks_exact(STRIP).zip(row.iter_mut()) {
+                    *v = b[l] * lambda;
+                }
+            } else {
+                for (b, v) in buf.chunks_exact(STRIP).zip(row.iter_mut()) {
+                    *v = b[l];
+                }
+            }
         }
     }
-    let k = z / (z * z - 1.0);
-    for r in 0..h {
-        let i = r * w + w - 1;
-        data[i] = k * (z * data[i - 1] + data[i]);
-    }
-    for x in (0..w - 1).rev() {
-        for r in 0..h {
-            let i = r * w + x;
-            data[i] = z * (data[i + 1] - data[i]);
-        }
-    }
+    col_gain
 }
 
 /// The column pass of the prefilter, run on whole rows at a time so that it vectorises across
 /// x (the recursion runs along y).
-fn prefilter_columns(img: &mut ImageF32, acc: &mut Vec<f32>) {
+/// `scaled`: the gain was already applied (by the row pass, on its way back).
+fn prefilter_columns(img: &mut ImageF32, acc: &mut Vec<f32>, scaled: bool) {
     let (w, h) = (img.width(), img.height());
     if h < 2 {
         return;
     }
     let z = POLE;
-    let lambda = (1.0 - z) * (1.0 - 1.0 / z);
+    let lambda = prefilter_gain();
     let data = img.data_mut();
-    data.iter_mut().for_each(|v| *v *= lambda);
+    if !scaled {
+        data.iter_mut().for_each(|v| *v *= lambda);
+    }
     // Causal initialisation of row 0 (mirror boundary).
     acc.clear();
     acc.extend_from_slice(&data[..w]);
@@ -394,5 +461,142 @@ mod tests {
             &mut out,
             &mut tmp
         ));
+    }
+
+    /// The prefilter as it was before the row pass ran on strips of rows: the new one must
+    /// give the same bits.
+    fn reference_prefilter(img: &mut ImageF32, line: &mut Vec<f32>) {
+        ref_rows(img, line);
+        ref_columns(img, line);
+    }
+
+    /// The row pass, run column by column across all rows: the recursion along x is a chain of
+    /// dependent operations within a row, so stepping through the rows in the inner loop keeps
+    /// independent work in flight instead of waiting on each step.
+    fn ref_rows(img: &mut ImageF32, init: &mut Vec<f32>) {
+        let (w, h) = (img.width(), img.height());
+        if w < 2 {
+            return;
+        }
+        let z = POLE;
+        let lambda = (1.0 - z) * (1.0 - 1.0 / z);
+        let data = img.data_mut();
+        data.iter_mut().for_each(|v| *v *= lambda);
+        let horizon = w.min(30);
+        init.clear();
+        for r in 0..h {
+            let row = &data[r * w..r * w + horizon];
+            let mut zk = 1.0f32;
+            let mut acc = 0.0f32;
+            for v in row {
+                acc += zk * v;
+                zk *= z;
+            }
+            init.push(acc);
+        }
+        for (r, v) in init.iter().enumerate() {
+            data[r * w] = *v;
+        }
+        for x in 1..w {
+            for r in 0..h {
+                let i = r * w + x;
+                data[i] += z * data[i - 1];
+            }
+        }
+        let k = z / (z * z - 1.0);
+        for r in 0..h {
+            let i = r * w + w - 1;
+            data[i] = k * (z * data[i - 1] + data[i]);
+        }
+        for x in (0..w - 1).rev() {
+            for r in 0..h {
+                let i = r * w + x;
+                data[i] = z * (data[i + 1] - data[i]);
+            }
+        }
+    }
+
+    /// The column pass of the prefilter, run on whole rows at a time so that it vectorises across
+    /// x (the recursion runs along y).
+    fn ref_columns(img: &mut ImageF32, acc: &mut Vec<f32>) {
+        let (w, h) = (img.width(), img.height());
+        if h < 2 {
+            return;
+        }
+        let z = POLE;
+        let lambda = (1.0 - z) * (1.0 - 1.0 / z);
+        let data = img.data_mut();
+        data.iter_mut().for_each(|v| *v *= lambda);
+        // Causal initialisation of row 0 (mirror boundary).
+        acc.clear();
+        acc.extend_from_slice(&data[..w]);
+        let mut zk = z;
+        for y in 1..h.min(30) {
+            let row = &data[y * w..(y + 1) * w];
+            for (a, v) in acc.iter_mut().zip(row) {
+                *a += zk * v;
+            }
+            zk *= z;
+        }
+        data[..w].copy_from_slice(acc);
+        for y in 1..h {
+            let (prev, cur) = data[(y - 1) * w..(y + 1) * w].split_at_mut(w);
+            for (c, p) in cur.iter_mut().zip(prev.iter()) {
+                *c += z * *p;
+            }
+        }
+        let k = z / (z * z - 1.0);
+        {
+            let (prev, last) = data[(h - 2) * w..h * w].split_at_mut(w);
+            for (l, p) in last.iter_mut().zip(prev.iter()) {
+                *l = k * (z * *p + *l);
+            }
+        }
+        for y in (0..h - 1).rev() {
+            let (cur, next) = data[y * w..(y + 2) * w].split_at_mut(w);
+            for (c, n) in cur.iter_mut().zip(next.iter()) {
+                *c = z * (*n - *c);
+            }
+        }
+    }
+
+    fn noisy(w: usize, h: usize, seed: u64) -> ImageF32 {
+        let mut rng = crate::track::rng::SplitMix64::new(seed);
+        let mut im = ImageF32::new(w, h);
+        for v in im.data_mut() {
+            *v = (255.0 * rng.next_f64()) as f32;
+        }
+        im
+    }
+
+    #[test]
+    fn strip_prefilter_equals_the_row_by_row_one_bit_for_bit() {
+        let mut line = Vec::new();
+        for (w, h) in [
+            (1, 1),
+            (1, 7),
+            (7, 1),
+            (2, 2),
+            (3, 17),
+            (17, 3),
+            (31, 16),
+            (16, 33),
+            (40, 40),
+            (290, 290),
+            (97, 161),
+        ] {
+            let im = noisy(w, h, (w * 1000 + h) as u64);
+            let mut want = im.clone();
+            reference_prefilter(&mut want, &mut Vec::new());
+            let mut got = im.clone();
+            bspline_prefilter(&mut got, &mut line);
+            let mut from = noisy(3, 5, 1);
+            bspline_coefficients(&im, &mut from, &mut line);
+            let bits = |i: &ImageF32| i.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!((got.width(), got.height()), (w, h));
+            assert_eq!(bits(&got), bits(&want), "{w}x{h} in place");
+            assert_eq!((from.width(), from.height()), (w, h));
+            assert_eq!(bits(&from), bits(&want), "{w}x{h} from a source");
+        }
     }
 }

@@ -17,17 +17,38 @@ pub fn pyr_down(src: &ImageF32, tmp: &mut ImageF32, dst: &mut ImageF32) {
     let (w, h) = (src.width(), src.height());
     let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
     tmp.resize(w2, h);
+    // Outputs 1..=last_inner have all five taps inside the row: no clamping there.
+    let last_inner = if w >= 3 { (w - 3) / 2 } else { 0 };
+    let [k0, k1, k2, k3, k4] = BINOMIAL;
     for y in 0..h {
         let s = src.row(y);
         let t = tmp.row_mut(y);
-        for (i, tv) in t.iter_mut().enumerate() {
+        let edge = |i: usize| {
             let c = 2 * i as isize;
             let mut acc = 0.0;
             for (k, kv) in BINOMIAL.iter().enumerate() {
                 let sx = (c + k as isize - 2).clamp(0, w as isize - 1) as usize;
                 acc += kv * s[sx];
             }
-            *tv = acc;
+            acc
+        };
+        if last_inner >= 1 {
+            // The taps in the same order as the clamped loop (a sum from 0.0, left to
+            // right), so the values are the same to the last bit.
+            let inner = &mut t[1..=last_inner];
+            let s = &s[..2 * last_inner + 3];
+            for (i, tv) in inner.iter_mut().enumerate() {
+                let v = &s[2 * i..2 * i + 5];
+                *tv = 0.0 + k0 * v[0] + k1 * v[1] + k2 * v[2] + k3 * v[3] + k4 * v[4];
+            }
+            t[0] = edge(0);
+            for (i, tv) in t.iter_mut().enumerate().skip(last_inner + 1) {
+                *tv = edge(i);
+            }
+        } else {
+            for (i, tv) in t.iter_mut().enumerate() {
+                *tv = edge(i);
+            }
         }
     }
     dst.resize(w2, h2);
@@ -153,6 +174,63 @@ mod tests {
         p.build_from_base(1);
         for i in 2..14 {
             assert!((p.level(1).get(i, 3) - 2.0 * i as f32).abs() < 1e-4);
+        }
+    }
+
+    /// `pyr_down` as it was, every tap clamped: the interior fast path must give the same bits.
+    fn reference_pyr_down(src: &ImageF32, dst: &mut ImageF32) {
+        let (w, h) = (src.width(), src.height());
+        let (w2, h2) = (w.div_ceil(2), h.div_ceil(2));
+        let mut tmp = ImageF32::new(w2, h);
+        for y in 0..h {
+            for i in 0..w2 {
+                let c = 2 * i as isize;
+                let mut acc = 0.0;
+                for (k, kv) in BINOMIAL.iter().enumerate() {
+                    let sx = (c + k as isize - 2).clamp(0, w as isize - 1) as usize;
+                    acc += kv * src.get(sx, y);
+                }
+                tmp.set(i, y, acc);
+            }
+        }
+        dst.resize(w2, h2);
+        for j in 0..h2 {
+            let c = 2 * j as isize;
+            let d = &mut dst.data_mut()[j * w2..(j + 1) * w2];
+            d.fill(0.0);
+            for (k, kv) in BINOMIAL.iter().enumerate() {
+                let sy = (c + k as isize - 2).clamp(0, h as isize - 1) as usize;
+                let t = &tmp.data()[sy * w2..(sy + 1) * w2];
+                for (dv, tv) in d.iter_mut().zip(t) {
+                    *dv += kv * tv;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pyr_down_equals_the_clamped_reference_bit_for_bit() {
+        let mut rng = crate::track::rng::SplitMix64::new(7);
+        for (w, h) in [
+            (1, 1),
+            (2, 3),
+            (3, 2),
+            (4, 4),
+            (5, 9),
+            (6, 1),
+            (33, 17),
+            (324, 162),
+        ] {
+            let mut src = ImageF32::new(w, h);
+            for v in src.data_mut() {
+                *v = (255.0 * rng.next_f64()) as f32;
+            }
+            let (mut want, mut got, mut tmp) = Default::default();
+            reference_pyr_down(&src, &mut want);
+            pyr_down(&src, &mut tmp, &mut got);
+            let bits = |i: &ImageF32| i.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!((got.width(), got.height()), (want.width(), want.height()));
+            assert_eq!(bits(&got), bits(&want), "{w}x{h}");
         }
     }
 }

@@ -5,7 +5,7 @@ use crate::track::filter::{
     correlate_cols, correlate_rows, gaussian_blur, gaussian_derivative_kernel, gaussian_kernel,
 };
 use crate::track::image::ImageF32;
-use crate::track::interp::bspline_prefilter;
+use crate::track::interp::bspline_coefficients;
 use crate::track::noise::noise_sigma_in;
 use crate::track::pyramid::Pyramid;
 use crate::track::{Frame, Gradient, Interp, TrackParams};
@@ -125,9 +125,11 @@ impl Region {
                     &self.channels[l][..]
                 };
                 for (c, src) in co.iter_mut().zip(chans.iter()) {
-                    c.clone_from(src);
                     if p.interp == Interp::BSpline {
-                        bspline_prefilter(c, &mut self.line);
+                        // The same bits as a copy prefiltered in place, without the copy.
+                        bspline_coefficients(src, c, &mut self.line);
+                    } else {
+                        c.clone_from(src);
                     }
                 }
             }
