@@ -99,60 +99,75 @@ pub fn correlate_cols(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
     if w == 0 || h == 0 {
         return;
     }
-    let blocked = w - w % LANES;
+    let blocked = w - w % COL_LANES;
+    let data = src.data();
+    let mut rows = Vec::with_capacity(kernel.len());
     for y in 0..h {
-        let d = &mut dst.data_mut()[y * w..(y + 1) * w];
-        let src_row = |i: usize| {
+        // The source row of each tap (clamped at the top and bottom edges).
+        rows.clear();
+        rows.extend((0..kernel.len()).map(|i| {
             let sy = (y as isize + i as isize - r as isize).clamp(0, h as isize - 1) as usize;
-            &src.data()[sy * w..(sy + 1) * w]
-        };
-        // LANES columns at a time, their sums kept in registers over all taps.
-        for x0 in (0..blocked).step_by(LANES) {
-            let mut acc = [0.0f32; LANES];
-            for (i, kv) in kernel.iter().enumerate() {
-                let s = &src_row(i)[x0..x0 + LANES];
-                for (a, sv) in acc.iter_mut().zip(s) {
+            &data[sy * w..(sy + 1) * w]
+        }));
+        let d = &mut dst.data_mut()[y * w..(y + 1) * w];
+        // COL_LANES columns at a time, their sums kept in registers over all taps.
+        for x0 in (0..blocked).step_by(COL_LANES) {
+            let mut acc = [0.0f32; COL_LANES];
+            for (kv, s) in kernel.iter().zip(&rows) {
+                for (a, sv) in acc.iter_mut().zip(&s[x0..x0 + COL_LANES]) {
                     *a += kv * sv;
                 }
             }
-            d[x0..x0 + LANES].copy_from_slice(&acc);
+            d[x0..x0 + COL_LANES].copy_from_slice(&acc);
         }
         let d = &mut d[blocked..];
         d.fill(0.0);
-        for (i, kv) in kernel.iter().enumerate() {
-            for (dv, sv) in d.iter_mut().zip(&src_row(i)[blocked..]) {
+        for (kv, s) in kernel.iter().zip(&rows) {
+            for (dv, sv) in d.iter_mut().zip(&s[blocked..]) {
                 *dv += kv * sv;
             }
         }
     }
 }
 
-/// Outputs summed at once by the correlations, in registers over all the taps (two SSE
-/// vectors): each output is still `0 + k0 s0 + k1 s1 + ...` in tap order, the same bits as
-/// a pass per tap over the whole row, without storing and reloading the row at every tap.
-const LANES: usize = 8;
+/// Columns summed at once by [`correlate_cols`] (four SSE vectors).
+const COL_LANES: usize = 16;
 
 /// `out[x] = sum_i kernel[i] s[x + i]` (from 0, in tap order) for `x < out.len()`, with
-/// `s.len() == out.len() + kernel.len() - 1`.
+/// `s.len() == out.len() + kernel.len() - 1`. The outputs are summed 32 at a time (then 8,
+/// then one by one) in registers over all the taps: each is still `0 + k0 s0 + k1 s1 + ...`
+/// in tap order, the same bits as a pass per tap over the whole row, without storing and
+/// reloading the row at every tap.
 fn correlate_inner(s: &[f32], kernel: &[f32], out: &mut [f32]) {
-    let n = out.len();
-    let blocked = n - n % LANES;
-    for x0 in (0..blocked).step_by(LANES) {
-        let mut acc = [0.0f32; LANES];
-        for (i, kv) in kernel.iter().enumerate() {
-            for (a, sv) in acc.iter_mut().zip(&s[x0 + i..x0 + i + LANES]) {
-                *a += kv * sv;
-            }
-        }
-        out[x0..x0 + LANES].copy_from_slice(&acc);
-    }
-    let out = &mut out[blocked..];
+    let done = correlate_blocks::<32>(s, kernel, out, 0);
+    let done = correlate_blocks::<8>(s, kernel, out, done);
+    let out = &mut out[done..];
     out.fill(0.0);
     for (i, kv) in kernel.iter().enumerate() {
-        for (o, sv) in out.iter_mut().zip(&s[blocked + i..]) {
+        for (o, sv) in out.iter_mut().zip(&s[done + i..]) {
             *o += kv * sv;
         }
     }
+}
+
+/// [`correlate_inner`] on whole blocks of `L` outputs from `from`; returns where they end.
+fn correlate_blocks<const L: usize>(
+    s: &[f32],
+    kernel: &[f32],
+    out: &mut [f32],
+    from: usize,
+) -> usize {
+    let end = from + (out.len() - from) / L * L;
+    for x0 in (from..end).step_by(L) {
+        let mut acc = [0.0f32; L];
+        for (i, kv) in kernel.iter().enumerate() {
+            for (a, sv) in acc.iter_mut().zip(&s[x0 + i..x0 + i + L]) {
+                *a += kv * sv;
+            }
+        }
+        out[x0..x0 + L].copy_from_slice(&acc);
+    }
+    end
 }
 
 /// Separable filtering: rows with `kx`, then columns with `ky`. `tmp` is scratch.

@@ -76,12 +76,7 @@ fn prefilter_rows(src: Option<&ImageF32>, dst: &mut ImageF32, buf: &mut Vec<f32>
                 Some(s) => s.data(),
                 None => dst.data(),
             };
-            for l in 0..n {
-                let row = &data[(r0 + l) * w..(r0 + l + 1) * w];
-                for (b, v) in buf.chunks_exact_mut(STRIP).zip(row) {
-                    b[l] = v * lambda;
-                }
-            }
+            gather_strip(&data[r0 * w..(r0 + n) * w], w, lambda, buf);
         }
         if n < STRIP {
             // Lanes past the last row: computed on zeros, never written back.
@@ -98,40 +93,99 @@ fn prefilter_rows(src: Option<&ImageF32>, dst: &mut ImageF32, buf: &mut Vec<f32>
             }
             zk *= z;
         }
+        // The recursions carry the previous step in registers (`prev`, `next`), not
+        // through the buffer.
         buf[..STRIP].copy_from_slice(&acc);
-        for x in 1..w {
-            let (prev, cur) = buf[(x - 1) * STRIP..(x + 1) * STRIP].split_at_mut(STRIP);
-            for (c, p) in cur.iter_mut().zip(prev.iter()) {
+        let mut prev = acc;
+        for cur in buf.chunks_exact_mut(STRIP).skip(1) {
+            for (c, p) in cur.iter_mut().zip(prev.iter_mut()) {
                 *c += z * *p;
+                *p = *c;
             }
         }
+        let mut next = [0.0f32; STRIP];
         {
             let (prev, last) = buf[(w - 2) * STRIP..w * STRIP].split_at_mut(STRIP);
-            for (l, p) in last.iter_mut().zip(prev.iter()) {
+            for ((l, p), nx) in last.iter_mut().zip(prev.iter()).zip(next.iter_mut()) {
                 *l = k_end * (z * *p + *l);
+                *nx = *l;
             }
         }
-        for x in (0..w - 1).rev() {
-            let (cur, next) = buf[x * STRIP..(x + 2) * STRIP].split_at_mut(STRIP);
-            for (c, nx) in cur.iter_mut().zip(next.iter()) {
+        for cur in buf.chunks_exact_mut(STRIP).take(w - 1).rev() {
+            for (c, nx) in cur.iter_mut().zip(next.iter_mut()) {
                 *c = z * (*nx - *c);
+                *nx = *c;
             }
         }
-        let data = dst.data_mut();
-        for l in 0..n {
-            let row = &mut data[(r0 + l) * w..(r0 + l + 1) * w];
-            if col_gain {
-                for (b, v) in buf.chunks_exact(STRIP).zip(row.iter_mut()) {
-                    *v = b[l] * lambda;
+        // Times 1 is exact: without a column pass the values are written as they are.
+        let gain = if col_gain { lambda } else { 1.0 };
+        scatter_strip(buf, w, gain, &mut dst.data_mut()[r0 * w..(r0 + n) * w]);
+    }
+    col_gain
+}
+
+/// `buf[x * STRIP + l] = rows[l][x] * gain` for the `rows.len() / w` rows of `rows`, four
+/// rows by four columns at a time (a 4x4 transpose the compiler does with shuffles).
+fn gather_strip(rows: &[f32], w: usize, gain: f32, buf: &mut [f32]) {
+    let n = rows.len() / w;
+    let (n4, w4) = (n - n % 4, w - w % 4);
+    for l in (0..n4).step_by(4) {
+        let r = |k: usize| &rows[(l + k) * w..(l + k + 1) * w];
+        let (a, b, c, d) = (r(0), r(1), r(2), r(3));
+        for x in (0..w4).step_by(4) {
+            let q = [&a[x..x + 4], &b[x..x + 4], &c[x..x + 4], &d[x..x + 4]];
+            for j in 0..4 {
+                let o = &mut buf[(x + j) * STRIP + l..(x + j) * STRIP + l + 4];
+                for (ov, qv) in o.iter_mut().zip(q) {
+                    *ov = qv[j] * gain;
                 }
-            } else {
-                for (b, v) in buf.chunks_exact(STRIP).zip(row.iter_mut()) {
-                    *v = b[l];
-                }
+            }
+        }
+        for x in w4..w {
+            for k in 0..4 {
+                buf[x * STRIP + l + k] = r(k)[x] * gain;
             }
         }
     }
-    col_gain
+    for l in n4..n {
+        let row = &rows[l * w..(l + 1) * w];
+        for (b, v) in buf.chunks_exact_mut(STRIP).zip(row) {
+            b[l] = v * gain;
+        }
+    }
+}
+
+/// The inverse of [`gather_strip`]: `rows[l][x] = buf[x * STRIP + l] * gain`.
+fn scatter_strip(buf: &[f32], w: usize, gain: f32, rows: &mut [f32]) {
+    let n = rows.len() / w;
+    let (n4, w4) = (n - n % 4, w - w % 4);
+    for (q, block) in rows[..n4 * w].chunks_exact_mut(4 * w).enumerate() {
+        let l = 4 * q;
+        let (a, rest) = block.split_at_mut(w);
+        let (b, rest) = rest.split_at_mut(w);
+        let (c, d) = rest.split_at_mut(w);
+        let mut out = [a, b, c, d];
+        for x in (0..w4).step_by(4) {
+            let v = |j: usize| &buf[(x + j) * STRIP + l..(x + j) * STRIP + l + 4];
+            let q = [v(0), v(1), v(2), v(3)];
+            for (k, row) in out.iter_mut().enumerate() {
+                for (o, qv) in row[x..x + 4].iter_mut().zip(q) {
+                    *o = qv[k] * gain;
+                }
+            }
+        }
+        for x in w4..w {
+            for (k, row) in out.iter_mut().enumerate() {
+                row[x] = buf[x * STRIP + l + k] * gain;
+            }
+        }
+    }
+    for l in n4..n {
+        let row = &mut rows[l * w..(l + 1) * w];
+        for (b, v) in buf.chunks_exact(STRIP).zip(row.iter_mut()) {
+            *v = b[l] * gain;
+        }
+    }
 }
 
 /// The column pass of the prefilter, run on whole rows at a time so that it vectorises across
