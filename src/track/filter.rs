@@ -72,7 +72,7 @@ pub fn correlate_rows(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
     for y in 0..h {
         let s = src.row(y);
         let d = dst.row_mut(y);
-        // Interior: no clamping, tap by tap over the whole row so the loop vectorises.
+        // Interior: no clamping, blocks of outputs summed in registers (vectorised).
         if w > 2 * r {
             let n = w - 2 * r;
             correlate_inner(&s[..n + 2 * r], kernel, &mut d[r..r + n]);

@@ -37,8 +37,20 @@ pub fn pyr_down(src: &ImageF32, tmp: &mut ImageF32, dst: &mut ImageF32) {
             // right), so the values are the same to the last bit.
             let inner = &mut t[1..=last_inner];
             let s = &s[..2 * last_inner + 3];
-            for (i, tv) in inner.iter_mut().enumerate() {
-                let v = &s[2 * i..2 * i + 5];
+            let mut blocks = inner.chunks_exact_mut(8);
+            for (b, out) in (&mut blocks).enumerate() {
+                let v = &s[16 * b..16 * b + 19];
+                let mut acc = [0.0f32; 8];
+                for (k, kv) in BINOMIAL.iter().enumerate() {
+                    for (j, a) in acc.iter_mut().enumerate() {
+                        *a += kv * v[2 * j + k];
+                    }
+                }
+                out.copy_from_slice(&acc);
+            }
+            let done = last_inner - last_inner % 8;
+            for (i, tv) in blocks.into_remainder().iter_mut().enumerate() {
+                let v = &s[2 * (done + i)..2 * (done + i) + 5];
                 *tv = 0.0 + k0 * v[0] + k1 * v[1] + k2 * v[2] + k3 * v[3] + k4 * v[4];
             }
             t[0] = edge(0);
@@ -52,19 +64,38 @@ pub fn pyr_down(src: &ImageF32, tmp: &mut ImageF32, dst: &mut ImageF32) {
         }
     }
     dst.resize(w2, h2);
+    let blocked = w2 - w2 % DOWN_LANES;
     for j in 0..h2 {
         let c = 2 * j as isize;
-        let d = &mut dst.data_mut()[j * w2..(j + 1) * w2];
-        d.fill(0.0);
-        for (k, kv) in BINOMIAL.iter().enumerate() {
+        let t = tmp.data();
+        let rows: [&[f32]; 5] = std::array::from_fn(|k| {
             let sy = (c + k as isize - 2).clamp(0, h as isize - 1) as usize;
-            let t = &tmp.data()[sy * w2..(sy + 1) * w2];
-            for (dv, tv) in d.iter_mut().zip(t) {
+            &t[sy * w2..(sy + 1) * w2]
+        });
+        let d = &mut dst.data_mut()[j * w2..(j + 1) * w2];
+        // DOWN_LANES columns at a time summed in registers over the five taps: the same
+        // sum from 0.0 in tap order as a pass per tap, the same bits.
+        for x0 in (0..blocked).step_by(DOWN_LANES) {
+            let mut acc = [0.0f32; DOWN_LANES];
+            for (kv, r) in BINOMIAL.iter().zip(&rows) {
+                for (a, tv) in acc.iter_mut().zip(&r[x0..x0 + DOWN_LANES]) {
+                    *a += kv * tv;
+                }
+            }
+            d[x0..x0 + DOWN_LANES].copy_from_slice(&acc);
+        }
+        let d = &mut d[blocked..];
+        d.fill(0.0);
+        for (kv, r) in BINOMIAL.iter().zip(&rows) {
+            for (dv, tv) in d.iter_mut().zip(&r[blocked..]) {
                 *dv += kv * tv;
             }
         }
     }
 }
+
+/// Columns of the vertical pass of [`pyr_down`] summed at once (four SSE vectors).
+const DOWN_LANES: usize = 16;
 
 /// A pyramid whose level 0 is a region of a frame. `levels[0]` is full resolution.
 #[derive(Clone, Debug, Default)]
