@@ -20,14 +20,14 @@ const POLE: f32 = -0.267_949_2; // sqrt(3) - 2
 /// Turns `img` into cubic B-spline coefficients in place (mirror boundary), so that
 /// [`sample_window`] with [`Interp::BSpline`] reproduces `img` exactly at integer positions.
 pub fn bspline_prefilter(img: &mut ImageF32, line: &mut Vec<f32>) {
-    let scaled = prefilter_rows(None, img, line);
+    let scaled = prefilter_rows(None, img);
     prefilter_columns(img, line, scaled);
 }
 
 /// [`bspline_prefilter`] of `src` into `dst` (resized): the same values to the last bit as
 /// `dst.clone_from(src)` followed by [`bspline_prefilter`], without the copy.
 pub fn bspline_coefficients(src: &ImageF32, dst: &mut ImageF32, line: &mut Vec<f32>) {
-    let scaled = prefilter_rows(Some(src), dst, line);
+    let scaled = prefilter_rows(Some(src), dst);
     prefilter_columns(dst, line, scaled);
 }
 
@@ -48,13 +48,19 @@ const STRIP: usize = 16;
 /// operations in the same order as a row-by-row recursion, so the results are the same to
 /// the last bit. Returns whether the column pass's gain was applied on the way back (it is
 /// when there is a column pass to come, `h >= 2`), so that pass skips its own.
-fn prefilter_rows(src: Option<&ImageF32>, dst: &mut ImageF32, buf: &mut Vec<f32>) -> bool {
+fn prefilter_rows(src: Option<&ImageF32>, dst: &mut ImageF32) -> bool {
     let (w, h) = match src {
         Some(s) => (s.width(), s.height()),
         None => (dst.width(), dst.height()),
     };
     if let Some(s) = src {
-        dst.resize(w, h);
+        if dst.heap_bytes() != w * h * std::mem::size_of::<f32>() {
+            // Exactly the size of the source, as a copy would be: a region's coefficients
+            // do not keep the largest size it ever had.
+            *dst = ImageF32::new(w, h);
+        } else {
+            dst.resize(w, h);
+        }
         if w < 2 {
             dst.data_mut().copy_from_slice(s.data());
         }
@@ -62,13 +68,34 @@ fn prefilter_rows(src: Option<&ImageF32>, dst: &mut ImageF32, buf: &mut Vec<f32>
     if w < 2 || h == 0 {
         return false;
     }
+    let col_gain = h >= 2;
+    STRIP_BUF.with_borrow_mut(|buf| {
+        buf.clear();
+        buf.resize(w * STRIP, 0.0);
+        rows_on_strips(src, dst, buf, col_gain);
+        if buf.capacity() > MAX_KEPT_STRIP_LEN {
+            *buf = Vec::new();
+        }
+    });
+    col_gain
+}
+
+thread_local! {
+    /// The row pass's strip buffer (16 rows of the widest image prefiltered): one per thread,
+    /// not one per region (a region's own `line` buffer stays one row long).
+    static STRIP_BUF: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// A strip buffer longer than this (images over 16384 px wide) is freed after use.
+const MAX_KEPT_STRIP_LEN: usize = 16 * 16384;
+
+/// The strips of [`prefilter_rows`], `buf` being `w * STRIP` long.
+fn rows_on_strips(src: Option<&ImageF32>, dst: &mut ImageF32, buf: &mut [f32], col_gain: bool) {
+    let (w, h) = (dst.width(), dst.height());
     let z = POLE;
     let lambda = prefilter_gain();
     let k_end = z / (z * z - 1.0);
     let horizon = w.min(30);
-    let col_gain = h >= 2;
-    buf.clear();
-    buf.resize(w * STRIP, 0.0);
     for r0 in (0..h).step_by(STRIP) {
         let n = STRIP.min(h - r0);
         {
@@ -121,7 +148,6 @@ fn prefilter_rows(src: Option<&ImageF32>, dst: &mut ImageF32, buf: &mut Vec<f32>
         let gain = if col_gain { lambda } else { 1.0 };
         scatter_strip(buf, w, gain, &mut dst.data_mut()[r0 * w..(r0 + n) * w]);
     }
-    col_gain
 }
 
 /// `buf[x * STRIP + l] = rows[l][x] * gain` for the `rows.len() / w` rows of `rows`, four
