@@ -72,16 +72,10 @@ pub fn correlate_rows(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
     for y in 0..h {
         let s = src.row(y);
         let d = dst.row_mut(y);
-        // Interior: no clamping, tap by tap over the whole row so the loop vectorises.
+        // Interior: no clamping, blocks of outputs summed in registers (vectorised).
         if w > 2 * r {
             let n = w - 2 * r;
-            let out = &mut d[r..r + n];
-            out.fill(0.0);
-            for (i, kv) in kernel.iter().enumerate() {
-                for (o, sv) in out.iter_mut().zip(&s[i..i + n]) {
-                    *o += kv * sv;
-                }
-            }
+            correlate_inner(&s[..n + 2 * r], kernel, &mut d[r..r + n]);
         }
         let edge = |x: usize| {
             let mut acc = 0.0f32;
@@ -105,17 +99,75 @@ pub fn correlate_cols(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
     if w == 0 || h == 0 {
         return;
     }
+    let blocked = w - w % COL_LANES;
+    let data = src.data();
+    let mut rows = Vec::with_capacity(kernel.len());
     for y in 0..h {
-        let d = &mut dst.data_mut()[y * w..(y + 1) * w];
-        d.fill(0.0);
-        for (i, kv) in kernel.iter().enumerate() {
+        // The source row of each tap (clamped at the top and bottom edges).
+        rows.clear();
+        rows.extend((0..kernel.len()).map(|i| {
             let sy = (y as isize + i as isize - r as isize).clamp(0, h as isize - 1) as usize;
-            let s = &src.data()[sy * w..(sy + 1) * w];
-            for (dv, sv) in d.iter_mut().zip(s) {
+            &data[sy * w..(sy + 1) * w]
+        }));
+        let d = &mut dst.data_mut()[y * w..(y + 1) * w];
+        // COL_LANES columns at a time, their sums kept in registers over all taps.
+        for x0 in (0..blocked).step_by(COL_LANES) {
+            let mut acc = [0.0f32; COL_LANES];
+            for (kv, s) in kernel.iter().zip(&rows) {
+                for (a, sv) in acc.iter_mut().zip(&s[x0..x0 + COL_LANES]) {
+                    *a += kv * sv;
+                }
+            }
+            d[x0..x0 + COL_LANES].copy_from_slice(&acc);
+        }
+        let d = &mut d[blocked..];
+        d.fill(0.0);
+        for (kv, s) in kernel.iter().zip(&rows) {
+            for (dv, sv) in d.iter_mut().zip(&s[blocked..]) {
                 *dv += kv * sv;
             }
         }
     }
+}
+
+/// Columns summed at once by [`correlate_cols`] (four SSE vectors).
+const COL_LANES: usize = 16;
+
+/// `out[x] = sum_i kernel[i] s[x + i]` (from 0, in tap order) for `x < out.len()`, with
+/// `s.len() == out.len() + kernel.len() - 1`. The outputs are summed 32 at a time (then 8,
+/// then one by one) in registers over all the taps: each is still `0 + k0 s0 + k1 s1 + ...`
+/// in tap order, the same bits as a pass per tap over the whole row, without storing and
+/// reloading the row at every tap.
+fn correlate_inner(s: &[f32], kernel: &[f32], out: &mut [f32]) {
+    let done = correlate_blocks::<32>(s, kernel, out, 0);
+    let done = correlate_blocks::<8>(s, kernel, out, done);
+    let out = &mut out[done..];
+    out.fill(0.0);
+    for (i, kv) in kernel.iter().enumerate() {
+        for (o, sv) in out.iter_mut().zip(&s[done + i..]) {
+            *o += kv * sv;
+        }
+    }
+}
+
+/// [`correlate_inner`] on whole blocks of `L` outputs from `from`; returns where they end.
+fn correlate_blocks<const L: usize>(
+    s: &[f32],
+    kernel: &[f32],
+    out: &mut [f32],
+    from: usize,
+) -> usize {
+    let end = from + (out.len() - from) / L * L;
+    for x0 in (from..end).step_by(L) {
+        let mut acc = [0.0f32; L];
+        for (i, kv) in kernel.iter().enumerate() {
+            for (a, sv) in acc.iter_mut().zip(&s[x0 + i..x0 + i + L]) {
+                *a += kv * sv;
+            }
+        }
+        out[x0..x0 + L].copy_from_slice(&acc);
+    }
+    end
 }
 
 /// Separable filtering: rows with `kx`, then columns with `ky`. `tmp` is scratch.
@@ -293,5 +345,76 @@ mod tests {
             gradient_noise_gain(1.0, Gradient::Spline)
                 > gradient_noise_gain(1.0, Gradient::Central)
         );
+    }
+
+    /// The correlations as they were (one pass per tap over the whole row): the register-
+    /// blocked ones must give the same bits.
+    fn reference_rows(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
+        let (w, h) = (src.width(), src.height());
+        dst.resize(w, h);
+        let r = kernel.len() / 2;
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0f32;
+                for (i, kv) in kernel.iter().enumerate() {
+                    let sx = (x as isize + i as isize - r as isize).clamp(0, w as isize - 1);
+                    acc += kv * src.get(sx as usize, y);
+                }
+                dst.set(x, y, acc);
+            }
+        }
+    }
+
+    fn reference_cols(src: &ImageF32, kernel: &[f32], dst: &mut ImageF32) {
+        let (w, h) = (src.width(), src.height());
+        dst.resize(w, h);
+        let r = kernel.len() / 2;
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0f32;
+                for (i, kv) in kernel.iter().enumerate() {
+                    let sy = (y as isize + i as isize - r as isize).clamp(0, h as isize - 1);
+                    acc += kv * src.get(x, sy as usize);
+                }
+                dst.set(x, y, acc);
+            }
+        }
+    }
+
+    #[test]
+    fn blocked_correlations_equal_the_tap_by_tap_sums_bit_for_bit() {
+        let mut rng = crate::track::rng::SplitMix64::new(3);
+        let kernels = [
+            gaussian_kernel(1.0),
+            gaussian_kernel(2.5),
+            gaussian_derivative_kernel(0.707),
+            vec![1.0],
+            vec![0.25, 0.5, 0.25],
+        ];
+        for (w, h) in [
+            (1, 1),
+            (2, 5),
+            (5, 2),
+            (7, 9),
+            (8, 8),
+            (17, 3),
+            (23, 40),
+            (290, 31),
+        ] {
+            let mut src = ImageF32::new(w, h);
+            for v in src.data_mut() {
+                *v = (255.0 * rng.next_f64()) as f32;
+            }
+            let bits = |i: &ImageF32| i.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            for k in &kernels {
+                let (mut want, mut got) = (ImageF32::default(), ImageF32::new(2, 2));
+                reference_rows(&src, k, &mut want);
+                correlate_rows(&src, k, &mut got);
+                assert_eq!(bits(&got), bits(&want), "rows {w}x{h}, {} taps", k.len());
+                reference_cols(&src, k, &mut want);
+                correlate_cols(&src, k, &mut got);
+                assert_eq!(bits(&got), bits(&want), "cols {w}x{h}, {} taps", k.len());
+            }
+        }
     }
 }
