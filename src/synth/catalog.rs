@@ -51,6 +51,7 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("noise-3", noise::noise_3),
     ("h264-drift", noise::h264_drift),
     ("h264-ip", noise::h264_ip),
+    ("target-sweep", field::target_sweep),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth

@@ -19,10 +19,17 @@
 //!
 //! With several channels (the `sobel2` variant tracks the two Gaussian-derivative images) the
 //! channels' normal equations are summed.
+//!
+//! Both solvers also take an optional [`WindowWarp`], the linear part of the window's motion
+//! (a target that turns or changes scale): the current frame is then read on the window's
+//! grid turned and scaled about its centre, so the window is matched to the template as it
+//! now looks, and only its translation is solved for (the warp enters through the sampling
+//! coordinates and the update, the template's gradients and normal matrix stay frame 0's).
+//! `None` is the translation LK, computed exactly as without the option.
 
 use super::filter::gradient_kernels;
 use super::image::ImageF32;
-use super::interp::{sample_window, sample_window_derivative};
+use super::interp::{bspline_derivative_weights, sample_window, sample_window_derivative, weights};
 use super::{Gradient, Interp};
 
 /// The reference window of one point at one level, with everything the solvers precompute.
@@ -157,6 +164,202 @@ fn sum(a: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + ra.iter().sum::<f32>()
 }
 
+/// The linear part of a window's warp: the template's sample at offset `x` from the window's
+/// centre is read from the current frame at `centre + off + d + M x`. The identity would be
+/// the translation LK, which the solvers run instead when they are given no warp.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WindowWarp {
+    /// Row-major `[m00, m01, m10, m11]`.
+    pub m: [f64; 4],
+}
+
+impl WindowWarp {
+    /// The similarity `I + [[a, -b], [b, a]]` (`a = s cos(theta) - 1`, `b = s sin(theta)`):
+    /// a turn by `theta` and a scale `s` about the window's centre.
+    pub fn similarity(a: f64, b: f64) -> Self {
+        Self {
+            m: [1.0 + a, -b, b, 1.0 + a],
+        }
+    }
+
+    /// How far the warp moves the corners of a window of half side `half` from where a
+    /// translation puts them, px (the largest of the four).
+    pub fn corner_px(&self, half: f64) -> f64 {
+        let [m00, m01, m10, m11] = self.m;
+        [(half, half), (half, -half)]
+            .into_iter()
+            .map(|(x, y)| ((m00 - 1.0) * x + m01 * y).hypot(m10 * x + (m11 - 1.0) * y))
+            .fold(0.0, f64::max)
+    }
+
+    /// `M u`.
+    pub fn apply(&self, u: (f64, f64)) -> (f64, f64) {
+        let [m00, m01, m10, m11] = self.m;
+        (m00 * u.0 + m01 * u.1, m10 * u.0 + m11 * u.1)
+    }
+}
+
+/// Samples the `side` x `side` window centred on `(xc, yc)` of `src` on the grid turned and
+/// scaled by `warp` (sample `(q, r)` at `(xc, yc) + M (q - h, r - h)`, `h = (side - 1) / 2`),
+/// into `out`; with `grad` (cubic B-spline coefficients only) also the gradient of the
+/// sampled window with respect to the window's own coordinates, `Mᵀ ∇I`. `false`, leaving the
+/// outputs unspecified, when any tap would fall outside `src` or a coordinate is not finite.
+#[allow(clippy::too_many_arguments)]
+pub fn sample_warped(
+    src: &ImageF32,
+    kind: Interp,
+    xc: f64,
+    yc: f64,
+    warp: &WindowWarp,
+    side: usize,
+    out: &mut [f32],
+    mut grad: Option<(&mut [f32], &mut [f32])>,
+) -> bool {
+    let [m00, m01, m10, m11] = warp.m;
+    let h = side.saturating_sub(1) as f64 / 2.0;
+    // The grid is a parallelogram: its extent is reached at the corners.
+    let ex = (m00.abs() + m01.abs()) * h + 1e-9;
+    let ey = (m10.abs() + m11.abs()) * h + 1e-9;
+    if !(xc.is_finite() && yc.is_finite() && ex.is_finite() && ey.is_finite()) {
+        return false;
+    }
+    let (w, ht) = (src.width() as f64, src.height() as f64);
+    if (xc - ex).floor() < 1.0
+        || (yc - ey).floor() < 1.0
+        || (xc + ex).floor() + 2.0 > w - 1.0
+        || (yc + ey).floor() + 2.0 > ht - 1.0
+    {
+        return false;
+    }
+    for r in 0..side {
+        let y = r as f64 - h;
+        let (rx, ry) = (xc + m01 * y, yc + m11 * y);
+        for q in 0..side {
+            let x = q as f64 - h;
+            let (px, py) = (rx + m00 * x, ry + m10 * x);
+            let (fx0, fy0) = (px.floor(), py.floor());
+            let (bx, by) = (fx0 as usize - 1, fy0 as usize - 1);
+            let (fx, fy) = ((px - fx0) as f32, (py - fy0) as f32);
+            let (wx, wy) = (weights(kind, fx), weights(kind, fy));
+            let k = r * side + q;
+            match grad.as_mut() {
+                None => {
+                    let mut v = 0.0f32;
+                    for (j, wyj) in wy.iter().enumerate() {
+                        let s = &src.row(by + j)[bx..bx + 4];
+                        v += wyj * (wx[0] * s[0] + wx[1] * s[1] + wx[2] * s[2] + wx[3] * s[3]);
+                    }
+                    out[k] = v;
+                }
+                Some((gx, gy)) => {
+                    let (dx, dy) = (
+                        bspline_derivative_weights(fx),
+                        bspline_derivative_weights(fy),
+                    );
+                    let (mut v, mut ix, mut iy) = (0.0f32, 0.0f32, 0.0f32);
+                    for j in 0..4 {
+                        let s = &src.row(by + j)[bx..bx + 4];
+                        let along = wx[0] * s[0] + wx[1] * s[1] + wx[2] * s[2] + wx[3] * s[3];
+                        let slope = dx[0] * s[0] + dx[1] * s[1] + dx[2] * s[2] + dx[3] * s[3];
+                        v += wy[j] * along;
+                        ix += wy[j] * slope;
+                        iy += dy[j] * along;
+                    }
+                    out[k] = v;
+                    gx[k] = (m00 as f32) * ix + (m10 as f32) * iy;
+                    gy[k] = (m01 as f32) * ix + (m11 as f32) * iy;
+                }
+            }
+        }
+    }
+    true
+}
+
+/// What a target's windows were turned and scaled by lately, for the next frame's warp: the
+/// linear part `(a, b)` of its similarity (`I + [[a, -b], [b, a]]`, in the image: the camera's
+/// roll is in it) as fitted frame by frame. It predicts nothing for a target that only
+/// translates (its solves stay the translation LK exactly), nor for one whose similarity was
+/// significant in a frame now and then (an exposure jump, blur: spurious turns), only for a
+/// target seen to turn ([`TurnMemory::turning`]); it forgets [`TURN_MEMORY_FRAMES`] frames
+/// after the last significant similarity.
+#[derive(Clone, Debug, Default)]
+pub struct TurnMemory {
+    /// The last two fits recorded, with their frame numbers.
+    last: Option<(u64, (f64, f64))>,
+    prev: Option<(u64, (f64, f64))>,
+    /// Frame of the last significant similarity.
+    significant_at: Option<u64>,
+    /// Running share of the frames whose similarity was significant (time constant
+    /// [`TURN_SHARE_FRAMES`]).
+    share: f64,
+    /// The prediction for the frame being tracked ([`TurnMemory::begin`]).
+    predicted: Option<(f64, f64)>,
+}
+
+/// Frames a [`TurnMemory`] keeps its fits after the last significant similarity.
+pub const TURN_MEMORY_FRAMES: u64 = 60;
+
+/// Time constant of the running share of significant similarities, frames.
+pub const TURN_SHARE_FRAMES: f64 = 30.0;
+
+/// A target whose similarity has been significant in at least this running share of frames
+/// turns: its similarity is then kept in every frame, significant or not (as the camera's roll
+/// is once the camera has been seen to roll), so that its centre and angle are measured by the
+/// model also while it turns through its rest angle.
+pub const TURNING_SHARE: f64 = 0.2;
+
+impl TurnMemory {
+    /// Predicts the linear part for frame `frame`: constant rate from the last two fits when
+    /// they are the two frames before, else the last fit; `None` unless the target turns.
+    pub fn begin(&mut self, frame: u64) {
+        self.predicted = None;
+        let Some(at) = self.significant_at else {
+            return;
+        };
+        if frame.saturating_sub(at) > TURN_MEMORY_FRAMES {
+            *self = Self::default();
+            return;
+        }
+        if !self.turning() {
+            return;
+        }
+        self.predicted = match (self.last, self.prev) {
+            (Some((f1, l)), Some((f0, p))) if f1 + 1 == frame && f0 + 1 == f1 => {
+                Some((2.0 * l.0 - p.0, 2.0 * l.1 - p.1))
+            }
+            (Some((_, l)), _) => Some(l),
+            _ => None,
+        };
+    }
+
+    /// The prediction for the frame being tracked.
+    pub fn predicted(&self) -> Option<(f64, f64)> {
+        self.predicted
+    }
+
+    /// The target has been seen to turn ([`TURNING_SHARE`]).
+    pub fn turning(&self) -> bool {
+        self.share >= TURNING_SHARE
+    }
+
+    /// Records the similarity fitted in frame `frame` and whether it was `significant`, or
+    /// that none could be fitted (`None`).
+    pub fn record(&mut self, frame: u64, fit: Option<(f64, f64)>, significant: bool) {
+        if significant {
+            self.significant_at = Some(frame);
+        }
+        if self.significant_at.is_none() {
+            return;
+        }
+        let k = if significant { 1.0 } else { 0.0 };
+        self.share += (k - self.share) / TURN_SHARE_FRAMES;
+        if let Some(f) = fit.filter(|f| f.0.is_finite() && f.1.is_finite()) {
+            self.prev = self.last;
+            self.last = Some((frame, f));
+        }
+    }
+}
+
 /// Scratch buffers reused across calls.
 #[derive(Clone, Debug, Default)]
 pub struct LkScratch {
@@ -165,7 +368,12 @@ pub struct LkScratch {
     big: Vec<f32>,
     wgx: Vec<f32>,
     wgy: Vec<f32>,
+    /// Values a warped gradient read also returns, discarded (`solve_once`).
+    tmp2: Vec<f32>,
     back: LevelTemplate,
+    /// The target's recent turn (kept here, with the buffers its solves reuse, so that the
+    /// tracker that owns the scratch carries it from frame to frame).
+    pub turn: TurnMemory,
 }
 
 /// Where the current level's images sit relative to the reference level's: a point at `p` in
@@ -187,8 +395,9 @@ pub struct LevelOutcome {
     pub valid: bool,
 }
 
-/// Samples the window of `tmpl` displaced by `d` from every current channel into `s.win`
-/// (`nch * side²`). `false` when it leaves the images.
+/// Samples the window of `tmpl` displaced by `d` (and warped by `warp`, about its centre)
+/// from every current channel into `s.win` (`nch * side²`). `false` when it leaves the images.
+#[allow(clippy::too_many_arguments)]
 fn sample(
     tmpl: &LevelTemplate,
     cur: &[ImageF32],
@@ -196,12 +405,21 @@ fn sample(
     off: LevelOffset,
     d: (f64, f64),
     margin: usize,
+    warp: Option<&WindowWarp>,
     out: &mut Vec<f32>,
     tmp: &mut Vec<f32>,
 ) -> bool {
     let side = tmpl.side() + 2 * margin;
     let n = side * side;
     out.resize(tmpl.nch * n, 0.0);
+    if let Some(w) = warp {
+        let xc = tmpl.cx as f64 + off.x + d.0;
+        let yc = tmpl.cy as f64 + off.y + d.1;
+        return (0..tmpl.nch).all(|ch| {
+            let dst = &mut out[ch * n..(ch + 1) * n];
+            sample_warped(&cur[ch], interp, xc, yc, w, side, dst, None)
+        });
+    }
     let x0 = tmpl.cx as f64 - (tmpl.half + margin) as f64 + off.x + d.0;
     let y0 = tmpl.cy as f64 - (tmpl.half + margin) as f64 + off.y + d.1;
     for ch in 0..tmpl.nch {
@@ -242,7 +460,10 @@ fn normalise_residual(tmpl: &LevelTemplate, w: &mut [f32]) -> f32 {
 }
 
 /// Iterative (inverse-compositional) LK at one level: refines `d` (level px) until the update
-/// is below `tol` or `max_iter` iterations have run.
+/// is below `tol` or `max_iter` iterations have run. With `warp` the current frame is read
+/// on the window's grid warped about its centre; the template's update `u` (in the window's
+/// coordinates) is then undone on `d` as `M u` (the warp `x -> M x + d` composed with the
+/// inverse of the template's translation `x -> x + u` is `x -> M x + d - M u`).
 #[allow(clippy::too_many_arguments)]
 pub fn solve_iterative(
     tmpl: &LevelTemplate,
@@ -252,13 +473,14 @@ pub fn solve_iterative(
     d: &mut (f64, f64),
     max_iter: u32,
     tol: f64,
+    warp: Option<&WindowWarp>,
     s: &mut LkScratch,
 ) -> LevelOutcome {
     let mut out = LevelOutcome::default();
     let [ha, hb, hc] = tmpl.hinv;
     for _ in 0..max_iter {
         out.iterations += 1;
-        if !sample(tmpl, cur, interp, off, *d, 0, &mut s.win, &mut s.tmp) {
+        if !sample(tmpl, cur, interp, off, *d, 0, warp, &mut s.win, &mut s.tmp) {
             return out;
         }
         normalise_residual(tmpl, &mut s.win);
@@ -270,8 +492,17 @@ pub fn solve_iterative(
             return out;
         }
         // Inverse composition for a translation: the template's update is undone on d.
-        d.0 -= ux;
-        d.1 -= uy;
+        match warp {
+            None => {
+                d.0 -= ux;
+                d.1 -= uy;
+            }
+            Some(w) => {
+                let (vx, vy) = w.apply((ux, uy));
+                d.0 -= vx;
+                d.1 -= vy;
+            }
+        }
         if ux * ux + uy * uy < tol * tol {
             out.converged = true;
             break;
@@ -282,7 +513,10 @@ pub fn solve_iterative(
 }
 
 /// Traditional LK at one level (Eq. 11): one linearisation around `d`, one 2x2 solve, with the
-/// symmetric (template + current) gradient.
+/// symmetric (template + current) gradient. With `warp` the window is read on its warped grid
+/// (so its gradients are in the window's own coordinates, like the template's) and the
+/// solved motion `u` moves `d` by `M u`.
+#[allow(clippy::too_many_arguments)]
 pub fn solve_once(
     tmpl: &LevelTemplate,
     cur: &[ImageF32],
@@ -290,6 +524,7 @@ pub fn solve_once(
     op: Gradient,
     off: LevelOffset,
     d: &mut (f64, f64),
+    warp: Option<&WindowWarp>,
     s: &mut LkScratch,
 ) -> LevelOutcome {
     let mut out = LevelOutcome {
@@ -298,7 +533,7 @@ pub fn solve_once(
     };
     let (kd, ks) = gradient_kernels(op);
     let m = kd.len().max(ks.len()) / 2;
-    if !sample(tmpl, cur, interp, off, *d, m, &mut s.big, &mut s.tmp) {
+    if !sample(tmpl, cur, interp, off, *d, m, warp, &mut s.big, &mut s.tmp) {
         return out;
     }
     let side = tmpl.side();
@@ -339,6 +574,16 @@ pub fn solve_once(
         let x0 = tmpl.cx as f64 - tmpl.half as f64 + off.x + d.0;
         let y0 = tmpl.cy as f64 - tmpl.half as f64 + off.y + d.1;
         for (ch, coeffs) in cur.iter().enumerate().take(tmpl.nch) {
+            if let Some(w) = warp {
+                s.tmp2.resize(n, 0.0);
+                let r = ch * n..(ch + 1) * n;
+                let grad = Some((&mut s.wgx[r.clone()], &mut s.wgy[r.clone()]));
+                let (xc, yc) = (x0 + tmpl.half as f64, y0 + tmpl.half as f64);
+                if !sample_warped(coeffs, interp, xc, yc, w, side, &mut s.tmp2[..], grad) {
+                    return out;
+                }
+                continue;
+            }
             let gx = &mut s.wgx[ch * n..(ch + 1) * n];
             if !sample_window_derivative(coeffs, true, x0, y0, side, side, gx, &mut s.tmp) {
                 return out;
@@ -397,7 +642,9 @@ pub fn solve_once(
     if !ux.is_finite() || !uy.is_finite() {
         return out;
     }
-    // u is the motion left after d: the content sits at d + u.
+    // u is the motion left after d: the content sits at d + u (d + M u when warped: u is in
+    // the window's coordinates).
+    let (ux, uy) = warp.map_or((ux, uy), |w| w.apply((ux, uy)));
     d.0 += ux;
     d.1 += uy;
     out.valid = true;
@@ -409,7 +656,9 @@ pub fn solve_once(
 /// template and is tracked back into the reference coefficients `reference` (same level,
 /// same coordinates as the template's source), starting from `-start`. Returns the distance
 /// between where it lands and where the point started, px, or `None` when the window left
-/// either image. A point that locked onto the wrong place forward rarely comes back.
+/// either image. A point that locked onto the wrong place forward rarely comes back. With
+/// `warp` the current window is read on its warped grid (as the forward solve read it), so it
+/// is tracked back by translation alone.
 #[allow(clippy::too_many_arguments)]
 pub fn forward_backward(
     tmpl: &LevelTemplate,
@@ -421,6 +670,7 @@ pub fn forward_backward(
     start: (f64, f64),
     max_iter: u32,
     tol: f64,
+    warp: Option<&WindowWarp>,
     s: &mut LkScratch,
 ) -> Option<f64> {
     let n = tmpl.side() * tmpl.side();
@@ -450,6 +700,7 @@ pub fn forward_backward(
         start,
         max_iter,
         tol,
+        warp,
         s,
     );
     s.back = back;
@@ -468,6 +719,7 @@ fn backward_solve(
     start: (f64, f64),
     max_iter: u32,
     tol: f64,
+    warp: Option<&WindowWarp>,
     s: &mut LkScratch,
 ) -> Option<f64> {
     let side = back.side();
@@ -475,53 +727,56 @@ fn backward_solve(
     let nch = back.nch;
     for (ch, cur_ch) in cur.iter().enumerate().take(nch) {
         let r = ch * n..(ch + 1) * n;
-        if !sample_window(
-            cur_ch,
-            interp,
-            x0,
-            y0,
-            side,
-            side,
-            &mut back.t[r.clone()],
-            &mut s.tmp,
-        ) {
-            return None;
-        }
-        if interp == Interp::BSpline {
-            let ok_x = sample_window_derivative(
-                cur_ch,
-                true,
-                x0,
-                y0,
-                side,
-                side,
-                &mut back.gx[r.clone()],
-                &mut s.tmp,
-            );
-            let ok_y = sample_window_derivative(
-                cur_ch,
-                false,
-                x0,
-                y0,
-                side,
-                side,
-                &mut back.gy[r.clone()],
-                &mut s.tmp,
-            );
-            if !ok_x || !ok_y {
+        if let Some(w) = warp {
+            let (xc, yc) = (x0 + back.half as f64, y0 + back.half as f64);
+            let bspline = interp == Interp::BSpline;
+            let grad = bspline.then(|| (&mut back.gx[r.clone()], &mut back.gy[r.clone()]));
+            let t = &mut back.t[r.clone()];
+            if !sample_warped(cur_ch, interp, xc, yc, w, side, t, grad) {
                 return None;
             }
+            if !bspline {
+                central_differences(back, ch, side);
+            }
         } else {
-            // Central differences inside the window, one-sided at its edge.
-            let t = &back.t[r.clone()];
-            for y in 0..side {
-                for x in 0..side {
-                    let (xa, xb) = (x.saturating_sub(1), (x + 1).min(side - 1));
-                    let (ya, yb) = (y.saturating_sub(1), (y + 1).min(side - 1));
-                    let k = ch * n + y * side + x;
-                    back.gx[k] = (t[y * side + xb] - t[y * side + xa]) / (xb - xa) as f32;
-                    back.gy[k] = (t[yb * side + x] - t[ya * side + x]) / (yb - ya) as f32;
+            if !sample_window(
+                cur_ch,
+                interp,
+                x0,
+                y0,
+                side,
+                side,
+                &mut back.t[r.clone()],
+                &mut s.tmp,
+            ) {
+                return None;
+            }
+            if interp == Interp::BSpline {
+                let ok_x = sample_window_derivative(
+                    cur_ch,
+                    true,
+                    x0,
+                    y0,
+                    side,
+                    side,
+                    &mut back.gx[r.clone()],
+                    &mut s.tmp,
+                );
+                let ok_y = sample_window_derivative(
+                    cur_ch,
+                    false,
+                    x0,
+                    y0,
+                    side,
+                    side,
+                    &mut back.gy[r.clone()],
+                    &mut s.tmp,
+                );
+                if !ok_x || !ok_y {
+                    return None;
                 }
+            } else {
+                central_differences(back, ch, side);
             }
         }
         let t = &mut back.t[r.clone()];
@@ -547,11 +802,29 @@ fn backward_solve(
         y: in_reference.1,
     };
     let mut bd = (-start.0, -start.1);
-    let out = solve_iterative(back, reference, interp, off_b, &mut bd, max_iter, tol, s);
+    let out = solve_iterative(
+        back, reference, interp, off_b, &mut bd, max_iter, tol, None, s,
+    );
     if !out.valid {
         return None;
     }
     Some(((d.0 + bd.0).powi(2) + (d.1 + bd.1).powi(2)).sqrt())
+}
+
+/// Central differences of channel `ch` of `back.t` inside the window into `back.gx`,
+/// `back.gy`, one-sided at its edge.
+fn central_differences(back: &mut LevelTemplate, ch: usize, side: usize) {
+    let n = side * side;
+    let t = &back.t[ch * n..(ch + 1) * n];
+    for y in 0..side {
+        for x in 0..side {
+            let (xa, xb) = (x.saturating_sub(1), (x + 1).min(side - 1));
+            let (ya, yb) = (y.saturating_sub(1), (y + 1).min(side - 1));
+            let k = ch * n + y * side + x;
+            back.gx[k] = (t[y * side + xb] - t[y * side + xa]) / (xb - xa) as f32;
+            back.gy[k] = (t[yb * side + x] - t[ya * side + x]) / (yb - ya) as f32;
+        }
+    }
 }
 
 /// ZNCC (mean over channels) of the template with the current window at `d`, or `None` when
@@ -564,7 +837,20 @@ pub fn zncc_at(
     d: (f64, f64),
     s: &mut LkScratch,
 ) -> Option<(f32, f32)> {
-    if !sample(tmpl, cur, interp, off, d, 0, &mut s.win, &mut s.tmp) {
+    zncc_at_warped(tmpl, cur, interp, off, d, None, s)
+}
+
+/// [`zncc_at`] with the window read on its grid warped by `warp` (`None`: as `zncc_at`).
+pub fn zncc_at_warped(
+    tmpl: &LevelTemplate,
+    cur: &[ImageF32],
+    interp: Interp,
+    off: LevelOffset,
+    d: (f64, f64),
+    warp: Option<&WindowWarp>,
+    s: &mut LkScratch,
+) -> Option<(f32, f32)> {
+    if !sample(tmpl, cur, interp, off, d, 0, warp, &mut s.win, &mut s.tmp) {
         return None;
     }
     let z = normalise_residual(tmpl, &mut s.win);

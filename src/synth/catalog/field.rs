@@ -313,6 +313,84 @@ pub(super) fn target_rotate(scale: Scale) -> Result<Sequence, SynthError> {
     Ok(s.finish(description, rois, truths))
 }
 
+/// Targets that turn further than `target-rotate`'s 2 degrees, with photographic texture: a
+/// brick-photograph target sweeping slowly from 0 to 10 degrees and back while translating,
+/// and an astronaut-photograph target turning by 5 degrees sin(2 pi 0.4 Hz t). Truth is the
+/// displacement of each region's centre and its angle.
+pub(super) fn target_sweep(scale: Scale) -> Result<Sequence, SynthError> {
+    // (core, inset of the region, which sweep)
+    let (w, h, len, cores): (
+        usize,
+        usize,
+        usize,
+        Vec<((i64, i64, usize, usize), u32, usize)>,
+    ) = match scale {
+        Scale::Small => (128, 96, 40, vec![((28, 14, 68, 68), 12, 1)]),
+        Scale::Full => (
+            320,
+            240,
+            300,
+            vec![((24, 60, 112, 112), 14, 0), ((184, 70, 88, 88), 10, 1)],
+        ),
+    };
+    let fps = 30.0;
+    let mut s = Scene::new("target-sweep", w, h, fps, len);
+    s.still_speckle_background();
+    let bricks = texture::brick_photo()?;
+    let astronaut = texture::astronaut()?;
+    let (mut rois, mut truths) = (Vec::new(), Vec::new());
+    for (i, &(core, inset, sweep)) in cores.iter().enumerate() {
+        let truth: Path = if sweep == 0 {
+            s.path(|t| (2.0 * (TAU * 0.2 * t).sin(), 1.5 * (TAU * 0.3 * t).sin()))
+        } else {
+            s.path(|t| (-2.5 * (TAU * 0.25 * t).sin(), 2.0 * (TAU * 0.45 * t).sin()))
+        };
+        let angle_rad: Vec<f64> = (0..len)
+            .map(|k| {
+                let t = k as f64 / fps;
+                if sweep == 0 {
+                    // 0 -> 10 -> 0 degrees over 10 s.
+                    10f64.to_radians() * 0.5 * (1.0 - (TAU * 0.1 * t).cos())
+                } else {
+                    5f64.to_radians() * (TAU * 0.4 * t).sin()
+                }
+            })
+            .collect();
+        let paint = if sweep == 0 {
+            photo(&bricks, (260, 200))
+        } else {
+            photo(&astronaut, (250, 140))
+        };
+        s.object(core, truth.clone(), paint)?;
+        // The region keeps its corners inside the object through the whole turn (at 10
+        // degrees a corner of the region reaches 1.16 times its half side along an axis).
+        let roi = Roi {
+            x: core.0 as u32 + inset,
+            y: core.1 as u32 + inset,
+            w: core.2 as u32 - 2 * inset,
+            h: core.3 as u32 - 2 * inset,
+        };
+        let centre = (
+            roi.x as f64 + (roi.w as f64 - 1.0) / 2.0,
+            roi.y as f64 + (roi.h as f64 - 1.0) / 2.0,
+        );
+        s.spin_last(i, centre, angle_rad);
+        rois.push(roi);
+        truths.push(truth);
+    }
+    let n = rois.len();
+    let description = format!(
+        "{n} photographic target(s) on a still coarse speckle that turn about their centres \
+         beyond target-rotate's 2 degrees: (Full) the brick photograph sweeping from 0 to 10 \
+         degrees and back over 10 s while translating 2 px sin(2 pi 0.2 Hz t), 1.5 px \
+         sin(2 pi 0.3 Hz t); the astronaut photograph turning by 5 degrees sin(2 pi 0.4 Hz t) \
+         while translating -2.5 px sin(2 pi 0.25 Hz t), 2 px sin(2 pi 0.45 Hz t) (Small: \
+         this one alone). {w}x{h}, {fps} fps, {len} frames; truth is the displacement of each \
+         region's centre (Sequence::target_rotation_rad gives the angle)."
+    );
+    Ok(s.finish(description, rois, truths))
+}
+
 /// The moving astronaut photograph with light sensor noise, to be delivered as H.264 (CRF
 /// 23, yuv420p, a key frame every 60 frames) the way an IP camera sends it. The bench does the
 /// encoding (ffmpeg); the frames of [`Sequence::frame`] are the camera's before encoding.
@@ -387,5 +465,19 @@ mod tests {
         // The rotated frame differs from a translated-only one mostly far from the centre.
         let f = seq.frame_f32(k);
         assert!(f.data().iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn the_sweep_turns_beyond_two_degrees() {
+        let seq = target_sweep(Scale::Full).unwrap();
+        assert_eq!(seq.target_rotation_rad(0, 0), 0.0);
+        assert_eq!(seq.target_rotation_rad(0, 1), 0.0);
+        let peak = |t: usize| {
+            (0..300)
+                .map(|k| seq.target_rotation_rad(k, t).to_degrees().abs())
+                .fold(0.0, f64::max)
+        };
+        assert!(peak(0) > 9.9 && peak(0) <= 10.0, "{}", peak(0));
+        assert!(peak(1) > 4.9 && peak(1) <= 5.0, "{}", peak(1));
     }
 }

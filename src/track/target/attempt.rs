@@ -36,6 +36,10 @@ pub(super) struct Attempt {
     pub(super) levels: u32,
     /// Rotation of the points about the region's centre, rad (0 with the translation model).
     pub(super) rot_rad: f64,
+    /// The linear part `(a, b)` of the similarity last fitted to the points, whether kept or
+    /// not (`None` with the translation model or too few points), and whether it was
+    /// significant: what the next frame's warp is predicted from.
+    pub(super) turn: Option<((f64, f64), bool)>,
 }
 
 impl Attempt {
@@ -55,9 +59,70 @@ const MIN_ROTATION_EFFECT_PX: f64 = 0.15;
 /// Extra reach of the current region beyond the windows, in level pixels.
 const REACH_LEVEL_PX: i64 = 4;
 
+/// A predicted turn is used to warp the windows only when it moves a level-0 window's corners
+/// by at least this, px (below it the translation LK runs, unchanged).
+const MIN_WARP_PX: f64 = 0.01;
+
+/// The points are solved again with the similarity just fitted when it moves a window's
+/// corners by at least this much more than the warp they were solved with, px: a window
+/// matched under a turn that is off by `delta` is biased by a fraction of `delta` at its
+/// corners (0.35 px at 2 degrees for a 21 px window gave errors of 0.02 to 0.04 px).
+const REWARP_PX: f64 = 0.02;
+
+/// A significant similarity counts towards the target's turning ([`lk::TurnMemory`]) only when
+/// the robust spread of the points about it is within this, px: a rigid target that turns is
+/// explained by it to a few thousandths of a pixel, while the similarities an exposure jump or
+/// blur makes significant (clipping and smear bias the outer windows) leave tenths (0.55 px
+/// on `exposure-steps`, which with a running share alone became "turning" and lost 0.05 px
+/// RMS).
+const TURN_FIT_SPREAD_PX: f64 = 0.05;
+
+/// At most this many solves with a corrected warp per attempt.
+const MAX_REWARPS: usize = 2;
+
+/// Where the points' solves start, frame px.
+#[derive(Clone, Copy, Debug)]
+enum Starts {
+    /// Every point from the same displacement.
+    All((f64, f64)),
+    /// Each point from a similarity's displacement at its frame-0 position.
+    Model(Similarity),
+}
+
+impl Starts {
+    fn at(&self, p: &TrackPoint) -> (f64, f64) {
+        match self {
+            Starts::All(d) => *d,
+            Starts::Model(m) => m.at((p.x, p.y)),
+        }
+    }
+}
+
+/// A similarity fitted to the points: `d(p) = t + [[a, -b], [b, a]] (p - c)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Similarity {
+    c: (f64, f64),
+    t: (f64, f64),
+    a: f64,
+    b: f64,
+}
+
+impl Similarity {
+    fn at(&self, p: (f64, f64)) -> (f64, f64) {
+        let (u, v) = (p.0 - self.c.0, p.1 - self.c.1);
+        (
+            self.a * u - self.b * v + self.t.0,
+            self.b * u + self.a * v + self.t.1,
+        )
+    }
+}
+
 impl TargetTracker {
     /// One attempt: every point solved from `start` (frame px) using levels `0..=top`.
-    /// Per-point results land in `self.results`.
+    /// Per-point results land in `self.results`. With the similarity model, the windows are
+    /// warped by the target's predicted turn ([`lk::TurnMemory`]) and, when the similarity
+    /// fitted to the points turns them measurably more or less than that, solved again at
+    /// full resolution warped by the fit, each from the fit's displacement at its position.
     pub(super) fn attempt(&mut self, frame: &Frame, start: (f64, f64), top: usize) -> Attempt {
         let p = &self.params;
         let top = match p.method {
@@ -81,9 +146,119 @@ impl TargetTracker {
         let h = round_up(self.roi.h as i64 + 2 * margin, s) as usize;
         self.cur.prepare(frame, cx, cy, w, h, top, p, true);
 
+        let similarity = p.target_model == TargetModel::Similarity;
+        let half0 = self
+            .points
+            .iter()
+            .filter_map(|pt| pt.levels.first()?.as_ref().map(|t| t.half))
+            .max()
+            .unwrap_or(0) as f64;
+        let mut used = if similarity {
+            self.scratch.turn.predicted()
+        } else {
+            None
+        };
+        let warp_of = |ab: Option<(f64, f64)>| {
+            ab.map(|(a, b)| lk::WindowWarp::similarity(a, b))
+                .filter(|w| w.corner_px(half0) >= MIN_WARP_PX)
+        };
+        let mut warp = warp_of(used);
+        // A turning target's points start where its predicted turn puts them about the
+        // centre (`start` is the centre's displacement: the similarity is kept).
+        let starts = match used {
+            Some((a, b)) => Starts::Model(Similarity {
+                c: self.centre_px(),
+                t: start,
+                a,
+                b,
+            }),
+            None => Starts::All(start),
+        };
+        let mut a = self.solve_points(starts, top, (cx, cy), warp.as_ref(), used);
+        let mut fitted = None;
+        // What the attempt had before a trial solve warped by a fit, for a target not yet seen
+        // to turn: taken back unless the warped solve's similarity explains the points well.
+        let mut trial: Option<(Attempt, Vec<PointResult>)> = None;
+        for round in 0..=MAX_REWARPS {
+            if !similarity || a.inliers < 4 {
+                break;
+            }
+            let centre = self.centre_px();
+            let p = &self.params;
+            let turning = self.scratch.turn.turning();
+            let Some(s) = refine_similarity(
+                &mut self.results,
+                &self.points,
+                centre,
+                p.inlier_px as f64,
+                turning,
+                &mut self.sort_buf,
+            ) else {
+                break;
+            };
+            // A turn counts towards the target's turning only when the similarity explains
+            // its points well.
+            let clean = s.significant && (s.spread as f64) <= TURN_FIT_SPREAD_PX;
+            fitted = Some(((s.model.a, s.model.b), clean));
+            if s.kept {
+                a = Attempt {
+                    dx: s.dx,
+                    dy: s.dy,
+                    inliers: s.inliers,
+                    spread: s.spread,
+                    rot_rad: s.rot_rad,
+                    ..a
+                };
+            }
+            // Solve again when the windows were warped by a turn measurably different from
+            // the one fitted (or not warped, and the fit is kept).
+            let (ua, ub) = used.unwrap_or((0.0, 0.0));
+            let off = lk::WindowWarp::similarity(s.model.a - ua, s.model.b - ub).corner_px(half0);
+            if round == MAX_REWARPS || !s.kept || off < REWARP_PX {
+                break;
+            }
+            if !turning && trial.is_none() {
+                trial = Some((a, self.results.clone()));
+            }
+            used = Some((s.model.a, s.model.b));
+            warp = warp_of(used);
+            a = self.solve_points(Starts::Model(s.model), 0, (cx, cy), warp.as_ref(), used);
+        }
+        // (Taking every warped solve of a significant similarity made `exposure-steps` 0.157
+        // px RMS from 0.110 and `blur-fast` 0.245 from 0.240: there clipping and smear bias
+        // the outer windows, the similarity is spurious and leaves tenths of a pixel.)
+        if let Some((a0, r0)) = trial {
+            if !fitted.is_some_and(|f| f.1) {
+                a = a0;
+                self.results = r0;
+                fitted = fitted.map(|f| (f.0, false));
+            }
+        }
+        a.turn = fitted;
+        a.levels = top as u32;
+        a
+    }
+
+    /// Every point solved by LK using levels `0..=top` of the current region (prepared at
+    /// `origin`, frame px) from `starts`, its windows warped by `warp`; the forward-backward
+    /// check on the questionable ones; their translation consensus ([`combine`]), taken
+    /// about the linear field `[[a, -b], [b, a]] (p - centre)` of `field` when given (a
+    /// turning target: at 3 degrees the points of a 70 px region differ by 1.8 px, beyond the
+    /// consensus' `inlier_px`, so it kept too few of them for the similarity). Per-point
+    /// results land in `self.results`.
+    fn solve_points(
+        &mut self,
+        starts: Starts,
+        top: usize,
+        (cx, cy): (i64, i64),
+        warp: Option<&lk::WindowWarp>,
+        field: Option<(f64, f64)>,
+    ) -> Attempt {
+        let p = &self.params;
         self.results.clear();
         let (ref_ox, ref_oy) = (self.reference.ox, self.reference.oy);
         for pt in &self.points {
+            let start = starts.at(pt);
             let mut d = start;
             let mut ok = true;
             for l in (0..=top).rev() {
@@ -105,6 +280,7 @@ impl TargetTracker {
                         p.gradient,
                         off,
                         &mut dl,
+                        warp,
                         &mut self.scratch,
                     ),
                     _ => {
@@ -121,6 +297,7 @@ impl TargetTracker {
                             &mut dl,
                             p.max_iterations,
                             tol,
+                            warp,
                             &mut self.scratch,
                         )
                     }
@@ -152,9 +329,15 @@ impl TargetTracker {
                         x: (ref_ox - cx) as f64,
                         y: (ref_oy - cy) as f64,
                     };
-                    if let Some((z, rms)) =
-                        lk::zncc_at(tm, &self.cur.coeffs[0], p.interp, off, d, &mut self.scratch)
-                    {
+                    if let Some((z, rms)) = lk::zncc_at_warped(
+                        tm,
+                        &self.cur.coeffs[0],
+                        p.interp,
+                        off,
+                        d,
+                        warp,
+                        &mut self.scratch,
+                    ) {
                         r.zncc = z;
                         r.rms = rms;
                         r.usable = z >= p.min_zncc;
@@ -196,38 +379,37 @@ impl TargetTracker {
                     p.interp,
                     off,
                     (r.dx, r.dy),
-                    start,
+                    starts.at(pt),
                     // A check against a 0.3 px limit needs no finer answer.
                     p.max_iterations.min(10),
                     0.01,
+                    warp,
                     &mut self.scratch,
                 );
                 r.fb = fb.map_or(f32::INFINITY, |v| v as f32);
                 r.usable = r.fb <= p.fb_max_px;
             }
         }
-        let mut a = combine(&mut self.results, p.inlier_px as f64, &mut self.sort_buf);
-        if p.target_model == TargetModel::Similarity && a.inliers >= 4 {
-            let centre = self.centre_px();
-            if let Some(s) = refine_similarity(
-                &mut self.results,
-                &self.points,
-                centre,
-                p.inlier_px as f64,
-                &mut self.sort_buf,
-            ) {
-                a = Attempt {
-                    dx: s.dx,
-                    dy: s.dy,
-                    inliers: s.inliers,
-                    spread: s.spread,
-                    rot_rad: s.rot_rad,
-                    ..a
-                };
-            }
+        let Some((a, b)) = field else {
+            return combine(&mut self.results, p.inlier_px as f64, &mut self.sort_buf);
+        };
+        let (x0, y0) = self.centre_px();
+        let lin = |pt: &TrackPoint| {
+            let (u, v) = (pt.x - x0, pt.y - y0);
+            (a * u - b * v, b * u + a * v)
+        };
+        for (pt, r) in self.points.iter().zip(self.results.iter_mut()) {
+            let (fx, fy) = lin(pt);
+            r.dx -= fx;
+            r.dy -= fy;
         }
-        a.levels = top as u32;
-        a
+        let att = combine(&mut self.results, p.inlier_px as f64, &mut self.sort_buf);
+        for (pt, r) in self.points.iter().zip(self.results.iter_mut()) {
+            let (fx, fy) = lin(pt);
+            r.dx += fx;
+            r.dy += fy;
+        }
+        att
     }
 }
 
@@ -317,6 +499,7 @@ pub(super) fn combine(results: &mut [PointResult], inlier_px: f64, buf: &mut Vec
         spread,
         levels: 0,
         rot_rad: 0.0,
+        turn: None,
     }
 }
 
@@ -341,6 +524,13 @@ struct SimilarityFit {
     inliers: u32,
     spread: f32,
     rot_rad: f64,
+    /// The fit itself.
+    model: Similarity,
+    /// The rotation or scale is significant in this frame.
+    significant: bool,
+    /// The attempt takes it: significant, or the target turns (otherwise the translation
+    /// consensus stands and the points' inlier marks are those of the consensus again).
+    kept: bool,
 }
 
 /// A similarity (rotation, scale, translation) fitted to the points of an attempt that
@@ -352,12 +542,15 @@ struct SimilarityFit {
 /// About the inliers' centroid the fit's translation is exactly their mean displacement, so on
 /// a target that only translates the result differs from [`combine`]'s by the fitted rotation
 /// times the distance from the centroid to the centre (a few px): noise of 1e-4 px.
-/// `None` when fewer than four points remain.
+/// `None` when fewer than four points remain; `kept` false (and the consensus' inliers
+/// restored) when the rotation and scale are not significant and the target has not been
+/// seen `turning` ([`lk::TurnMemory::turning`]).
 fn refine_similarity(
     results: &mut [PointResult],
     points: &[TrackPoint],
     centre: (f64, f64),
     inlier_px: f64,
+    turning: bool,
     buf: &mut Vec<f64>,
 ) -> Option<SimilarityFit> {
     // Candidates: every point LK kept before the consensus (those not dropped for their
@@ -458,11 +651,13 @@ fn refine_similarity(
     let se = sigma / suu.max(1e-12).sqrt();
     let size = a.abs().max(b.abs());
     let effect_px = size * (suu / n as f64).sqrt();
-    if size <= 3.0 * se || effect_px < MIN_ROTATION_EFFECT_PX {
+    // A target seen to turn keeps its similarity in every frame.
+    let significant = size > 3.0 * se && effect_px >= MIN_ROTATION_EFFECT_PX;
+    let kept = turning || significant;
+    if !kept {
         for r in results.iter_mut() {
             r.usable = r.cons_ok;
         }
-        return None;
     }
     Some(SimilarityFit {
         dx: a * u - b * v + tx,
@@ -470,5 +665,13 @@ fn refine_similarity(
         inliers: n,
         spread,
         rot_rad: b.atan2(1.0 + a),
+        model: Similarity {
+            c: (cx, cy),
+            t: (tx, ty),
+            a,
+            b,
+        },
+        significant,
+        kept,
     })
 }

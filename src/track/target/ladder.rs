@@ -31,6 +31,8 @@ impl TargetTracker {
         camera: Option<(f64, f64)>,
     ) -> Result<Measurement, TrackError> {
         self.frame_no += 1;
+        // The windows' warp for this frame: the target's turn so far (none until it turns).
+        self.scratch.turn.begin(self.frame_no);
         let pr = self.motion.predict(self.frame_no);
         let pred = pr.d;
         let hold = pr.hold;
@@ -228,7 +230,6 @@ impl TargetTracker {
             std_error = std_error.max(noise_se);
         }
         let std_error = self.with_codec_term(std_error, (best.dx, best.dy));
-        quality.sigma_px = std_error as f32;
         // `None` (the region of the last attempt does not cover the result) is no verdict.
         let crosscheck_px = if self.params.crosscheck_px > 0.0 {
             self.crosscheck(best.dx, best.dy)
@@ -250,6 +251,8 @@ impl TargetTracker {
             &self.params,
         );
         self.motion.accept(self.frame_no, (best.dx, best.dy));
+        let (fit, significant) = best.turn.map_or((None, false), |(f, s)| (Some(f), s));
+        self.scratch.turn.record(self.frame_no, fit, significant);
         Ok(Measurement {
             dx_px: best.dx,
             dy_px: best.dy,
