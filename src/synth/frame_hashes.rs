@@ -120,6 +120,7 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("noise-3", 0xcd947e3002fbb3a7, 0x396c5f9f9fa8fb3f),
     ("h264-drift", 0xc3f0dd66eb06c4b0, 0xb7bfcc9b3aeb360c),
     ("h264-ip", 0x75c31e34d6a3d49a, 0x91ef7765fb68ca30),
+    ("target-sweep", 0xca58851ad05fdb0a, 0x543225223df96403),
 ];
 
 #[test]

@@ -5,7 +5,7 @@
 use std::f64::consts::TAU;
 
 use crate::synth::recipe::{
-    inset_roi, max_abs, photo, photo_scene, plus, shake_path, speckle, Path, Scene,
+    inset_roi, max_abs, photo, photo_scene, plus, shake_path, speckle, Core, Path, Scene,
 };
 use crate::synth::rng::SplitMix64;
 use crate::synth::sequence::Sequence;
@@ -319,19 +319,11 @@ pub(super) fn target_rotate(scale: Scale) -> Result<Sequence, SynthError> {
 /// displacement of each region's centre and its angle.
 pub(super) fn target_sweep(scale: Scale) -> Result<Sequence, SynthError> {
     // (core, inset of the region, which sweep)
-    let (w, h, len, cores): (
-        usize,
-        usize,
-        usize,
-        Vec<((i64, i64, usize, usize), u32, usize)>,
-    ) = match scale {
+    let full: Vec<(Core, u32, usize)> =
+        vec![((24, 60, 112, 112), 14, 0), ((184, 70, 88, 88), 10, 1)];
+    let (w, h, len, cores) = match scale {
         Scale::Small => (128, 96, 40, vec![((28, 14, 68, 68), 12, 1)]),
-        Scale::Full => (
-            320,
-            240,
-            300,
-            vec![((24, 60, 112, 112), 14, 0), ((184, 70, 88, 88), 10, 1)],
-        ),
+        Scale::Full => (320, 240, 300, full),
     };
     let fps = 30.0;
     let mut s = Scene::new("target-sweep", w, h, fps, len);

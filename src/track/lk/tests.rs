@@ -372,18 +372,29 @@ fn the_turn_memory_predicts_only_for_a_target_that_turns() {
         assert_eq!(t.predicted(), None);
         t.record(f, Some((0.001, 0.002)), false);
     }
+    // One significant frame now and then is not a turning target.
     t.begin(4);
     t.record(4, Some((0.0, 0.01)), true);
     t.begin(5);
-    assert_eq!(t.predicted(), Some((0.0, 0.01)));
-    t.record(5, Some((0.0, 0.02)), true);
-    t.begin(6);
+    assert!(!t.turning());
+    assert_eq!(t.predicted(), None);
+    let mut f = 5;
+    while !t.turning() {
+        t.record(f, Some((0.0, 0.01 * (f - 3) as f64)), true);
+        f += 1;
+        assert!(f < 20, "not turning after {f} significant frames");
+    }
+    t.begin(f);
     let p = t.predicted().unwrap();
-    assert!((p.1 - 0.03).abs() < 1e-12 && p.0.abs() < 1e-12, "{p:?}");
+    let want = 0.01 * (f - 3) as f64;
+    assert!(
+        (p.1 - want).abs() < 1e-12 && p.0.abs() < 1e-12,
+        "{p:?} vs {want}"
+    );
     // A lost frame (nothing recorded): the last fit.
-    t.begin(8);
-    assert_eq!(t.predicted(), Some((0.0, 0.02)));
-    // Long after the last kept fit: forgotten.
-    t.begin(5 + TURN_MEMORY_FRAMES + 1);
+    t.begin(f + 2);
+    assert!((t.predicted().unwrap().1 - 0.01 * (f - 4) as f64).abs() < 1e-12);
+    // Long after the last significant fit: forgotten.
+    t.begin(f + TURN_MEMORY_FRAMES + 1);
     assert_eq!(t.predicted(), None);
 }

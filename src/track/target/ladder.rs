@@ -230,6 +230,7 @@ impl TargetTracker {
             std_error = std_error.max(noise_se);
         }
         let std_error = self.with_codec_term(std_error, (best.dx, best.dy));
+        quality.sigma_px = std_error as f32;
         // `None` (the region of the last attempt does not cover the result) is no verdict.
         let crosscheck_px = if self.params.crosscheck_px > 0.0 {
             self.crosscheck(best.dx, best.dy)
