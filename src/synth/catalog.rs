@@ -52,6 +52,7 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("h264-drift", noise::h264_drift),
     ("h264-ip", noise::h264_ip),
     ("dark-step", noise::dark_step),
+    ("target-sweep", field::target_sweep),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth
