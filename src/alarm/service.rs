@@ -102,6 +102,48 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// The rules' time lines. Frames are observed at their event time
+/// ([`SampleBatch::event_time_ms`]: the wall clock, except in a fast replay, where it is the
+/// recording's clock). Ticks (the `source_lost` count-down, the drop rate) and the source's
+/// state run on the wall clock shifted by the last frame's lead of its event time over its
+/// wall time, so a fast replay that stops counts on from where its recording was. Each kind
+/// of observation feeds its own rules, so each line only has to be monotonic in itself: a tick
+/// must not hold the frames back (in a fast replay, frames wait in the ring, so the wall time
+/// since a frame's capture runs ahead of the next frame's recorded time).
+///
+/// [`SampleBatch::event_time_ms`]: crate::pipeline::SampleBatch
+#[derive(Debug, Default)]
+struct EngineClock {
+    /// Event time minus wall time of the last frame (0 live; the recording's lead in a fast
+    /// replay).
+    offset_ms: i64,
+    frames_ms: i64,
+    ticks_ms: i64,
+    modes_ms: i64,
+}
+
+impl EngineClock {
+    fn frame(&mut self, b: &crate::pipeline::SampleBatch) -> i64 {
+        self.offset_ms = b.event_time_ms.saturating_sub(b.wall_time_ms);
+        self.frames_ms = self.frames_ms.max(b.event_time_ms);
+        self.frames_ms
+    }
+
+    /// A vibration update made from frames up to one of wall time `wall_ms`.
+    fn modes(&mut self, wall_ms: i64) -> i64 {
+        self.modes_ms = self.modes_ms.max(wall_ms.saturating_add(self.offset_ms));
+        self.modes_ms
+    }
+
+    /// Now, for ticks and the source's state.
+    fn now(&mut self) -> i64 {
+        self.ticks_ms = self
+            .ticks_ms
+            .max(unix_ms_now().saturating_add(self.offset_ms));
+        self.ticks_ms
+    }
+}
+
 fn unix_ms_now() -> i64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -283,13 +325,15 @@ impl AlarmsHandle {
             let mut modal_seen = false;
             let up = |s: &crate::pipeline::SourceStatus| s.state == SourceState::Up;
             let first = up(&source.borrow_and_update());
-            engine.observe(unix_ms_now(), Observation::Source { up: first }, &mut out);
+            let mut clock = EngineClock::default();
+            engine.observe(clock.now(), Observation::Source { up: first }, &mut out);
             loop {
                 tokio::select! {
                     item = sub.recv() => match item {
                         Some(StreamItem::Batch(b)) => {
                             let reading = FrameReading::from(&*b);
-                            engine.observe(b.wall_time_ms, Observation::Frame(&reading), &mut out);
+                            let t = clock.frame(&b);
+                            engine.observe(t, Observation::Frame(&reading), &mut out);
                         }
                         Some(StreamItem::Lagged(n)) => {
                             self.inner.lagged.fetch_add(n, Relaxed);
@@ -299,10 +343,10 @@ impl AlarmsHandle {
                     r = source.changed() => {
                         if r.is_err() { break; }
                         let s = up(&source.borrow_and_update());
-                        engine.observe(unix_ms_now(), Observation::Source { up: s }, &mut out);
+                        engine.observe(clock.now(), Observation::Source { up: s }, &mut out);
                     }
                     _ = tick.tick() => {
-                        let now = unix_ms_now();
+                        let now = clock.now();
                         engine.observe(now, Observation::Tick, &mut out);
                         if last_drops.elapsed() >= Duration::from_secs(1) {
                             last_drops = std::time::Instant::now();
@@ -313,7 +357,8 @@ impl AlarmsHandle {
                     r = stop.changed() => if r.is_err() || *stop.borrow() { break },
                     u = super::modal::next_update(&mut modal) => {
                         let reading = super::modal::ModalReading { scale, ..(&*u).into() };
-                        engine.observe(u.wall_time_ms, Observation::Modes(&reading), &mut out);
+                        let t = clock.modes(u.wall_time_ms);
+                        engine.observe(t, Observation::Modes(&reading), &mut out);
                         modal_seen = true;
                     }
                 }

@@ -255,6 +255,13 @@ impl FrameSource for MemoryReplay {
         format!("memory replay of {} frames", self.frames.len())
     }
 
+    fn report(&self) -> SourceReport {
+        SourceReport {
+            clock: Some("frame-index"),
+            ..Default::default()
+        }
+    }
+
     fn open(&mut self) -> Result<SourceInfo, SourceError> {
         let first = self.frames.first().ok_or_else(|| SourceError::Open {
             what: self.describe(),

@@ -358,6 +358,13 @@ impl FrameSource for SyntheticSource {
         )
     }
 
+    fn report(&self) -> super::source::SourceReport {
+        super::source::SourceReport {
+            clock: Some("frame-index"),
+            ..Default::default()
+        }
+    }
+
     fn open(&mut self) -> Result<SourceInfo, SourceError> {
         if self.scene.is_none() {
             self.scene = Some(SyntheticScene::new(

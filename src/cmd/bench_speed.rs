@@ -21,6 +21,11 @@ pub struct SpeedCase {
     /// Reference regions (the camera's motion is fitted to them: the window grid, then the
     /// dense similarity of all their pixels).
     pub references: Vec<Roi>,
+    /// Amplitude of the first target's turn about its region's centre, degrees (a sine in
+    /// step with the translation; 0: the targets only translate). A turning target is
+    /// measured by its similarity with warped windows (`lk::WindowWarp`), the path this row
+    /// times.
+    pub turn_deg: f64,
 }
 
 /// The scenarios of the README's speed table.
@@ -41,8 +46,20 @@ pub fn cases() -> Vec<SpeedCase> {
             rois: vec![centre],
             points_per_target: 16,
             references: Vec::new(),
+            turn_deg: 0.0,
         });
         if w == 1920 {
+            v.push(SpeedCase {
+                name: format!(
+                    "{w}x{h}, 1 target turning ±3°, 16 points (similarity, warped windows)"
+                ),
+                width: w,
+                height: h,
+                rois: vec![centre],
+                points_per_target: 16,
+                references: Vec::new(),
+                turn_deg: 3.0,
+            });
             for side in [64u32, 128] {
                 v.push(SpeedCase {
                     name: format!("{w}x{h}, 1 target, 16 points, {side} px reference region"),
@@ -56,6 +73,7 @@ pub fn cases() -> Vec<SpeedCase> {
                         w: side,
                         h: side,
                     }],
+                    turn_deg: 0.0,
                 });
             }
         }
@@ -73,6 +91,7 @@ pub fn cases() -> Vec<SpeedCase> {
                 .collect(),
             points_per_target: 25,
             references: Vec::new(),
+            turn_deg: 0.0,
         });
     }
     v
@@ -116,6 +135,8 @@ pub struct SpeedResult {
     pub ok_share: f64,
     /// Mean pyramid levels used above full resolution.
     pub mean_levels: f64,
+    /// Share of samples measured with a turn (`rot_deg` not 0): the similarity path.
+    pub turned_share: f64,
 }
 
 /// Makes `n` frames of a sine motion (amplitude 20 px, 2 s period at 60 fps) for `case`.
@@ -135,10 +156,22 @@ pub fn frames_for(case: &SpeedCase, n: usize) -> Vec<Frame> {
             )
         })
         .collect();
+    let centre = case.rois.first().map_or((0.0, 0.0), |r| {
+        (
+            r.x as f64 + (r.w as f64 - 1.0) / 2.0,
+            r.y as f64 + (r.h as f64 - 1.0) / 2.0,
+        )
+    });
     (0..n)
         .map(|k| {
             let t = k as f64 / 60.0;
             let a = (std::f64::consts::TAU * 0.5 * t).sin();
+            let turn = case.turn_deg.to_radians() * a;
+            let tex = if turn != 0.0 {
+                tex.turned(turn, centre)
+            } else {
+                tex.clone()
+            };
             tex.sparse_frame(case.width, case.height, &patches, 7.0 * a, 20.0 * a)
         })
         .collect()
@@ -152,7 +185,7 @@ pub fn run_case(case: &SpeedCase, frames: &[Frame], rounds: usize) -> SpeedResul
     };
     let mut times = Vec::with_capacity(frames.len() * rounds);
     let mut points = 0;
-    let (mut ok, mut levels, mut samples) = (0usize, 0usize, 0usize);
+    let (mut ok, mut levels, mut samples, mut turned) = (0usize, 0usize, 0usize, 0usize);
     let mut out: Vec<TrackerSample> = Vec::new();
     for round in 0..=rounds {
         // A fresh tracker per round, so every round replays the same motion from frame 0.
@@ -171,6 +204,7 @@ pub fn run_case(case: &SpeedCase, frames: &[Frame], rounds: usize) -> SpeedResul
                 for smp in &out {
                     ok += (smp.status == crate::track::Status::Ok) as usize;
                     levels += smp.raw.quality.levels as usize;
+                    turned += (smp.rot_deg != 0.0) as usize;
                     samples += 1;
                 }
             }
@@ -192,6 +226,7 @@ pub fn run_case(case: &SpeedCase, frames: &[Frame], rounds: usize) -> SpeedResul
         frames_per_s: 1e3 / mean,
         ok_share: ok as f64 / samples.max(1) as f64,
         mean_levels: levels as f64 / samples.max(1) as f64,
+        turned_share: turned as f64 / samples.max(1) as f64,
     }
 }
 
@@ -199,21 +234,49 @@ pub fn run_case(case: &SpeedCase, frames: &[Frame], rounds: usize) -> SpeedResul
 pub fn run(quick: bool) -> String {
     let (n, rounds) = if quick { (30, 1) } else { (120, 5) };
     let mut s = String::from(
-        "| scenario | points | median ms/frame | p99 ms/frame | frames/s | ok | levels used |\n|---|---|---|---|---|---|---|\n",
+        "| scenario | points | median ms/frame | p99 ms/frame | frames/s | ok | levels used | turned |\n|---|---|---|---|---|---|---|---|\n",
     );
     for case in cases() {
         let frames = frames_for(&case, n);
         let r = run_case(&case, &frames, rounds);
         s.push_str(&format!(
-            "| {} | {} | {:.3} | {:.3} | {:.0} | {:.1} % | {:.2} |\n",
+            "| {} | {} | {:.3} | {:.3} | {:.0} | {:.1} % | {:.2} | {:.1} % |\n",
             r.name,
             r.points,
             r.median_ms,
             r.p99_ms,
             r.frames_per_s,
             100.0 * r.ok_share,
-            r.mean_levels
+            r.mean_levels,
+            100.0 * r.turned_share
         ));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{cases, frames_for, run_case};
+
+    /// The turning row times the similarity path: its target is measured turned in most
+    /// frames and stays ok, while a translating target never is.
+    #[test]
+    fn the_turning_row_runs_the_similarity_path() {
+        let all = cases();
+        let turning = all
+            .iter()
+            .find(|c| c.turn_deg != 0.0)
+            .expect("a turning row");
+        let r = run_case(turning, &frames_for(turning, 40), 1);
+        assert!(
+            r.turned_share > 0.5,
+            "turned in {:.2} of samples",
+            r.turned_share
+        );
+        assert!(r.ok_share > 0.9, "ok {:.2}", r.ok_share);
+        let plain = &all[0];
+        assert_eq!(plain.turn_deg, 0.0);
+        let r = run_case(plain, &frames_for(plain, 20), 1);
+        assert_eq!(r.turned_share, 0.0);
+    }
 }

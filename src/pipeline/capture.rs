@@ -84,7 +84,57 @@ pub(crate) struct RingFrame {
     pub frame_index: u64,
     pub source_time_s: f64,
     pub wall_time_ms: i64,
+    /// When the frame was taken on the alarms' clock, ms since the Unix epoch
+    /// ([`EventClock`]): the wall clock, except in a fast replay.
+    pub event_time_ms: i64,
     pub arrived: Instant,
+}
+
+/// The time line alarms run on. A live camera and a real-time replay deliver frames as they
+/// are taken, so a frame's time is the wall clock when it arrives. A replay paced `fast`
+/// (a recording, or the synthetic scene, stamped `index / fps`) delivers them as fast as the
+/// tracker takes them: there the frames' own clock, from the wall time of the open's first
+/// frame, is the time, so a hold of 0.5 s or a rate in mm/s means the same in a fast replay
+/// as it did when the recording was made. Monotonic across reopens.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct EventClock {
+    /// The recording's clock at the open's first frame: (event ms, source s).
+    anchor: Option<(i64, f64)>,
+    last_ms: Option<i64>,
+}
+
+impl EventClock {
+    /// A new open: the next recorded frame anchors the clock again.
+    pub fn reopen(&mut self) {
+        self.anchor = None;
+    }
+
+    /// The event time of a frame that arrived at `wall_ms` with source clock `source_s`;
+    /// `recorded` for a fast replay (see [`EventClock`]).
+    pub fn stamp(&mut self, recorded: bool, wall_ms: i64, source_s: f64) -> i64 {
+        if !recorded {
+            self.last_ms = Some(wall_ms);
+            return wall_ms;
+        }
+        let floor = self.last_ms.map_or(wall_ms, |l| l.max(wall_ms));
+        if !source_s.is_finite() {
+            self.last_ms = Some(floor);
+            return floor;
+        }
+        let (a_ms, a_s) = *self.anchor.get_or_insert((floor, source_s));
+        let ahead_s = source_s - a_s;
+        let t = if ahead_s >= 0.0 {
+            // (At most about 30 years ahead: no overflow whatever the source says.)
+            a_ms.saturating_add((ahead_s.min(1e9) * 1000.0).round() as i64)
+        } else {
+            // The source's clock went back (a loop that restarts it): anchor again.
+            self.anchor = Some((floor, source_s));
+            floor
+        };
+        let t = self.last_ms.map_or(t, |l| t.max(l));
+        self.last_ms = Some(t);
+        t
+    }
 }
 
 pub(crate) fn unix_ms(t: SystemTime) -> i64 {
@@ -167,6 +217,7 @@ impl Capture {
         let mut backoff = Backoff::new(self.opts.retry_initial, self.opts.retry_max);
         let mut restarts = 0u64;
         let mut opened_once = false;
+        let mut event_clock = EventClock::default();
         'outer: while !self.stop.is_stopped() {
             let info = match guarded(&what, || self.source.open()) {
                 Ok(info) => info,
@@ -186,6 +237,8 @@ impl Capture {
             // The state turns up with the first valid frame, not at open: a source that opens
             // but delivers nothing (or only garbage) must not look healthy in between.
             let report = self.source.report();
+            let recorded = info.pace == Pace::Fast && report.clock == Some("frame-index");
+            event_clock.reopen();
             self.set(|s| {
                 s.width = info.width;
                 s.height = info.height;
@@ -298,11 +351,13 @@ impl Capture {
                         }
                     }
                 }
+                let wall_time_ms = unix_ms(SystemTime::now());
                 let item = RingFrame {
                     frame: f.frame,
                     frame_index: self.next_index.fetch_add(1, Ordering::Relaxed),
                     source_time_s: f.source_time_s,
-                    wall_time_ms: unix_ms(SystemTime::now()),
+                    wall_time_ms,
+                    event_time_ms: event_clock.stamp(recorded, wall_time_ms, f.source_time_s),
                     arrived: Instant::now(),
                 };
                 if self.ring.push(item) == Pushed::Closed {
@@ -318,5 +373,40 @@ impl Capture {
             }
         }
         self.source.close();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::EventClock;
+
+    #[test]
+    fn live_frames_keep_the_wall_clock() {
+        let mut c = EventClock::default();
+        assert_eq!(c.stamp(false, 1_000, 55.0), 1_000);
+        assert_eq!(c.stamp(false, 1_040, 0.0), 1_040);
+    }
+
+    #[test]
+    fn a_fast_replay_follows_the_recordings_clock_and_never_goes_back() {
+        let mut c = EventClock::default();
+        // 30 frames/s of recording delivered 10 ms apart: the recording's 33.3 ms steps.
+        let t: Vec<i64> = (0..4)
+            .map(|k| c.stamp(true, 5_000 + 10 * k, k as f64 / 30.0))
+            .collect();
+        assert_eq!(t, vec![5_000, 5_033, 5_067, 5_100]);
+        // A reopen starts the source clock again: the time goes on from the latest stamp.
+        c.reopen();
+        assert_eq!(c.stamp(true, 5_040, 0.0), 5_100);
+        assert_eq!(c.stamp(true, 5_050, 1.0), 6_100);
+        // A clock that goes back is held, then anchored again below its anchor.
+        assert_eq!(c.stamp(true, 5_060, 0.5), 6_100);
+        assert_eq!(c.stamp(true, 5_061, -1.0), 6_100);
+        assert_eq!(c.stamp(true, 5_062, 0.0), 7_100);
+        // A clock that says nothing usable, or absurdly far: no step back, no overflow.
+        assert_eq!(c.stamp(true, 5_070, f64::NAN), 7_100);
+        assert!(c.stamp(true, 5_080, 1e300) > 7_100);
+        // Live frames: the wall clock.
+        assert_eq!(c.stamp(false, 5_090, 3.0), 5_090);
     }
 }

@@ -106,6 +106,11 @@ pub struct SampleBatch {
     pub frame_index: u64,
     pub source_time_s: f64,
     pub wall_time_ms: i64,
+    /// The frame's time on the alarms' clock, ms since the Unix epoch: `wall_time_ms`,
+    /// except in a fast replay, where it follows the recording's own clock from the first
+    /// frame's wall time (so holds and rates keep their meaning; not serialised).
+    #[serde(skip)]
+    pub event_time_ms: i64,
     /// When the frame left the source (for latency figures; not serialised).
     #[serde(skip)]
     pub arrived: Instant,
@@ -146,6 +151,7 @@ impl SampleBatch {
             frame_index,
             source_time_s,
             wall_time_ms,
+            event_time_ms: wall_time_ms,
             arrived: now,
             dequeued: now,
             published: now,

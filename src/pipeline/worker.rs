@@ -671,6 +671,7 @@ impl Worker {
             frame_index: item.frame_index,
             source_time_s: item.source_time_s,
             wall_time_ms: item.wall_time_ms,
+            event_time_ms: item.event_time_ms,
             arrived: item.arrived,
             dequeued,
             published: Instant::now(),

@@ -36,6 +36,26 @@ impl Texture {
         Self { waves }
     }
 
+    /// The texture turned by `theta` (radians, counter-clockwise in image coordinates: x right,
+    /// y down) about `centre`: the content at `x` is at `centre + R (x - centre)`, exactly
+    /// (each wave's vector is turned and its phase kept at `centre`), so a turning target's
+    /// truth is known at any angle.
+    pub fn turned(&self, theta: f64, centre: (f64, f64)) -> Self {
+        let (s, c) = theta.sin_cos();
+        let waves = self
+            .waves
+            .iter()
+            .map(|&(kx, ky, p, a)| {
+                // sin(k . R^-1 (x - centre) + k . centre + p) = sin(R k . x + p'), R k the
+                // wave vector turned with the content.
+                let (rx, ry) = (c * kx - s * ky, s * kx + c * ky);
+                let phase = p + kx * centre.0 + ky * centre.1 - rx * centre.0 - ry * centre.1;
+                (rx, ry, phase, a)
+            })
+            .collect();
+        Self { waves }
+    }
+
     /// Value at `(x, y)`, roughly 40..200.
     pub fn at(&self, x: f64, y: f64) -> f64 {
         let norm: f64 = self.waves.iter().map(|w| w.3 * w.3).sum::<f64>().sqrt();
@@ -146,5 +166,32 @@ impl Texture {
             }
         }
         Frame::from_f32_u8(&img)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Texture;
+
+    #[test]
+    fn a_turned_texture_carries_its_content_to_the_turned_place() {
+        let tex = Texture::new(5, 24, 0.8);
+        let centre = (40.0, 25.0);
+        for theta in [0.0f64, 0.03, -0.2, 1.0] {
+            let turned = tex.turned(theta, centre);
+            let (s, c) = theta.sin_cos();
+            for (x, y) in [(0.0, 0.0), (40.0, 25.0), (57.5, 11.25), (-3.0, 80.0)] {
+                let (u, v) = (x - centre.0, y - centre.1);
+                let (tx, ty) = (centre.0 + c * u - s * v, centre.1 + s * u + c * v);
+                let (a, b) = (tex.at(x, y), turned.at(tx, ty));
+                assert!(
+                    (a - b).abs() < 1e-9,
+                    "theta {theta}, ({x}, {y}): {a} vs {b}"
+                );
+            }
+        }
+        // A turn moves content that is not at the centre.
+        let turned = tex.turned(0.2, centre);
+        assert!((turned.at(0.0, 0.0) - tex.at(0.0, 0.0)).abs() > 1e-3);
     }
 }
