@@ -1,5 +1,8 @@
 //! Low light: a noise-limited target's displacement refined by a dense fit over its whole
-//! region (docs/tracker.md, "Low light: the dense fit").
+//! region (docs/tracker.md, "Low light: the dense fit"). Inter-coded frames (H.264...) get
+//! the same fit for every target: it averages the blocks' own errors (each block's rounded
+//! motion vector, its quantised residual) over every pixel of the region once
+//! (docs/tracker.md, "What the H.264 error is made of").
 //!
 //! The windows of a noise-limited region (61 px windows on a 64 to 100 px region) overlap so
 //! much that their consensus uses the region's pixels very unevenly: the centre is in every

@@ -27,7 +27,7 @@
 //! one frame), `attempt` (one LK attempt and the robust combination), `judge` (ok / suspect /
 //! lost, one pure function), `alias` (periodic textures) and `search` (whole-region template
 //! matching: the search fallback, the cross-check, the template-only methods); `dense` (a
-//! noise-limited target's result refined by a fit over its whole region).
+//! noise-limited or inter-coded target's result refined by a fit over its whole region).
 
 mod alias;
 mod attempt;
@@ -42,6 +42,8 @@ mod search;
 
 #[cfg(test)]
 mod adapt_tests;
+#[cfg(test)]
+mod coded_tests;
 #[cfg(test)]
 mod field_conditions;
 #[cfg(test)]
@@ -87,8 +89,8 @@ pub struct TargetTracker {
     setup_noise_px: f64,
     /// What white noise does to the mean of the windows (built at the first frame).
     noise: Option<crate::track::noise::NoiseModel>,
-    /// The whole region prepared for the dense fit, for a noise-limited target only
-    /// ([`dense`]).
+    /// The whole region prepared for the dense fit, for a noise-limited or inter-coded
+    /// target only ([`dense`]).
     dense: Option<dense::DenseTarget>,
     // Motion state.
     frame_no: u64,

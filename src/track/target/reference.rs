@@ -83,7 +83,9 @@ impl TargetTracker {
     /// the region (docs/tracker.md, "Noise-adaptive parameters"): a region that is not
     /// noise-limited is set up exactly with `params`; a noise-limited one gets a larger window
     /// ([`adapted_window_px`]) and a texture floor relative to its noise, so that a dark but
-    /// clean region is tracked and an untextured noisy one is still refused.
+    /// clean region is tracked and an untextured noisy one is still refused. Inter-coded
+    /// frames ([`TrackParams::inter_coded`]) keep the windows of that rule and add the dense
+    /// fit of the whole region for every target ([`Self::with_dense_fit`]).
     pub fn new(frame0: &Frame, roi: Roi, params: &TrackParams) -> Result<Self, TrackError> {
         let first = Self::build(frame0, roi, params, TextureFloor::Fixed);
         // (The two derivative channels of `sobel2` are not one image's noise: not adapted.)
@@ -91,7 +93,10 @@ impl TargetTracker {
             return first;
         }
         let probe = match first {
-            Ok(t) if t.noise_error_px() <= NOISE_LIMITED_PX => return Ok(t),
+            Ok(t) if t.noise_error_px() <= NOISE_LIMITED_PX => {
+                let err = t.noise_error_px();
+                return Ok(t.with_dense_fit(frame0, err));
+            }
             Ok(t) => t,
             Err(TrackError::NoTexture { .. }) => {
                 Self::build(frame0, roi, params, TextureFloor::Relative)?
@@ -117,11 +122,17 @@ impl TargetTracker {
         Ok(chosen.with_dense_fit(frame0, err))
     }
 
-    /// A noise-limited target (`noise_err_px` above [`NOISE_LIMITED_PX`]) with the dense fit
-    /// of its whole region prepared; any other unchanged.
+    /// A noise-limited target (`noise_err_px` above [`NOISE_LIMITED_PX`]) or one whose frames
+    /// are inter-coded ([`TrackParams::inter_coded`]) with the dense fit of its whole region
+    /// prepared; any other unchanged. Under H.264 and its kin the error of a window is the
+    /// blocks' (the motion vectors' rounding per block, the quantised residual's ringing and
+    /// block edges): the overlapping windows weight the region's centre in every window and
+    /// its edges in one, the dense fit every pixel once, so it averages more blocks
+    /// (docs/tracker.md, "What the H.264 error is made of": `h264` 0.060 -> 0.046 px RMS).
     fn with_dense_fit(mut self, frame0: &Frame, noise_err_px: f64) -> Self {
         let iterative = matches!(self.params.method, Method::Warp | Method::PyramidWarp);
-        if noise_err_px > NOISE_LIMITED_PX && iterative {
+        let wanted = noise_err_px > NOISE_LIMITED_PX || self.params.inter_coded;
+        if wanted && iterative {
             self.dense = super::dense::DenseTarget::new(
                 frame0,
                 self.roi,
