@@ -40,6 +40,10 @@ pub(super) struct Attempt {
     /// not (`None` with the translation model or too few points), and whether it was
     /// significant: what the next frame's warp is predicted from.
     pub(super) turn: Option<((f64, f64), bool)>,
+    /// The linear part `(a, b)` of the field about which the translation consensus was taken
+    /// (about the region's centre, [`TargetTracker::centre_px`]; `None`: about nothing, the
+    /// plain consensus).
+    pub(super) field: Option<(f64, f64)>,
 }
 
 impl Attempt {
@@ -409,7 +413,10 @@ impl TargetTracker {
             r.dx += fx;
             r.dy += fy;
         }
-        att
+        Attempt {
+            field: Some((a, b)),
+            ..att
+        }
     }
 }
 
@@ -500,6 +507,7 @@ pub(super) fn combine(results: &mut [PointResult], inlier_px: f64, buf: &mut Vec
         levels: 0,
         rot_rad: 0.0,
         turn: None,
+        field: None,
     }
 }
 
@@ -526,6 +534,7 @@ struct SimilarityFit {
     rot_rad: f64,
     /// The fit itself.
     model: Similarity,
+
     /// The rotation or scale is significant in this frame.
     significant: bool,
     /// The attempt takes it: significant, or the target turns (otherwise the translation

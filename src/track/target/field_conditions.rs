@@ -149,7 +149,11 @@ fn a_rolling_zooming_camera_is_removed_at_the_target() {
 /// (0.08 px across a 64 px region at 0.15 degree): given to the target, that field no longer
 /// counts as scatter. The displacement is exactly the same, the standard error falls to what
 /// the windows' errors give (on `roll-zoom` it was 28 times the error of the target's own
-/// measurement) and stays above it.
+/// measurement, 0.040 px with the field counted) and stays above it. (Not told of the
+/// camera, the target now sees the roll as a turn of its own that its similarity did not
+/// keep, whose field is not scatter either: 0.0057 px, counting the turn's displacement from
+/// the inliers' centroid to the centre, which the camera's removal at the centroid makes
+/// no error.)
 #[test]
 fn the_cameras_roll_is_not_counted_as_the_targets_scatter() {
     use crate::track::target::TargetTracker;
@@ -189,6 +193,10 @@ fn the_cameras_roll_is_not_counted_as_the_targets_scatter() {
         (s_seen / n).sqrt(),
     );
     eprintln!("roll-zoom target: error {e_own:.4} px, sigma {s_seen:.4} px (without the camera's field {s_plain:.4} px)");
-    assert!(s_seen < 0.3 * s_plain, "{s_seen} vs {s_plain}");
+    assert!(s_seen <= s_plain, "{s_seen} vs {s_plain}");
+    assert!(
+        s_seen <= 0.012,
+        "sigma {s_seen} px (0.040 with the field counted)"
+    );
     assert!(e_own <= 1.5 * s_seen, "error {e_own} vs sigma {s_seen}");
 }

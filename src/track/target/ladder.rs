@@ -11,6 +11,12 @@ const BASIN_LEVEL_PX: f64 = 2.5;
 /// Radial RMS of a 2-D Gaussian scatter per unit of the robust spread `1.4826 median |r|`
 /// (the median length is `sqrt(2 ln 2)` sigma per axis, the radial RMS `sqrt(2)` sigma).
 const RADIAL_PER_SPREAD: f64 = std::f64::consts::SQRT_2 / (1.4826 * 1.177_410_022_515_474_6);
+/// A turn that the translation consensus's inliers show beyond the field it was taken about is
+/// counted in the standard error ([`TargetTracker::unkept_turn`]) when it exceeds this many
+/// standard errors (as a kept similarity's must, `attempt::refine_similarity`), taken at the
+/// same confidence for a standard error estimated from few points ([`student_t`]): on a
+/// target that only translates the fitted turn is noise, and the path stays the old one.
+const TURN_Z: f64 = 3.0;
 
 impl TargetTracker {
     /// Tracks one frame (same size as frame 0; [`super::Tracker`] checks that).
@@ -181,8 +187,20 @@ impl TargetTracker {
         // Under a camera roll or zoom the windows spread by the camera's own linear field
         // (0.08 px across a 64 px region at 0.15 degree), which is known, not error: it is
         // removed at each window's position first (a kept similarity has absorbed it).
-        let spread = match camera {
-            Some((a, b)) if best.rot_rad == 0.0 && (a != 0.0 || b != 0.0) => {
+        // A target that turns but whose similarity was not kept this frame (its turn too
+        // small yet to be significant): its points' scatter holds the turn's linear field,
+        // which is not error, and their mean is the displacement of their centroid, off the
+        // centre by the turn ([`UnkeptTurn`]).
+        let unkept = if best.rot_rad == 0.0
+            && self.params.target_model == crate::track::TargetModel::Similarity
+        {
+            self.unkept_turn(best.field, camera)
+        } else {
+            None
+        };
+        let spread = match (unkept, camera) {
+            (Some(t), _) => t.spread_px,
+            (None, Some((a, b))) if best.rot_rad == 0.0 && (a != 0.0 || b != 0.0) => {
                 self.spread_without(a, b)
             }
             _ => best.spread as f64,
@@ -236,6 +254,12 @@ impl TargetTracker {
             best.dy = s.d.1;
             std_error = s.sigma_px;
         }
+        // The turn's displacement from the mean's point to the centre is an error of the
+        // centre's displacement besides the mean's own (radial: in quadrature), and so is the
+        // uncertainty of that displacement.
+        if let Some(t) = unkept {
+            std_error = std_error.hypot(t.bias_px).hypot(t.bias_se_px);
+        }
         let std_error = self.with_codec_term(std_error, (best.dx, best.dy));
         quality.sigma_px = std_error as f32;
         // `None` (the region of the last attempt does not cover the result) is no verdict.
@@ -266,6 +290,170 @@ impl TargetTracker {
             dy_px: best.dy,
             status,
             quality,
+        })
+    }
+
+    /// The turn in the inliers of the last attempt kept (`best_results`), when their mean was
+    /// taken by translation: the similarity `d(p) = t + [[a, -b], [b, a]] (p - c)` fitted to
+    /// them by least squares about their frame-0 centroid `c`, and, when its linear part
+    /// differs from `about` (the field the consensus was taken about: a turn it was solved
+    /// with, or the camera's roll and zoom, which the caller removes at the centroid) by more
+    /// than three standard errors, what it means for the mean: the robust spread of the points
+    /// about it (their scatter without the turn's field) and the displacement from the
+    /// centroid's to the region centre's by the rest of the turn, `|[[a', -b'], [b', a']]
+    /// (centre - c)|` (`a' = a - about.a`: the mean is taken where the camera's motion is
+    /// removed or at the centre of `about`'s field). `None` with fewer than four inliers or
+    /// no significant turn beyond `about`.
+    fn unkept_turn(
+        &mut self,
+        field: Option<(f64, f64)>,
+        camera: Option<(f64, f64)>,
+    ) -> Option<UnkeptTurn> {
+        let (fa, fb) = field.or(camera).unwrap_or((0.0, 0.0));
+        let used = || {
+            self.points
+                .iter()
+                .zip(&self.best_results)
+                .filter(|(_, r)| r.usable)
+        };
+        let (mut sx, mut sy, mut mx, mut my, mut n) = (0.0, 0.0, 0.0, 0.0, 0usize);
+        for (p, r) in used() {
+            sx += p.x;
+            sy += p.y;
+            mx += r.dx;
+            my += r.dy;
+            n += 1;
+        }
+        if n < 4 {
+            return None;
+        }
+        let nf = n as f64;
+        let (cx, cy, mx, my) = (sx / nf, sy / nf, mx / nf, my / nf);
+        let (mut suu, mut sa, mut sb) = (0.0, 0.0, 0.0);
+        for (p, r) in used() {
+            let (u, v) = (p.x - cx, p.y - cy);
+            let (ex, ey) = (r.dx - mx, r.dy - my);
+            suu += u * u + v * v;
+            sa += u * ex + v * ey;
+            sb += u * ey - v * ex;
+        }
+        if suu <= 0.0 {
+            return None;
+        }
+        let (a, b) = (sa / suu, sb / suu);
+        let mut ss = 0.0;
+        for (p, r) in used() {
+            let (u, v) = (p.x - cx, p.y - cy);
+            let e = (r.dx - mx - (a * u - b * v), r.dy - my - (b * u + a * v));
+            ss += e.0 * e.0 + e.1 * e.1;
+        }
+        let se = (ss / (2.0 * nf - 4.0).max(1.0)).sqrt() / suu.sqrt();
+        let (ta, tb) = (a - fa, b - fb);
+        let z = ta.abs().max(tb.abs()) / se.max(1e-300);
+        // (With the plain 3: `shadow-sweep`'s shading gave 4-point fits 3.3 standard errors
+        // of turn, and a claimed sigma of 0.45 px where the error was 0.03.)
+        if z.is_nan() || z <= student_t(TURN_Z, 2.0 * nf - 4.0) {
+            return None;
+        }
+        self.turn_at_centre(field, camera)
+    }
+
+    /// The turn of the inliers of the last attempt kept, fitted with each window's own view of
+    /// it: a window matched by translation (or warped by `field`, the turn it was solved
+    /// with) on a patch turned by `[[a, -b], [b, a]]` beyond that does not read the turn's
+    /// displacement at its centre `p` but, to first order, `[[a, -b], [b, a]] (p - c) + a P
+    /// + b Q` ([`window_lever`]): for a window on one straight edge the turn along the edge
+    /// is not seen at all, and a fit that took the windows at their centres found 0.42
+    /// degree where `target-sweep`'s bricks had turned by 0.72 degree. The similarity
+    /// `D_i = t + a X_i + b Y_i` (`D_i` the displacement less `field`'s,
+    /// `X_i = p_i - c + P_i`, `Y_i = J (p_i - c) + Q_i`, `c` the region's centre) is fitted
+    /// to the inliers by least squares; their mean is then off the centre's displacement `t` by `a X + b Y` (`X`,
+    /// `Y` the means), less the camera's linear field from the centroid to the centre when
+    /// `field` is `None` (the caller removes the camera's motion at the inliers' centroid).
+    fn turn_at_centre(
+        &mut self,
+        field: Option<(f64, f64)>,
+        camera: Option<(f64, f64)>,
+    ) -> Option<UnkeptTurn> {
+        let (x0, y0) = self.centre_px();
+        let (fa, fb) = field.unwrap_or((0.0, 0.0));
+        // (X, Y, D) per inlier.
+        let mut rows: Vec<[f64; 6]> = Vec::new();
+        for (p, r) in self.points.iter().zip(&self.best_results) {
+            if !r.usable {
+                continue;
+            }
+            let tm = p.levels.first().and_then(|t| t.as_ref())?;
+            let ((px, py), (qx, qy)) = window_lever(tm);
+            let (u, v) = (p.x - x0, p.y - y0);
+            let d = (r.dx - (fa * u - fb * v), r.dy - (fb * u + fa * v));
+            rows.push([u + px, v + py, -v + qx, u + qy, d.0, d.1]);
+        }
+        let n = rows.len();
+        if n < 4 {
+            return None;
+        }
+        let nf = n as f64;
+        let mut m = [0.0f64; 6];
+        for r in &rows {
+            for (mk, rk) in m.iter_mut().zip(r) {
+                *mk += rk / nf;
+            }
+        }
+        let (mut nxx, mut nxy, mut nyy, mut rx, mut ry) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for r in &rows {
+            let x = (r[0] - m[0], r[1] - m[1]);
+            let y = (r[2] - m[2], r[3] - m[3]);
+            let d = (r[4] - m[4], r[5] - m[5]);
+            nxx += x.0 * x.0 + x.1 * x.1;
+            nxy += x.0 * y.0 + x.1 * y.1;
+            nyy += y.0 * y.0 + y.1 * y.1;
+            rx += x.0 * d.0 + x.1 * d.1;
+            ry += y.0 * d.0 + y.1 * d.1;
+        }
+        let det = nxx * nyy - nxy * nxy;
+        if det <= 0.0 || !det.is_finite() {
+            return None;
+        }
+        let (ia, ib, ic) = (nyy / det, -nxy / det, nxx / det);
+        let (a, b) = (ia * rx + ib * ry, ib * rx + ic * ry);
+        let mut res = std::mem::take(&mut self.sort_buf);
+        res.clear();
+        let mut ss = 0.0;
+        for r in &rows {
+            let e = (
+                r[4] - m[4] - a * (r[0] - m[0]) - b * (r[2] - m[2]),
+                r[5] - m[5] - a * (r[1] - m[1]) - b * (r[3] - m[3]),
+            );
+            ss += e.0 * e.0 + e.1 * e.1;
+            res.push(e.0.hypot(e.1));
+        }
+        let spread_px = 1.4826 * super::attempt::median(&mut res);
+        self.sort_buf = res;
+        let s2 = ss / (2.0 * nf - 4.0).max(1.0);
+        let mut bx = a * m[0] + b * m[2];
+        let mut by = a * m[1] + b * m[3];
+        if let (None, Some((ca, cb))) = (field, camera) {
+            // The inliers' centroid less the centre (the means of `X`, `Y` hold it).
+            let (mut su, mut sv) = (0.0, 0.0);
+            for (p, r) in self.points.iter().zip(&self.best_results) {
+                if r.usable {
+                    su += p.x - x0;
+                    sv += p.y - y0;
+                }
+            }
+            let (u, v) = (su / nf, sv / nf);
+            bx -= ca * u - cb * v;
+            by -= cb * u + ca * v;
+        }
+        let xm2 = m[0] * m[0] + m[1] * m[1];
+        let xy = m[0] * m[2] + m[1] * m[3];
+        let ym2 = m[2] * m[2] + m[3] * m[3];
+        let var = s2 * (ia * xm2 + 2.0 * ib * xy + ic * ym2);
+        Some(UnkeptTurn {
+            spread_px,
+            bias_px: bx.hypot(by),
+            bias_se_px: var.max(0.0).sqrt(),
         })
     }
 
@@ -374,4 +562,59 @@ impl TargetTracker {
         let iy = (y0 + self.roi.h as f64).min(fh) - y0.max(0.0);
         ix.max(0.0) * iy.max(0.0) / (self.roi.w as f64 * self.roi.h as f64)
     }
+}
+
+/// What a turn the translation consensus did not keep means for its mean
+/// ([`TargetTracker::unkept_turn`]).
+#[derive(Clone, Copy, Debug)]
+struct UnkeptTurn {
+    /// Robust spread of the inliers about the fitted similarity, px.
+    spread_px: f64,
+    /// Length of the turn's displacement from the inliers' centroid to the region's centre,
+    /// px: an error of the mean as the centre's displacement.
+    bias_px: f64,
+    /// Radial standard error of that length (the fitted turn's covariance).
+    bias_se_px: f64,
+}
+
+/// Where a window matched by translation sees a linear field about its centre: the field
+/// `[[a, -b], [b, a]] x` over the window moves its translation estimate by `a P + b Q` to
+/// first order, `P = H^-1 sum g (g . x)`, `Q = H^-1 sum g (g . J x)` (`g` the template's
+/// gradient at offset `x` from the window's centre, `H = sum g g^T`, `J x = (-y, x)`): the
+/// least-squares translation of the field's displacements weighted by the window's gradients,
+/// which is the field at the centre only for a texture symmetric about it. Returns `(P, Q)`,
+/// px per unit of `a` and `b`.
+fn window_lever(t: &crate::track::lk::LevelTemplate) -> ((f64, f64), (f64, f64)) {
+    let side = t.side();
+    let h = t.half as f64;
+    let (mut s1, mut s2) = ((0.0f64, 0.0f64), (0.0f64, 0.0f64));
+    for (i, (&gx, &gy)) in t.gx.iter().zip(&t.gy).enumerate() {
+        let k = i % (side * side);
+        let (x, y) = ((k % side) as f64 - h, (k / side) as f64 - h);
+        let (gx, gy) = (gx as f64, gy as f64);
+        let along = gx * x + gy * y;
+        let across = gy * x - gx * y;
+        s1.0 += gx * along;
+        s1.1 += gy * along;
+        s2.0 += gx * across;
+        s2.1 += gy * across;
+    }
+    let [ha, hb, hc] = t.hinv;
+    (
+        (ha * s1.0 + hb * s1.1, hb * s1.0 + hc * s1.1),
+        (ha * s2.0 + hb * s2.1, hb * s2.0 + hc * s2.1),
+    )
+}
+
+/// The quantile of Student's t with `dof` degrees of freedom at the confidence of the normal
+/// quantile `z` (Cornish-Fisher expansion, within 3 % of the exact value from 4 degrees of
+/// freedom at `z = 3`: 6.42 for 6.62, 4.27 for 4.28 at 8); a test of a fitted parameter
+/// against its standard error estimated from the same residuals needs it.
+fn student_t(z: f64, dof: f64) -> f64 {
+    let v = dof.max(1.0);
+    let (z2, z3) = (z * z, z * z * z);
+    let (z5, z7) = (z3 * z2, z3 * z2 * z2);
+    z + (z3 + z) / (4.0 * v)
+        + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * v * v)
+        + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * v * v * v)
 }

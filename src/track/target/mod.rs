@@ -46,6 +46,8 @@ mod adapt_tests;
 mod field_conditions;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod turn_tests;
 
 pub use measurement::{Measurement, Quality, Status};
 pub use memory::TargetMemory;

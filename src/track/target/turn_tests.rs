@@ -1,0 +1,66 @@
+//! The standard error of targets that turn while their similarity is not kept yet.
+#![allow(clippy::unwrap_used)] // Tests may panic on failure.
+
+use crate::synth::{build, Scale};
+use crate::track::{Status, TrackParams, Tracker};
+
+/// Tracks the first `frames` frames of `name` (Full scale) with the defaults: (RMS error, RMS
+/// of the claimed sigma, largest error of an ok sample), lost samples left out.
+fn calibration(name: &str, frames: usize) -> (f64, f64, f64) {
+    let seq = build(name, Scale::Full).unwrap();
+    let frames: Vec<_> = seq.frames().take(frames).collect();
+    let p = TrackParams::default();
+    let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+    let (mut e2, mut s2, mut n, mut worst_ok) = (0.0, 0.0, 0usize, 0.0f64);
+    for (k, f) in frames.iter().enumerate().skip(1) {
+        for s in tr.track(f).unwrap() {
+            if s.status == Status::Lost {
+                continue;
+            }
+            let (tx, ty) = seq.truth(k, s.target);
+            let e = (s.dx_px - tx).hypot(s.dy_px - ty);
+            e2 += e * e;
+            s2 += s.sigma_px * s.sigma_px;
+            n += 1;
+            if s.status == Status::Ok {
+                worst_ok = worst_ok.max(e);
+            }
+        }
+    }
+    let n = n.max(1) as f64;
+    ((e2 / n).sqrt(), (s2 / n).sqrt(), worst_ok)
+}
+
+/// The first frames of a turning target, before its turn is significant enough for the
+/// similarity to be kept: the translation consensus reads the displacement of its inliers'
+/// centroid, which the turn moves away from the region's centre, and its windows, matched
+/// unturned, see the turn in their own way. The claimed sigma must count both and no more:
+/// within a factor 1.5 of the measured RMS error either way (issue 18). Before, the turn's
+/// field counted as scatter on `target-rotate` (claimed 0.09 px at 0.4 degree, error 0.01;
+/// measured / claimed 0.17 over these frames) while on `target-sweep`'s slow start the
+/// centre's offset was not counted (error 0.28 px, claimed 0.12; 2.3).
+#[test]
+fn the_sigma_of_a_turning_target_is_calibrated_before_its_turn_is_kept() {
+    let mut rows = Vec::new();
+    // (target-sweep: the bricks turn from 0 degrees at zero rate, the similarity is kept from
+    // about frame 29 at 0.9 degree; target-rotate: kept from frame 4 or 5.)
+    for (name, frames) in [("target-sweep", 40), ("target-rotate", 30)] {
+        let (rms, sigma, worst_ok) = calibration(name, frames);
+        eprintln!(
+            "{name}: RMS {rms:.4} px, claimed sigma {sigma:.4} px (measured / claimed {:.2}), worst ok {worst_ok:.4} px",
+            rms / sigma
+        );
+        rows.push((name, rms, sigma, worst_ok));
+    }
+    for (name, rms, sigma, worst_ok) in rows {
+        let ratio = rms / sigma;
+        assert!(
+            (1.0 / 1.5..=1.5).contains(&ratio),
+            "{name}: measured / claimed {ratio:.2} (RMS {rms:.4} px, sigma {sigma:.4} px)"
+        );
+        assert!(
+            worst_ok <= 0.1,
+            "{name}: an ok sample is {worst_ok:.3} px off"
+        );
+    }
+}
