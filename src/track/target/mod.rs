@@ -48,6 +48,8 @@ mod coded_tests;
 mod field_conditions;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod turn_tests;
 
 pub use measurement::{Measurement, Quality, Status};
 pub use memory::TargetMemory;
