@@ -59,8 +59,14 @@ fn flood(addr: SocketAddr, stop: Arc<AtomicBool>, reopened: Arc<AtomicUsize>) {
     }
 }
 
+/// How long one poll may take. The second run's poller shares its address with the flood,
+/// so its connection waits in the kernel's accept queue behind the flood's reconnections
+/// (the server takes them in order, one slot at a time); on a slow 2-core machine that wait
+/// reached 4.9 s (and past 5 s in 5 of 30 polls), against under 1 s on faster ones.
+const POLL_TIMEOUT: Duration = Duration::from_secs(15);
+
 /// One request on a fresh connection from `from` (any port): the status (0 when it failed
-/// or took over 5 s).
+/// or took over [`POLL_TIMEOUT`]).
 async fn poll(addr: SocketAddr, from: [u8; 4], path: &str, token: Option<&str>) -> u16 {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let r = async {
@@ -85,7 +91,7 @@ async fn poll(addr: SocketAddr, from: [u8; 4], path: &str, token: Option<&str>) 
                 .unwrap_or(0),
         )
     };
-    match tokio::time::timeout(Duration::from_secs(5), r).await {
+    match tokio::time::timeout(POLL_TIMEOUT, r).await {
         Ok(Ok(code)) => code,
         _ => 0,
     }

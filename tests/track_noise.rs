@@ -113,6 +113,10 @@ fn h264_ok_samples_are_within_0_1_px() {
     }
     for name in H264_SEQUENCES {
         let (rms, sigma, ok, off) = calibration(name, 120);
+        eprintln!(
+            "{name}: measured {rms:.4} px RMS, claimed {sigma:.4} px ({:.2}), {off} of {ok} ok off",
+            rms / sigma
+        );
         assert!(
             off as f64 <= 0.01 * ok as f64,
             "{name}: {off} of {ok} ok samples more than 0.1 px off"
