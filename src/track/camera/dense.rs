@@ -20,15 +20,15 @@
 
 use crate::track::filter::gaussian_blur;
 use crate::track::image::ImageF32;
-use crate::track::interp::{bspline_prefilter, weights};
-use crate::track::{Frame, Interp, Roi};
+use crate::track::interp::bspline_prefilter;
+use crate::track::{Frame, Roi};
 
 /// Unknowns: a = s cos(theta) - 1, b = s sin(theta), tx, ty, gain - 1, offset.
 const NP: usize = 6;
 /// Gauss-Newton iterations at most.
 const MAX_ITER: usize = 12;
 /// Converged when no pixel of the regions moves by more than this between iterations, px.
-const CONVERGED_PX: f64 = 2e-4;
+const CONVERGED_PX: f64 = 1e-3;
 /// Huber's constant, in robust standard deviations of the pixel residual.
 const HUBER_K: f64 = 1.345;
 /// The sandwich covariance, neighbour terms included, still claimed 1.3 to 1.6 times too
@@ -106,6 +106,11 @@ pub struct DenseCamera {
     height: usize,
     /// Frame-coordinate extent of the template pixels (x0, y0, x1, y1).
     extent: (f64, f64, f64, f64),
+    /// `sum J0 J0^T` over every template pixel, `J0` the gain-free Jacobian
+    /// ([`jacobian0`]): each iteration's normal matrix is this less the pixels out of view and
+    /// the Huber-downweighted pixels' shortfall, scaled by the gain ([`with_gain`]), so a
+    /// pixel within Huber's constant costs its gradient's six products only.
+    h_all: [[f64; NP]; NP],
     cur: ImageF32,
     smooth: ImageF32,
     tmp: ImageF32,
@@ -217,10 +222,13 @@ impl DenseCamera {
             return None;
         }
         let centre = (sx / sw, sy / sw);
+        let mut h_all = [[0.0f64; NP]; NP];
         for p in &mut pixels {
             p.u = (p.u as f64 - centre.0) as f32;
             p.v = (p.v as f64 - centre.1) as f32;
+            add_outer(&mut h_all, &jacobian0(p), 1.0);
         }
+        mirror(&mut h_all);
         Some(DenseCamera {
             pixels,
             centre,
@@ -230,6 +238,7 @@ impl DenseCamera {
             width: frame0.width(),
             height: frame0.height(),
             extent: (x0, y0, x1, y1),
+            h_all,
             ..Default::default()
         })
     }
@@ -326,28 +335,31 @@ impl DenseCamera {
             let (_, med, _) = self.abs.select_nth_unstable_by(mid, f32::total_cmp);
             scale = (1.4826 * *med as f64).max(1e-3);
             let k = HUBER_K * scale;
-            let mut hm = [[0.0f64; NP]; NP];
+            // The normal matrix of every pixel at full weight, less what the pixels out of
+            // view and the downweighted ones do not contribute (upper triangle).
+            let mut hm = self.h_all;
             let mut g = [0.0f64; NP];
             for (px, &e) in self.pixels.iter().zip(&self.res) {
+                let j = jacobian0(px);
                 if !e.is_finite() {
+                    add_outer(&mut hm, &j, -1.0);
                     continue;
                 }
                 let e = e as f64;
-                let wgt = if e.abs() <= k { 1.0 } else { k / e.abs() };
-                let j = jacobian(px, gain);
+                let wgt = if e.abs() <= k {
+                    1.0
+                } else {
+                    let w = k / e.abs();
+                    add_outer(&mut hm, &j, w - 1.0);
+                    w
+                };
+                let we = wgt * e;
                 for a in 0..NP {
-                    let wa = wgt * j[a];
-                    g[a] += wa * e;
-                    for b in a..NP {
-                        hm[a][b] += wa * j[b];
-                    }
+                    g[a] += j[a] * we;
                 }
             }
-            for a in 0..NP {
-                for b in 0..a {
-                    hm[a][b] = hm[b][a];
-                }
-            }
+            mirror(&mut hm);
+            let (hm, g) = with_gain(hm, g, gain);
             let d = solve(hm, g)?;
             // Compose with the inverse of the increment: x -> c + S (S_d^-1 (x - c - t_d)) + t.
             let (da, db) = (1.0 + d[0], d[1]);
@@ -393,14 +405,16 @@ impl DenseCamera {
         let (sa, sb) = (1.0 + p[0], p[1]);
         self.score.clear();
         self.score.resize(self.blocks, [0.0; NP]);
-        let mut hm = [[0.0f64; NP]; NP];
+        let mut hm = self.h_all;
         let k = HUBER_K * scale;
         let (mut used, mut inl) = (0usize, 0usize);
         for px in &self.pixels {
             let (u, v) = (px.u as f64, px.v as f64);
             let x = c0 + sa * u - sb * v + p[2];
             let y = c1 + sb * u + sa * v + p[3];
+            let j = jacobian0(px);
             if !((lo_x..=hi_x).contains(&x) && (lo_y..=hi_y).contains(&y)) {
+                add_outer(&mut hm, &j, -1.0);
                 continue;
             }
             let e = sample(&self.cur, x - ox as f64, y - oy as f64) as f64
@@ -411,21 +425,22 @@ impl DenseCamera {
                 inl += 1;
                 1.0
             } else {
-                k / e.abs()
+                let w = k / e.abs();
+                add_outer(&mut hm, &j, w - 1.0);
+                w
             };
-            let j = jacobian(px, gain);
+            // The block's score in the gain-free Jacobian; scaled by the gain below.
+            let we = wgt * e;
             let sc = &mut self.score[px.block as usize];
             for a in 0..NP {
-                let wa = wgt * j[a];
-                sc[a] += wa * e;
-                for b in a..NP {
-                    hm[a][b] += wa * j[b];
-                }
+                sc[a] += j[a] * we;
             }
         }
-        for a in 0..NP {
-            for b in 0..a {
-                hm[a][b] = hm[b][a];
+        mirror(&mut hm);
+        let (hm, _) = with_gain(hm, [0.0; NP], gain);
+        for sc in &mut self.score {
+            for v in &mut sc[..4] {
+                *v *= gain;
             }
         }
         let hinv = invert(hm)?;
@@ -504,35 +519,89 @@ impl DenseCamera {
     }
 }
 
-/// The Jacobian of a pixel's residual with respect to the increment (inverse compositional:
-/// the template's gradient, so it only changes with the gain).
+/// The Jacobian of a pixel's residual with respect to the increment at unit gain (inverse
+/// compositional: the template's gradient, so it never changes); at gain `g` its first four
+/// entries are `g` times these ([`with_gain`]).
 #[inline]
-fn jacobian(px: &Pixel, gain: f64) -> [f64; NP] {
+fn jacobian0(px: &Pixel) -> [f64; NP] {
     let (u, v, gx, gy) = (px.u as f64, px.v as f64, px.gx as f64, px.gy as f64);
     [
-        gain * (gx * u + gy * v),
-        gain * (gy * u - gx * v),
-        gain * gx,
-        gain * gy,
+        gx * u + gy * v,
+        gy * u - gx * v,
+        gx,
+        gy,
         px.t as f64,
         1.0,
     ]
 }
 
-/// The B-spline interpolant of the coefficients `c` at `(x, y)` (the caller keeps the taps
-/// inside).
+/// Adds `w j j^T` to the upper triangle of `h`.
 #[inline]
+fn add_outer(h: &mut [[f64; NP]; NP], j: &[f64; NP], w: f64) {
+    for a in 0..NP {
+        let wa = w * j[a];
+        for b in a..NP {
+            h[a][b] += wa * j[b];
+        }
+    }
+}
+
+/// Copies the upper triangle of `h` into the lower.
+fn mirror(h: &mut [[f64; NP]; NP]) {
+    for a in 0..NP {
+        for b in 0..a {
+            h[a][b] = h[b][a];
+        }
+    }
+}
+
+/// The normal equations `(h, g)` of the gain-free Jacobian ([`jacobian0`]) for the Jacobian
+/// at `gain`: `D h D` and `D g`, `D = diag(gain, gain, gain, gain, 1, 1)`.
+fn with_gain(mut h: [[f64; NP]; NP], mut g: [f64; NP], gain: f64) -> ([[f64; NP]; NP], [f64; NP]) {
+    let d = |a: usize| if a < 4 { gain } else { 1.0 };
+    for a in 0..NP {
+        g[a] *= d(a);
+        for b in 0..NP {
+            h[a][b] *= d(a) * d(b);
+        }
+    }
+    (h, g)
+}
+
+/// The B-spline interpolant of the coefficients `c` at `(x, y)` (the caller keeps the taps
+/// inside, so `1 <= x, y` and well below `i32::MAX`: truncation is the floor, with no call
+/// into libm's `floor`, which the x86-64 baseline has no instruction for, and a conversion to
+/// `i32` is a few instructions where one to `usize` is some thirty).
+#[inline(always)]
 fn sample(c: &ImageF32, x: f64, y: f64) -> f32 {
-    let (fx, fy) = (x.floor(), y.floor());
-    let wx = weights(Interp::BSpline, (x - fx) as f32);
-    let wy = weights(Interp::BSpline, (y - fy) as f32);
-    let (bx, by) = (fx as usize - 1, fy as usize - 1);
+    let (ix, iy) = (x as i32, y as i32);
+    let wx = bspline_weights((x - ix as f64) as f32);
+    let wy = bspline_weights((y - iy as f64) as f32);
+    let w = c.width();
+    let data = c.data();
+    let base = (iy as usize - 1) * w + ix as usize - 1;
     let mut s = 0.0f32;
     for (r, wr) in wy.iter().enumerate() {
-        let row = &c.row(by + r)[bx..bx + 4];
+        let o = base + r * w;
+        let row = &data[o..o + 4];
         s += wr * (wx[0] * row[0] + wx[1] * row[1] + wx[2] * row[2] + wx[3] * row[3]);
     }
     s
+}
+
+/// The cubic B-spline's four tap weights at fraction `f` (the same as
+/// `weights(Interp::BSpline, f)`, with the divisions by 6 made multiplications).
+#[inline(always)]
+fn bspline_weights(f: f32) -> [f32; 4] {
+    const SIXTH: f32 = 1.0 / 6.0;
+    let (f2, g) = (f * f, 1.0 - f);
+    let f3 = f2 * f;
+    [
+        g * g * g * SIXTH,
+        (3.0 * f3 - 6.0 * f2 + 4.0) * SIXTH,
+        (-3.0 * f3 + 3.0 * f2 + 3.0 * f + 1.0) * SIXTH,
+        f3 * SIXTH,
+    ]
 }
 
 /// Solves `h x = g` by Gaussian elimination with partial pivoting; `None` when singular.

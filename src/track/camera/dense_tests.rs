@@ -3,6 +3,8 @@
 #![allow(clippy::unwrap_used)] // Tests may panic on failure.
 
 use super::*;
+use crate::track::interp::weights;
+use crate::track::Interp;
 use crate::track::rng::SplitMix64;
 
 /// A band-limited texture: 24 plane waves of 0.15 to 0.9 rad/px.
@@ -399,4 +401,32 @@ fn sequence_gain(seq: &crate::synth::Sequence, sigma: f32, every: usize) -> (f64
         n += 1;
     }
     (rf / rr, zf / zz, (e2 / n.max(1) as f64).sqrt(), n)
+}
+
+/// The fit's own B-spline weights are the interpolation module's, to rounding, and its
+/// sampler is the module's window sampler at the same point.
+#[test]
+fn bspline_weights_match_the_interpolation_module() {
+    for i in 0..=64 {
+        let f = i as f32 / 64.0;
+        let (a, b) = (bspline_weights(f), weights(Interp::BSpline, f));
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-6, "f = {f}: {a:?} vs {b:?}");
+        }
+        assert!((a.iter().sum::<f32>() - 1.0).abs() < 1e-6, "f = {f}: {a:?}");
+    }
+    // A linear ramp is reproduced exactly by the prefiltered B-spline away from the edges.
+    let mut img = ImageF32::new(32, 32);
+    for y in 0..32 {
+        for x in 0..32 {
+            img.set(x, y, 2.0 * x as f32 + 0.5 * y as f32);
+        }
+    }
+    let mut line = Vec::new();
+    bspline_prefilter(&mut img, &mut line);
+    for &(x, y) in &[(10.25, 12.5), (15.0, 15.0), (20.875, 9.125)] {
+        let v = sample(&img, x, y);
+        let want = 2.0 * x as f32 + 0.5 * y as f32;
+        assert!((v - want).abs() < 1e-3, "({x}, {y}): {v} vs {want}");
+    }
 }
