@@ -525,14 +525,7 @@ impl DenseCamera {
 #[inline]
 fn jacobian0(px: &Pixel) -> [f64; NP] {
     let (u, v, gx, gy) = (px.u as f64, px.v as f64, px.gx as f64, px.gy as f64);
-    [
-        gx * u + gy * v,
-        gy * u - gx * v,
-        gx,
-        gy,
-        px.t as f64,
-        1.0,
-    ]
+    [gx * u + gy * v, gy * u - gx * v, gx, gy, px.t as f64, 1.0]
 }
 
 /// Adds `w j j^T` to the upper triangle of `h`.

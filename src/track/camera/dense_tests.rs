@@ -4,8 +4,8 @@
 
 use super::*;
 use crate::track::interp::weights;
-use crate::track::Interp;
 use crate::track::rng::SplitMix64;
+use crate::track::Interp;
 
 /// A band-limited texture: 24 plane waves of 0.15 to 0.9 rad/px.
 struct Texture(Vec<(f64, f64, f64, f64)>);
