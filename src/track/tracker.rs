@@ -1,6 +1,7 @@
 //! Many targets plus an optional reference region, tracked together frame by frame.
 
 use super::camera::{CameraMotion, DenseCamera, PointPair};
+use super::noise::CodedMotion;
 use super::target::{Measurement, Status, TargetTracker};
 use super::{FeatureKind, Frame, Method, Roi, TargetModel, TrackError, TrackParams};
 
@@ -40,7 +41,8 @@ pub struct TrackerSample {
     /// errors (`sigma_px`) exceed 0.1 px.
     pub status: Status,
     /// Standard error of `(dx_px, dy_px)`, 1 sigma, radial (the RMS length of the error
-    /// vector), px: the target's own and the camera motion's at the target's position.
+    /// vector), px: the target's own and the camera motion's at the target's position (with,
+    /// for inter-coded frames, the motion vectors' rounding of the reference regions).
     pub sigma_px: f64,
     /// Rotation of the target about its region's centre, degrees (0 with the translation
     /// model).
@@ -65,6 +67,11 @@ pub struct Tracker {
     /// Running share of recent frames whose roll or zoom was significant (a camera that rolls
     /// keeps its fitted roll and zoom even in frames where they are small).
     roll_evidence: f64,
+    /// The frames are inter-coded ([`TrackParams::inter_coded`]): the camera's estimate
+    /// carries the motion vectors' rounding of the reference regions, as a target's does.
+    inter_coded: bool,
+    /// The camera's recent motion at the reference regions, for that term.
+    coded: CodedMotion,
     width: usize,
     height: usize,
 }
@@ -132,6 +139,8 @@ impl Tracker {
             pairs: Vec::new(),
             buf: Vec::new(),
             roll_evidence: 0.0,
+            inter_coded: params.inter_coded,
+            coded: CodedMotion::default(),
             width: frame0.width(),
             height: frame0.height(),
         })
@@ -265,6 +274,21 @@ impl Tracker {
             let p = c.params();
             (p[0], p[1])
         });
+        // Inter-coded frames: the reference regions are pictures moved by motion vectors too,
+        // off by their rounding as a whole (up to 1/8 px per axis) when the camera moves,
+        // which neither the windows' scatter nor the dense fit's residuals show, and which
+        // need not be the targets' own (other blocks, other textures, other vectors): the
+        // camera's term, from its own recent motion at the regions' centre, is added at every
+        // target beside the camera's covariance (measured on `shake` and `roll-zoom` through
+        // libx264 at CRF 23: the camera is off by 0.06-0.10 px RMS in P and B frames).
+        let cam_codec_px = match &self.camera {
+            Some(c) if self.inter_coded => {
+                let at = self.dense.as_ref().map_or(c.centre_px, |d| d.centre());
+                let own = c.sigma_at(at);
+                self.coded.sigma(c.displacement_at(at), own)
+            }
+            _ => 0.0,
+        };
         for (i, t) in self.targets.iter_mut().enumerate() {
             let m = t.track_seen_by(frame, linear)?;
             let own = m.quality.sigma_px as f64;
@@ -273,7 +297,7 @@ impl Tracker {
                 (Some(c), false) => {
                     let p0 = t.measured_point(&m);
                     let (dx, dy) = c.remove(p0, (m.dx_px, m.dy_px));
-                    let cam = c.sigma_at(p0);
+                    let cam = c.sigma_at(p0).hypot(cam_codec_px);
                     (dx, dy, own.hypot(cam))
                 }
                 // The first region's translation, uncertain by its own standard error.
@@ -313,3 +337,7 @@ impl Tracker {
         Ok(out)
     }
 }
+
+#[cfg(test)]
+#[path = "tracker_coded_tests.rs"]
+mod coded_tests;
