@@ -26,6 +26,12 @@ const AGREE_PX: f64 = 0.25;
 /// frames of 299 beyond 3).
 const DENSE_ALONE_Z: f64 = 4.5;
 
+/// Side of the blocks an inter-frame codec moves by one vector each, px: H.264's macroblock
+/// (its partitions go down to 4 px, HEVC's prediction units from 4 to 64; 16 is the usual
+/// choice in smooth motion). Each block's rounding is its own, so across the reference
+/// regions they make a roll and zoom error besides the common shift.
+const CODEC_BLOCK_PX: usize = 16;
+
 /// One frame's result for one target: the target's own measurement, and the displacement after
 /// the camera's motion (shake, roll, zoom; from the reference regions) has been removed at the
 /// target's own position.
@@ -72,6 +78,8 @@ pub struct Tracker {
     inter_coded: bool,
     /// The camera's recent motion at the reference regions, for that term.
     coded: CodedMotion,
+    /// Where the reference regions' codec blocks are ([`CodecBlocks`]).
+    blocks: CodecBlocks,
     width: usize,
     height: usize,
 }
@@ -91,6 +99,63 @@ fn reference_params(p: &TrackParams) -> TrackParams {
             target_model: TargetModel::Translation,
             ..p.clone()
         },
+    }
+}
+
+/// The codec blocks ([`CODEC_BLOCK_PX`] on the frame's grid) the reference regions cover,
+/// each weighted by the share of it they cover (the dense fit weighs pixels alike), for the
+/// roll and zoom error their independent vector roundings make: for a least-squares
+/// similarity over blocks `i` at `c_i` with weights `w_i` and the same error `s` per axis, the
+/// roll and zoom coefficients have variance `s^2 sum w_i^2 r_i^2 / (sum w_i r_i^2)^2`, `r_i`
+/// the distance from the weighted centroid, and move a point `r` away by that times `r^2`
+/// per axis.
+#[derive(Clone, Copy, Debug, Default)]
+struct CodecBlocks {
+    centroid: (f64, f64),
+    /// `sqrt(sum w_i^2 r_i^2) / sum w_i r_i^2`, 1/px; 0 when the regions span one block.
+    gain: f64,
+}
+
+impl CodecBlocks {
+    fn new(rois: &[Roi]) -> Self {
+        let b = CODEC_BLOCK_PX;
+        let mut cells: Vec<((f64, f64), f64)> = Vec::new();
+        for r in rois {
+            let (rx, ry) = (r.x as usize, r.y as usize);
+            let (rx1, ry1) = (rx + r.w as usize, ry + r.h as usize);
+            for by in (ry / b)..ry1.div_ceil(b) {
+                for bx in (rx / b)..rx1.div_ceil(b) {
+                    // The block's part inside the region: its centre and its share.
+                    let (x0, x1) = ((bx * b).max(rx), ((bx + 1) * b).min(rx1));
+                    let (y0, y1) = ((by * b).max(ry), ((by + 1) * b).min(ry1));
+                    if x1 > x0 && y1 > y0 {
+                        let w = ((x1 - x0) * (y1 - y0)) as f64 / (b * b) as f64;
+                        let c = ((x0 + x1) as f64 / 2.0, (y0 + y1) as f64 / 2.0);
+                        cells.push((c, w));
+                    }
+                }
+            }
+        }
+        let sw: f64 = cells.iter().map(|c| c.1).sum();
+        if cells.is_empty() || sw <= 0.0 {
+            return Self::default();
+        }
+        let centroid = (
+            cells.iter().map(|c| c.0 .0 * c.1).sum::<f64>() / sw,
+            cells.iter().map(|c| c.0 .1 * c.1).sum::<f64>() / sw,
+        );
+        let r2 = |c: (f64, f64)| (c.0 - centroid.0).powi(2) + (c.1 - centroid.1).powi(2);
+        let num: f64 = cells.iter().map(|c| c.1 * c.1 * r2(c.0)).sum();
+        let den: f64 = cells.iter().map(|c| c.1 * r2(c.0)).sum();
+        let gain = if den > 0.0 { num.sqrt() / den } else { 0.0 };
+        Self { centroid, gain }
+    }
+
+    /// The radial error (px) at `p` of the roll and zoom made by the blocks' own roundings,
+    /// when one block's rounding is `term` px radial (the camera's codec term).
+    fn roll_zoom_px(&self, p: (f64, f64), term: f64) -> f64 {
+        let r = (p.0 - self.centroid.0).hypot(p.1 - self.centroid.1);
+        term * r * self.gain
     }
 }
 
@@ -120,6 +185,7 @@ impl Tracker {
             .map(|roi| TargetTracker::new(frame0, *roi, params))
             .collect::<Result<Vec<_>, _>>()?;
         let rp = reference_params(params);
+        let references_rois = references;
         let references = references
             .iter()
             .map(|roi| TargetTracker::new(frame0, *roi, &rp))
@@ -141,6 +207,7 @@ impl Tracker {
             roll_evidence: 0.0,
             inter_coded: params.inter_coded,
             coded: CodedMotion::default(),
+            blocks: CodecBlocks::new(references_rois),
             width: frame0.width(),
             height: frame0.height(),
         })
@@ -297,7 +364,15 @@ impl Tracker {
                 (Some(c), false) => {
                     let p0 = t.measured_point(&m);
                     let (dx, dy) = c.remove(p0, (m.dx_px, m.dy_px));
-                    let cam = c.sigma_at(p0).hypot(cam_codec_px);
+                    // Each codec block's own rounding, as a roll and zoom when the camera
+                    // keeps them (a translation-only camera applies none).
+                    let p = c.params();
+                    let blocks = if p[0] != 0.0 || p[1] != 0.0 {
+                        self.blocks.roll_zoom_px(p0, cam_codec_px)
+                    } else {
+                        0.0
+                    };
+                    let cam = c.sigma_at(p0).hypot(cam_codec_px).hypot(blocks);
                     (dx, dy, own.hypot(cam))
                 }
                 // The first region's translation, uncertain by its own standard error.

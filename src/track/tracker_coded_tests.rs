@@ -115,3 +115,55 @@ fn raw_frames_get_no_codec_term_from_the_camera() {
         assert_eq!(s.status, crate::track::Status::Ok, "frame {k}");
     }
 }
+
+#[test]
+fn codec_blocks_give_the_least_squares_roll_error_of_their_roundings() {
+    use super::CodecBlocks;
+    // A 64 px region on the 16 px grid: 16 whole blocks at +-8 and +-24 px from its centre,
+    // sum r^2 = 16 * 640 px^2, so one block's rounding `t` becomes `t r / sqrt(10240)` at `r`.
+    let aligned = CodecBlocks::new(&[Roi {
+        x: 32,
+        y: 16,
+        w: 64,
+        h: 64,
+    }]);
+    assert!((aligned.centroid.0 - 64.0).abs() < 1e-12 && (aligned.centroid.1 - 48.0).abs() < 1e-12);
+    let at = (64.0 + 300.0, 48.0);
+    let want = 0.1 * 300.0 / 10240f64.sqrt();
+    assert!((aligned.roll_zoom_px(at, 0.1) - want).abs() < 1e-12);
+    // At the centroid, nothing; one block alone pins no roll, so it makes none.
+    assert_eq!(aligned.roll_zoom_px((64.0, 48.0), 0.1), 0.0);
+    let one = CodecBlocks::new(&[Roi {
+        x: 16,
+        y: 16,
+        w: 16,
+        h: 16,
+    }]);
+    assert_eq!(one.roll_zoom_px((500.0, 500.0), 0.1), 0.0);
+    // Two regions far apart pin the roll better than one of them; a region off the grid
+    // (partial blocks weigh less) still gives a finite figure centred on the region.
+    let pair = CodecBlocks::new(&[
+        Roi {
+            x: 32,
+            y: 16,
+            w: 64,
+            h: 64,
+        },
+        Roi {
+            x: 432,
+            y: 16,
+            w: 64,
+            h: 64,
+        },
+    ]);
+    assert!(pair.roll_zoom_px(at, 0.1) < 0.2 * aligned.roll_zoom_px(at, 0.1));
+    let off = CodecBlocks::new(&[Roi {
+        x: 37,
+        y: 21,
+        w: 50,
+        h: 42,
+    }]);
+    assert!((off.centroid.0 - 62.0).abs() < 1e-9 && (off.centroid.1 - 42.0).abs() < 1e-9);
+    assert!(off.roll_zoom_px(at, 0.1).is_finite() && off.roll_zoom_px(at, 0.1) > want);
+    assert_eq!(CodecBlocks::new(&[]).roll_zoom_px(at, 0.1), 0.0);
+}
