@@ -100,7 +100,8 @@ fn sigma_is_honest_under_strong_noise() {
 }
 
 /// The goal of issue 18 item 4 under H.264: at most 1 % of ok samples more than 0.1 px off,
-/// on CRF 23, 28 and 20 (slow drift) and the IP-camera baseline stream (`h264-ip`). The
+/// on CRF 23, 28 and 20 (slow drift), the IP-camera baseline stream (`h264-ip`) and a rolling
+/// camera seen through a reference region (`h264-roll`). The
 /// tracker knows the frames are inter-coded, and each sample's sigma carries the quarter-pel
 /// rounding of the motion vectors for the target's recent motion (docs/tracker.md, "Noise").
 /// That bound is the codec's worst case: the coded residual corrects part of it, more at low
@@ -165,7 +166,7 @@ fn the_codec_term_only_applies_to_inter_coded_frames() {
     assert!(2 * larger > raw.len(), "{larger} of {}", raw.len());
 }
 
-const H264_SEQUENCES: [&str; 4] = ["h264", "h264-crf28", "h264-drift", "h264-ip"];
+const H264_SEQUENCES: [&str; 5] = ["h264", "h264-crf28", "h264-drift", "h264-ip", "h264-roll"];
 
 /// Ok samples: how many, how many more than 0.1 px off, and the largest error among them.
 fn ok_errors(name: &str, frames: usize) -> (usize, usize, f64) {

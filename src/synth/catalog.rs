@@ -53,6 +53,7 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("h264-ip", noise::h264_ip),
     ("dark-step", noise::dark_step),
     ("target-sweep", field::target_sweep),
+    ("h264-roll", field::h264_roll),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth

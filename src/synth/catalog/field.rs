@@ -47,6 +47,22 @@ fn smooth_signal(len: usize, fps: f64, seed: u64, rms: f64) -> Vec<f64> {
 /// Camera roll 0.15 degree RMS and zoom 0.1 % RMS (both smooth) about the frame centre with
 /// 2 px of translation shake; the target is about 200 px from the reference region.
 pub(super) fn roll_zoom(scale: Scale) -> Result<Sequence, SynthError> {
+    rolling_camera("roll-zoom", scale, None)
+}
+
+/// `roll-zoom` as an IP camera delivers it: sensor noise sigma 1, then H.264 (libx264, CRF 23,
+/// a key frame every 60 frames). The reference region's blocks are moved by their own
+/// rounded vectors, so the camera's roll and zoom are off by what those make 200 px away.
+pub(super) fn h264_roll(scale: Scale) -> Result<Sequence, SynthError> {
+    rolling_camera("h264-roll", scale, Some((23, 60)))
+}
+
+/// The scene of `roll-zoom`; `coded`: (CRF, GOP) of an H.264 round trip with sensor noise.
+fn rolling_camera(
+    name: &'static str,
+    scale: Scale,
+    coded: Option<(u8, u32)>,
+) -> Result<Sequence, SynthError> {
     let (w, h, len, core, (ax, ay), reference) = match scale {
         Scale::Small => (
             176,
@@ -76,7 +92,6 @@ pub(super) fn roll_zoom(scale: Scale) -> Result<Sequence, SynthError> {
         ),
     };
     let fps = 60.0;
-    let name = "roll-zoom";
     let mut s = Scene::new(name, w, h, fps, len);
     let seed = s.seed();
     let truth = s.path(|t| (ax * (TAU * 0.7 * t).sin(), ay * (TAU * 1.1 * t).sin()));
@@ -107,11 +122,23 @@ pub(super) fn roll_zoom(scale: Scale) -> Result<Sequence, SynthError> {
          px in x, {cmy:.1} px in y), rolls smoothly by 0.15 degree RMS and zooms by 0.1 % \
          RMS about the frame centre (three 0.1-1 Hz sines each). The reference region on \
          the static background is {:.0} px from the target. {w}x{h}, {fps} fps, {len} \
-         frames; truth is the target's own translation in the scene.",
+         frames; truth is the target's own translation in the scene.{}",
         core.2,
         core.3,
         rcx - tcx,
+        match coded {
+            None => String::new(),
+            Some((crf, gop)) => format!(
+                " With sensor noise (sigma 1 grey level); `dispwatch bench accuracy` encodes \
+                 it as H.264 (libx264, CRF {crf}, yuv420p, a key frame every {gop} frames) \
+                 and decodes it again before tracking (`generate` writes the frames before \
+                 encoding)."
+            ),
+        }
     );
+    if let Some((crf, gop)) = coded {
+        s.noise(1.0).h264(crf, gop);
+    }
     Ok(s.finish(description, vec![roi], vec![truth]))
 }
 
