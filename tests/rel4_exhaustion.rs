@@ -32,17 +32,30 @@ const FLOOD: usize = 300;
 /// count, not a duration, so a slow machine polls as often as a fast one.
 const POLL_ROUNDS: usize = 30;
 
-/// Keeps `FLOOD` idle connections open (reopening those the server closes) until `stop`.
+/// How long the flood waits for one connection. A plain `connect` has no bound: with the
+/// server's accept queue full the kernel drops the SYN and retries for about two minutes, and
+/// 300 of those in a row kept the flood (and the test, at `join`) going for over 18 minutes
+/// once on a slow machine.
+const CONNECT_TIMEOUT: Duration = Duration::from_millis(250);
+
+/// Keeps `FLOOD` idle connections open (reopening those the server closes) until `stop`,
+/// which it checks before every connection.
 fn flood(addr: SocketAddr, stop: Arc<AtomicBool>, reopened: Arc<AtomicUsize>) {
     let connect = || {
-        let s = TcpStream::connect(addr).ok()?;
+        let s = TcpStream::connect_timeout(&addr, CONNECT_TIMEOUT).ok()?;
         s.set_nonblocking(true).ok()?;
         Some(s)
     };
-    let mut socks: Vec<Option<TcpStream>> = (0..FLOOD).map(|_| connect()).collect();
+    let mut socks: Vec<Option<TcpStream>> = Vec::with_capacity(FLOOD);
+    while socks.len() < FLOOD && !stop.load(Ordering::Relaxed) {
+        socks.push(connect());
+    }
     let mut b = [0u8; 64];
     while !stop.load(Ordering::Relaxed) {
         for s in socks.iter_mut() {
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
             let closed = match s {
                 None => true,
                 Some(t) => match t.read(&mut b) {
