@@ -32,30 +32,17 @@ const FLOOD: usize = 300;
 /// count, not a duration, so a slow machine polls as often as a fast one.
 const POLL_ROUNDS: usize = 30;
 
-/// How long the flood waits for one connection. A plain `connect` has no bound: with the
-/// server's accept queue full the kernel drops the SYN and retries for about two minutes, and
-/// 300 of those in a row kept the flood (and the test, at `join`) going for over 18 minutes
-/// once on a slow machine.
-const CONNECT_TIMEOUT: Duration = Duration::from_millis(250);
-
-/// Keeps `FLOOD` idle connections open (reopening those the server closes) until `stop`,
-/// which it checks before every connection.
+/// Keeps `FLOOD` idle connections open (reopening those the server closes) until `stop`.
 fn flood(addr: SocketAddr, stop: Arc<AtomicBool>, reopened: Arc<AtomicUsize>) {
     let connect = || {
-        let s = TcpStream::connect_timeout(&addr, CONNECT_TIMEOUT).ok()?;
+        let s = TcpStream::connect(addr).ok()?;
         s.set_nonblocking(true).ok()?;
         Some(s)
     };
-    let mut socks: Vec<Option<TcpStream>> = Vec::with_capacity(FLOOD);
-    while socks.len() < FLOOD && !stop.load(Ordering::Relaxed) {
-        socks.push(connect());
-    }
+    let mut socks: Vec<Option<TcpStream>> = (0..FLOOD).map(|_| connect()).collect();
     let mut b = [0u8; 64];
     while !stop.load(Ordering::Relaxed) {
         for s in socks.iter_mut() {
-            if stop.load(Ordering::Relaxed) {
-                break;
-            }
             let closed = match s {
                 None => true,
                 Some(t) => match t.read(&mut b) {
@@ -146,24 +133,28 @@ async fn run(per_client: usize, poller: [u8; 4]) {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     stop.store(true, Ordering::Relaxed);
+    let reopened = reopened.load(Ordering::Relaxed);
+    // The server goes first, then the flood is joined: a flood connection waiting behind a
+    // full accept queue (a plain `connect`, whose SYN the kernel retries for about two
+    // minutes) is refused at once when the listener closes. Joined before, 300 of those in
+    // a row kept the test waiting past 18 minutes once on a slow machine.
+    api.stop(Duration::from_secs(10)).await;
     f.join().unwrap();
+    handle.shutdown(Duration::from_secs(5)).await;
     let failed: Vec<_> = results.iter().filter(|(_, c)| *c != 200).collect();
     println!(
-        "per_client {per_client}: {} polls, {} failed, flood reopened {} connections",
+        "per_client {per_client}: {} polls, {} failed, flood reopened {reopened} connections",
         results.len(),
         failed.len(),
-        reopened.load(Ordering::Relaxed)
     );
     assert!(
         failed.is_empty(),
         "polls failed under the flood: {failed:?}"
     );
     assert!(
-        reopened.load(Ordering::Relaxed) > 0,
+        reopened > 0,
         "the flood was never pushed out: it did not exhaust anything"
     );
-    api.stop(Duration::from_secs(10)).await;
-    handle.shutdown(Duration::from_secs(5)).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
