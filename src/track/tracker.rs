@@ -185,7 +185,7 @@ impl Tracker {
             .map(|roi| TargetTracker::new(frame0, *roi, params))
             .collect::<Result<Vec<_>, _>>()?;
         let rp = reference_params(params);
-        let references_rois = references;
+        let blocks = CodecBlocks::new(references);
         let references = references
             .iter()
             .map(|roi| TargetTracker::new(frame0, *roi, &rp))
@@ -207,7 +207,7 @@ impl Tracker {
             roll_evidence: 0.0,
             inter_coded: params.inter_coded,
             coded: CodedMotion::default(),
-            blocks: CodecBlocks::new(references_rois),
+            blocks,
             width: frame0.width(),
             height: frame0.height(),
         })
