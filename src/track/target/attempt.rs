@@ -21,6 +21,10 @@ pub(super) struct PointResult {
     pub(super) lk_ok: bool,
     /// An inlier of the translation consensus (restored when the similarity is not kept).
     pub(super) cons_ok: bool,
+    /// The single-step methods (`lk`, `pyramid`) only: the step one more linearisation at
+    /// the result would take, px (level 0), what the result is still off by as far as the
+    /// window can tell; NaN when that step failed, zero for the iterative methods.
+    pub(super) next: (f64, f64),
 }
 
 /// The combined result of one attempt from one starting point.
@@ -327,6 +331,32 @@ impl TargetTracker {
                 dy: d.1,
                 ..Default::default()
             };
+            if ok && matches!(p.method, Method::Lk | Method::Pyramid) {
+                // One linearisation is not converged where the start was far (fast motion,
+                // a poor prediction): the next step, not taken, says by how much.
+                if let Some(tm) = pt.levels[0].as_ref() {
+                    let off = LevelOffset {
+                        x: (ref_ox - cx) as f64,
+                        y: (ref_oy - cy) as f64,
+                    };
+                    let mut d2 = d;
+                    let out = lk::solve_once(
+                        tm,
+                        &self.cur.coeffs[0],
+                        p.interp,
+                        p.gradient,
+                        off,
+                        &mut d2,
+                        warp,
+                        &mut self.scratch,
+                    );
+                    r.next = if out.valid {
+                        (d2.0 - d.0, d2.1 - d.1)
+                    } else {
+                        (f64::NAN, f64::NAN)
+                    };
+                }
+            }
             if ok {
                 if let Some(tm) = pt.levels[0].as_ref() {
                     let off = LevelOffset {

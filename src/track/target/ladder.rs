@@ -260,6 +260,11 @@ impl TargetTracker {
         if let Some(t) = unkept {
             std_error = std_error.hypot(t.bias_px).hypot(t.bias_se_px);
         }
+        // A single-step method's result is off by what it did not converge, common to its
+        // windows (their start): the mean of the inliers' next steps.
+        if matches!(self.params.method, Method::Lk | Method::Pyramid) {
+            std_error = std_error.hypot(self.unconverged_px());
+        }
         let std_error = self.with_codec_term(std_error, (best.dx, best.dy));
         quality.sigma_px = std_error as f32;
         // `None` (the region of the last attempt does not cover the result) is no verdict.
@@ -455,6 +460,23 @@ impl TargetTracker {
             bias_px: bx.hypot(by),
             bias_se_px: var.max(0.0).sqrt(),
         })
+    }
+
+    /// Length of the mean next step of the inliers of the last attempt kept (`best_results`,
+    /// [`super::attempt::PointResult::next`]), px; infinite when no inlier could take one.
+    fn unconverged_px(&self) -> f64 {
+        let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+        for r in self.best_results.iter().filter(|r| r.usable) {
+            if r.next.0.is_finite() && r.next.1.is_finite() {
+                sx += r.next.0;
+                sy += r.next.1;
+                n += 1;
+            }
+        }
+        if n == 0 {
+            return f64::INFINITY;
+        }
+        (sx / n as f64).hypot(sy / n as f64)
     }
 
     /// The robust spread of the inliers of the last attempt kept (`best_results`) about their

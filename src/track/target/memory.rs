@@ -39,7 +39,8 @@ impl TargetTracker {
             search: self.search_tmpl.heap_bytes()
                 + self.xcheck_tmpl.heap_bytes()
                 + self.search.heap_bytes()
-                + 4 * self.map.scores.capacity(),
+                + 4 * self.map.scores.capacity()
+                + self.template_sigma.as_ref().map_or(0, |t| t.heap_bytes()),
         }
     }
 }

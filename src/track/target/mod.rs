@@ -39,6 +39,7 @@ mod memory;
 mod reference;
 mod region;
 mod search;
+mod template_sigma;
 
 #[cfg(test)]
 mod adapt_tests;
@@ -94,6 +95,9 @@ pub struct TargetTracker {
     /// The whole region prepared for the dense fit, for a noise-limited or inter-coded
     /// target only ([`dense`]).
     dense: Option<dense::DenseTarget>,
+    /// The standard error model of the whole-region match, for the template methods only
+    /// ([`template_sigma`]).
+    template_sigma: Option<template_sigma::TemplateSigma>,
     // Motion state.
     frame_no: u64,
     motion: MotionModel,

@@ -12,7 +12,7 @@ use crate::track::image::ImageF32;
 use crate::track::lk::{LevelTemplate, LkScratch};
 use crate::track::motion::MotionModel;
 use crate::track::noise::noise_sigma_in;
-use crate::track::template::ScoreMap;
+use crate::track::template::{Score, ScoreMap};
 use crate::track::{FeatureKind, Frame, Gradient, Method, Roi, TrackError, TrackParams};
 /// A feature point: its position in frame 0 and its reference windows per level.
 #[derive(Clone, Debug)]
@@ -87,6 +87,31 @@ impl TargetTracker {
     /// frames ([`TrackParams::inter_coded`]) keep the windows of that rule and add the dense
     /// fit of the whole region for every target ([`Self::with_dense_fit`]).
     pub fn new(frame0: &Frame, roi: Roi, params: &TrackParams) -> Result<Self, TrackError> {
+        Self::build_adapted(frame0, roi, params).map(|t| t.with_template_sigma(frame0))
+    }
+
+    /// A template method's target with its match's standard error measured on frame 0
+    /// ([`super::template_sigma`]); any other unchanged.
+    fn with_template_sigma(mut self, frame0: &Frame) -> Self {
+        let score = match self.params.method {
+            Method::Template => Score::Zncc,
+            Method::TemplateSsd => Score::Ssd,
+            _ => return self,
+        };
+        self.template_sigma = Some(super::template_sigma::TemplateSigma::calibrate(
+            frame0,
+            self.roi,
+            &self.xcheck_tmpl,
+            score,
+            self.params.smooth_sigma_px,
+            self.setup_noise_px,
+        ));
+        self
+    }
+
+    /// [`Self::new`] without the template methods' error model: points, windows and the
+    /// noise-adapted choices.
+    fn build_adapted(frame0: &Frame, roi: Roi, params: &TrackParams) -> Result<Self, TrackError> {
         let first = Self::build(frame0, roi, params, TextureFloor::Fixed);
         // (The two derivative channels of `sobel2` are not one image's noise: not adapted.)
         if !params.adapt_to_noise || channel_count(params) > 1 {
@@ -451,6 +476,7 @@ impl TargetTracker {
             setup_noise_px,
             noise: None,
             dense: None,
+            template_sigma: None,
             frame_no: 0,
             motion: MotionModel::default(),
             cur: Region::default(),

@@ -119,17 +119,23 @@ impl TargetTracker {
             fb_error_px: f32::NAN,
             crosscheck_px: f32::NAN,
             min_eig: self.min_eig,
-            // A whole-region template match has no standard error of its own.
-            sigma_px: f32::NAN,
+            sigma_px: f32::INFINITY,
             ..Default::default()
         };
         match found {
             Some((dx, dy, score)) if score >= self.params.min_zncc => {
                 self.motion.accept(self.frame_no, (dx, dy));
+                // The match's own standard error (its sub-pixel fit's bias and the frame's
+                // noise, [`super::template_sigma`]): a high score alone is no precision.
+                let sigma = match self.template_sigma.as_mut() {
+                    Some(t) => t.sigma(frame, self.roi, (dx, dy), score, self.params.inter_coded),
+                    None => f64::INFINITY,
+                };
+                let precise = 3.0 * sigma <= self.params.ok_error_px as f64;
                 Measurement {
                     dx_px: dx,
                     dy_px: dy,
-                    status: if score >= self.params.ok_zncc {
+                    status: if score >= self.params.ok_zncc && precise {
                         Status::Ok
                     } else {
                         Status::Suspect
@@ -138,6 +144,7 @@ impl TargetTracker {
                         inliers: 1,
                         zncc: score,
                         reacquired,
+                        sigma_px: sigma as f32,
                         ..quality
                     },
                 }

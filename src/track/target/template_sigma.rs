@@ -1,0 +1,265 @@
+//! The standard error of a whole-region template match (the `template` and `template-ssd`
+//! methods), so that their ok means what the default's does: within `ok_error_px` at three
+//! standard errors.
+//!
+//! A template match's error has two parts that no score at the peak shows:
+//! - **The sub-pixel fit's bias.** A parabola through three integer scores is biased towards
+//!   the nearest integer ("pixel locking"), by an amount that depends on the texture's
+//!   spectrum and on the true fraction: up to a tenth of a pixel on smooth textures. A ZNCC
+//!   of 0.99 says nothing about it.
+//! - **Noise.** What the frame's noise does to the peak's place, which grows as the noise
+//!   grows or the contrast falls (ZNCC is blind to a gain: a scene at half the light is the
+//!   same scene with twice the noise).
+//!
+//! Both are measured once, at setup, on the target's own frame-0 texture: the region is moved
+//! by 16 known sub-pixel shifts (a 4 x 4 grid over the pixel cell, by the cubic B-spline
+//! interpolant), matched exactly as a frame is ([`super::TargetTracker::template_match`]'s
+//! smoothing, score and fit), first as it is (the bias) and then with fresh white noise at
+//! frame 0's measured level, twice per shift. Nothing is fitted to any sequence. Per frame,
+//! the noise part is scaled by the frame's noise-to-contrast against frame 0's, or by the
+//! square root of the correlation it lost beyond what frame 0's noise loses (a turn, blur,
+//! a partial occlusion, light across the region: a model error the trials do not make),
+//! whichever is larger, and for inter-coded frames the motion vectors' rounding ([`CodedMotion`]) is added in quadrature.
+
+use crate::track::filter::gaussian_blur;
+use crate::track::image::ImageF32;
+use crate::track::interp::{bspline_coefficients, sample_window};
+use crate::track::noise::{noise_sigma, CodedMotion};
+use crate::track::rng::SplitMix64;
+use crate::track::template::{score_map, Score, ScoreMap};
+use crate::track::{Frame, Interp, Roi};
+
+/// Shifts per axis of the setup's trial grid: fractions `(i + 1/2) / GRID - 1/2`.
+const GRID: usize = 4;
+/// Noisy trials per shift.
+const DRAWS: usize = 2;
+/// Integer placements searched either side of the true one in a trial.
+const REACH: i64 = 2;
+/// Taps of the cubic B-spline either side of a sample.
+const TAPS: i64 = 2;
+/// The least loss of correlation counted for frame 0's noise (a region without measurable
+/// noise would otherwise make any loss look like a model error beyond all proportion).
+const MIN_NOISE_LOSS: f64 = 1e-4;
+
+/// What a whole-region match of one target is uncertain by.
+#[derive(Clone, Debug)]
+pub(super) struct TemplateSigma {
+    /// RMS radial error of the noise-free match over the sub-pixel fractions, px.
+    bias_px: f64,
+    /// RMS radial error that frame 0's noise level adds, px.
+    noise_px: f64,
+    /// Mean loss of correlation (`1 - ZNCC`) at the noise-free trials' peaks (the sub-pixel
+    /// interpolation's), and what frame 0's noise level adds to it.
+    loss_clean: f64,
+    loss_noise: f64,
+    /// Frame 0's noise over its contrast in the region (the per-frame scale's reference).
+    setup_nsr: f64,
+    /// The codec's rounding of the target's motion (inter-coded frames only).
+    coded: CodedMotion,
+    raw: ImageF32,
+    buf: Vec<f32>,
+}
+
+/// Noise over contrast (standard deviation) of `img`; infinite for a flat image.
+fn noise_to_contrast(img: &ImageF32, buf: &mut Vec<f32>) -> f64 {
+    let n = img.data().len().max(1) as f64;
+    let mean = img.data().iter().map(|&v| v as f64).sum::<f64>() / n;
+    let var = img
+        .data()
+        .iter()
+        .map(|&v| (v as f64 - mean).powi(2))
+        .sum::<f64>()
+        / n;
+    let step = ((n / 1000.0).sqrt().floor() as usize).max(1);
+    let noise = noise_sigma(img, step, buf);
+    if var > 0.0 {
+        noise / var.sqrt()
+    } else {
+        f64::INFINITY
+    }
+}
+
+impl TemplateSigma {
+    /// Measures the match's bias and noise error on frame 0's region `roi` (whose smoothed
+    /// template is `tmpl`, smoothing `smooth_sigma_px`, score `score`), with white noise of
+    /// `noise0` grey in the frames.
+    pub(super) fn calibrate(
+        frame0: &Frame,
+        roi: Roi,
+        tmpl: &ImageF32,
+        score: Score,
+        smooth_sigma_px: f32,
+        noise0: f64,
+    ) -> Self {
+        let (w, h) = (roi.w as usize, roi.h as usize);
+        // The synthetic frame: the region, the trial's reach and the smoothing's reach.
+        let blur_reach = (3.0 * smooth_sigma_px.max(0.0) as f64).ceil() as i64 + 1;
+        let m = REACH + 1 + blur_reach;
+        let (sw, sh) = (w + 2 * m as usize, h + 2 * m as usize);
+        let pad = m + TAPS + 1;
+        let mut raw = ImageF32::default();
+        frame0.read_region(
+            roi.x as i64 - pad,
+            roi.y as i64 - pad,
+            w + 2 * pad as usize,
+            h + 2 * pad as usize,
+            &mut raw,
+        );
+        let mut buf = Vec::new();
+        let setup_nsr = {
+            let mut inner = ImageF32::default();
+            frame0.read_region(roi.x as i64, roi.y as i64, w, h, &mut inner);
+            noise_to_contrast(&inner, &mut buf)
+        };
+        let mut coeffs = ImageF32::default();
+        bspline_coefficients(&raw, &mut coeffs, &mut buf);
+        // Frame 0's own noise is in the template and, shifted, in every trial, where it
+        // mostly cancels; a real frame's noise is independent of the template's: sqrt(2)
+        // of frame 0's level stands for both.
+        let added = noise0.max(0.0) * std::f64::consts::SQRT_2;
+        let mut rng = SplitMix64::for_item(0x7E3A_5169, ((roi.x as u64) << 32) | roi.y as u64);
+        let mut shifted = ImageF32::new(sw, sh);
+        let mut tmp = ImageF32::default();
+        let mut img = ImageF32::default();
+        let mut map = ScoreMap::default();
+        let mut trial = |sx: f64, sy: f64, sigma: f64, rng: &mut SplitMix64| -> (f64, f64) {
+            // Content at frame-0 position p lands at p + s.
+            let ok = sample_window(
+                &coeffs,
+                Interp::BSpline,
+                (pad - m) as f64 - sx,
+                (pad - m) as f64 - sy,
+                sw,
+                sh,
+                shifted.data_mut(),
+                &mut buf,
+            );
+            if !ok {
+                return (f64::INFINITY, 1.0);
+            }
+            if sigma > 0.0 {
+                let d = shifted.data_mut();
+                for pair in d.chunks_mut(2) {
+                    let (a, b) = rng.normal_pair();
+                    pair[0] += (a * sigma) as f32;
+                    if let Some(v) = pair.get_mut(1) {
+                        *v += (b * sigma) as f32;
+                    }
+                }
+            }
+            gaussian_blur(&shifted, smooth_sigma_px, &mut tmp, &mut img);
+            score_map(
+                &img,
+                tmpl,
+                score,
+                m - REACH,
+                m - REACH,
+                m + REACH,
+                m + REACH,
+                1,
+                &mut map,
+            );
+            let Some(b) = map.best() else {
+                return (f64::INFINITY, 1.0);
+            };
+            let e = (b.x - m as f64 - sx).hypot(b.y - m as f64 - sy);
+            // The correlation at the integer peak, as a frame's match is judged.
+            let (ix, iy) = (b.x.round() as i64, b.y.round() as i64);
+            let z = if score == Score::Zncc {
+                b.score
+            } else {
+                score_map(&img, tmpl, Score::Zncc, ix, iy, ix, iy, 1, &mut map);
+                map.scores.first().copied().unwrap_or(-1.0)
+            };
+            (e, 1.0 - z as f64)
+        };
+        let frac = |i: usize| (i as f64 + 0.5) / GRID as f64 - 0.5;
+        let (mut bias2, mut noise2, mut nb, mut nn) = (0.0, 0.0, 0usize, 0usize);
+        let (mut loss_clean, mut loss_noisy) = (0.0, 0.0);
+        for iy in 0..GRID {
+            for ix in 0..GRID {
+                let (sx, sy) = (frac(ix), frac(iy));
+                let (e0, l0) = trial(sx, sy, 0.0, &mut rng);
+                bias2 += e0 * e0;
+                loss_clean += l0;
+                nb += 1;
+                for _ in 0..DRAWS {
+                    let (e, l) = trial(sx, sy, added, &mut rng);
+                    // What the noise adds beyond the bias (in quadrature, never negative).
+                    noise2 += (e * e - e0 * e0).max(0.0);
+                    loss_noisy += l;
+                    nn += 1;
+                }
+            }
+        }
+        let loss_clean = loss_clean / nb.max(1) as f64;
+        let loss_noisy = loss_noisy / nn.max(1) as f64;
+        Self {
+            bias_px: (bias2 / nb.max(1) as f64).sqrt(),
+            noise_px: (noise2 / nn.max(1) as f64).sqrt(),
+            loss_clean,
+            loss_noise: (loss_noisy - loss_clean).max(MIN_NOISE_LOSS),
+            setup_nsr,
+            coded: CodedMotion::default(),
+            raw: ImageF32::default(),
+            buf,
+        }
+    }
+
+    /// The radial standard error (px) of the match `d` (displacement since frame 0) of the
+    /// region `roi` in `frame`: the bias, the noise part scaled by this frame's
+    /// noise-to-contrast at the match against frame 0's, and with `inter_coded` the motion
+    /// vectors' rounding of `d`.
+    pub(super) fn sigma(
+        &mut self,
+        frame: &Frame,
+        roi: Roi,
+        d: (f64, f64),
+        zncc: f32,
+        inter_coded: bool,
+    ) -> f64 {
+        if !(d.0.is_finite() && d.1.is_finite()) {
+            return f64::INFINITY;
+        }
+        let (x, y) = (roi.x as f64 + d.0, roi.y as f64 + d.1);
+        frame.read_region(
+            x.round() as i64,
+            y.round() as i64,
+            roi.w as usize,
+            roi.h as usize,
+            &mut self.raw,
+        );
+        let nsr = noise_to_contrast(&self.raw, &mut self.buf);
+        let by_noise = if self.setup_nsr > 0.0 && self.setup_nsr.is_finite() {
+            nsr / self.setup_nsr
+        } else {
+            1.0
+        };
+        // A region that no longer looks like its template (a turn, blur, a partial
+        // occlusion, light across it) loses more correlation than its noise explains: that
+        // loss is taken as noise would be (the loss grows with the square of the noise).
+        let loss = (1.0 - zncc as f64).max(0.0);
+        let by_loss = ((loss - self.loss_clean).max(0.0) / self.loss_noise).sqrt();
+        let scale = by_noise.max(by_loss);
+        let own = self.bias_px.hypot(self.noise_px * scale);
+        if !own.is_finite() {
+            return f64::INFINITY;
+        }
+        if inter_coded {
+            own.hypot(self.coded.sigma(d, own))
+        } else {
+            own
+        }
+    }
+
+    /// Heap bytes held.
+    pub(super) fn heap_bytes(&self) -> usize {
+        self.raw.heap_bytes() + 4 * self.buf.capacity()
+    }
+
+    /// The setup's figures: (bias, noise at frame 0's level), px.
+    #[cfg(test)]
+    pub(super) fn parts(&self) -> (f64, f64) {
+        (self.bias_px, self.noise_px)
+    }
+}
