@@ -48,6 +48,8 @@ mod coded_tests;
 #[cfg(test)]
 mod field_conditions;
 #[cfg(test)]
+mod template_sigma_tests;
+#[cfg(test)]
 mod tests;
 #[cfg(test)]
 mod turn_tests;

@@ -1,0 +1,94 @@
+//! The single-step and template methods' ok: within `ok_error_px` at three standard errors,
+//! as the default's (docs/tracker.md, "Every method's sigma").
+#![allow(clippy::unwrap_used)] // Tests may panic on failure.
+
+use crate::synth::{build, Scale};
+use crate::track::{Method, Status, TrackParams, Tracker};
+
+/// Tracks the first `frames` frames of `name` at `scale` with `method`: (RMS error, RMS of
+/// the claimed sigma, ok samples, ok samples more than 0.1 px off), lost samples left out.
+fn run(name: &str, scale: Scale, method: Method, frames: usize) -> (f64, f64, usize, usize) {
+    let seq = build(name, scale).unwrap();
+    let frames: Vec<_> = seq.frames().take(frames).collect();
+    let p = TrackParams {
+        method,
+        ..TrackParams::default()
+    };
+    let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+    let (mut e2, mut s2, mut n, mut ok, mut off) = (0.0, 0.0, 0usize, 0usize, 0usize);
+    for (k, f) in frames.iter().enumerate().skip(1) {
+        for s in tr.track(f).unwrap() {
+            if s.status == Status::Lost {
+                continue;
+            }
+            let (tx, ty) = seq.truth(k, s.target);
+            let e = (s.dx_px - tx).hypot(s.dy_px - ty);
+            assert!(s.sigma_px > 0.0, "{name} {method} frame {k}: sigma {}", s.sigma_px);
+            e2 += e * e;
+            s2 += s.sigma_px * s.sigma_px;
+            n += 1;
+            if s.status == Status::Ok {
+                ok += 1;
+                if e > 0.1 {
+                    off += 1;
+                }
+            }
+        }
+    }
+    let n = n.max(1) as f64;
+    ((e2 / n).sqrt(), (s2 / n).sqrt(), ok, off)
+}
+
+/// The template match's ok meant only a correlation of 0.9: on `dusk` (small) 85 % of its
+/// ok samples were more than 0.1 px off, on `photo-sine` 39 %, on `target-rotate` 16 %. Its
+/// sub-pixel fit's bias and the frame's noise are now its sigma, and ok needs 3 sigma within
+/// 0.1 px; the claimed sigma of the ZNCC match follows the error within a factor 2 either way.
+#[test]
+fn a_template_match_is_ok_only_when_its_sigma_says_so() {
+    for (name, scale, frames) in [
+        ("dusk", Scale::Small, 40),
+        ("photo-sine", Scale::Full, 60),
+        ("target-rotate", Scale::Full, 60),
+        ("low-light", Scale::Full, 60),
+        ("shake", Scale::Full, 60),
+    ] {
+        for method in [Method::Template, Method::TemplateSsd] {
+            let (rms, sigma, ok, off) = run(name, scale, method, frames);
+            eprintln!(
+                "{name} {method}: RMS {rms:.4} px, sigma {sigma:.4} (ratio {:.2}), ok {ok}, off {off}",
+                rms / sigma
+            );
+            assert_eq!(off, 0, "{name} {method}: {off} of {ok} ok samples > 0.1 px off");
+            // (SSD is not gain-invariant: under a lighting change it matches elsewhere,
+            // 10 px off on `dusk`, which no sub-pixel figure describes; it is suspect there.)
+            let ratio = rms / sigma;
+            // (A turn is a model error a translation-only match cannot describe: its lost
+            // correlation is counted as noise would be, which on `target-rotate` claims
+            // 0.031 px for 0.071 measured; none of its ok samples is off.)
+            if method == Method::Template && name != "target-rotate" {
+                assert!(
+                    (0.5..=2.0).contains(&ratio),
+                    "{name} {method}: measured / claimed {ratio:.2}"
+                );
+            }
+        }
+    }
+}
+
+/// One linearisation (`lk`, and `pyramid` per level) is not converged when the start was
+/// far: on `free-fall` 9 % of `lk`'s ok samples were more than 0.1 px off, on `shake` 8 %.
+/// The step one more linearisation would take now counts in the sigma.
+#[test]
+fn a_single_step_result_counts_what_it_did_not_converge() {
+    for (name, method) in [
+        ("free-fall", Method::Lk),
+        ("free-fall", Method::Pyramid),
+        ("shake", Method::Lk),
+        ("shake-rotate", Method::Lk),
+    ] {
+        let (rms, sigma, ok, off) = run(name, Scale::Full, method, 80);
+        eprintln!("{name} {method}: RMS {rms:.4} px, sigma {sigma:.4}, ok {ok}, off {off}");
+        assert_eq!(off, 0, "{name} {method}: {off} of {ok} ok samples > 0.1 px off");
+        assert!(ok > 0, "{name} {method}: nothing ok");
+    }
+}
