@@ -122,6 +122,12 @@ impl TargetTracker {
             sigma_px: f32::INFINITY,
             ..Default::default()
         };
+        let mut ambiguous = false;
+        if let Some(m) = found.filter(|m| m.2 >= self.params.min_zncc) {
+            let (m, amb) = self.template_alias_check(frame, m);
+            found = Some(m);
+            ambiguous = amb;
+        }
         match found {
             Some((dx, dy, score)) if score >= self.params.min_zncc => {
                 self.motion.accept(self.frame_no, (dx, dy));
@@ -135,7 +141,7 @@ impl TargetTracker {
                 Measurement {
                     dx_px: dx,
                     dy_px: dy,
-                    status: if score >= self.params.ok_zncc && precise {
+                    status: if score >= self.params.ok_zncc && precise && !ambiguous {
                         Status::Ok
                     } else {
                         Status::Suspect
@@ -160,6 +166,73 @@ impl TargetTracker {
             },
         }
     }
+    /// On a periodic texture, the whole-region match `m` (dx, dy, ZNCC) against the region's
+    /// aliases (its own lags in frame 0), as [`Self::alias_verdict`] does for the windows:
+    /// the match one period away when that scores clearly better, and whether an alias
+    /// scores about as well (the period cannot be told: not ok). A template match has no
+    /// other defence against slipping by a period (before, 10 % of the ok samples of the
+    /// `template` method on `grating-fast` were whole periods off).
+    fn template_alias_check(
+        &mut self,
+        frame: &Frame,
+        m: (f64, f64, f32),
+    ) -> ((f64, f64, f32), bool) {
+        let (mut best, mut ambiguous) = (m, false);
+        let aliases = std::mem::take(&mut self.aliases);
+        for &(lag, gap0) in &aliases {
+            let Some(there) = self.template_match(frame, (m.0 + lag.0, m.1 + lag.1), 1) else {
+                continue;
+            };
+            // Within a pixel of the lag, or it is not this alias.
+            if (there.0 - m.0 - lag.0).abs() > 1.0 || (there.1 - m.1 - lag.1).abs() > 1.0 {
+                continue;
+            }
+            // Noise and blur scale both scores alike: the separation expected is `gap0`
+            // times the match's score, and less than half of it is no verdict.
+            let margin = 0.5 * gap0 * (m.2 as f64).max(0.0);
+            let sep = m.2 as f64 - there.2 as f64;
+            if sep < -margin {
+                if there.2 > best.2 {
+                    best = there;
+                }
+            } else if sep < margin {
+                ambiguous = true;
+            }
+        }
+        self.aliases = aliases;
+        // A correction is itself checked once more: ambiguous unless it now stands clear.
+        if best != m {
+            let (again, amb) = self.template_alias_recheck(frame, best);
+            return (again, amb);
+        }
+        (best, ambiguous)
+    }
+
+    /// [`Self::template_alias_check`] of a corrected match, without a further correction:
+    /// ambiguous unless every alias now scores clearly worse.
+    fn template_alias_recheck(
+        &mut self,
+        frame: &Frame,
+        m: (f64, f64, f32),
+    ) -> ((f64, f64, f32), bool) {
+        let aliases = std::mem::take(&mut self.aliases);
+        let mut ambiguous = false;
+        for &(lag, gap0) in &aliases {
+            let Some(there) = self.template_match(frame, (m.0 + lag.0, m.1 + lag.1), 1) else {
+                continue;
+            };
+            if (there.0 - m.0 - lag.0).abs() > 1.0 || (there.1 - m.1 - lag.1).abs() > 1.0 {
+                continue;
+            }
+            let margin = 0.5 * gap0 * (m.2 as f64).max(0.0);
+            if (m.2 as f64 - there.2 as f64) < margin {
+                ambiguous = true;
+            }
+        }
+        self.aliases = aliases;
+        (m, ambiguous)
+    }
+
     /// Sub-pixel template match (ZNCC, or SSD for `template-ssd`) of the whole region within
     /// `r` px of `centre`: (dx, dy, ZNCC at the match).
     fn template_match(

@@ -23,7 +23,11 @@ fn run(name: &str, scale: Scale, method: Method, frames: usize) -> (f64, f64, us
             }
             let (tx, ty) = seq.truth(k, s.target);
             let e = (s.dx_px - tx).hypot(s.dy_px - ty);
-            assert!(s.sigma_px > 0.0, "{name} {method} frame {k}: sigma {}", s.sigma_px);
+            assert!(
+                s.sigma_px > 0.0,
+                "{name} {method} frame {k}: sigma {}",
+                s.sigma_px
+            );
             e2 += e * e;
             s2 += s.sigma_px * s.sigma_px;
             n += 1;
@@ -58,7 +62,10 @@ fn a_template_match_is_ok_only_when_its_sigma_says_so() {
                 "{name} {method}: RMS {rms:.4} px, sigma {sigma:.4} (ratio {:.2}), ok {ok}, off {off}",
                 rms / sigma
             );
-            assert_eq!(off, 0, "{name} {method}: {off} of {ok} ok samples > 0.1 px off");
+            assert_eq!(
+                off, 0,
+                "{name} {method}: {off} of {ok} ok samples > 0.1 px off"
+            );
             // (SSD is not gain-invariant: under a lighting change it matches elsewhere,
             // 10 px off on `dusk`, which no sub-pixel figure describes; it is suspect there.)
             let ratio = rms / sigma;
@@ -88,7 +95,10 @@ fn a_single_step_result_counts_what_it_did_not_converge() {
     ] {
         let (rms, sigma, ok, off) = run(name, Scale::Full, method, 80);
         eprintln!("{name} {method}: RMS {rms:.4} px, sigma {sigma:.4}, ok {ok}, off {off}");
-        assert_eq!(off, 0, "{name} {method}: {off} of {ok} ok samples > 0.1 px off");
+        assert_eq!(
+            off, 0,
+            "{name} {method}: {off} of {ok} ok samples > 0.1 px off"
+        );
         assert!(ok > 0, "{name} {method}: nothing ok");
     }
 }
