@@ -15,15 +15,17 @@
 //! by 16 known sub-pixel shifts (a 4 x 4 grid over the pixel cell, by the cubic B-spline
 //! interpolant), matched exactly as a frame is ([`super::TargetTracker::template_match`]'s
 //! smoothing, score and fit), first as it is (the bias) and then with fresh white noise at
-//! frame 0's measured level, twice per shift. Nothing is fitted to any sequence. Per frame,
-//! the noise part is scaled by the frame's noise-to-contrast against frame 0's, or by the
-//! square root of the correlation it lost beyond what frame 0's noise loses (a turn, blur,
-//! a partial occlusion, light across the region: a model error the trials do not make),
-//! whichever is larger, and for inter-coded frames the motion vectors' rounding ([`CodedMotion`]) is added in quadrature.
+//! frame 0's measured level, twice per shift; and, at a quarter of the shifts, turned by 1
+//! degree and zoomed by 1 % either way (model errors a translation-only match cannot
+//! describe), which gives what a loss of correlation costs in error. Nothing is fitted to
+//! any sequence. Per frame, the noise part is scaled by the frame's noise-to-contrast
+//! against frame 0's; correlation lost beyond what the bias and that noise lose (a turn,
+//! blur, a partial occlusion, light across the region) costs what the model trials' did per
+//! square root of loss (at least what noise's does); and for inter-coded frames the motion vectors' rounding ([`CodedMotion`]) is added in quadrature.
 
 use crate::track::filter::gaussian_blur;
 use crate::track::image::ImageF32;
-use crate::track::interp::{bspline_coefficients, sample_window};
+use crate::track::interp::{bspline_coefficients, sample_window, weights};
 use crate::track::noise::{noise_sigma, CodedMotion};
 use crate::track::rng::SplitMix64;
 use crate::track::template::{score_map, Score, ScoreMap};
@@ -37,6 +39,17 @@ const DRAWS: usize = 2;
 const REACH: i64 = 2;
 /// Taps of the cubic B-spline either side of a sample.
 const TAPS: i64 = 2;
+/// Every how many grid shifts (by `ix + iy`) the model trials run.
+const MODEL_EVERY: usize = 4;
+/// The model trials' linear parts `(a, b)` (`[[1 + a, -b], [b, 1 + a]]` about the region's
+/// centre): a turn of 1 degree either way and a zoom of 1 % either way, model errors of the
+/// size a structure's frame shows and a translation-only match cannot describe.
+const MODEL_TRIALS: [(f64, f64); 4] = [
+    (-1.523e-4, 0.017_452),
+    (-1.523e-4, -0.017_452),
+    (0.01, 0.0),
+    (-0.01, 0.0),
+];
 /// The least loss of correlation counted for frame 0's noise (a region without measurable
 /// noise would otherwise make any loss look like a model error beyond all proportion).
 const MIN_NOISE_LOSS: f64 = 1e-4;
@@ -52,12 +65,37 @@ pub(super) struct TemplateSigma {
     /// interpolation's), and what frame 0's noise level adds to it.
     loss_clean: f64,
     loss_noise: f64,
+    /// Error (px) per square root of a loss of correlation that the frame's noise does not
+    /// explain: what the model trials (a turn, a zoom) cost per loss, at least what noise
+    /// costs.
+    model_per_loss: f64,
     /// Frame 0's noise over its contrast in the region (the per-frame scale's reference).
     setup_nsr: f64,
     /// The codec's rounding of the target's motion (inter-coded frames only).
     coded: CodedMotion,
     raw: ImageF32,
     buf: Vec<f32>,
+}
+
+/// The cubic B-spline interpolant of the coefficients `c` at `(x, y)`; `None` where a tap
+/// falls outside.
+fn spline_at(c: &ImageF32, x: f64, y: f64) -> Option<f32> {
+    let (fx, fy) = (x.floor(), y.floor());
+    let (bx, by) = (fx as i64 - 1, fy as i64 - 1);
+    if bx < 0 || by < 0 || bx + 3 >= c.width() as i64 || by + 3 >= c.height() as i64 {
+        return None;
+    }
+    let wx = weights(Interp::BSpline, (x - fx) as f32);
+    let wy = weights(Interp::BSpline, (y - fy) as f32);
+    let mut v = 0.0f32;
+    for (j, wyj) in wy.iter().enumerate() {
+        let mut row = 0.0f32;
+        for (i, wxi) in wx.iter().enumerate() {
+            row += wxi * c.get(bx as usize + i, by as usize + j);
+        }
+        v += wyj * row;
+    }
+    Some(v)
 }
 
 /// Noise over contrast (standard deviation) of `img`; infinite for a flat image.
@@ -122,21 +160,50 @@ impl TemplateSigma {
         let mut tmp = ImageF32::default();
         let mut img = ImageF32::default();
         let mut map = ScoreMap::default();
-        let mut trial = |sx: f64, sy: f64, sigma: f64, rng: &mut SplitMix64| -> (f64, f64) {
-            // Content at frame-0 position p lands at p + s.
-            let ok = sample_window(
-                &coeffs,
-                Interp::BSpline,
-                (pad - m) as f64 - sx,
-                (pad - m) as f64 - sy,
-                sw,
-                sh,
-                shifted.data_mut(),
-                &mut buf,
-            );
-            if !ok {
-                return (f64::INFINITY, 1.0);
-            }
+        // The region's centre in raw pixels (frame 0's), about which a model trial turns.
+        let (cx, cy) = (
+            pad as f64 + (w as f64 - 1.0) / 2.0,
+            pad as f64 + (h as f64 - 1.0) / 2.0,
+        );
+        let mut trial = |sx: f64,
+                         sy: f64,
+                         (a, b): (f64, f64),
+                         sigma: f64,
+                         rng: &mut SplitMix64|
+         -> ((f64, f64), f64) {
+            // Content at frame-0 position p lands at c + s + [[1 + a, -b], [b, 1 + a]] (p - c):
+            // a shift alone reads the interpolant on a shifted grid, a turn or zoom pixel by
+            // pixel through the inverse map.
+            let ok = if a == 0.0 && b == 0.0 {
+                sample_window(
+                    &coeffs,
+                    Interp::BSpline,
+                    (pad - m) as f64 - sx,
+                    (pad - m) as f64 - sy,
+                    sw,
+                    sh,
+                    shifted.data_mut(),
+                    &mut buf,
+                )
+            } else {
+                let det = (1.0 + a).powi(2) + b * b;
+                let (ia, ib) = ((1.0 + a) / det, -b / det);
+                let mut inside = true;
+                for j in 0..sh {
+                    for i in 0..sw {
+                        let (qx, qy) = (
+                            (pad - m) as f64 + i as f64 - sx - cx,
+                            (pad - m) as f64 + j as f64 - sy - cy,
+                        );
+                        let (px, py) = (cx + ia * qx - ib * qy, cy + ib * qx + ia * qy);
+                        match spline_at(&coeffs, px, py) {
+                            Some(v) => shifted.set(i, j, v),
+                            None => inside = false,
+                        }
+                    }
+                }
+                inside
+            };
             if sigma > 0.0 {
                 let d = shifted.data_mut();
                 for pair in d.chunks_mut(2) {
@@ -160,9 +227,9 @@ impl TemplateSigma {
                 &mut map,
             );
             let Some(b) = map.best() else {
-                return (f64::INFINITY, 1.0);
+                return ((f64::INFINITY, f64::INFINITY), 1.0);
             };
-            let e = (b.x - m as f64 - sx).hypot(b.y - m as f64 - sy);
+            let e = (b.x - m as f64 - sx, b.y - m as f64 - sy);
             // The correlation at the integer peak, as a frame's match is judged.
             let (ix, iy) = (b.x.round() as i64, b.y.round() as i64);
             let z = if score == Score::Zncc {
@@ -176,29 +243,50 @@ impl TemplateSigma {
         let frac = |i: usize| (i as f64 + 0.5) / GRID as f64 - 0.5;
         let (mut bias2, mut noise2, mut nb, mut nn) = (0.0, 0.0, 0usize, 0usize);
         let (mut loss_clean, mut loss_noisy) = (0.0, 0.0);
+        let mut model = Vec::new();
+        let still = (0.0, 0.0);
         for iy in 0..GRID {
             for ix in 0..GRID {
                 let (sx, sy) = (frac(ix), frac(iy));
-                let (e0, l0) = trial(sx, sy, 0.0, &mut rng);
-                bias2 += e0 * e0;
+                let (e0, l0) = trial(sx, sy, still, 0.0, &mut rng);
+                bias2 += e0.0 * e0.0 + e0.1 * e0.1;
                 loss_clean += l0;
                 nb += 1;
                 for _ in 0..DRAWS {
-                    let (e, l) = trial(sx, sy, added, &mut rng);
-                    // What the noise adds beyond the bias (in quadrature, never negative).
-                    noise2 += (e * e - e0 * e0).max(0.0);
+                    let (e, l) = trial(sx, sy, still, added, &mut rng);
+                    // What the noise moved the match by, from where the bias put it.
+                    noise2 += (e.0 - e0.0).powi(2) + (e.1 - e0.1).powi(2);
                     loss_noisy += l;
                     nn += 1;
+                }
+                if (ix + iy) % MODEL_EVERY == 0 {
+                    for lin in MODEL_TRIALS {
+                        let (e, l) = trial(sx, sy, lin, 0.0, &mut rng);
+                        model.push(((e.0 - e0.0).powi(2) + (e.1 - e0.1).powi(2), l - l0));
+                    }
                 }
             }
         }
         let loss_clean = loss_clean / nb.max(1) as f64;
         let loss_noisy = loss_noisy / nn.max(1) as f64;
+        let loss_noise = (loss_noisy - loss_clean).max(MIN_NOISE_LOSS);
+        let noise_px = (noise2 / nn.max(1) as f64).sqrt();
+        // Error per square root of lost correlation: noise's, and the model trials' (the
+        // larger is what an unexplained loss is taken to cost).
+        let (e2, l) = model
+            .iter()
+            .fold((0.0, 0.0), |(e, l), &(de, dl)| (e + de, l + dl.max(0.0)));
+        let per_loss = if l > 0.0 && e2.is_finite() {
+            (e2 / l).sqrt()
+        } else {
+            0.0
+        };
         Self {
             bias_px: (bias2 / nb.max(1) as f64).sqrt(),
-            noise_px: (noise2 / nn.max(1) as f64).sqrt(),
+            noise_px,
             loss_clean,
-            loss_noise: (loss_noisy - loss_clean).max(MIN_NOISE_LOSS),
+            loss_noise,
+            model_per_loss: per_loss.max(noise_px / loss_noise.sqrt()),
             setup_nsr,
             coded: CodedMotion::default(),
             raw: ImageF32::default(),
@@ -237,11 +325,13 @@ impl TemplateSigma {
         };
         // A region that no longer looks like its template (a turn, blur, a partial
         // occlusion, light across it) loses more correlation than its noise explains: that
-        // loss is taken as noise would be (the loss grows with the square of the noise).
+        // loss costs what the model trials' did, per square root of loss.
         let loss = (1.0 - zncc as f64).max(0.0);
-        let by_loss = ((loss - self.loss_clean).max(0.0) / self.loss_noise).sqrt();
-        let scale = by_noise.max(by_loss);
-        let own = self.bias_px.hypot(self.noise_px * scale);
+        let unexplained = (loss - self.loss_clean - self.loss_noise * by_noise * by_noise).max(0.0);
+        let own = self
+            .bias_px
+            .hypot(self.noise_px * by_noise)
+            .hypot(self.model_per_loss * unexplained.sqrt());
         if !own.is_finite() {
             return f64::INFINITY;
         }

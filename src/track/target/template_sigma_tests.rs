@@ -69,10 +69,11 @@ fn a_template_match_is_ok_only_when_its_sigma_says_so() {
             // (SSD is not gain-invariant: under a lighting change it matches elsewhere,
             // 10 px off on `dusk`, which no sub-pixel figure describes; it is suspect there.)
             let ratio = rms / sigma;
-            // (A turn is a model error a translation-only match cannot describe: its lost
-            // correlation is counted as noise would be, which on `target-rotate` claims
-            // 0.031 px for 0.071 measured; none of its ok samples is off.)
-            if method == Method::Template && name != "target-rotate" {
+            // (On `target-rotate` the turn is a model error a translation-only match
+            // cannot describe: counted as noise would be, its lost correlation claimed
+            // 0.017 px for 0.071 measured and 14 ok samples were off; at what the setup's
+            // turn and zoom trials cost per loss, 0.066.)
+            if method == Method::Template {
                 assert!(
                     (0.5..=2.0).contains(&ratio),
                     "{name} {method}: measured / claimed {ratio:.2}"
@@ -101,4 +102,45 @@ fn a_single_step_result_counts_what_it_did_not_converge() {
         );
         assert!(ok > 0, "{name} {method}: nothing ok");
     }
+}
+
+/// The setup's two figures: the noise part follows the frames' noise (about in proportion),
+/// the sub-pixel bias does not depend on it much, and a smoother texture (lower
+/// frequencies: a flatter correlation peak) has the larger bias.
+#[test]
+fn the_setup_measures_the_bias_and_the_noise_of_the_match() {
+    use crate::track::testscene::Texture;
+    use crate::track::{Roi, TargetTracker};
+    let roi = Roi {
+        x: 40,
+        y: 40,
+        w: 48,
+        h: 48,
+    };
+    let p = TrackParams {
+        method: Method::Template,
+        ..TrackParams::default()
+    };
+    let parts = |tex: &Texture, noise: f64| {
+        let f = tex.frame(128, 128, 0.0, 0.0, 1.0, noise, 7);
+        let t = TargetTracker::new(&f, roi, &p).unwrap();
+        t.template_sigma.as_ref().unwrap().parts()
+    };
+    let sharp = Texture::new(3, 40, 0.9);
+    let (b1, n1) = parts(&sharp, 1.0);
+    let (b4, n4) = parts(&sharp, 4.0);
+    eprintln!("sharp: bias {b1:.4}/{b4:.4} px, noise {n1:.4}/{n4:.4} px");
+    assert!(
+        n4 > 2.5 * n1 && n4 < 6.0 * n1,
+        "noise part {n1} -> {n4} at 4x the noise"
+    );
+    assert!((b4 - b1).abs() < 0.5 * b1.max(b4), "bias {b1} -> {b4}");
+    let smooth = Texture::new(3, 40, 0.3);
+    let (bs, _) = parts(&smooth, 1.0);
+    eprintln!("smooth: bias {bs:.4} px");
+    assert!(bs > b1, "smooth texture bias {bs} <= sharp {b1}");
+    // Only the template methods carry the model.
+    let f = sharp.frame(128, 128, 0.0, 0.0, 1.0, 1.0, 7);
+    let t = TargetTracker::new(&f, roi, &TrackParams::default()).unwrap();
+    assert!(t.template_sigma.is_none());
 }
