@@ -204,6 +204,9 @@ impl TemplateSigma {
                 }
                 inside
             };
+            if !ok {
+                return ((f64::INFINITY, f64::INFINITY), 1.0);
+            }
             if sigma > 0.0 {
                 let d = shifted.data_mut();
                 for pair in d.chunks_mut(2) {
