@@ -72,9 +72,12 @@ pub struct Quality {
     pub levels: u32,
     /// True when this frame needed a template search to find the target.
     pub reacquired: bool,
-    /// Standard error of the displacement (radial, 1 sigma), px: the larger of the inliers'
-    /// scatter and the LK covariance figure, over the square root of the inliers. Infinite
-    /// for a lost sample; 0 where nothing was measured (frame 0, a stored row).
+    /// Standard error of the displacement (radial, 1 sigma), px: for the LK methods the
+    /// largest of the windows' scatter, the LK covariance figure and the white-noise model
+    /// (with the camera's, the codec's and, for the one-solve methods, the unconverged
+    /// step's terms; docs/tracker.md); for the template methods the match's setup-measured
+    /// bias, noise and model-error terms. Ok needs three of it within `ok_error_px`.
+    /// Infinite for a lost sample; 0 where nothing was measured (frame 0, a stored row).
     pub sigma_px: f32,
     /// Rotation of the points about the region's centre in the image, degrees (0 with the
     /// translation model); the camera's roll is still in it.
