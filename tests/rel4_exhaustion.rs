@@ -59,10 +59,12 @@ fn flood(addr: SocketAddr, stop: Arc<AtomicBool>, reopened: Arc<AtomicUsize>) {
     }
 }
 
-/// How long one poll may take. The second run's poller shares its address with the flood,
-/// so its connection waits in the kernel's accept queue behind the flood's reconnections
-/// (the server takes them in order, one slot at a time); on a slow 2-core machine that wait
-/// reached 4.9 s (and past 5 s in 5 of 30 polls), against under 1 s on faster ones.
+/// How long one poll may take. The second run's poller shares its address with the flood.
+/// Before the listener's waiting room, its connection waited in the kernel's accept queue
+/// behind the flood's reconnections (the server took them in order, one slot at a time): up
+/// to 4.9 s on a slow 2-core machine, and in some runs every poll timed out, so that run was
+/// ignored on CI. Now the room drains the queue and serves the poller's request first; the
+/// limit stays generous for slow machines.
 const POLL_TIMEOUT: Duration = Duration::from_secs(15);
 
 /// One request on a fresh connection from `from` (any port): the status (0 when it failed
@@ -164,9 +166,6 @@ async fn a_flood_of_idle_connections_from_one_address_never_blocks_health_or_the
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "flaky on 2-core CI machines: the poller shares the flood's address and waits in the \
-            kernel's accept queue behind the flood's reconnections, every poll timing out in some \
-            runs (passes alone in about 100 s); run with --ignored"]
 async fn a_flood_at_the_global_cap_leaves_the_reserve_to_health_and_the_token() {
     // Same address as the flood: only the reserve and the closing of idle ones help.
     run(10_000, [127, 0, 0, 1]).await;

@@ -1,5 +1,7 @@
 //! A TCP listener that keeps at most N connections open: `accept` waits for a free slot, and
-//! the slot is freed when the connection's stream is dropped. Every connection is registered
+//! the slot is freed when the connection's stream is dropped. While every slot is busy, new
+//! connections wait in a bounded room (not in the kernel's queue), and the next free slot
+//! goes to the oldest that has sent its request ([`WAITING_ROOM`]). Every connection is registered
 //! in a [`Registry`] first, which may refuse it or close idle ones to make room (see
 //! [`super::crowd`]); while no slot is free, idle connections are closed as they qualify. Each connection's kernel send
 //! buffer is capped, so a client that does not read shows up as back-pressure within a few
@@ -21,6 +23,33 @@ use super::crowd::{Admission, ConnInfo, Registry};
 /// How often a full listener looks again for an idle connection to close.
 const MAKE_ROOM_EVERY: Duration = Duration::from_millis(100);
 
+/// Connections taken from the kernel while every slot is busy, at most this many. The room
+/// keeps the kernel's accept queue drained, so a client that sends its request at once (a
+/// health probe, an authenticated dashboard) is seen, and given the next free slot, ahead of
+/// hundreds of idle sockets that connected before it; beyond it the oldest idle one is
+/// closed (issue #21, item 4: a same-address flood kept health polls waiting in the kernel's
+/// queue for over 15 s on a 2-core machine).
+const WAITING_ROOM: usize = 64;
+/// A full waiting room closes its oldest idle connection (one that has sent nothing) only
+/// once it has waited this long; until then new connections stay in the kernel's queue. So
+/// a flood that reconnects at once is closed at most `WAITING_ROOM` times per this interval,
+/// instead of as fast as it can reconnect (135,000 times in 24 s in `rel4_exhaustion`).
+const WAITING_IDLE: Duration = Duration::from_millis(250);
+
+/// A connection in the waiting room.
+struct Waiting {
+    stream: TcpStream,
+    addr: std::net::SocketAddr,
+    since: std::time::Instant,
+}
+
+/// What the accept loop woke for.
+enum Woke {
+    Accepted(io::Result<(TcpStream, std::net::SocketAddr)>),
+    Slot(OwnedSemaphorePermit),
+    Tick,
+}
+
 /// See the module doc.
 pub struct CappedListener {
     inner: TcpListener,
@@ -28,6 +57,25 @@ pub struct CappedListener {
     open: Arc<AtomicU64>,
     send_buffer_bytes: Option<u32>,
     registry: Arc<Registry>,
+    /// Oldest first ([`WAITING_ROOM`]).
+    waiting: std::collections::VecDeque<Waiting>,
+}
+
+/// What the peer of a waiting connection has done, seen without waiting: sent bytes
+/// (`Some(true)`), nothing yet (`Some(false)`), or closed or failed (`None`). Asked of the
+/// socket itself (a non-blocking `MSG_PEEK` through a duplicate of its descriptor), not of
+/// the runtime's readiness, which lags behind a request that has just arrived.
+fn peer_state(stream: &TcpStream) -> Option<bool> {
+    use std::os::fd::AsFd;
+    let fd = stream.as_fd().try_clone_to_owned().ok()?;
+    let dup = std::net::TcpStream::from(fd);
+    let mut b = [0u8; 1];
+    match dup.peek(&mut b) {
+        Ok(0) => None,
+        Ok(_) => Some(true),
+        Err(e) if e.kind() == io::ErrorKind::WouldBlock => Some(false),
+        Err(_) => None,
+    }
 }
 
 impl CappedListener {
@@ -45,19 +93,86 @@ impl CappedListener {
             open,
             send_buffer_bytes: None,
             registry,
+            waiting: std::collections::VecDeque::new(),
         }
     }
 
-    /// Waits for a free slot, closing idle connections as they qualify meanwhile.
-    async fn slot(&self) -> OwnedSemaphorePermit {
-        loop {
-            match tokio::time::timeout(MAKE_ROOM_EVERY, self.slots.clone().acquire_owned()).await {
-                Ok(Ok(slot)) => return slot,
-                // The semaphore is never closed; do not spin if it were.
-                Ok(Err(_)) => tokio::time::sleep(MAKE_ROOM_EVERY).await,
-                Err(_) => self.registry.make_room(),
+    /// The waiting connection to serve next, out of the room: the oldest that has sent
+    /// something, else the oldest. Closed ones are dropped on the way.
+    fn next_waiting(&mut self) -> Option<Waiting> {
+        let mut first_idle = None;
+        let mut i = 0;
+        while i < self.waiting.len() {
+            match peer_state(&self.waiting[i].stream) {
+                None => {
+                    self.waiting.remove(i);
+                    continue;
+                }
+                Some(true) => return self.waiting.remove(i),
+                Some(false) => {
+                    first_idle.get_or_insert(i);
+                }
+            }
+            i += 1;
+        }
+        first_idle.and_then(|i| self.waiting.remove(i))
+    }
+
+    /// Whether the room has space, closing its oldest idle connection when the room is full
+    /// and that one has waited [`WAITING_IDLE`] (closed ones go first).
+    fn room(&mut self) -> bool {
+        if self.waiting.len() < WAITING_ROOM {
+            return true;
+        }
+        let mut i = 0;
+        while i < self.waiting.len() {
+            match peer_state(&self.waiting[i].stream) {
+                None => {
+                    self.waiting.remove(i);
+                    return true;
+                }
+                Some(false) => {
+                    if self.waiting[i].since.elapsed() < WAITING_IDLE {
+                        // The oldest idle one is not old enough: nor is any after it.
+                        return false;
+                    }
+                    if let Some(w) = self.waiting.remove(i) {
+                        tracing::debug!(client = %w.addr, "waiting room full: closing an idle waiting connection");
+                    }
+                    return true;
+                }
+                Some(true) => i += 1,
             }
         }
+        // Every waiting connection has sent a request: they are served as slots free.
+        false
+    }
+
+    /// Registers `stream` (which may be refused: `None`) and gives it `slot`.
+    fn open_with(
+        &self,
+        stream: TcpStream,
+        addr: std::net::SocketAddr,
+        slot: OwnedSemaphorePermit,
+    ) -> Option<CappedStream> {
+        let conn = match self.registry.admit(addr.ip()) {
+            Admission::Admit(c) => c,
+            Admission::Refuse => return None,
+        };
+        let _ = stream.set_nodelay(true);
+        if let Some(b) = self.send_buffer_bytes {
+            if let Err(e) = cap_send_buffer(&stream, b) {
+                tracing::debug!(error = %e, "cannot cap the send buffer");
+            }
+        }
+        self.open.fetch_add(1, Ordering::Relaxed);
+        Some(CappedStream {
+            stream,
+            _slot: slot,
+            open: self.open.clone(),
+            conn,
+            rewrite: None,
+        })
     }
 
     /// Caps the kernel send buffer of every accepted connection (`SO_SNDBUF`).
@@ -169,35 +284,57 @@ impl axum::serve::Listener for CappedListener {
 
     async fn accept(&mut self) -> (Self::Io, Self::Addr) {
         loop {
-            let (stream, addr) = match self.inner.accept().await {
-                Ok(c) => c,
-                // Out of file descriptors and the like: wait a little instead of spinning.
-                Err(e) => {
-                    tracing::debug!(error = %e, "accept failed");
-                    tokio::time::sleep(Duration::from_millis(50)).await;
+            // A free slot goes to the waiting room first.
+            if !self.waiting.is_empty() {
+                if let Ok(slot) = self.slots.clone().try_acquire_owned() {
+                    if let Some(w) = self.next_waiting() {
+                        if let Some(io) = self.open_with(w.stream, w.addr, slot) {
+                            return (io, w.addr);
+                        }
+                    }
                     continue;
                 }
-            };
-            let conn = match self.registry.admit(addr.ip()) {
-                Admission::Admit(c) => c,
-                Admission::Refuse => continue,
-            };
-            let slot = self.slot().await;
-            let _ = stream.set_nodelay(true);
-            if let Some(b) = self.send_buffer_bytes {
-                if let Err(e) = cap_send_buffer(&stream, b) {
-                    tracing::debug!(error = %e, "cannot cap the send buffer");
-                }
             }
-            self.open.fetch_add(1, Ordering::Relaxed);
-            let io = CappedStream {
-                stream,
-                _slot: slot,
-                open: self.open.clone(),
-                conn,
-                rewrite: None,
+            let slots = self.slots.clone();
+            let someone_waits = !self.waiting.is_empty();
+            let room = self.room();
+            let woke = tokio::select! {
+                r = self.inner.accept(), if room => Woke::Accepted(r),
+                Ok(slot) = slots.acquire_owned(), if someone_waits => Woke::Slot(slot),
+                // While every slot is busy, idle connections are closed as they qualify.
+                _ = tokio::time::sleep(MAKE_ROOM_EVERY), if someone_waits => Woke::Tick,
             };
-            return (io, addr);
+            match woke {
+                Woke::Accepted(Ok((stream, addr))) => {
+                    if self.waiting.is_empty() {
+                        if let Ok(slot) = self.slots.clone().try_acquire_owned() {
+                            if let Some(io) = self.open_with(stream, addr, slot) {
+                                return (io, addr);
+                            }
+                            continue;
+                        }
+                        self.registry.make_room();
+                    }
+                    self.waiting.push_back(Waiting {
+                        stream,
+                        addr,
+                        since: std::time::Instant::now(),
+                    });
+                }
+                // Out of file descriptors and the like: wait a little instead of spinning.
+                Woke::Accepted(Err(e)) => {
+                    tracing::debug!(error = %e, "accept failed");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                Woke::Slot(slot) => {
+                    if let Some(w) = self.next_waiting() {
+                        if let Some(io) = self.open_with(w.stream, w.addr, slot) {
+                            return (io, w.addr);
+                        }
+                    }
+                }
+                Woke::Tick => self.registry.make_room(),
+            }
         }
     }
 
