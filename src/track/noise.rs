@@ -257,6 +257,11 @@ impl NoiseModel {
                 (x0, y0, s, blur(w.gx), blur(w.gy))
             })
             .collect();
+        Self::from_fields(wins, &fields)
+    }
+
+    /// `Q` from every window's field (`K * g`, or the channels' sum of them).
+    fn from_fields(wins: &[WindowGradients<'_>], fields: &[Field]) -> Self {
         let n = wins.len();
         let mut q = vec![[0.0; 4]; n * n];
         for i in 0..n {
@@ -290,6 +295,77 @@ impl NoiseModel {
             q,
             coded: CodedMotion::default(),
         }
+    }
+
+    /// [`NoiseModel::new`] for windows of several channels, each a correlation of the one
+    /// smoothed image: `kernels[c]` are the (x, y) taps (odd lengths) that make channel `c`
+    /// from the raw frame, smoothing included, and each window's `gx`, `gy` hold its
+    /// channels' gradients one after the other (`kernels.len() * (2 half + 1)²` each). A
+    /// channel's error is `K_c * n` of the same white noise `n`, so the windows' update
+    /// `H⁻¹ Σ_c Σ_p g_cp e_cp` is `H⁻¹ Σ_q n_q Σ_c (K_c ⋆ g_c)_q` (the adjoint of a
+    /// correlation, the kernel flipped: a derivative's sign matters across channels).
+    pub fn new_channels(wins: &[WindowGradients<'_>], kernels: &[(Vec<f32>, Vec<f32>)]) -> Self {
+        let r = kernels
+            .iter()
+            .map(|(kx, ky)| (kx.len().max(ky.len())) / 2)
+            .max()
+            .unwrap_or(0);
+        let fields: Vec<Field> = wins
+            .iter()
+            .map(|w| {
+                let side = 2 * w.half + 1;
+                let s = side + 2 * r;
+                let field = |g: &[f32]| -> Vec<f64> {
+                    let mut out = vec![0.0f64; s * s];
+                    for (c, (kx, ky)) in kernels.iter().enumerate() {
+                        let mut a = vec![0.0f64; s * s];
+                        for y in 0..side {
+                            for x in 0..side {
+                                a[(y + r) * s + x + r] =
+                                    g.get(c * side * side + y * side + x)
+                                        .copied()
+                                        .unwrap_or(0.0) as f64;
+                            }
+                        }
+                        // F(q) = Σ_k K[k] g(q - (k - r)): the flipped kernel, along x then y.
+                        let pass = |src: &[f64], k: &[f32], along_x: bool| -> Vec<f64> {
+                            let rk = (k.len() / 2) as i64;
+                            let mut dst = vec![0.0f64; s * s];
+                            for y in 0..s {
+                                for x in 0..s {
+                                    let mut acc = 0.0;
+                                    for (i, &kv) in k.iter().enumerate() {
+                                        let o = rk - i as i64;
+                                        let (xx, yy) = if along_x {
+                                            (x as i64 + o, y as i64)
+                                        } else {
+                                            (x as i64, y as i64 + o)
+                                        };
+                                        if (0..s as i64).contains(&xx)
+                                            && (0..s as i64).contains(&yy)
+                                        {
+                                            acc += kv as f64 * src[yy as usize * s + xx as usize];
+                                        }
+                                    }
+                                    dst[y * s + x] = acc;
+                                }
+                            }
+                            dst
+                        };
+                        let b = pass(&a, kx, true);
+                        let b = pass(&b, ky, false);
+                        for (o, v) in out.iter_mut().zip(b) {
+                            *o += v;
+                        }
+                    }
+                    out
+                };
+                let x0 = w.cx - (w.half + r) as i64;
+                let y0 = w.cy - (w.half + r) as i64;
+                (x0, y0, s, field(w.gx), field(w.gy))
+            })
+            .collect();
+        Self::from_fields(wins, &fields)
     }
 
     /// Radial standard error (px) of the mean of the windows marked in `inlier` under white
@@ -333,6 +409,73 @@ fn mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
 mod tests {
     use super::*;
     use crate::track::rng::SplitMix64;
+
+    /// One channel through the same symmetric kernel along both axes is the one-image model,
+    /// and a channel that is the image's negative (the kernel's sign flipped on one axis)
+    /// cancels its twin's error in the channels' sum.
+    #[test]
+    fn the_channels_model_is_the_one_image_model_for_one_channel() {
+        let mut rng = SplitMix64::new(9);
+        let side = 7usize;
+        let grads = |rng: &mut SplitMix64| -> Vec<f32> {
+            (0..side * side)
+                .map(|_| rng.uniform(-3.0, 3.0) as f32)
+                .collect()
+        };
+        let (gx1, gy1, gx2, gy2) = (
+            grads(&mut rng),
+            grads(&mut rng),
+            grads(&mut rng),
+            grads(&mut rng),
+        );
+        let wins = [
+            WindowGradients {
+                cx: 10,
+                cy: 10,
+                half: 3,
+                gx: &gx1,
+                gy: &gy1,
+                hinv: [0.02, 0.003, 0.03],
+            },
+            WindowGradients {
+                cx: 13,
+                cy: 11,
+                half: 3,
+                gx: &gx2,
+                gy: &gy2,
+                hinv: [0.025, -0.002, 0.02],
+            },
+        ];
+        let k = crate::track::filter::gaussian_kernel(1.0);
+        let one = NoiseModel::new(&wins, &k);
+        let chans = NoiseModel::new_channels(&wins, &[(k.clone(), k.clone())]);
+        let all = [true, true];
+        let (a, b) = (
+            one.sigma_of_mean(all.iter().copied(), 2.0),
+            chans.sigma_of_mean(all.iter().copied(), 2.0),
+        );
+        assert!(a > 0.0 && (a - b).abs() < 1e-9 * a, "{a} vs {b}");
+        // Two channels with the same gradients, one made with the kernel negated: their
+        // errors cancel in the update, so nothing is left.
+        let neg: Vec<f32> = k.iter().map(|v| -v).collect();
+        let both = |g: &[f32]| [g, g].concat();
+        let (bx1, by1, bx2, by2) = (both(&gx1), both(&gy1), both(&gx2), both(&gy2));
+        let twins = [
+            WindowGradients {
+                gx: &bx1,
+                gy: &by1,
+                ..wins[0]
+            },
+            WindowGradients {
+                gx: &bx2,
+                gy: &by2,
+                ..wins[1]
+            },
+        ];
+        let cancel = NoiseModel::new_channels(&twins, &[(k.clone(), k.clone()), (neg, k.clone())]);
+        let c = cancel.sigma_of_mean(all.iter().copied(), 2.0);
+        assert!(c < 1e-9, "{c}");
+    }
 
     /// A smooth textured image (sums of sines) plus white Gaussian noise of `sigma`.
     fn textured(w: usize, h: usize, sigma: f64, seed: u64) -> ImageF32 {

@@ -548,15 +548,19 @@ impl TargetTracker {
         }
     }
 
-    /// The white-noise model of this target's level-0 windows (empty for multi-channel
-    /// methods, whose noise is not that of one smoothed image).
+    /// The white-noise model of this target's level-0 windows. For `sobel2` the two
+    /// channels are the smoothed image correlated with a Gaussian derivative along one axis
+    /// and a Gaussian along the other ([`super::region::SOBEL2_SIGMA`]): the same noise
+    /// through two kernels ([`NoiseModel::new_channels`]).
     fn noise_model(&self) -> crate::track::noise::NoiseModel {
+        use crate::track::filter::{gaussian_derivative_kernel, gaussian_kernel};
         use crate::track::noise::{NoiseModel, WindowGradients};
+        let nch = super::region::channel_count(&self.params);
         let wins: Vec<WindowGradients<'_>> = self
             .points
             .iter()
             .filter_map(|p| p.levels[0].as_ref())
-            .filter(|t| t.nch == 1)
+            .filter(|t| t.nch == nch)
             .map(|t| WindowGradients {
                 cx: t.cx as i64,
                 cy: t.cy as i64,
@@ -569,10 +573,25 @@ impl TargetTracker {
         if wins.len() != self.points.len() {
             return NoiseModel::default();
         }
-        NoiseModel::new(
-            &wins,
-            &crate::track::filter::gaussian_kernel(self.params.smooth_sigma_px),
-        )
+        let smooth = gaussian_kernel(self.params.smooth_sigma_px);
+        if nch == 1 {
+            return NoiseModel::new(&wins, &smooth);
+        }
+        let full = |a: &[f32], b: &[f32]| -> Vec<f32> {
+            let mut c = vec![0.0f32; a.len() + b.len() - 1];
+            for (i, &x) in a.iter().enumerate() {
+                for (j, &y) in b.iter().enumerate() {
+                    c[i + j] += x * y;
+                }
+            }
+            c
+        };
+        let d = full(
+            &smooth,
+            &gaussian_derivative_kernel(super::region::SOBEL2_SIGMA),
+        );
+        let g = full(&smooth, &gaussian_kernel(super::region::SOBEL2_SIGMA));
+        NoiseModel::new_channels(&wins, &[(d.clone(), g.clone()), (g, d)])
     }
 
     /// Share of the region inside the frame at the attempt's result (NaN when not finite).

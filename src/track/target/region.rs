@@ -178,7 +178,7 @@ impl Region {
 
 /// Sigma of the Gaussian derivative that makes the `sobel2` channels: variance 0.5, as the
 /// paper states.
-const SOBEL2_SIGMA: f32 = std::f32::consts::FRAC_1_SQRT_2;
+pub(super) const SOBEL2_SIGMA: f32 = std::f32::consts::FRAC_1_SQRT_2;
 
 pub(super) fn channel_count(p: &TrackParams) -> usize {
     if p.gradient == Gradient::SobelSecond {

@@ -8,13 +8,19 @@ use crate::track::{Method, Status, TrackParams, Tracker};
 /// Tracks the first `frames` frames of `name` at `scale` with `method`: (RMS error, RMS of
 /// the claimed sigma, ok samples, ok samples more than 0.1 px off), lost samples left out.
 fn run(name: &str, scale: Scale, method: Method, frames: usize) -> (f64, f64, usize, usize) {
-    let seq = build(name, scale).unwrap();
-    let frames: Vec<_> = seq.frames().take(frames).collect();
     let p = TrackParams {
         method,
         ..TrackParams::default()
     };
-    let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+    run_with(name, scale, &p, frames)
+}
+
+/// [`run`] with any parameters.
+fn run_with(name: &str, scale: Scale, p: &TrackParams, frames: usize) -> (f64, f64, usize, usize) {
+    let method = p.method;
+    let seq = build(name, scale).unwrap();
+    let frames: Vec<_> = seq.frames().take(frames).collect();
+    let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), p).unwrap();
     let (mut e2, mut s2, mut n, mut ok, mut off) = (0.0, 0.0, 0usize, 0usize, 0usize);
     for (k, f) in frames.iter().enumerate().skip(1) {
         for s in tr.track(f).unwrap() {
@@ -143,4 +149,27 @@ fn the_setup_measures_the_bias_and_the_noise_of_the_match() {
     let f = sharp.frame(128, 128, 0.0, 0.0, 1.0, 1.0, 7);
     let t = TargetTracker::new(&f, roi, &TrackParams::default()).unwrap();
     assert!(t.template_sigma.is_none());
+}
+
+/// `sobel2`'s two derivative channels had no white-noise model: its sigma was the windows'
+/// scatter and residual only, 1.53 times too small on `low-light` and 1.30 on `dark-step`,
+/// where 15 % of its ok samples were more than 0.1 px off. The same noise through the two
+/// channels' kernels is now its model ([`crate::track::noise::NoiseModel::new_channels`]).
+#[test]
+fn the_sobel2_channels_have_a_noise_model() {
+    let p = TrackParams {
+        method: Method::Warp,
+        gradient: crate::track::Gradient::SobelSecond,
+        ..TrackParams::default()
+    };
+    for name in ["low-light", "dark-step"] {
+        let (rms, sigma, ok, off) = run_with(name, Scale::Full, &p, 120);
+        let ratio = rms / sigma;
+        eprintln!("{name} sobel2: RMS {rms:.4} px, sigma {sigma:.4} (ratio {ratio:.2}), ok {ok}, off {off}");
+        assert_eq!(off, 0, "{name}: {off} of {ok} ok samples > 0.1 px off");
+        assert!(
+            (1.0 / 1.5..=1.5).contains(&ratio),
+            "{name}: measured / claimed {ratio:.2}"
+        );
+    }
 }
