@@ -177,7 +177,25 @@ impl TargetTracker {
         frame: &Frame,
         m: (f64, f64, f32),
     ) -> ((f64, f64, f32), bool) {
-        let (mut best, mut ambiguous) = (m, false);
+        match self.template_alias_scan(frame, m) {
+            // A correction is itself checked once more, without a further correction:
+            // ambiguous unless every alias now scores clearly worse.
+            (Some(better), _) => {
+                let (again, close) = self.template_alias_scan(frame, better);
+                (better, again.is_some() || close)
+            }
+            (None, close) => (m, close),
+        }
+    }
+
+    /// The aliases of the match `m` scored in `frame`: the best that scores clearly better
+    /// than `m`, if any, and whether one scores about as well.
+    fn template_alias_scan(
+        &mut self,
+        frame: &Frame,
+        m: (f64, f64, f32),
+    ) -> (Option<(f64, f64, f32)>, bool) {
+        let (mut better, mut close): (Option<(f64, f64, f32)>, bool) = (None, false);
         let aliases = std::mem::take(&mut self.aliases);
         for &(lag, gap0) in &aliases {
             let Some(there) = self.template_match(frame, (m.0 + lag.0, m.1 + lag.1), 1) else {
@@ -192,45 +210,15 @@ impl TargetTracker {
             let margin = 0.5 * gap0 * (m.2 as f64).max(0.0);
             let sep = m.2 as f64 - there.2 as f64;
             if sep < -margin {
-                if there.2 > best.2 {
-                    best = there;
+                if better.is_none_or(|b| there.2 > b.2) {
+                    better = Some(there);
                 }
             } else if sep < margin {
-                ambiguous = true;
+                close = true;
             }
         }
         self.aliases = aliases;
-        // A correction is itself checked once more: ambiguous unless it now stands clear.
-        if best != m {
-            let (again, amb) = self.template_alias_recheck(frame, best);
-            return (again, amb);
-        }
-        (best, ambiguous)
-    }
-
-    /// [`Self::template_alias_check`] of a corrected match, without a further correction:
-    /// ambiguous unless every alias now scores clearly worse.
-    fn template_alias_recheck(
-        &mut self,
-        frame: &Frame,
-        m: (f64, f64, f32),
-    ) -> ((f64, f64, f32), bool) {
-        let aliases = std::mem::take(&mut self.aliases);
-        let mut ambiguous = false;
-        for &(lag, gap0) in &aliases {
-            let Some(there) = self.template_match(frame, (m.0 + lag.0, m.1 + lag.1), 1) else {
-                continue;
-            };
-            if (there.0 - m.0 - lag.0).abs() > 1.0 || (there.1 - m.1 - lag.1).abs() > 1.0 {
-                continue;
-            }
-            let margin = 0.5 * gap0 * (m.2 as f64).max(0.0);
-            if (m.2 as f64 - there.2 as f64) < margin {
-                ambiguous = true;
-            }
-        }
-        self.aliases = aliases;
-        (m, ambiguous)
+        (better, close)
     }
 
     /// Sub-pixel template match (ZNCC, or SSD for `template-ssd`) of the whole region within
