@@ -173,3 +173,17 @@ fn the_sobel2_channels_have_a_noise_model() {
         );
     }
 }
+
+/// A whole-region match slipped by whole periods of a railing and said ok: 12.6 % of the
+/// `template` method's ok samples on `grating-fast` were off. Checked against the region's
+/// aliases, at most 1 % are.
+#[test]
+fn a_template_match_is_checked_against_the_periods_of_the_texture() {
+    let (rms, _, ok, off) = run("grating-fast", Scale::Full, Method::Template, 240);
+    eprintln!("grating-fast template: RMS {rms:.3} px, ok {ok}, off {off}");
+    assert!(ok > 0, "nothing ok");
+    assert!(
+        off as f64 <= 0.01 * ok as f64,
+        "{off} of {ok} ok samples > 0.1 px off"
+    );
+}
