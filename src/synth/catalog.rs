@@ -54,6 +54,7 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("dark-step", noise::dark_step),
     ("target-sweep", field::target_sweep),
     ("h264-roll", field::h264_roll),
+    ("rotate-photo", field::rotate_photo),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth

@@ -123,6 +123,7 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("dark-step", 0xb5593351d6c5fe82, 0xb10a0d51cb19e010),
     ("target-sweep", 0xca58851ad05fdb0a, 0x543225223df96403),
     ("h264-roll", 0x30f7c9a5c34f72a7, 0x0e7d03671f819bd2),
+    ("rotate-photo", 0x522afdf76ecf83aa, 0xa291d7667304d393),
 ];
 
 #[test]

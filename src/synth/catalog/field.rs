@@ -410,6 +410,63 @@ pub(super) fn target_sweep(scale: Scale) -> Result<Sequence, SynthError> {
     Ok(s.finish(description, rois, truths))
 }
 
+/// Photographic targets (crops of the astronaut photograph) on the still brick photograph,
+/// each turning by 2 degrees about its own centre while translating by about 3 px: a turn
+/// that photographic windows read only in part until their windows are turned with it.
+pub(super) fn rotate_photo(scale: Scale) -> Result<Sequence, SynthError> {
+    let (w, h, len, cores): (usize, usize, usize, Vec<Core>) = match scale {
+        Scale::Small => (128, 96, 40, vec![(24, 14, 76, 68)]),
+        Scale::Full => (320, 240, 300, vec![(30, 40, 100, 100), (180, 100, 90, 90)]),
+    };
+    let fps = 30.0;
+    let mut s = Scene::new("rotate-photo", w, h, fps, len);
+    let bricks = texture::brick_photo()?;
+    let astronaut = texture::astronaut()?;
+    s.still_background(photo(&bricks, (256, 256))(w, h)?);
+    let (mut rois, mut truths) = (Vec::new(), Vec::new());
+    for (i, &core) in cores.iter().enumerate() {
+        let ph = 0.7 + i as f64;
+        let truth: Path = s.path(|t| {
+            (
+                3.0 * (TAU * 0.3 * t + ph).sin() - 3.0 * ph.sin(),
+                2.5 * (TAU * 0.45 * t + ph).sin() - 2.5 * ph.sin(),
+            )
+        });
+        let f = 0.2 + 0.15 * i as f64;
+        let angle_rad: Vec<f64> = (0..len)
+            .map(|k| 2f64.to_radians() * (TAU * f * (k as f64 / fps)).sin())
+            .collect();
+        s.object(
+            core,
+            truth.clone(),
+            photo(&astronaut, (150 + 100 * i, 180 + 60 * i)),
+        )?;
+        // 10 px inside the object, clear of the corners' 2-degree sweep.
+        let roi = Roi {
+            x: core.0 as u32 + 10,
+            y: core.1 as u32 + 10,
+            w: core.2 as u32 - 20,
+            h: core.3 as u32 - 20,
+        };
+        let centre = (
+            roi.x as f64 + (roi.w as f64 - 1.0) / 2.0,
+            roi.y as f64 + (roi.h as f64 - 1.0) / 2.0,
+        );
+        s.spin_last(i, centre, angle_rad);
+        rois.push(roi);
+        truths.push(truth);
+    }
+    let n = rois.len();
+    let description = format!(
+        "{n} astronaut-photograph target(s) on the still brick photograph, each rotating about \
+         its own centre by 2 degrees sin(2 pi f t) (f = 0.2, 0.35 Hz) while translating by 3 \
+         px sin(2 pi 0.3 Hz t + p) in x and 2.5 px sin(2 pi 0.45 Hz t + p) in y (less their \
+         value at 0). {w}x{h}, {fps} fps, {len} frames; truth is the displacement of each \
+         region's centre (Sequence::target_rotation_rad gives the angle)."
+    );
+    Ok(s.finish(description, rois, truths))
+}
+
 /// The moving astronaut photograph with light sensor noise, to be delivered as H.264 (CRF
 /// 23, yuv420p, a key frame every 60 frames) the way an IP camera sends it. The bench does the
 /// encoding (ffmpeg); the frames of [`Sequence::frame`] are the camera's before encoding.

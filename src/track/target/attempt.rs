@@ -200,6 +200,7 @@ impl TargetTracker {
                 centre,
                 p.inlier_px as f64,
                 turning,
+                used.unwrap_or((0.0, 0.0)),
                 &mut self.sort_buf,
             ) else {
                 break;
@@ -590,6 +591,7 @@ fn refine_similarity(
     centre: (f64, f64),
     inlier_px: f64,
     turning: bool,
+    used: (f64, f64),
     buf: &mut Vec<f64>,
 ) -> Option<SimilarityFit> {
     // Candidates: every point LK kept before the consensus (those not dropped for their
@@ -669,7 +671,6 @@ fn refine_similarity(
         }
     }
     let (cx, cy, tx, ty, a, b, n) = m;
-    let (u, v) = (centre.0 - cx, centre.1 - cy);
     let spread = (1.4826 * median_residual(&m, results, buf)) as f32;
     // Kept only when the rotation or scale is significant (three standard errors) and moves
     // the points by a measurable amount (`MIN_ROTATION_EFFECT_PX` at their RMS radius): a
@@ -698,6 +699,21 @@ fn refine_similarity(
             r.usable = r.cons_ok;
         }
     }
+    // A turn is fitted again with each window's own view of the turn beyond the one its window
+    // was read with ([`lever_fit`]): the plain fit reads only part of that turn (an edge does
+    // not see the turn along it), so a turn first caught by unturned windows was taken 20 %
+    // short (`rotate-photo`: 0.79 degree for 0.96) and the centre, placed by it, was up to
+    // 0.12 px off with a spread of 0.005. Only for a turning target or a significant turn that
+    // explains the points well: on a spurious one (clipping or smear biasing the outer
+    // windows) the levers only add noise (`exposure-steps` 0.110 -> 0.114 px, `dusk` 0.046 ->
+    // 0.048 when every kept fit took them).
+    let clean = significant && spread as f64 <= TURN_FIT_SPREAD_PX;
+    let (cx, cy, tx, ty, a, b) = if turning || clean {
+        lever_fit(results, points, (cx, cy), used).unwrap_or((cx, cy, tx, ty, a, b))
+    } else {
+        (cx, cy, tx, ty, a, b)
+    };
+    let (u, v) = (centre.0 - cx, centre.1 - cy);
     Some(SimilarityFit {
         dx: a * u - b * v + tx,
         dy: b * u + a * v + ty,
@@ -713,4 +729,72 @@ fn refine_similarity(
         significant,
         kept,
     })
+}
+
+/// The similarity `(cx, cy, tx, ty, a, b)` of the usable points about their centroid `c`,
+/// fitted with each window's own view of the turn beyond `used` (the turn its window was read
+/// with): a window matched with a turn short of the patch's by `(a - ua, b - ub)` reads the
+/// field at its centre plus `(a - ua) P + (b - ub) Q` ([`super::ladder::window_lever`], from its
+/// frame-0 gradients). `None` when fewer than four points have a template or the fit is
+/// degenerate.
+fn lever_fit(
+    results: &[PointResult],
+    points: &[TrackPoint],
+    c: (f64, f64),
+    used: (f64, f64),
+) -> Option<(f64, f64, f64, f64, f64, f64)> {
+    let (ua, ub) = used;
+    // Per point: X, Y (the regressors of a and b) and D (the reading with the used turn's
+    // lever put back), about the centroid.
+    let (mut n, mut m) = (0usize, [0.0f64; 6]);
+    let mut rows: Vec<[f64; 6]> = Vec::with_capacity(points.len());
+    for (r, p) in results.iter().zip(points) {
+        if !r.usable {
+            continue;
+        }
+        let t = p.levels.first().and_then(|t| t.as_ref())?;
+        let ((px, py), (qx, qy)) = super::ladder::window_lever(t);
+        let (u, v) = (p.x - c.0, p.y - c.1);
+        let row = [
+            u + px,
+            v + py,
+            -v + qx,
+            u + qy,
+            r.dx + ua * px + ub * qx,
+            r.dy + ua * py + ub * qy,
+        ];
+        for (mk, rk) in m.iter_mut().zip(&row) {
+            *mk += rk;
+        }
+        rows.push(row);
+        n += 1;
+    }
+    if n < 4 {
+        return None;
+    }
+    for mk in &mut m {
+        *mk /= n as f64;
+    }
+    let (mut nxx, mut nxy, mut nyy, mut rx, mut ry) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for r in &rows {
+        let x = (r[0] - m[0], r[1] - m[1]);
+        let y = (r[2] - m[2], r[3] - m[3]);
+        let d = (r[4] - m[4], r[5] - m[5]);
+        nxx += x.0 * x.0 + x.1 * x.1;
+        nxy += x.0 * y.0 + x.1 * y.1;
+        nyy += y.0 * y.0 + y.1 * y.1;
+        rx += x.0 * d.0 + x.1 * d.1;
+        ry += y.0 * d.0 + y.1 * d.1;
+    }
+    let det = nxx * nyy - nxy * nxy;
+    if det <= 0.0 || !det.is_finite() {
+        return None;
+    }
+    let a = (nyy * rx - nxy * ry) / det;
+    let b = (nxx * ry - nxy * rx) / det;
+    // The translation at the centroid: the mean reading less the levers' mean (the field
+    // itself is zero there on average).
+    let tx = m[4] - a * m[0] - b * m[2];
+    let ty = m[5] - a * m[1] - b * m[3];
+    Some((c.0, c.1, tx, ty, a, b))
 }

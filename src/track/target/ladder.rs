@@ -625,7 +625,7 @@ struct UnkeptTurn {
 /// least-squares translation of the field's displacements weighted by the window's gradients,
 /// which is the field at the centre only for a texture symmetric about it. Returns `(P, Q)`,
 /// px per unit of `a` and `b`.
-fn window_lever(t: &crate::track::lk::LevelTemplate) -> ((f64, f64), (f64, f64)) {
+pub(super) fn window_lever(t: &crate::track::lk::LevelTemplate) -> ((f64, f64), (f64, f64)) {
     let side = t.side();
     let h = t.half as f64;
     let (mut s1, mut s2) = ((0.0f64, 0.0f64), (0.0f64, 0.0f64));

@@ -64,3 +64,24 @@ fn the_sigma_of_a_turning_target_is_calibrated_before_its_turn_is_kept() {
         );
     }
 }
+
+/// Photographic targets turning by 2 degrees (`rotate-photo`). Their windows read only part of
+/// a turn they are not turned with (an edge does not see the turn along it), so a similarity
+/// fitted to the windows' displacements alone took the turn 20 % short in the frames it was
+/// first kept (0.79 degree for 0.96), and the centre, placed by it, was 0.08-0.12 px off while
+/// the sample claimed 0.005-0.009 px and said ok (4 such samples). Fitted with each window's own
+/// view of the turn (its lever), the turn is read whole at once.
+#[test]
+fn a_photographic_target_is_placed_by_the_whole_turn_its_windows_see() {
+    let (rms, sigma, worst_ok) = calibration("rotate-photo", 60);
+    eprintln!(
+        "rotate-photo: RMS {rms:.4} px, claimed sigma {sigma:.4} px (measured / claimed {:.2}), worst ok {worst_ok:.4} px",
+        rms / sigma
+    );
+    assert!(
+        worst_ok <= 0.05,
+        "an ok sample is {worst_ok:.3} px off (claimed sigma {sigma:.4} px)"
+    );
+    // (Over these frames measured / claimed is 1.50: the first frames of the turn, before it
+    // is kept, are suspect with a sigma up to 2x short on the 6-point target; not fixed.)
+}
