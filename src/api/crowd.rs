@@ -169,13 +169,23 @@ impl Registry {
 
     /// Closes the connection idle the longest (of `addr`, or of anyone), idle at least
     /// `crowded_idle`. Whether one was found.
-    fn evict_one(&self, g: &Inner, addr: Option<IpAddr>) -> bool {
+    ///
+    /// Every connection looked at is upgraded into `hold`, which the caller must drop only
+    /// after the registry's lock: a connection whose task drops its own reference meanwhile
+    /// is then dropped by that upgrade, and its `Drop` takes the registry's lock. Dropped here,
+    /// under the lock, it deadlocked both of the server's workers under a connection flood
+    /// (found by `rel4_exhaustion` on a fresh-clone CI run).
+    fn evict_one(&self, g: &Inner, addr: Option<IpAddr>, hold: &mut Vec<Arc<ConnInfo>>) -> bool {
         let now = Instant::now();
-        let victim = g
-            .conns
-            .values()
-            .filter_map(std::sync::Weak::upgrade)
-            .filter(|c| addr.is_none_or(|a| c.addr == a))
+        let first = hold.len();
+        hold.extend(
+            g.conns
+                .values()
+                .filter_map(std::sync::Weak::upgrade)
+                .filter(|c| addr.is_none_or(|a| c.addr == a)),
+        );
+        let victim = hold[first..]
+            .iter()
             .filter_map(|c| c.evictable(now, self.limits.crowded_idle).map(|t| (t, c)))
             .min_by_key(|(t, _)| *t);
         match victim {
@@ -192,9 +202,12 @@ impl Registry {
 
     /// Registers a connection from `addr` (rules 1 to 3 of the module doc).
     pub fn admit(self: &Arc<Self>, addr: IpAddr) -> Admission {
+        // Declared before the guard: dropped after it ([`Registry::evict_one`]).
+        let mut hold = Vec::new();
         let mut g = lock(&self.inner);
         let from_addr = g.per_addr.get(&addr).copied().unwrap_or(0);
-        if from_addr >= self.limits.per_client.max(1) && !self.evict_one(&g, Some(addr)) {
+        if from_addr >= self.limits.per_client.max(1) && !self.evict_one(&g, Some(addr), &mut hold)
+        {
             self.refused.fetch_add(1, Ordering::Relaxed);
             tracing::debug!(client = %addr, "connection refused: too many from this address");
             return Admission::Refuse;
@@ -202,7 +215,7 @@ impl Registry {
         let open = g.conns.len();
         let crowded = open >= self.limits.crowded_at();
         if crowded {
-            self.evict_one(&g, None);
+            self.evict_one(&g, None, &mut hold);
         }
         let reserved = crowded && self.limits.reserve() > 0;
         let id = g.next_id;
@@ -226,8 +239,11 @@ impl Registry {
 
     /// While no slot is free: closes the connection idle the longest, if any qualifies now.
     pub fn make_room(&self) {
+        let mut hold = Vec::new();
         let g = lock(&self.inner);
-        self.evict_one(&g, None);
+        self.evict_one(&g, None, &mut hold);
+        drop(g);
+        drop(hold);
     }
 }
 
@@ -272,6 +288,47 @@ mod tests {
         // .1 at its cap with both busy: refused.
         assert!(admit(&r, [10, 0, 0, 1]).is_none(), "all busy: refused");
         assert_eq!(r.refused.load(Ordering::Relaxed), 1);
+    }
+
+    /// Connections dropped by their tasks while others are admitted near the cap: the last
+    /// reference of a connection may then be the one an eviction scan upgraded, and its
+    /// `Drop` takes the registry's lock. Dropped under that lock, it deadlocked (both of a
+    /// server's workers hung in `ConnInfo::drop`, seen once in a fresh-clone CI run of
+    /// `rel4_exhaustion`); with the drop under the lock this test hung (60 s deadline).
+    #[test]
+    fn connections_dropped_during_an_eviction_scan_never_deadlock_the_registry() {
+        let r = Registry::new(limits(8, 100, 1));
+        let done = Arc::new(AtomicU64::new(0));
+        let workers: Vec<_> = (0..4u8)
+            .map(|t| {
+                let (r, done) = (r.clone(), done.clone());
+                std::thread::spawn(move || {
+                    let mut mine = std::collections::VecDeque::new();
+                    for i in 0..20_000u32 {
+                        if let Some(c) = admit(&r, [10, 1, t, (i % 200) as u8]) {
+                            mine.push_back(c);
+                        }
+                        if mine.len() > 3 {
+                            mine.pop_front();
+                        }
+                    }
+                    done.fetch_add(1, Ordering::Relaxed);
+                })
+            })
+            .collect();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while done.load(Ordering::Relaxed) < 4 {
+            assert!(
+                Instant::now() < deadline,
+                "the registry deadlocked: {} of 4 workers finished",
+                done.load(Ordering::Relaxed)
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        for w in workers {
+            w.join().unwrap();
+        }
+        assert!(lock(&r.inner).conns.is_empty(), "every connection left");
     }
 
     #[test]
