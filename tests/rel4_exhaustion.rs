@@ -159,14 +159,27 @@ async fn run(per_client: usize, poller: [u8; 4]) {
     );
 }
 
+/// A run that hangs fails instead (the polls alone could take 60 x 15 s at worst): once both
+/// of the server's workers deadlocked in the connection registry and this test waited until
+/// CI's own limit. The test's future runs on its own thread, not a worker, so the limit fires
+/// even when every worker is stuck.
+async fn within_limit(run: impl std::future::Future<Output = ()>) {
+    if tokio::time::timeout(Duration::from_secs(300), run)
+        .await
+        .is_err()
+    {
+        panic!("the flood test did not finish within 300 s: the server hung");
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_flood_of_idle_connections_from_one_address_never_blocks_health_or_the_token() {
     // The poller comes from 127.0.0.2 (still loopback): another client address.
-    run(8, [127, 0, 0, 2]).await;
+    within_limit(run(8, [127, 0, 0, 2])).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_flood_at_the_global_cap_leaves_the_reserve_to_health_and_the_token() {
     // Same address as the flood: only the reserve and the closing of idle ones help.
-    run(10_000, [127, 0, 0, 1]).await;
+    within_limit(run(10_000, [127, 0, 0, 1])).await;
 }
