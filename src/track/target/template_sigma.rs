@@ -19,9 +19,11 @@
 //! degree and zoomed by 1 % either way (model errors a translation-only match cannot
 //! describe), which gives what a loss of correlation costs in error. Nothing is fitted to
 //! any sequence. Per frame, the noise part is scaled by the frame's noise-to-contrast
-//! against frame 0's; correlation lost beyond what the bias and that noise lose (a turn,
-//! blur, a partial occlusion, light across the region) costs what the model trials' did per
-//! square root of loss (at least what noise's does); and for inter-coded frames the motion vectors' rounding ([`CodedMotion`]) is added in quadrature.
+//! against frame 0's; correlation lost beyond what the interpolation loses at the match's own
+//! sub-pixel fraction (frame 0's region moved by it, per frame) and what that noise loses (a
+//! turn, blur, a partial occlusion, light across the region) costs what the model trials' did
+//! per square root of loss (at least what noise's does); and for inter-coded frames the motion
+//! vectors' rounding ([`CodedMotion`]) is added in quadrature.
 
 use crate::track::filter::gaussian_blur;
 use crate::track::image::ImageF32;
@@ -61,9 +63,8 @@ pub(super) struct TemplateSigma {
     bias_px: f64,
     /// RMS radial error that frame 0's noise level adds, px.
     noise_px: f64,
-    /// Mean loss of correlation (`1 - ZNCC`) at the noise-free trials' peaks (the sub-pixel
-    /// interpolation's), and what frame 0's noise level adds to it.
-    loss_clean: f64,
+    /// What frame 0's noise level adds, on average over the sub-pixel fractions, to the loss
+    /// of correlation (`1 - ZNCC`) at the trials' integer peaks.
     loss_noise: f64,
     /// Error (px) per square root of a loss of correlation that the frame's noise does not
     /// explain: what the model trials (a turn, a zoom) cost per loss, at least what noise
@@ -73,8 +74,84 @@ pub(super) struct TemplateSigma {
     setup_nsr: f64,
     /// The codec's rounding of the target's motion (inter-coded frames only).
     coded: CodedMotion,
+    /// Frame 0's region shifted by a frame's own sub-pixel fraction, for the loss of
+    /// correlation the interpolation alone brings at that fraction.
+    clean: CleanTrial,
     raw: ImageF32,
     buf: Vec<f32>,
+}
+
+/// Frame 0's region (its cubic B-spline coefficients with the trials' margin), the template
+/// and the smoothing: what a noise-free, unturned copy of the region at a sub-pixel fraction
+/// would score.
+#[derive(Clone, Debug)]
+struct CleanTrial {
+    coeffs: ImageF32,
+    tmpl: ImageF32,
+    smooth_sigma_px: f32,
+    /// Margin of the shifted window around the region, px; the coefficients' own pad.
+    margin: i64,
+    pad: i64,
+    size: (usize, usize),
+    shifted: ImageF32,
+    tmp: ImageF32,
+    img: ImageF32,
+    map: ScoreMap,
+    buf: Vec<f32>,
+}
+
+impl CleanTrial {
+    /// The loss of correlation (`1 - ZNCC`) of frame 0's region moved by the fraction `f`
+    /// (each within half a pixel) against the template, at the whole-pixel offset the frame's
+    /// match is judged at; `None` outside the coefficients.
+    fn loss(&mut self, f: (f64, f64)) -> Option<f64> {
+        let (sw, sh) = self.size;
+        if self.shifted.width() != sw || self.shifted.height() != sh {
+            self.shifted = ImageF32::new(sw, sh);
+        }
+        let base = (self.pad - self.margin) as f64;
+        if !sample_window(
+            &self.coeffs,
+            Interp::BSpline,
+            base - f.0,
+            base - f.1,
+            sw,
+            sh,
+            self.shifted.data_mut(),
+            &mut self.buf,
+        ) {
+            return None;
+        }
+        gaussian_blur(
+            &self.shifted,
+            self.smooth_sigma_px,
+            &mut self.tmp,
+            &mut self.img,
+        );
+        let m = self.margin;
+        score_map(
+            &self.img,
+            &self.tmpl,
+            Score::Zncc,
+            m,
+            m,
+            m,
+            m,
+            1,
+            &mut self.map,
+        );
+        let z = *self.map.scores.first()?;
+        z.is_finite().then(|| (1.0 - z as f64).max(0.0))
+    }
+
+    fn heap_bytes(&self) -> usize {
+        self.coeffs.heap_bytes()
+            + self.tmpl.heap_bytes()
+            + self.shifted.heap_bytes()
+            + self.tmp.heap_bytes()
+            + self.img.heap_bytes()
+            + 4 * (self.map.scores.capacity() + self.buf.capacity())
+    }
 }
 
 /// The cubic B-spline interpolant of the coefficients `c` at `(x, y)`; `None` where a tap
@@ -287,11 +364,23 @@ impl TemplateSigma {
         Self {
             bias_px: (bias2 / nb.max(1) as f64).sqrt(),
             noise_px,
-            loss_clean,
             loss_noise,
             model_per_loss: per_loss.max(noise_px / loss_noise.sqrt()),
             setup_nsr,
             coded: CodedMotion::default(),
+            clean: CleanTrial {
+                coeffs,
+                tmpl: tmpl.clone(),
+                smooth_sigma_px,
+                margin: m,
+                pad,
+                size: (sw, sh),
+                shifted,
+                tmp,
+                img,
+                map,
+                buf: Vec::new(),
+            },
             raw: ImageF32::default(),
             buf,
         }
@@ -329,8 +418,18 @@ impl TemplateSigma {
         // A region that no longer looks like its template (a turn, blur, a partial
         // occlusion, light across it) loses more correlation than its noise explains: that
         // loss costs what the model trials' did, per square root of loss.
+        // The interpolation's own loss is that of frame 0's region moved by this match's
+        // sub-pixel fraction (near zero at whole pixels, largest at half ones). Taken as the
+        // mean over the setup's fractions it hid a turn near whole pixels and charged
+        // half-pixel matches for interpolation: `rotate-photo` had 37.8 % of ok samples more
+        // than 0.1 px off (now 8 %: at a half-pixel fraction a small turn's loss does not add
+        // to the interpolation's), `photo-sine` claimed 1.7x its error (now 1.4x).
+        let f = (d.0 - d.0.round(), d.1 - d.1.round());
+        let Some(clean) = self.clean.loss(f) else {
+            return f64::INFINITY;
+        };
         let loss = (1.0 - zncc as f64).max(0.0);
-        let unexplained = (loss - self.loss_clean - self.loss_noise * by_noise * by_noise).max(0.0);
+        let unexplained = (loss - clean - self.loss_noise * by_noise * by_noise).max(0.0);
         let own = self
             .bias_px
             .hypot(self.noise_px * by_noise)
@@ -347,7 +446,7 @@ impl TemplateSigma {
 
     /// Heap bytes held.
     pub(super) fn heap_bytes(&self) -> usize {
-        self.raw.heap_bytes() + 4 * self.buf.capacity()
+        self.raw.heap_bytes() + 4 * self.buf.capacity() + self.clean.heap_bytes()
     }
 
     /// The setup's figures: (bias, noise at frame 0's level), px.

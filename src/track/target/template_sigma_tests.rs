@@ -52,7 +52,9 @@ fn run_with(name: &str, scale: Scale, p: &TrackParams, frames: usize) -> (f64, f
 /// The template match's ok meant only a correlation of 0.9: on `dusk` (small) 85 % of its
 /// ok samples were more than 0.1 px off, on `photo-sine` 39 %, on `target-rotate` 16 %. Its
 /// sub-pixel fit's bias and the frame's noise are now its sigma, and ok needs 3 sigma within
-/// 0.1 px; the claimed sigma of the ZNCC match follows the error within a factor 2 either way.
+/// 0.1 px; the claimed sigma of the ZNCC match follows the error within issue 18's factor 1.5
+/// either way. (Within 2 while the interpolation's own loss of correlation was the setup's
+/// mean over the sub-pixel fractions: `photo-sine` claimed 1.7x its error, 0.59.)
 #[test]
 fn a_template_match_is_ok_only_when_its_sigma_says_so() {
     for (name, scale, frames) in [
@@ -81,7 +83,7 @@ fn a_template_match_is_ok_only_when_its_sigma_says_so() {
             // turn and zoom trials cost per loss, 0.066.)
             if method == Method::Template {
                 assert!(
-                    (0.5..=2.0).contains(&ratio),
+                    (1.0 / 1.5..=1.5).contains(&ratio),
                     "{name} {method}: measured / claimed {ratio:.2}"
                 );
             }
