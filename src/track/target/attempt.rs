@@ -708,8 +708,33 @@ fn refine_similarity(
     // windows) the levers only add noise (`exposure-steps` 0.110 -> 0.114 px, `dusk` 0.046 ->
     // 0.048 when every kept fit took them).
     let clean = significant && spread as f64 <= TURN_FIT_SPREAD_PX;
+    let mut spread = spread;
     let (cx, cy, tx, ty, a, b) = if turning || clean {
         lever_fit(results, points, (cx, cy), used).unwrap_or((cx, cy, tx, ty, a, b))
+    } else if significant {
+        // A significant turn the plain fit explains poorly: its inliers were chosen by that
+        // fit. Taken again by their residuals from the lever fit, the points may be explained
+        // well after all (a real turn read by photographic windows); then that fit stands
+        // and counts as clean, so the target is seen to turn and its windows are turned with
+        // it. Otherwise the plain fit and its inliers stand. (`rotate-photo` with `warp`: the
+        // turn was kept from frame 25 on 6 of 12 windows at 0.64 degree for 1.73, never clean,
+        // and the centre stayed 0.4-0.5 px off with a sigma of 0.025, ok: 23.8 % of ok
+        // samples off. Now none, RMS 0.241 -> 0.050 px; `lk` 0.350 -> 0.051.)
+        let marks: Vec<bool> = results.iter().map(|r| r.usable).collect();
+        match lever_fit(results, points, (cx, cy), used)
+            .and_then(|f| readmit_by_levers(results, points, f, used, inlier_px, buf))
+        {
+            Some((f, s)) if s <= TURN_FIT_SPREAD_PX => {
+                spread = s as f32;
+                f
+            }
+            _ => {
+                for (r, m) in results.iter_mut().zip(marks) {
+                    r.usable = m;
+                }
+                (cx, cy, tx, ty, a, b)
+            }
+        }
     } else {
         (cx, cy, tx, ty, a, b)
     };
@@ -731,6 +756,9 @@ fn refine_similarity(
     })
 }
 
+/// A similarity about a centroid: `(cx, cy, tx, ty, a, b)`, the translation `t` at `c`.
+type Centred = (f64, f64, f64, f64, f64, f64);
+
 /// The similarity `(cx, cy, tx, ty, a, b)` of the usable points about their centroid `c`,
 /// fitted with each window's own view of the turn beyond `used` (the turn its window was read
 /// with): a window matched with a turn short of the patch's by `(a - ua, b - ub)` reads the
@@ -742,7 +770,7 @@ fn lever_fit(
     points: &[TrackPoint],
     c: (f64, f64),
     used: (f64, f64),
-) -> Option<(f64, f64, f64, f64, f64, f64)> {
+) -> Option<Centred> {
     let (ua, ub) = used;
     // Per point: X, Y (the regressors of a and b) and D (the reading with the used turn's
     // lever put back), about the centroid.
@@ -797,4 +825,62 @@ fn lever_fit(
     let tx = m[4] - a * m[0] - b * m[2];
     let ty = m[5] - a * m[1] - b * m[3];
     Some((c.0, c.1, tx, ty, a, b))
+}
+
+/// The points LK kept taken back, or dropped, by their residual from the lever fit `f`
+/// ([`lever_fit`]; three robust standard deviations, at least 0.05 px, at most `inlier_px`),
+/// and the lever fit repeated on them; `None` when fewer than four remain (the marks are then
+/// left as they were).
+fn readmit_by_levers(
+    results: &mut [PointResult],
+    points: &[TrackPoint],
+    f: Centred,
+    used: (f64, f64),
+    inlier_px: f64,
+    buf: &mut Vec<f64>,
+) -> Option<(Centred, f64)> {
+    let (cx, cy, tx, ty, a, b) = f;
+    let (ua, ub) = used;
+    let residual = |r: &PointResult, p: &TrackPoint| -> Option<f64> {
+        let t = p.levels.first().and_then(|t| t.as_ref())?;
+        let ((px, py), (qx, qy)) = super::ladder::window_lever(t);
+        let (u, v) = (p.x - cx, p.y - cy);
+        let ex = r.dx - (tx + a * u - b * v + (a - ua) * px + (b - ub) * qx);
+        let ey = r.dy - (ty + b * u + a * v + (a - ua) * py + (b - ub) * qy);
+        Some(ex.hypot(ey))
+    };
+    buf.clear();
+    for (r, p) in results.iter().zip(points) {
+        if r.usable {
+            buf.push(residual(r, p)?);
+        }
+    }
+    let med = median(buf);
+    let thresh = (2.5 * med).clamp(0.05, inlier_px);
+    let keep: Vec<bool> = results
+        .iter()
+        .zip(points)
+        .map(|(r, p)| r.lk_ok && residual(r, p).is_some_and(|e| e <= thresh))
+        .collect();
+    if keep.iter().filter(|&&k| k).count() < 4 {
+        return None;
+    }
+    for (r, k) in results.iter_mut().zip(&keep) {
+        r.usable = *k;
+    }
+    let f = lever_fit(results, points, (cx, cy), used)?;
+    // The robust spread of the kept points' residuals from the new fit.
+    let (cx, cy, tx, ty, a, b) = f;
+    buf.clear();
+    for (r, p) in results.iter().zip(points) {
+        if r.usable {
+            let t = p.levels.first().and_then(|t| t.as_ref())?;
+            let ((px, py), (qx, qy)) = super::ladder::window_lever(t);
+            let (u, v) = (p.x - cx, p.y - cy);
+            let ex = r.dx - (tx + a * u - b * v + (a - ua) * px + (b - ub) * qx);
+            let ey = r.dy - (ty + b * u + a * v + (a - ua) * py + (b - ub) * qy);
+            buf.push(ex.hypot(ey));
+        }
+    }
+    Some((f, 1.4826 * median(buf)))
 }

@@ -85,3 +85,37 @@ fn a_photographic_target_is_placed_by_the_whole_turn_its_windows_see() {
     // (Over these frames measured / claimed is 1.50: the first frames of the turn, before it
     // is kept, are suspect with a sigma up to 2x short on the 6-point target; not fixed.)
 }
+
+/// The same turning photographs with the full-resolution `warp` and the one-solve `lk`: their
+/// windows read the turn in part, the plain similarity explained them poorly, and its inliers
+/// were chosen by it, so a late turn was kept on half the windows (0.64 degree for 1.73) and
+/// never counted as clean: `warp` had 23.8 % of its ok samples 0.1-0.5 px off. The points
+/// are now taken again by their residuals from the lever fit.
+#[test]
+fn a_turn_the_plain_fit_explains_poorly_is_taken_again_by_the_levers() {
+    let seq = build("rotate-photo", Scale::Full).unwrap();
+    let frames: Vec<_> = seq.frames().take(80).collect();
+    for method in [crate::track::Method::Warp, crate::track::Method::Lk] {
+        let p = TrackParams {
+            method,
+            ..TrackParams::default()
+        };
+        let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+        let (mut ok, mut off, mut worst) = (0usize, 0usize, 0.0f64);
+        for (k, f) in frames.iter().enumerate().skip(1) {
+            for s in tr.track(f).unwrap() {
+                if s.status != Status::Ok {
+                    continue;
+                }
+                let (tx, ty) = seq.truth(k, s.target);
+                let e = (s.dx_px - tx).hypot(s.dy_px - ty);
+                ok += 1;
+                worst = worst.max(e);
+                off += usize::from(e > 0.1);
+            }
+        }
+        eprintln!("rotate-photo {method}: {ok} ok, {off} off by > 0.1 px, worst ok {worst:.4} px");
+        assert!(ok > 100, "{method}: only {ok} ok samples");
+        assert_eq!(off, 0, "{method}: {off} of {ok} ok samples > 0.1 px off");
+    }
+}
