@@ -60,7 +60,16 @@ fn scene_frames(cfg: &Config, n: u64) -> Vec<Frame> {
 }
 
 async fn wait_state(h: &Handle, want: SourceState) -> dispwatch::pipeline::SourceStatus {
-    let mut rx = h.watch_source();
+    wait_state_on(h, h.watch_source(), want).await
+}
+
+/// As [`wait_state`] on a receiver taken before the change was caused: a state that lasts
+/// only until the next retry is then seen even when this task is scheduled late.
+async fn wait_state_on(
+    h: &Handle,
+    mut rx: tokio::sync::watch::Receiver<dispwatch::pipeline::SourceStatus>,
+    want: SourceState,
+) -> dispwatch::pipeline::SourceStatus {
     let got = tokio::time::timeout(PATIENCE, rx.wait_for(|s| s.state == want))
         .await
         .unwrap_or_else(|_| panic!("source never became {want:?}: {:?}", h.source_status()))
@@ -304,7 +313,9 @@ impl FrameSource for Flaky {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_failed_source_is_down_with_the_reason_and_comes_back() {
-    let cfg = config("[pipeline]\nretry_initial_s = 0.005\nretry_max_s = 0.02\n");
+    // (The first retry comes 0.3 s after a failure: with 0.005 s a panicking driver was back
+    // Up before a loaded CI machine scheduled this test to see it Down, and the test failed.)
+    let cfg = config("[pipeline]\nretry_initial_s = 0.3\nretry_max_s = 0.6\n");
     let broken = Arc::new(AtomicBool::new(false));
     let panics = Arc::new(AtomicU32::new(0));
     let frame = Arc::new(scene_frames(&cfg, 1).remove(0));
@@ -316,8 +327,9 @@ async fn a_failed_source_is_down_with_the_reason_and_comes_back() {
     };
     let h = pipeline::start_with(&cfg, Box::new(src), PipelineOptions::default()).unwrap();
     wait_state(&h, SourceState::Up).await;
+    let rx = h.watch_source();
     broken.store(true, Ordering::SeqCst);
-    let down = wait_state(&h, SourceState::Down).await;
+    let down = wait_state_on(&h, rx, SourceState::Down).await;
     assert!(down.reason.unwrap().contains("unplugged"));
     let beats = h.heartbeat();
     // While the camera is lost the tracker loop keeps beating (the watchdog stays fed).
@@ -332,8 +344,9 @@ async fn a_failed_source_is_down_with_the_reason_and_comes_back() {
     assert!(up.restarts >= 1, "{up:?}");
     assert!(up.reason.is_none());
     // A panicking driver is a failure like any other.
+    let rx = h.watch_source();
     panics.store(1, Ordering::SeqCst);
-    let down = wait_state(&h, SourceState::Down).await;
+    let down = wait_state_on(&h, rx, SourceState::Down).await;
     assert!(down.reason.unwrap().contains("panicked: driver bug"));
     wait_state(&h, SourceState::Up).await;
     let t0 = std::time::Instant::now();
