@@ -839,28 +839,22 @@ fn readmit_by_levers(
     inlier_px: f64,
     buf: &mut Vec<f64>,
 ) -> Option<(Centred, f64)> {
-    let (cx, cy, tx, ty, a, b) = f;
-    let (ua, ub) = used;
-    let residual = |r: &PointResult, p: &TrackPoint| -> Option<f64> {
-        let t = p.levels.first().and_then(|t| t.as_ref())?;
-        let ((px, py), (qx, qy)) = super::ladder::window_lever(t);
-        let (u, v) = (p.x - cx, p.y - cy);
-        let ex = r.dx - (tx + a * u - b * v + (a - ua) * px + (b - ub) * qx);
-        let ey = r.dy - (ty + b * u + a * v + (a - ua) * py + (b - ub) * qy);
-        Some(ex.hypot(ey))
-    };
-    buf.clear();
-    for (r, p) in results.iter().zip(points) {
-        if r.usable {
-            buf.push(residual(r, p)?);
+    // The usable points' residuals from `f` into `buf`; `None` when one has no template.
+    let usable_residuals = |results: &[PointResult], f: Centred, buf: &mut Vec<f64>| {
+        buf.clear();
+        for (r, p) in results.iter().zip(points) {
+            if r.usable {
+                buf.push(lever_residual(f, used, r, p)?);
+            }
         }
-    }
-    let med = median(buf);
-    let thresh = (2.5 * med).clamp(0.05, inlier_px);
+        Some(())
+    };
+    usable_residuals(results, f, buf)?;
+    let thresh = (2.5 * median(buf)).clamp(0.05, inlier_px);
     let keep: Vec<bool> = results
         .iter()
         .zip(points)
-        .map(|(r, p)| r.lk_ok && residual(r, p).is_some_and(|e| e <= thresh))
+        .map(|(r, p)| r.lk_ok && lever_residual(f, used, r, p).is_some_and(|e| e <= thresh))
         .collect();
     if keep.iter().filter(|&&k| k).count() < 4 {
         return None;
@@ -868,19 +862,22 @@ fn readmit_by_levers(
     for (r, k) in results.iter_mut().zip(&keep) {
         r.usable = *k;
     }
-    let f = lever_fit(results, points, (cx, cy), used)?;
+    let (c0, c1) = (f.0, f.1);
+    let f = lever_fit(results, points, (c0, c1), used)?;
     // The robust spread of the kept points' residuals from the new fit.
-    let (cx, cy, tx, ty, a, b) = f;
-    buf.clear();
-    for (r, p) in results.iter().zip(points) {
-        if r.usable {
-            let t = p.levels.first().and_then(|t| t.as_ref())?;
-            let ((px, py), (qx, qy)) = super::ladder::window_lever(t);
-            let (u, v) = (p.x - cx, p.y - cy);
-            let ex = r.dx - (tx + a * u - b * v + (a - ua) * px + (b - ub) * qx);
-            let ey = r.dy - (ty + b * u + a * v + (a - ua) * py + (b - ub) * qy);
-            buf.push(ex.hypot(ey));
-        }
-    }
+    usable_residuals(results, f, buf)?;
     Some((f, 1.4826 * median(buf)))
+}
+
+/// How far the point's reading is from what the lever fit `f` says a window read with the
+/// turn `used` reads there, px; `None` without a template.
+fn lever_residual(f: Centred, used: (f64, f64), r: &PointResult, p: &TrackPoint) -> Option<f64> {
+    let (cx, cy, tx, ty, a, b) = f;
+    let (ua, ub) = used;
+    let t = p.levels.first().and_then(|t| t.as_ref())?;
+    let ((px, py), (qx, qy)) = super::ladder::window_lever(t);
+    let (u, v) = (p.x - cx, p.y - cy);
+    let ex = r.dx - (tx + a * u - b * v + (a - ua) * px + (b - ub) * qx);
+    let ey = r.dy - (ty + b * u + a * v + (a - ua) * py + (b - ub) * qy);
+    Some(ex.hypot(ey))
 }
