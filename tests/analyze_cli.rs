@@ -181,6 +181,74 @@ fn bad_input_is_one_clear_line_and_a_nonzero_exit() {
     assert!(e.contains("too little texture"), "{e}");
 }
 
+/// One bare region among good ones does not fail the run: it is named on standard error and
+/// its samples are lost, the other targets are tracked as alone.
+#[test]
+fn a_bare_region_among_good_ones_is_lost_and_named_and_the_others_are_tracked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("half-bare");
+    std::fs::create_dir(&dir).unwrap();
+    let shift = |k: u32| 0.8 * (0.3 * k as f64).sin();
+    for k in 0..40u32 {
+        let s = shift(k);
+        let img = image::GrayImage::from_fn(176, 96, |x, y| {
+            let (x, y) = (x as f64 - s, y as f64);
+            let v = if x < 88.0 - s {
+                128.0
+                    + 40.0 * (0.35 * x + 0.2 * y).sin()
+                    + 30.0 * (0.23 * y - 0.41 * x + 1.0).sin()
+                    + 20.0 * (0.6 * x + 0.5 * y).sin()
+            } else {
+                100.0
+            };
+            image::Luma([v.round().clamp(0.0, 255.0) as u8])
+        });
+        img.save(dir.join(format!("{k:03}.png"))).unwrap();
+    }
+    let run = |rois: &[&str]| {
+        let mut c = bin();
+        c.arg("analyze").arg(&dir).arg("--quiet");
+        for r in rois {
+            c.args(["--roi", r]);
+        }
+        c.output().unwrap()
+    };
+    let both = run(&["14,14,60,60", "100,14,60,60"]);
+    let err = String::from_utf8_lossy(&both.stderr);
+    assert!(both.status.success(), "{err}");
+    assert!(
+        err.contains("--roi #1 (100,14,60,60)")
+            && err.contains("too little texture")
+            && err.contains("lost"),
+        "{err}"
+    );
+    let alone = run(&["14,14,60,60"]);
+    assert!(alone.status.success());
+    let rows = |out: &[u8], target: &str| -> Vec<Vec<String>> {
+        String::from_utf8_lossy(out)
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(String::from).collect::<Vec<_>>())
+            .filter(|f| f[2] == target)
+            .collect()
+    };
+    let bare = rows(&both.stdout, "1");
+    assert_eq!(bare.len(), 40);
+    assert!(bare.iter().all(|f| f[7] == "lost"), "{bare:?}");
+    // Target 0: the same rows as tracked alone, and on the truth.
+    let (good, solo) = (rows(&both.stdout, "0"), rows(&alone.stdout, "0"));
+    assert_eq!(good, solo);
+    for f in &good {
+        let k: u32 = f[0].parse().unwrap();
+        let dx: f64 = f[3].parse().unwrap();
+        assert!(
+            (dx - shift(k)).abs() < 0.05,
+            "frame {k}: {dx} vs {}",
+            shift(k)
+        );
+    }
+}
+
 #[test]
 fn generate_refuses_a_full_folder_and_an_unknown_name() {
     let tmp = tempfile::tempdir().unwrap();

@@ -608,3 +608,76 @@ fn lost_targets_trigger_reselection_by_the_rule() {
     assert_eq!(c.produced, 60);
     h.shutdown_blocking(PATIENCE);
 }
+
+/// A target whose region has no texture when the daemon starts (in the dark at night) is set
+/// aside: the other targets are tracked from the first frame, its samples are lost and the
+/// status says why, and once its region has texture it is set up and tracked.
+#[test]
+fn a_target_bare_at_start_is_set_aside_and_tracked_once_it_has_texture() {
+    /// Runs `total` frames whose target b region is flat grey before frame `lit`; the
+    /// batches in order and the tracker's last error once drained.
+    fn run(total: u64, lit: usize) -> (Vec<Arc<dispwatch::pipeline::SampleBatch>>, Option<String>) {
+        let cfg = config("[pipeline]\ndrop_policy = \"block\"\n");
+        let mut frames = scene_frames(&cfg, total);
+        for f in frames.iter_mut().take(lit) {
+            let (w, h) = (f.width(), f.height());
+            let mut px: Vec<u8> = (0..w * h)
+                .map(|i| f.get(i % w, i / w).round().clamp(0.0, 255.0) as u8)
+                .collect();
+            for y in 20..124 {
+                for x in 150..270 {
+                    px[y * w + x] = 90;
+                }
+            }
+            *f = Frame::from_u8(w, h, px).unwrap();
+        }
+        let p = pipeline::prepare(
+            &cfg,
+            Box::new(MemoryReplay::new(frames, 1000.0, Pace::Fast, Some(total))),
+            PipelineOptions::default(),
+        )
+        .unwrap();
+        let mut sub = p.handle().subscribe();
+        let h = p.start().unwrap();
+        assert!(h.wait_drained_blocking(PATIENCE));
+        let mut batches = Vec::new();
+        while let Ok(Some(item)) = sub.try_recv() {
+            let StreamItem::Batch(b) = item else {
+                panic!("lagged with a 1024 stream")
+            };
+            batches.push(b);
+        }
+        let e = h.tracker_error();
+        h.shutdown_blocking(PATIENCE);
+        (batches, e)
+    }
+    use dispwatch::track::Status;
+    // Never lit: the status says which target is lost and why.
+    let (batches, e) = run(30, 30);
+    assert_eq!(batches.len(), 30);
+    let e = e.expect("no status for the set-aside target");
+    assert!(
+        e.contains("target 'b'") && e.contains("too little texture"),
+        "{e}"
+    );
+    // Lit at frame 70: every frame is tracked, b from the first try after the light (every 64).
+    let (batches, e) = run(200, 70);
+    let frames: Vec<u64> = batches.iter().map(|b| b.frame_index).collect();
+    assert_eq!(frames, (0..200).collect::<Vec<_>>());
+    let mut first_b = None;
+    for b in &batches {
+        assert_eq!(b.samples.len(), 4);
+        for s in &b.samples {
+            if s.target != 1 {
+                assert_ne!(s.status, Status::Lost, "{s:?}");
+            } else if b.frame_index < 70 {
+                assert_eq!(s.status, Status::Lost, "{s:?}");
+            } else if s.status != Status::Lost && first_b.is_none() {
+                first_b = Some(b.frame_index);
+            }
+        }
+    }
+    let first_b = first_b.expect("b was never set up");
+    assert!(first_b <= 70 + 64, "b set up only on frame {first_b}");
+    assert_eq!(e, None);
+}

@@ -7,7 +7,7 @@ use std::sync::mpsc::{channel, sync_channel, Receiver, Sender};
 use crate::capture::{CaptureError, Coding, FolderFrames, VideoDecoder, VideoFrames};
 use crate::track::{
     FeatureKind, Frame, FramePixels, Gradient, Interp, Method, Roi, Status, TrackError,
-    TrackParams, Tracker, TrackerSample,
+    TrackParams, Tracker, TrackerSample, Untextured, RETRY_SETUP_FRAMES,
 };
 
 /// Options of `dispwatch analyze`.
@@ -287,7 +287,29 @@ where
     }
     let mut tracker = build_tracker(&first, rois, references, params)?;
     recycle(first);
+    for (i, roi, e) in tracker.unset_targets() {
+        eprintln!(
+            "dispwatch analyze: --roi #{i} ({roi}): {e}; its samples are lost, and it is tried \
+             again every {RETRY_SETUP_FRAMES} frames (its displacement then counts from the \
+             frame it is set up on)"
+        );
+    }
+    let mut unset: Vec<bool> = (0..rois.len())
+        .map(|i| tracker.target(i).is_none())
+        .collect();
     for (target, _) in rois.iter().enumerate() {
+        let points = tracker
+            .target(target)
+            .map_or(0, |t| t.points().len() as u32);
+        if unset[target] {
+            sink(&Row {
+                frame: 0,
+                time_s: 0.0,
+                target,
+                sample: TrackerSample::set_aside(target, None),
+            })?;
+            continue;
+        }
         sink(&Row {
             frame: 0,
             time_s: 0.0,
@@ -306,8 +328,8 @@ where
                     status: Status::Ok,
                     quality: crate::track::Quality {
                         zncc: 1.0,
-                        inliers: tracker.targets()[target].points().len() as u32,
-                        points: tracker.targets()[target].points().len() as u32,
+                        inliers: points,
+                        points,
                         fb_error_px: f32::NAN,
                         crosscheck_px: f32::NAN,
                         ..Default::default()
@@ -324,6 +346,16 @@ where
             .track_into(&frame, &mut out)
             .map_err(|source| AnalyzeError::Frame { frame: n, source })?;
         recycle(frame);
+        for (i, was) in unset.iter_mut().enumerate() {
+            if *was && tracker.target(i).is_some() {
+                *was = false;
+                eprintln!(
+                    "dispwatch analyze: --roi #{i} ({}): set up on frame {n}; its displacement \
+                     counts from that frame",
+                    rois[i]
+                );
+            }
+        }
         for s in &out {
             sink(&Row {
                 frame: n,
@@ -344,9 +376,22 @@ fn build_tracker(
     params: &TrackParams,
 ) -> Result<Tracker, AnalyzeError> {
     // One build; only when it fails is each region built alone, to name the one at fault
-    // (building every region twice would double the setup time).
-    let err = match Tracker::with_references(first, rois, references, params) {
-        Ok(t) => return Ok(t),
+    // (building every region twice would double the setup time). A target region with too
+    // little texture is set aside (its samples lost, tried again later) while another can
+    // be tracked; when none can, the run fails on the first.
+    let err = match Tracker::set_up_on(first, rois, references, params, Untextured::Lost) {
+        Ok(t) => {
+            if t.set_up_targets().next().is_none() {
+                if let Some((index, roi, source)) = t.unset_targets().next() {
+                    return Err(AnalyzeError::Target {
+                        index,
+                        roi,
+                        source: source.clone(),
+                    });
+                }
+            }
+            return Ok(t);
+        }
         Err(e) => e,
     };
     for (index, roi) in rois.iter().enumerate() {

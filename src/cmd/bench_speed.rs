@@ -194,7 +194,7 @@ pub fn run_case(case: &SpeedCase, frames: &[Frame], rounds: usize) -> SpeedResul
         else {
             break;
         };
-        points = tracker.targets().iter().map(|t| t.points().len()).sum();
+        points = tracker.set_up_targets().map(|t| t.points().len()).sum();
         for f in &frames[1..] {
             let t0 = Instant::now();
             let r = tracker.track_into(f, &mut out);

@@ -15,7 +15,10 @@ use super::ring::{Popped, Ring};
 use super::sample::{CameraSample, Sample, SampleBatch, SampleQuality};
 use super::settings::{DropPolicy, Settings};
 use super::stop::StopSignal;
-use crate::track::{Frame, FramePixels, Roi, Status, TrackParams, Tracker, TrackerSample};
+use crate::track::{
+    Frame, FramePixels, Roi, Status, TrackParams, Tracker, TrackerSample, Untextured,
+    RETRY_SETUP_FRAMES,
+};
 
 /// How long the worker waits for a frame before beating anyway.
 pub(crate) const IDLE_BEAT: Duration = Duration::from_millis(200);
@@ -226,6 +229,25 @@ struct Run {
     backlog_bytes: usize,
     /// Where setups are sent (the helper thread ends when this is dropped).
     helper: Option<Sender<SetupJob>>,
+    /// Per target: set aside by the tracker ([`Untextured::Lost`]) as last seen.
+    set_aside: Vec<bool>,
+}
+
+/// What the status shows while targets are set aside (`None` when none is).
+fn set_aside_note(t: &Tracker, names: &[Arc<str>]) -> Option<String> {
+    let parts: Vec<String> = t
+        .unset_targets()
+        .map(|(i, _, e)| {
+            let name = names.get(i).map_or("?", |n| &**n);
+            format!("target '{name}': {e}")
+        })
+        .collect();
+    (!parts.is_empty()).then(|| {
+        format!(
+            "{}; its samples are lost until it can be set up (tried again every {RETRY_SETUP_FRAMES} frames)",
+            parts.join("; ")
+        )
+    })
 }
 
 /// One tracker setup for the helper thread.
@@ -249,8 +271,15 @@ fn spawn_setup_helper() -> std::io::Result<Sender<SetupJob>> {
                 if !job.delay.is_zero() {
                     std::thread::sleep(job.delay);
                 }
-                let built =
-                    Tracker::with_references(&job.frame, &job.rois, &job.references, &job.params);
+                // A target too dark or bare to set up now is set aside (lost, tried again
+                // by the tracker) rather than keeping every other target from being tracked.
+                let built = Tracker::set_up_on(
+                    &job.frame,
+                    &job.rois,
+                    &job.references,
+                    &job.params,
+                    Untextured::Lost,
+                );
                 // The worker may have moved on (shutdown): nobody to tell, which is fine.
                 let _ = job.reply.send(built.map_err(|e| e.to_string()));
             }
@@ -286,6 +315,7 @@ impl Worker {
             backlog: VecDeque::new(),
             backlog_bytes: 0,
             helper,
+            set_aside: Vec::new(),
         };
         'turns: loop {
             self.heartbeat.beat();
@@ -525,6 +555,26 @@ impl Worker {
             return;
         };
         let reload = p.setup != self.setup;
+        // A reselection that would set aside a target the current tracker has set up is
+        // worse than the points it has: it fails, and is tried again on a later frame.
+        let built = match (built, run.tracker.as_ref()) {
+            (Ok(t), Some(old)) if !reload => {
+                let worse = t
+                    .unset_targets()
+                    .find(|&(i, _, _)| old.target(i).is_some())
+                    .map(|(i, _, e)| {
+                        format!(
+                            "target '{}': {e} on this frame (its current points are kept)",
+                            p.setup.names.get(i).map_or("?", |n| &**n)
+                        )
+                    });
+                match worse {
+                    Some(e) => Err(e),
+                    None => Ok(t),
+                }
+            }
+            (built, _) => built,
+        };
         if reload {
             self.fanout.set_targets(&p.setup.names);
         }
@@ -533,11 +583,20 @@ impl Worker {
                 if reload {
                     tracing::info!(targets = p.setup.names.len(), "tracking setup reloaded");
                 }
+                let note = set_aside_note(&t, &p.setup.names);
+                for (i, _, e) in t.unset_targets() {
+                    tracing::warn!(
+                        target_name = %p.setup.names[i],
+                        error = %e,
+                        "target set aside: its samples are lost until it can be set up (tried again every {RETRY_SETUP_FRAMES} frames)"
+                    );
+                }
+                run.set_aside = (0..t.len()).map(|i| t.target(i).is_none()).collect();
                 run.tracker = Some(t);
                 run.targets = self.adopted(&p, &run.targets);
                 self.setup = p.setup;
                 if let Ok(mut last) = self.stats.last_error.lock() {
-                    *last = None;
+                    *last = note;
                 }
             }
             Err(e) => {
@@ -609,6 +668,25 @@ impl Worker {
                 Tracked::Ok
             };
         }
+        if run.set_aside.iter().any(|&a| a) {
+            let mut changed = false;
+            for (i, aside) in run.set_aside.iter_mut().enumerate() {
+                if *aside && t.target(i).is_some() {
+                    *aside = false;
+                    changed = true;
+                    tracing::info!(
+                        target_name = %self.setup.names[i],
+                        frame = item.frame_index,
+                        "target set up: its displacement counts from this frame (plus what it carried over)"
+                    );
+                }
+            }
+            if changed {
+                if let Ok(mut last) = self.stats.last_error.lock() {
+                    *last = set_aside_note(t, &self.setup.names);
+                }
+            }
+        }
         let mut samples = Vec::with_capacity(out.len());
         let mut reselect = false;
         for s in out.iter() {
@@ -622,7 +700,8 @@ impl Worker {
                 st.lost_run = st.lost_run.saturating_add(1);
                 st.lost_now = true;
                 let n = self.setup.reselect_after_lost_frames;
-                reselect |= n > 0 && st.lost_run >= n;
+                // (A set-aside target is tried again by the tracker itself.)
+                reselect |= n > 0 && st.lost_run >= n && t.target(s.target).is_some();
             } else {
                 st.lost_run = 0;
                 st.lost_now = false;

@@ -32,6 +32,54 @@ const DENSE_ALONE_Z: f64 = 4.5;
 /// regions they make a roll and zoom error besides the common shift.
 const CODEC_BLOCK_PX: usize = 16;
 
+/// A target region set aside for too little texture ([`Untextured::Lost`]) is tried again
+/// on every this many frames (about 2 s at 30 frames/s; a failed try costs a few ms).
+pub const RETRY_SETUP_FRAMES: u32 = 64;
+
+/// What a setup does with a target region that has too little texture to track on its first
+/// frame ([`TrackError::NoTexture`]). Every other error (a region outside the frame or too
+/// small, a bad parameter, an untrackable reference region) fails the setup either way.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Untextured {
+    /// The whole setup fails, naming the region (an interactive choice, a benchmark).
+    Refuse,
+    /// The target is set aside and the others are tracked: its samples are lost, and it is
+    /// tried again on every [`RETRY_SETUP_FRAMES`]-th frame (a region in the dark at night,
+    /// one weak region among good ones). Once set up on a later frame, its displacement
+    /// counts from that frame ([`Tracker::set_up_on`]).
+    Lost,
+}
+
+/// One target of the scene: tracked, or set aside until it can be set up.
+enum Slot {
+    Set {
+        tracker: Box<TargetTracker>,
+        /// Set up after the tracker's first frame: its displacement counts from there.
+        late: Option<Late>,
+    },
+    Unset {
+        roi: Roi,
+        error: TrackError,
+        /// Frames until the next try.
+        wait: u32,
+    },
+}
+
+/// A target set up on a later frame than the tracker's first. Its own measurement starts at
+/// zero on that frame, but the camera's motion is removed relative to the first frame, so the
+/// result it gave on its setup frame is its zero: subtracted from every later one, with that
+/// result's own uncertainty added to theirs.
+#[derive(Clone, Copy, Debug, Default)]
+struct Late {
+    /// The setup frame's result is not taken yet.
+    fresh: bool,
+    base: (f64, f64),
+    base_rot_deg: f64,
+    base_sigma_px: f64,
+    /// Frames of the tracker's own count (its first frame is 0) it was set up on.
+    frame: u64,
+}
+
 /// One frame's result for one target: the target's own measurement, and the displacement after
 /// the camera's motion (shake, roll, zoom; from the reference regions) has been removed at the
 /// target's own position.
@@ -60,9 +108,44 @@ pub struct TrackerSample {
     pub raw: Measurement,
 }
 
+impl TrackerSample {
+    /// The lost sample of target `i` while it is set aside ([`Untextured::Lost`]): no
+    /// displacement (zero, infinite sigma), no points.
+    pub fn set_aside(i: usize, camera: Option<CameraMotion>) -> Self {
+        let quality = super::Quality {
+            zncc: f32::NAN,
+            residual: f32::NAN,
+            fb_error_px: f32::NAN,
+            crosscheck_px: f32::NAN,
+            spread_px: f32::NAN,
+            sigma_px: f32::INFINITY,
+            ..Default::default()
+        };
+        Self {
+            target: i,
+            dx_px: 0.0,
+            dy_px: 0.0,
+            status: Status::Lost,
+            sigma_px: f64::INFINITY,
+            rot_deg: 0.0,
+            camera,
+            raw: Measurement {
+                dx_px: 0.0,
+                dy_px: 0.0,
+                status: Status::Lost,
+                quality,
+            },
+        }
+    }
+}
+
 /// Tracks every target of a scene against the reference frame (frame 0, so there is no drift).
 pub struct Tracker {
-    targets: Vec<TargetTracker>,
+    slots: Vec<Slot>,
+    /// The targets' parameters (a set-aside target is set up with them later).
+    params: TrackParams,
+    /// Frames tracked since the first (the one the setup was built on).
+    frames_tracked: u64,
     references: Vec<TargetTracker>,
     last_reference: Option<Measurement>,
     camera: Option<CameraMotion>,
@@ -179,10 +262,37 @@ impl Tracker {
         references: &[Roi],
         params: &TrackParams,
     ) -> Result<Self, TrackError> {
+        Self::set_up_on(frame0, rois, references, params, Untextured::Refuse)
+    }
+
+    /// [`Tracker::with_references`], with a choice of what a target region without enough
+    /// texture does ([`Untextured`]). With [`Untextured::Lost`] the tracker is built even
+    /// when no target can be set up yet (the daemon at night); [`Tracker::unset_targets`]
+    /// lists those set aside and why.
+    pub fn set_up_on(
+        frame0: &Frame,
+        rois: &[Roi],
+        references: &[Roi],
+        params: &TrackParams,
+        untextured: Untextured,
+    ) -> Result<Self, TrackError> {
         params.validate()?;
-        let targets = rois
+        let slots = rois
             .iter()
-            .map(|roi| TargetTracker::new(frame0, *roi, params))
+            .map(|roi| match TargetTracker::new(frame0, *roi, params) {
+                Ok(t) => Ok(Slot::Set {
+                    tracker: Box::new(t),
+                    late: None,
+                }),
+                Err(error @ TrackError::NoTexture { .. }) if untextured == Untextured::Lost => {
+                    Ok(Slot::Unset {
+                        roi: *roi,
+                        error,
+                        wait: RETRY_SETUP_FRAMES,
+                    })
+                }
+                Err(e) => Err(e),
+            })
             .collect::<Result<Vec<_>, _>>()?;
         let rp = reference_params(params);
         let blocks = CodecBlocks::new(references);
@@ -197,7 +307,9 @@ impl Tracker {
             DenseCamera::new(frame0, &rois, params.smooth_sigma_px)
         };
         Ok(Self {
-            targets,
+            slots,
+            params: params.clone(),
+            frames_tracked: 0,
             references,
             last_reference: None,
             camera: None,
@@ -213,9 +325,46 @@ impl Tracker {
         })
     }
 
-    /// The per-target trackers (feature points, regions).
-    pub fn targets(&self) -> &[TargetTracker] {
-        &self.targets
+    /// Number of targets, set up or set aside.
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// True without any target.
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+
+    /// Target `i`'s tracker (feature points, region); `None` while it is set aside
+    /// ([`Untextured::Lost`]) or past the last target.
+    pub fn target(&self, i: usize) -> Option<&TargetTracker> {
+        match self.slots.get(i)? {
+            Slot::Set { tracker, .. } => Some(tracker),
+            Slot::Unset { .. } => None,
+        }
+    }
+
+    /// The trackers of the targets that are set up, in target order.
+    pub fn set_up_targets(&self) -> impl Iterator<Item = &TargetTracker> {
+        (0..self.slots.len()).filter_map(|i| self.target(i))
+    }
+
+    /// The targets set aside for too little texture ([`Untextured::Lost`]): index, region and
+    /// why, as the last try found.
+    pub fn unset_targets(&self) -> impl Iterator<Item = (usize, Roi, &TrackError)> {
+        self.slots.iter().enumerate().filter_map(|(i, s)| match s {
+            Slot::Unset { roi, error, .. } => Some((i, *roi, error)),
+            Slot::Set { .. } => None,
+        })
+    }
+
+    /// The frame (counted from the tracker's first, 0) target `i` was set up on after being
+    /// set aside; `None` for a target set up on the first frame or still set aside.
+    pub fn set_up_late_on(&self, i: usize) -> Option<u64> {
+        match self.slots.get(i)? {
+            Slot::Set { late, .. } => late.map(|l| l.frame),
+            Slot::Unset { .. } => None,
+        }
     }
 
     /// The first reference-region tracker, if one was given.
@@ -356,7 +505,36 @@ impl Tracker {
             }
             _ => 0.0,
         };
-        for (i, t) in self.targets.iter_mut().enumerate() {
+        self.frames_tracked += 1;
+        for (i, slot) in self.slots.iter_mut().enumerate() {
+            if let Slot::Unset { roi, error, wait } = slot {
+                *wait = wait.saturating_sub(1);
+                if *wait == 0 {
+                    match TargetTracker::new(frame, *roi, &self.params) {
+                        Ok(t) => {
+                            *slot = Slot::Set {
+                                tracker: Box::new(t),
+                                late: Some(Late {
+                                    fresh: true,
+                                    frame: self.frames_tracked,
+                                    ..Late::default()
+                                }),
+                            }
+                        }
+                        Err(e) => {
+                            *error = e;
+                            *wait = RETRY_SETUP_FRAMES;
+                        }
+                    }
+                }
+            }
+            let (t, late) = match slot {
+                Slot::Set { tracker, late } => (tracker, late),
+                Slot::Unset { .. } => {
+                    out.push(TrackerSample::set_aside(i, self.camera));
+                    continue;
+                }
+            };
             let m = t.track_seen_by(frame, linear)?;
             let own = m.quality.sigma_px as f64;
             let (dx, dy, sigma) = match (&self.camera, self.references.is_empty()) {
@@ -385,6 +563,23 @@ impl Tracker {
                     None => (m.dx_px, m.dy_px, f64::INFINITY),
                 },
             };
+            let mut rot_deg = m.quality.rot_deg as f64 - self.camera.map_or(0.0, |c| c.roll_deg);
+            let (mut dx, mut dy, mut sigma) = (dx, dy, sigma);
+            if let Some(l) = late.as_mut() {
+                if l.fresh {
+                    *l = Late {
+                        fresh: false,
+                        base: (dx, dy),
+                        base_rot_deg: rot_deg,
+                        base_sigma_px: sigma,
+                        frame: l.frame,
+                    };
+                }
+                dx -= l.base.0;
+                dy -= l.base.1;
+                rot_deg -= l.base_rot_deg;
+                sigma = sigma.hypot(l.base_sigma_px);
+            }
             let mut status = m.status.worst(cam_status);
             // (NaN: a method without a standard error, judged by its own rules.)
             if status == Status::Ok && 3.0 * sigma > t.params().ok_error_px as f64 {
@@ -396,7 +591,7 @@ impl Tracker {
                 dy_px: dy,
                 status,
                 sigma_px: sigma,
-                rot_deg: m.quality.rot_deg as f64 - self.camera.map_or(0.0, |c| c.roll_deg),
+                rot_deg,
                 camera: self.camera,
                 raw: m,
             });
@@ -407,7 +602,7 @@ impl Tracker {
 
     /// Convenience wrapper around [`Tracker::track_into`] that allocates.
     pub fn track(&mut self, frame: &Frame) -> Result<Vec<TrackerSample>, TrackError> {
-        let mut out = Vec::with_capacity(self.targets.len());
+        let mut out = Vec::with_capacity(self.slots.len());
         self.track_into(frame, &mut out)?;
         Ok(out)
     }
@@ -416,3 +611,7 @@ impl Tracker {
 #[cfg(test)]
 #[path = "tracker_coded_tests.rs"]
 mod coded_tests;
+
+#[cfg(test)]
+#[path = "tracker_aside_tests.rs"]
+mod aside_tests;

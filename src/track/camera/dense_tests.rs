@@ -275,7 +275,7 @@ fn roll_zoom_budget() {
             let (u, v) = (q.0 + cam.0 - cx, q.1 + cam.1 - cy);
             (cx + cs * u - sn * v - q.0, cy + sn * u + cs * v - q.1)
         };
-        let p0 = tr.targets()[0].measured_point(&s.raw);
+        let p0 = tr.target(0).unwrap().measured_point(&s.raw);
         let tr_k = seq.truth(k, 0);
         let c = s.camera.unwrap();
         let cam_true = seen(p0);
