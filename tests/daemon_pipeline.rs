@@ -681,3 +681,60 @@ fn a_target_bare_at_start_is_set_aside_and_tracked_once_it_has_texture() {
     assert!(first_b <= 70 + 64, "b set up only on frame {first_b}");
     assert_eq!(e, None);
 }
+
+/// A reference region without texture (in the dark) fails the setup: the setups that fail in
+/// a row wait longer and longer (up to 63 frames) instead of one per frame all night, every
+/// frame is still accounted for, and once the region has texture tracking starts.
+#[test]
+fn failed_setups_back_off_and_tracking_starts_once_the_scene_allows() {
+    let cfg =
+        config("[pipeline]\ndrop_policy = \"block\"\n\n[[reference]]\nroi = [254, 60, 60, 120]\n");
+    let mut frames = scene_frames(&cfg, 300);
+    for f in frames.iter_mut().take(150) {
+        let (w, h) = (f.width(), f.height());
+        let mut px: Vec<u8> = (0..w * h)
+            .map(|i| f.get(i % w, i / w).round().clamp(0.0, 255.0) as u8)
+            .collect();
+        for y in 30..210 {
+            for x in 250..320 {
+                px[y * w + x] = 90;
+            }
+        }
+        *f = Frame::from_u8(w, h, px).unwrap();
+    }
+    let p = pipeline::prepare(
+        &cfg,
+        Box::new(MemoryReplay::new(frames, 100.0, Pace::Realtime, Some(300))),
+        PipelineOptions::default(),
+    )
+    .unwrap();
+    let mut sub = p.handle().subscribe();
+    let h = p.start().unwrap();
+    assert!(h.wait_drained_blocking(PATIENCE));
+    let mut first = None;
+    let mut n = 0u64;
+    while let Ok(Some(item)) = sub.try_recv() {
+        let StreamItem::Batch(b) = item else {
+            panic!("lagged with a 1024 stream")
+        };
+        first.get_or_insert(b.frame_index);
+        n += 1;
+    }
+    let c = h.counters();
+    let first =
+        first.unwrap_or_else(|| panic!("tracking never started: {c:?} {:?}", h.tracker_error()));
+    // (At the camera's pace: in a fast replay one held setup would hold every frame.)
+    assert!(
+        (150..=150 + 64 + 40).contains(&first),
+        "first tracked frame {first}"
+    );
+    // Every frame from the first tracked one on has its batch; the others are errors.
+    assert_eq!(n, 300 - first, "{c:?}");
+    assert_eq!(c.produced, 300);
+    assert_eq!(c.tracked, 300, "{c:?}");
+    assert!(c.tracker_errors >= first, "{c:?}");
+    // Waits 0, 1, 3, 7, 15, 31, 63, 63 ...: 9 failed setups cover 150 frames; one a frame
+    // would be 150.
+    assert!(c.setups <= 12, "{c:?}");
+    h.shutdown_blocking(PATIENCE);
+}

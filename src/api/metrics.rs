@@ -87,6 +87,12 @@ pub(crate) fn render(state: &ApiState) -> String {
         c.reselections as f64,
     );
     o.one(
+        "dispwatch_setups_total",
+        "counter",
+        "Tracker setups started (first, reselections, reloads, retries after a failure).",
+        c.setups as f64,
+    );
+    o.one(
         "dispwatch_source_up",
         "gauge",
         "1 when the source delivers frames.",

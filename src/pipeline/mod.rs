@@ -89,6 +89,9 @@ pub struct Counters {
     pub tracker_errors: u64,
     /// Times feature points were chosen again because a target was lost.
     pub reselections: u64,
+    /// Tracker setups started: the first, reselections, reloads, and the retries of failed
+    /// ones (which wait longer after each failure in a row, up to 63 frames).
+    pub setups: u64,
     /// Frames rejected on the capture thread before the ring (wrong size, all zeros,
     /// undecodable file): they never reach the tracker and are not part of `produced`. The
     /// latest reason is [`SourceStatus::last_invalid`].
@@ -352,6 +355,7 @@ impl Handle {
             lagged: self.inner.fanout.lagged(),
             tracker_errors: self.inner.stats.tracker_errors.load(Relaxed),
             reselections: self.inner.stats.reselections.load(Relaxed),
+            setups: self.inner.stats.setups.load(Relaxed),
             invalid: self.inner.invalid.load(Relaxed),
         }
     }

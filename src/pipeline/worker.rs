@@ -101,6 +101,7 @@ impl Heartbeat {
 pub(crate) struct WorkerStats {
     pub tracker_errors: AtomicU64,
     pub reselections: AtomicU64,
+    pub setups: AtomicU64,
     pub last_error: Mutex<Option<String>>,
 }
 
@@ -231,6 +232,20 @@ struct Run {
     helper: Option<Sender<SetupJob>>,
     /// Per target: set aside by the tracker ([`Untextured::Lost`]) as last seen.
     set_aside: Vec<bool>,
+    /// Setups failed in a row (a reference region in the dark): each waits longer before the
+    /// next ([`setup_backoff_frames`]), so that a scene that cannot be set up for hours does
+    /// not keep a core busy building setups that fail.
+    failed_setups: u32,
+    /// Frames still to pass before the next setup starts.
+    setup_wait: u32,
+    /// Why the last setup failed (repeated for the frames that wait untracked).
+    last_setup_error: Option<String>,
+}
+
+/// Frames a setup waits after `failed` setups in a row have failed: none after one (a
+/// passing failure), then 1, 3, 7, ... up to 63 (about 2 s at 30 frames/s).
+fn setup_backoff_frames(failed: u32) -> u32 {
+    (1u32 << failed.saturating_sub(1).min(6)) - 1
 }
 
 /// What the status shows while targets are set aside (`None` when none is).
@@ -316,12 +331,20 @@ impl Worker {
             backlog_bytes: 0,
             helper,
             set_aside: Vec::new(),
+            failed_setups: 0,
+            setup_wait: 0,
+            last_setup_error: None,
         };
         'turns: loop {
             self.heartbeat.beat();
             while let Ok(cmd) = self.commands.try_recv() {
                 match cmd {
-                    WorkerCommand::Setup(new) => run.rebuild = Rebuild::Reload(Box::new(new)),
+                    WorkerCommand::Setup(new) => {
+                        run.rebuild = Rebuild::Reload(Box::new(new));
+                        // A new setup is tried at once, whatever the old one's failures.
+                        run.failed_setups = 0;
+                        run.setup_wait = 0;
+                    }
                 }
             }
             self.poll_setup(&mut run, Duration::ZERO);
@@ -390,7 +413,19 @@ impl Worker {
     /// Tracks one popped frame, or holds it until the first tracker is ready; starts a setup
     /// when one is due.
     fn process(&mut self, item: RingFrame, dequeued: Instant, run: &mut Run) {
+        let waiting = run.pending.is_none() && run.setup_wait > 0;
+        if waiting {
+            run.setup_wait -= 1;
+        }
         if run.tracker.is_none() {
+            if waiting {
+                // Waiting out failed setups: the frame goes untracked, as it would have
+                // with its own failed setup.
+                let e = run.last_setup_error.clone();
+                self.error(e.unwrap_or_else(|| "no tracker setup yet".to_string()));
+                self.ring.done();
+                return;
+            }
             if run.pending.is_none() {
                 self.start_setup(run, &item);
                 if let Some(p) = run.pending.as_mut() {
@@ -408,7 +443,7 @@ impl Worker {
         }
         // A setup due (reload, reselection) starts on this frame, so the frame it is built on
         // is tracked by the current tracker too: the new tracker carries on from there.
-        let fresh = run.pending.is_none() && !matches!(run.rebuild, Rebuild::No);
+        let fresh = run.pending.is_none() && !waiting && !matches!(run.rebuild, Rebuild::No);
         if fresh {
             self.start_setup(run, &item);
         }
@@ -511,6 +546,7 @@ impl Worker {
         };
         match sent {
             Ok(()) => {
+                self.stats.setups.fetch_add(1, Ordering::Relaxed);
                 run.pending = Some(Pending {
                     setup,
                     targets,
@@ -577,6 +613,17 @@ impl Worker {
         };
         if reload {
             self.fanout.set_targets(&p.setup.names);
+        }
+        match &built {
+            Ok(_) => {
+                run.failed_setups = 0;
+                run.last_setup_error = None;
+            }
+            Err(e) => {
+                run.failed_setups = run.failed_setups.saturating_add(1);
+                run.setup_wait = setup_backoff_frames(run.failed_setups);
+                run.last_setup_error = Some(e.clone());
+            }
         }
         match built {
             Ok(t) => {
