@@ -55,6 +55,7 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("target-sweep", field::target_sweep),
     ("h264-roll", field::h264_roll),
     ("rotate-photo", field::rotate_photo),
+    ("rotate-dark", field::rotate_dark),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth

@@ -124,6 +124,7 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("target-sweep", 0xca58851ad05fdb0a, 0x543225223df96403),
     ("h264-roll", 0x30f7c9a5c34f72a7, 0x0e7d03671f819bd2),
     ("rotate-photo", 0x522afdf76ecf83aa, 0xa291d7667304d393),
+    ("rotate-dark", 0xc16d40f9c118da08, 0x37968e42ba9c3e57),
 ];
 
 #[test]

@@ -414,12 +414,28 @@ pub(super) fn target_sweep(scale: Scale) -> Result<Sequence, SynthError> {
 /// each turning by 2 degrees about its own centre while translating by about 3 px: a turn
 /// that photographic windows read only in part until their windows are turned with it.
 pub(super) fn rotate_photo(scale: Scale) -> Result<Sequence, SynthError> {
+    turning_photographs("rotate-photo", scale, false)
+}
+
+/// `rotate-photo` at dusk: the image spans about 0 to 20 grey levels with sensor noise of sigma
+/// 1.5 (as `low-light`). Noise-limited, each target gets one or two large windows, too few to
+/// see the turn: the dense fit of the whole region has to.
+pub(super) fn rotate_dark(scale: Scale) -> Result<Sequence, SynthError> {
+    turning_photographs("rotate-dark", scale, true)
+}
+
+/// The scene of `rotate-photo`; `dark`: in low light (0 to 20 grey levels, noise sigma 1.5).
+fn turning_photographs(
+    name: &'static str,
+    scale: Scale,
+    dark: bool,
+) -> Result<Sequence, SynthError> {
     let (w, h, len, cores): (usize, usize, usize, Vec<Core>) = match scale {
         Scale::Small => (128, 96, 40, vec![(24, 14, 76, 68)]),
         Scale::Full => (320, 240, 300, vec![(30, 40, 100, 100), (180, 100, 90, 90)]),
     };
     let fps = 30.0;
-    let mut s = Scene::new("rotate-photo", w, h, fps, len);
+    let mut s = Scene::new(name, w, h, fps, len);
     let bricks = texture::brick_photo()?;
     let astronaut = texture::astronaut()?;
     s.still_background(photo(&bricks, (256, 256))(w, h)?);
@@ -464,6 +480,15 @@ pub(super) fn rotate_photo(scale: Scale) -> Result<Sequence, SynthError> {
          value at 0). {w}x{h}, {fps} fps, {len} frames; truth is the displacement of each \
          region's centre (Sequence::target_rotation_rad gives the angle)."
     );
+    let description = if dark {
+        s.gains(vec![20.0 / 255.0; len]).noise(1.5);
+        format!(
+            "{description} In low light: the image is scaled to span about 0 to 20 grey \
+             levels, with sensor noise of sigma 1.5 grey levels and 8-bit quantisation."
+        )
+    } else {
+        description
+    };
     Ok(s.finish(description, rois, truths))
 }
 

@@ -37,6 +37,8 @@ const MIN_INLIER_SHARE: f64 = 0.6;
 #[derive(Clone, Debug)]
 pub(super) struct DenseTarget {
     cam: DenseCamera,
+    /// The region's centre, px (the point a target's displacement is of).
+    region_centre: (f64, f64),
     /// `H_c^-1 H_n`: what the noise of frame 0 does to the fit's normal matrix (see
     /// [`Figures::correction`]).
     correction: [[f64; 2]; 2],
@@ -52,6 +54,23 @@ pub(super) struct DenseSample {
     pub(super) d: (f64, f64),
     /// Radial 1-sigma standard error of `d`, px.
     pub(super) sigma_px: f64,
+}
+
+/// A dense fit whose roll or zoom is at least this many of its standard errors from zero
+/// has found the target turning (or scaling) by itself: a noise-limited target has too few
+/// windows (one or two 61 px windows) for their similarity to see it, and their mean is the
+/// displacement of their centroid, off the centre by the turn (0.3-0.45 px at 2 degrees on a
+/// photographic target in low light). The camera's dense fit takes 4.5 for the same test.
+pub(super) const TURN_Z: f64 = 5.0;
+
+/// What the dense fit says of a target it finds turning ([`TURN_Z`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) struct DenseTurn {
+    /// The displacement of the region's centre with its standard error.
+    pub(super) centre: DenseSample,
+    /// The turn, radians (counter-clockwise in the image's x-right, y-down frame, as the
+    /// windows' similarity reports it).
+    pub(super) rot_rad: f64,
 }
 
 impl DenseTarget {
@@ -71,6 +90,10 @@ impl DenseTarget {
         let correction = fig.correction()?;
         Some(DenseTarget {
             cam,
+            region_centre: (
+                roi.x as f64 + (roi.w as f64 - 1.0) / 2.0,
+                roi.y as f64 + (roi.h as f64 - 1.0) / 2.0,
+            ),
             correction,
             #[cfg(test)]
             smooth_px,
@@ -88,7 +111,8 @@ impl DenseTarget {
         d: (f64, f64),
         ab: (f64, f64),
         window_sigma_px: f64,
-    ) -> Option<DenseSample> {
+        lever_reach_px: f64,
+    ) -> Option<(DenseSample, Option<DenseTurn>)> {
         let c = self.cam.centre();
         let (u, v) = (at.0 - c.0, at.1 - c.1);
         // The windows' similarity about `at`, moved to the centre.
@@ -100,11 +124,26 @@ impl DenseTarget {
         }
         let s = at_point(&fit, u, v, &self.correction);
         let moved = (s.d.0 - d.0).hypot(s.d.1 - d.1);
-        let allowed = (AGREE_SIGMAS * window_sigma_px).max(MIN_AGREE_PX);
+        let mut allowed = (AGREE_SIGMAS * window_sigma_px).max(MIN_AGREE_PX);
+        // A turn the windows were not solved with (beyond `ab`) moves each window's result by
+        // that turn times its lever (the offset of its gradients' weight from its centre,
+        // within its half-diagonal `lever_reach_px`): their mean may be that far from the
+        // fit's.
+        let turning = fit.roll_zoom_z() >= TURN_Z;
+        if turning {
+            allowed += (fit.p[0] - a).hypot(fit.p[1] - b) * lever_reach_px;
+        }
         if moved.is_nan() || moved > allowed || !s.sigma_px.is_finite() {
             return None;
         }
-        Some(s)
+        let turn = turning.then(|| {
+            let centre = self.region_centre;
+            DenseTurn {
+                centre: at_point(&fit, centre.0 - c.0, centre.1 - c.1, &self.correction),
+                rot_rad: fit.p[1].atan2(1.0 + fit.p[0]),
+            }
+        });
+        Some((s, turn.filter(|t| t.centre.sigma_px.is_finite())))
     }
 }
 

@@ -249,10 +249,24 @@ impl TargetTracker {
         }
         // A noise-limited target: the dense fit over the whole region, from the windows'
         // result, replaces it and its standard error when it agrees ([`super::dense`]).
-        if let Some(s) = self.dense_refine(frame, &best, camera, std_error) {
+        let mut unkept = unkept;
+        if let Some((s, turn)) = self.dense_refine(frame, &best, camera, std_error) {
             best.dx = s.d.0;
             best.dy = s.d.1;
             std_error = s.sigma_px;
+            // A turn the windows did not keep but the whole region shows: the centre's
+            // displacement, with the turn (the windows' unkept turn is then accounted for).
+            if let Some(t) = turn.filter(|_| {
+                best.rot_rad == 0.0
+                    && self.params.target_model == crate::track::TargetModel::Similarity
+            }) {
+                best.dx = t.centre.d.0;
+                best.dy = t.centre.d.1;
+                std_error = t.centre.sigma_px;
+                best.rot_rad = t.rot_rad;
+                quality.rot_deg = best.rot_rad.to_degrees() as f32;
+                unkept = None;
+            }
         }
         // The turn's displacement from the mean's point to the centre is an error of the
         // centre's displacement besides the mean's own (radial: in quadrature), and so is the
@@ -520,8 +534,15 @@ impl TargetTracker {
         best: &Attempt,
         camera: Option<(f64, f64)>,
         window_sigma_px: f64,
-    ) -> Option<super::dense::DenseSample> {
+    ) -> Option<(super::dense::DenseSample, Option<super::dense::DenseTurn>)> {
         self.dense.as_ref()?;
+        // The largest half-diagonal of the windows: how far a window's lever can reach.
+        let reach = self
+            .points
+            .iter()
+            .filter_map(|p| p.levels[0].as_ref())
+            .map(|t| t.half as f64 * std::f64::consts::SQRT_2)
+            .fold(0.0, f64::max);
         // The point the windows' result is the displacement of, and their linear part there.
         let (at, ab) = if best.rot_rad != 0.0 {
             (
@@ -533,7 +554,7 @@ impl TargetTracker {
         };
         self.dense
             .as_mut()?
-            .refine(frame, at, (best.dx, best.dy), ab, window_sigma_px)
+            .refine(frame, at, (best.dx, best.dy), ab, window_sigma_px, reach)
     }
 
     /// `own` (the radial standard error of the windows' mean) with, for inter-coded frames

@@ -86,6 +86,26 @@ fn a_photographic_target_is_placed_by_the_whole_turn_its_windows_see() {
     // is kept, are suspect with a sigma up to 2x short on the 6-point target; not fixed.)
 }
 
+/// The turning photographs at dusk (`rotate-dark`): noise-limited, each target has one or two
+/// 61 px windows, too few for their similarity to see the turn, and their mean was the
+/// displacement of their centroid (and of their levers), off the centre by 0.3-0.5 px at 2
+/// degrees: 0.27 px RMS with a claimed sigma of 0.07 (measured / claimed 3.9). The dense fit
+/// of the whole region sees the turn: the centre's displacement is its.
+#[test]
+fn a_turning_target_in_low_light_is_placed_by_the_dense_fit_of_its_region() {
+    let (rms, sigma, worst_ok) = calibration("rotate-dark", 150);
+    let ratio = rms / sigma;
+    eprintln!(
+        "rotate-dark: RMS {rms:.4} px, claimed sigma {sigma:.4} px (measured / claimed {ratio:.2}), worst ok {worst_ok:.4} px"
+    );
+    assert!(rms < 0.08, "RMS {rms:.4} px");
+    assert!(
+        (1.0 / 1.5..=1.5).contains(&ratio),
+        "measured / claimed {ratio:.2} (RMS {rms:.4} px, sigma {sigma:.4} px)"
+    );
+    assert!(worst_ok <= 0.1, "an ok sample is {worst_ok:.3} px off");
+}
+
 /// The same turning photographs with the full-resolution `warp` and the one-solve `lk`: their
 /// windows read the turn in part, the plain similarity explained them poorly, and its inliers
 /// were chosen by it, so a late turn was kept on half the windows (0.64 degree for 1.73) and
