@@ -563,7 +563,14 @@ impl Tracker {
                     None => (m.dx_px, m.dy_px, f64::INFINITY),
                 },
             };
-            let mut rot_deg = m.quality.rot_deg as f64 - self.camera.map_or(0.0, |c| c.roll_deg);
+            // The target's own turn: the image's less the camera's roll, when a turn was
+            // measured at all (a target whose turn is not significant reports 0, not minus
+            // the camera's roll: a still target under a rolling camera does not turn).
+            let mut rot_deg = if m.quality.rot_deg != 0.0 {
+                m.quality.rot_deg as f64 - self.camera.map_or(0.0, |c| c.roll_deg)
+            } else {
+                0.0
+            };
             let (mut dx, mut dy, mut sigma) = (dx, dy, sigma);
             if let Some(l) = late.as_mut() {
                 if l.fresh {

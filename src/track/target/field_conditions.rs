@@ -200,3 +200,31 @@ fn the_cameras_roll_is_not_counted_as_the_targets_scatter() {
     );
     assert!(e_own <= 1.5 * s_seen, "error {e_own} vs sigma {s_seen}");
 }
+
+/// A target that does not turn, seen by a rolling camera (`roll-zoom`: 0.15 degree RMS), has
+/// no turn of its own to report. Before, a target whose turn was not significant reported
+/// minus the camera's roll as its `rot_deg` (up to 0.3 degree, in ok samples): a torsion that
+/// was the camera's.
+#[test]
+fn a_still_target_under_a_rolling_camera_reports_no_turn_of_its_own() {
+    let seq = build("roll-zoom", Scale::Full).unwrap();
+    let frames: Vec<_> = seq.frames().take(60).collect();
+    let p = TrackParams::default();
+    let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+    let (mut worst, mut worst_roll) = (0.0f64, 0.0f64);
+    for f in frames.iter().skip(1) {
+        for s in tr.track(f).unwrap() {
+            worst = worst.max(s.rot_deg.abs());
+            worst_roll = worst_roll.max(s.camera.map_or(0.0, |c| c.roll_deg.abs()));
+        }
+    }
+    eprintln!("roll-zoom: largest rot_deg {worst:.4} with the camera rolling up to {worst_roll:.3} degree");
+    assert!(
+        worst_roll > 0.1,
+        "the camera hardly rolls ({worst_roll:.3} degree)"
+    );
+    assert!(
+        worst < 0.03,
+        "a still target reports a turn of {worst:.4} degree"
+    );
+}
