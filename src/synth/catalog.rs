@@ -56,6 +56,7 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("h264-roll", field::h264_roll),
     ("rotate-photo", field::rotate_photo),
     ("rotate-dark", field::rotate_dark),
+    ("rotate-roll", field::rotate_roll),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth

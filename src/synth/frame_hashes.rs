@@ -125,6 +125,7 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("h264-roll", 0x30f7c9a5c34f72a7, 0x0e7d03671f819bd2),
     ("rotate-photo", 0x522afdf76ecf83aa, 0xa291d7667304d393),
     ("rotate-dark", 0xc16d40f9c118da08, 0x37968e42ba9c3e57),
+    ("rotate-roll", 0xad7592c69cad183a, 0x9a70bc1044b01264),
 ];
 
 #[test]

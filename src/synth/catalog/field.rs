@@ -414,31 +414,71 @@ pub(super) fn target_sweep(scale: Scale) -> Result<Sequence, SynthError> {
 /// each turning by 2 degrees about its own centre while translating by about 3 px: a turn
 /// that photographic windows read only in part until their windows are turned with it.
 pub(super) fn rotate_photo(scale: Scale) -> Result<Sequence, SynthError> {
-    turning_photographs("rotate-photo", scale, false)
+    turning_photographs("rotate-photo", scale, false, false)
 }
 
 /// `rotate-photo` at dusk: the image spans about 0 to 20 grey levels with sensor noise of sigma
 /// 1.5 (as `low-light`). Noise-limited, each target gets one or two large windows, too few to
 /// see the turn: the dense fit of the whole region has to.
 pub(super) fn rotate_dark(scale: Scale) -> Result<Sequence, SynthError> {
-    turning_photographs("rotate-dark", scale, true)
+    turning_photographs("rotate-dark", scale, true, false)
 }
 
-/// The scene of `rotate-photo`; `dark`: in low light (0 to 20 grey levels, noise sigma 1.5).
+/// `rotate-photo` seen by a camera that shakes (2 px), rolls (0.15 degree RMS) and zooms
+/// (0.1 % RMS) as `roll-zoom`'s does, with a reference region on the brick photograph above the
+/// second target: the targets' turns and the camera's roll add in the image.
+pub(super) fn rotate_roll(scale: Scale) -> Result<Sequence, SynthError> {
+    turning_photographs("rotate-roll", scale, false, true)
+}
+
+/// The scene of `rotate-photo`; `dark`: in low light (0 to 20 grey levels, noise sigma 1.5);
+/// `cam`: seen by a shaking, rolling and zooming camera with a reference region.
 fn turning_photographs(
     name: &'static str,
     scale: Scale,
     dark: bool,
+    cam: bool,
 ) -> Result<Sequence, SynthError> {
     let (w, h, len, cores): (usize, usize, usize, Vec<Core>) = match scale {
         Scale::Small => (128, 96, 40, vec![(24, 14, 76, 68)]),
         Scale::Full => (320, 240, 300, vec![(30, 40, 100, 100), (180, 100, 90, 90)]),
     };
+    // The reference region: beside the target (Small, on a wider frame), above the second.
+    let (w, reference) = match scale {
+        Scale::Small if cam => (
+            176,
+            Roi {
+                x: 116,
+                y: 16,
+                w: 52,
+                h: 64,
+            },
+        ),
+        _ => (
+            w,
+            Roi {
+                x: 190,
+                y: 8,
+                w: 100,
+                h: 80,
+            },
+        ),
+    };
     let fps = 30.0;
     let mut s = Scene::new(name, w, h, fps, len);
     let bricks = texture::brick_photo()?;
     let astronaut = texture::astronaut()?;
-    s.still_background(photo(&bricks, (256, 256))(w, h)?);
+    let seed = s.seed();
+    let camera = if cam {
+        shake_path(len, fps, seed ^ 2, 2.0)
+    } else {
+        vec![(0.0, 0.0); len]
+    };
+    if cam {
+        s.moving_background(camera.clone(), 16, photo(&bricks, (256, 256)))?;
+    } else {
+        s.still_background(photo(&bricks, (256, 256))(w, h)?);
+    }
     let (mut rois, mut truths) = (Vec::new(), Vec::new());
     for (i, &core) in cores.iter().enumerate() {
         let ph = 0.7 + i as f64;
@@ -454,7 +494,7 @@ fn turning_photographs(
             .collect();
         s.object(
             core,
-            truth.clone(),
+            plus(&truth, &camera),
             photo(&astronaut, (150 + 100 * i, 180 + 60 * i)),
         )?;
         // 10 px inside the object, clear of the corners' 2-degree sweep.
@@ -480,6 +520,25 @@ fn turning_photographs(
          value at 0). {w}x{h}, {fps} fps, {len} frames; truth is the displacement of each \
          region's centre (Sequence::target_rotation_rad gives the angle)."
     );
+    let description = if cam {
+        format!(
+            "{description} The camera shakes (2 px), rolls by 0.15 degree RMS and zooms by 0.1 % \
+             RMS about the frame centre (smooth); the reference region {},{},{},{} is on the \
+             brick photograph, and truth is the targets' own motion.",
+            reference.x, reference.y, reference.w, reference.h
+        )
+    } else {
+        description
+    };
+    if cam {
+        s.shaken(camera, reference);
+        let roll_rad = smooth_signal(len, fps, seed ^ 4, 0.15f64.to_radians());
+        let zoom: Vec<f64> = smooth_signal(len, fps, seed ^ 5, 0.001)
+            .into_iter()
+            .map(|z| 1.0 + z)
+            .collect();
+        s.roll_zoom(roll_rad, zoom);
+    }
     let description = if dark {
         s.gains(vec![20.0 / 255.0; len]).noise(1.5);
         format!(

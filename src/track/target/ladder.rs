@@ -371,10 +371,16 @@ impl TargetTracker {
         let z = ta.abs().max(tb.abs()) / se.max(1e-300);
         // (With the plain 3: `shadow-sweep`'s shading gave 4-point fits 3.3 standard errors
         // of turn, and a claimed sigma of 0.45 px where the error was 0.03.)
-        if z.is_nan() || z <= student_t(TURN_Z, 2.0 * nf - 4.0) {
-            return None;
+        let need = student_t(TURN_Z, 2.0 * nf - 4.0);
+        if z > need {
+            return self.turn_at_centre(field, camera);
         }
-        self.turn_at_centre(field, camera)
+        // Not significant as the windows' centres read it, but each window reads a turn at its
+        // own lever, differently: their scatter about a plain similarity can hide a turn that
+        // the fit with their levers explains (a photographic target turning by 0.6 degree
+        // under a rolling camera read 0.0069 rad of 0.0157, z 1.4, and its mean was 0.16 px
+        // off while claiming 0.06).
+        self.turn_at_centre(field, camera).filter(|t| t.z > need)
     }
 
     /// The turn of the inliers of the last attempt kept, fitted with each window's own view of
@@ -469,10 +475,16 @@ impl TargetTracker {
         let xy = m[0] * m[2] + m[1] * m[3];
         let ym2 = m[2] * m[2] + m[3] * m[3];
         let var = s2 * (ia * xm2 + 2.0 * ib * xy + ic * ym2);
+        // The turn beyond the one the windows' consensus was taken about, in its standard
+        // errors.
+        let (za, zb) = field.or(camera).unwrap_or((0.0, 0.0));
+        let z = ((a - za).abs() / (s2 * ia).max(1e-300).sqrt())
+            .max((b - zb).abs() / (s2 * ic).max(1e-300).sqrt());
         Some(UnkeptTurn {
             spread_px,
             bias_px: bx.hypot(by),
             bias_se_px: var.max(0.0).sqrt(),
+            z: if z.is_nan() { 0.0 } else { z },
         })
     }
 
@@ -637,6 +649,8 @@ struct UnkeptTurn {
     bias_px: f64,
     /// Radial standard error of that length (the fitted turn's covariance).
     bias_se_px: f64,
+    /// The fitted turn beyond the windows' field (or the camera's), in its standard errors.
+    z: f64,
 }
 
 /// Where a window matched by translation sees a linear field about its centre: the field

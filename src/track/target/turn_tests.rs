@@ -35,8 +35,8 @@ fn calibration(name: &str, frames: usize) -> (f64, f64, f64) {
 /// similarity to be kept: the translation consensus reads the displacement of its inliers'
 /// centroid, which the turn moves away from the region's centre, and its windows, matched
 /// unturned, see the turn in their own way. The claimed sigma must count both and no more:
-/// within a factor 1.5 of the measured RMS error either way (issue 18). Before, the turn's
-/// field counted as scatter on `target-rotate` (claimed 0.09 px at 0.4 degree, error 0.01;
+/// within a factor 1.3 of the measured RMS error either way (issue 18 asks 1.5). Before, the
+/// turn's field counted as scatter on `target-rotate` (claimed 0.09 px at 0.4 degree, error 0.01;
 /// measured / claimed 0.17 over these frames) while on `target-sweep`'s slow start the
 /// centre's offset was not counted (error 0.28 px, claimed 0.12; 2.3).
 #[test]
@@ -44,7 +44,15 @@ fn the_sigma_of_a_turning_target_is_calibrated_before_its_turn_is_kept() {
     let mut rows = Vec::new();
     // (target-sweep: the bricks turn from 0 degrees at zero rate, the similarity is kept from
     // about frame 29 at 0.9 degree; target-rotate: kept from frame 4 or 5.)
-    for (name, frames) in [("target-sweep", 40), ("target-rotate", 30)] {
+    // (rotate-roll: photographs turning under a rolling camera, whose windows' plain
+    // similarity hid the turn in their levers' scatter, z 1.4: measured / claimed 2.7 over
+    // the first 30 frames of one target; rotate-photo: 1.50 over its first 60.)
+    for (name, frames) in [
+        ("target-sweep", 40),
+        ("target-rotate", 30),
+        ("rotate-roll", 30),
+        ("rotate-photo", 60),
+    ] {
         let (rms, sigma, worst_ok) = calibration(name, frames);
         eprintln!(
             "{name}: RMS {rms:.4} px, claimed sigma {sigma:.4} px (measured / claimed {:.2}), worst ok {worst_ok:.4} px",
@@ -55,7 +63,7 @@ fn the_sigma_of_a_turning_target_is_calibrated_before_its_turn_is_kept() {
     for (name, rms, sigma, worst_ok) in rows {
         let ratio = rms / sigma;
         assert!(
-            (1.0 / 1.5..=1.5).contains(&ratio),
+            (1.0 / 1.3..=1.3).contains(&ratio),
             "{name}: measured / claimed {ratio:.2} (RMS {rms:.4} px, sigma {sigma:.4} px)"
         );
         assert!(
@@ -82,8 +90,6 @@ fn a_photographic_target_is_placed_by_the_whole_turn_its_windows_see() {
         worst_ok <= 0.05,
         "an ok sample is {worst_ok:.3} px off (claimed sigma {sigma:.4} px)"
     );
-    // (Over these frames measured / claimed is 1.50: the first frames of the turn, before it
-    // is kept, are suspect with a sigma up to 2x short on the 6-point target; not fixed.)
 }
 
 /// The turning photographs at dusk (`rotate-dark`): noise-limited, each target has one or two
