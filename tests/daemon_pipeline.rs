@@ -609,6 +609,22 @@ fn lost_targets_trigger_reselection_by_the_rule() {
     h.shutdown_blocking(PATIENCE);
 }
 
+/// `frames` with the rectangle `xs` x `ys` flat grey (no texture: a region in the dark).
+fn flatten(frames: &mut [Frame], xs: std::ops::Range<usize>, ys: std::ops::Range<usize>) {
+    for f in frames {
+        let (w, h) = (f.width(), f.height());
+        let mut px: Vec<u8> = (0..w * h)
+            .map(|i| f.get(i % w, i / w).round().clamp(0.0, 255.0) as u8)
+            .collect();
+        for y in ys.clone() {
+            for x in xs.clone() {
+                px[y * w + x] = 90;
+            }
+        }
+        *f = Frame::from_u8(w, h, px).unwrap();
+    }
+}
+
 /// A target whose region has no texture when the daemon starts (in the dark at night) is set
 /// aside: the other targets are tracked from the first frame, its samples are lost and the
 /// status says why, and once its region has texture it is set up and tracked.
@@ -619,18 +635,7 @@ fn a_target_bare_at_start_is_set_aside_and_tracked_once_it_has_texture() {
     fn run(total: u64, lit: usize) -> (Vec<Arc<dispwatch::pipeline::SampleBatch>>, Option<String>) {
         let cfg = config("[pipeline]\ndrop_policy = \"block\"\n");
         let mut frames = scene_frames(&cfg, total);
-        for f in frames.iter_mut().take(lit) {
-            let (w, h) = (f.width(), f.height());
-            let mut px: Vec<u8> = (0..w * h)
-                .map(|i| f.get(i % w, i / w).round().clamp(0.0, 255.0) as u8)
-                .collect();
-            for y in 20..124 {
-                for x in 150..270 {
-                    px[y * w + x] = 90;
-                }
-            }
-            *f = Frame::from_u8(w, h, px).unwrap();
-        }
+        flatten(&mut frames[..lit], 150..270, 20..124);
         let p = pipeline::prepare(
             &cfg,
             Box::new(MemoryReplay::new(frames, 1000.0, Pace::Fast, Some(total))),
@@ -690,18 +695,7 @@ fn failed_setups_back_off_and_tracking_starts_once_the_scene_allows() {
     let cfg =
         config("[pipeline]\ndrop_policy = \"block\"\n\n[[reference]]\nroi = [254, 60, 60, 120]\n");
     let mut frames = scene_frames(&cfg, 300);
-    for f in frames.iter_mut().take(150) {
-        let (w, h) = (f.width(), f.height());
-        let mut px: Vec<u8> = (0..w * h)
-            .map(|i| f.get(i % w, i / w).round().clamp(0.0, 255.0) as u8)
-            .collect();
-        for y in 30..210 {
-            for x in 250..320 {
-                px[y * w + x] = 90;
-            }
-        }
-        *f = Frame::from_u8(w, h, px).unwrap();
-    }
+    flatten(&mut frames[..150], 250..320, 30..210);
     let p = pipeline::prepare(
         &cfg,
         Box::new(MemoryReplay::new(frames, 100.0, Pace::Realtime, Some(300))),

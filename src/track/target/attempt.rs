@@ -780,8 +780,7 @@ fn lever_fit(
         if !r.usable {
             continue;
         }
-        let t = p.levels.first().and_then(|t| t.as_ref())?;
-        let ((px, py), (qx, qy)) = super::ladder::window_lever(t);
+        let ((px, py), (qx, qy)) = p.lever?;
         let (u, v) = (p.x - c.0, p.y - c.1);
         let row = [
             u + px,
@@ -874,8 +873,7 @@ fn readmit_by_levers(
 fn lever_residual(f: Centred, used: (f64, f64), r: &PointResult, p: &TrackPoint) -> Option<f64> {
     let (cx, cy, tx, ty, a, b) = f;
     let (ua, ub) = used;
-    let t = p.levels.first().and_then(|t| t.as_ref())?;
-    let ((px, py), (qx, qy)) = super::ladder::window_lever(t);
+    let ((px, py), (qx, qy)) = p.lever?;
     let (u, v) = (p.x - cx, p.y - cy);
     let ex = r.dx - (tx + a * u - b * v + (a - ua) * px + (b - ub) * qx);
     let ey = r.dy - (ty + b * u + a * v + (a - ua) * py + (b - ub) * qy);

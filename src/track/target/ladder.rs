@@ -408,8 +408,7 @@ impl TargetTracker {
             if !r.usable {
                 continue;
             }
-            let tm = p.levels.first().and_then(|t| t.as_ref())?;
-            let ((px, py), (qx, qy)) = window_lever(tm);
+            let ((px, py), (qx, qy)) = p.lever?;
             let (u, v) = (p.x - x0, p.y - y0);
             let d = (r.dx - (fa * u - fb * v), r.dy - (fb * u + fa * v));
             rows.push([u + px, v + py, -v + qx, u + qy, d.0, d.1]);

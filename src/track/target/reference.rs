@@ -20,6 +20,10 @@ pub(super) struct TrackPoint {
     pub(super) x: f64,
     pub(super) y: f64,
     pub(super) levels: Vec<Option<LevelTemplate>>,
+    /// Where its full-resolution window, matched unturned, reads a turn
+    /// ([`super::ladder::window_lever`]); `None` without a full-resolution window. Set once
+    /// the points are chosen: the lever fits of every frame read it.
+    pub(super) lever: Option<((f64, f64), (f64, f64))>,
 }
 
 /// A target's windows must have at least this mean smallest eigenvalue (grey²/px²) to count as
@@ -385,6 +389,7 @@ impl TargetTracker {
                     x: qx as f64 + ox as f64,
                     y: qy as f64 + oy as f64,
                     levels,
+                    lever: None,
                 },
             ));
         }
@@ -404,6 +409,9 @@ impl TargetTracker {
         }
         if points.is_empty() {
             return Err(TrackError::NoTexture { roi });
+        }
+        for p in &mut points {
+            p.lever = p.levels[0].as_ref().map(super::ladder::window_lever);
         }
         let mut eigs: Vec<f64> = points
             .iter()
