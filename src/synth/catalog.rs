@@ -57,6 +57,8 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("rotate-photo", field::rotate_photo),
     ("rotate-dark", field::rotate_dark),
     ("rotate-roll", field::rotate_roll),
+    ("marker-roll", field::marker_roll),
+    ("marker-pass", field::marker_pass),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth

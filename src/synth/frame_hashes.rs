@@ -126,6 +126,8 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("rotate-photo", 0x522afdf76ecf83aa, 0xa291d7667304d393),
     ("rotate-dark", 0xc16d40f9c118da08, 0x37968e42ba9c3e57),
     ("rotate-roll", 0xad7592c69cad183a, 0x9a70bc1044b01264),
+    ("marker-roll", 0xf61b7dd211a15176, 0x3ce8a914b47527d1),
+    ("marker-pass", 0x71fb2ccf32245fc2, 0xd21660b6a3cfaaf8),
 ];
 
 #[test]

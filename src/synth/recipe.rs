@@ -341,6 +341,12 @@ pub(super) fn speckle<'a>(seed: u64, style: SpeckleStyle) -> Paint<'a> {
     Box::new(move |w, h| Ok(texture::speckle(w, h, seed, &style)))
 }
 
+/// A checkerboard marker of `square_px` squares (grey levels 35 and 215), a corner at the
+/// canvas centre.
+pub(super) fn checkerboard<'a>(square_px: f64) -> Paint<'a> {
+    Box::new(move |w, h| Ok(texture::checkerboard(w, h, square_px, 35.0, 215.0)))
+}
+
 /// A crop of `photo` centred on `centre` (clamped into the photo), edge-tapered.
 pub(super) fn photo(photo: &ImageF32, centre: (usize, usize)) -> Paint<'_> {
     Box::new(move |w, h| photo_canvas(photo, centre, w, h))

@@ -157,6 +157,28 @@ pub fn bricks(width: usize, height: usize, seed: u64, style: &BrickStyle) -> Ima
     })
 }
 
+/// A `width` x `height` checkerboard of `square_px` squares, `dark` and `light` grey levels,
+/// with a corner of four squares at the image centre (the printed marker a monitoring crew
+/// sticks on a girder), anti-aliased by 4x4 supersampling.
+pub fn checkerboard(
+    width: usize,
+    height: usize,
+    square_px: f64,
+    dark: f64,
+    light: f64,
+) -> ImageF32 {
+    let (cx, cy) = (width as f64 / 2.0, height as f64 / 2.0);
+    let sq = square_px.max(1.0);
+    supersampled(width, height, |fx, fy| {
+        let parity = ((fx - cx) / sq).floor() as i64 + ((fy - cy) / sq).floor() as i64;
+        if parity.rem_euclid(2) == 0 {
+            dark
+        } else {
+            light
+        }
+    })
+}
+
 /// A `width` x `height` image of `value(x, y)` averaged over 4x4 samples per pixel (pixel
 /// `(x, y)` covers `x - 0.5 .. x + 0.5`), which anti-aliases hard edges.
 fn supersampled(width: usize, height: usize, value: impl Fn(f64, f64) -> f64) -> ImageF32 {

@@ -172,17 +172,23 @@ pub struct Tracker {
 /// (The template-only methods and the centroid keep their own single point: their reference
 /// gives a translation.)
 fn reference_params(p: &TrackParams) -> TrackParams {
-    match (p.features, p.method) {
-        (FeatureKind::Centroid, _) | (_, Method::Template | Method::TemplateSsd) => p.clone(),
-        _ => TrackParams {
-            features: FeatureKind::Grid,
-            max_points: p.max_points.max(64),
-            min_distance_px: 8.0,
-            // The camera fit explains the roll across the region from its points.
-            target_model: TargetModel::Translation,
-            ..p.clone()
-        },
+    if !windowed(p) {
+        return p.clone();
     }
+    TrackParams {
+        features: FeatureKind::Grid,
+        max_points: p.max_points.max(64),
+        min_distance_px: 8.0,
+        // The camera fit explains the roll across the region from its points.
+        target_model: TargetModel::Translation,
+        ..p.clone()
+    }
+}
+
+/// The method tracks a grid of windows (not one template or a centroid).
+fn windowed(p: &TrackParams) -> bool {
+    !matches!(p.features, FeatureKind::Centroid)
+        && !matches!(p.method, Method::Template | Method::TemplateSsd)
 }
 
 /// The codec blocks ([`CODEC_BLOCK_PX`] on the frame's grid) the reference regions cover,
@@ -404,18 +410,24 @@ impl Tracker {
             });
         }
         out.clear();
-        // The camera: the inlier points of every reference region seen, one similarity.
+        // The camera: every converged point of every reference region seen, one similarity.
         // A region's own verdict is not taken as it is: a roll spreads its points, which
         // the fit explains; what counts is whether the fit keeps most of them and whether
-        // the windows still correlate.
+        // the windows still correlate. Nor are its translation inliers: the consensus about
+        // one displacement drops the windows far out in the roll's spread, and the similarity
+        // of the rest read the roll short (`marker-roll`: 0.3-0.4 px off 170 px away).
         let mut first = None;
         let mut seen_any = false;
         let mut doubt = false;
+        let mut windows = 0usize;
         self.pairs.clear();
         for (i, r) in self.references.iter_mut().enumerate() {
             let m = r.track(frame)?;
             if m.status != Status::Lost {
-                r.inlier_pairs(&mut self.pairs);
+                r.converged_pairs(&mut self.pairs);
+                if windowed(r.params()) {
+                    windows += m.quality.points as usize;
+                }
                 seen_any = true;
                 doubt |= m.quality.zncc < r.params().ok_zncc;
             }
@@ -423,6 +435,9 @@ impl Tracker {
                 first = Some(m);
             }
         }
+        // Fewer than half the reference windows converged: most of the regions are hidden
+        // or changed, and what is left pins the roll poorly.
+        doubt |= 2 * self.pairs.len() < windows;
         let always = self.roll_evidence >= ROLLS;
         let window = if seen_any {
             CameraMotion::fit(&self.pairs, &mut self.buf, always)
@@ -430,6 +445,7 @@ impl Tracker {
             None
         };
         self.camera = window;
+        let mut refused = None;
         if let (Some(d), true) = (self.dense.as_mut(), seen_any) {
             // Start from the windows' fit with its roll and zoom whatever their significance,
             // or from the first region's translation (template-only methods have no points).
@@ -441,7 +457,11 @@ impl Tracker {
                     .filter(|r| r.status != Status::Lost)
                     .map(|r| [0.0, 0.0, r.dx_px, r.dy_px]),
             };
-            if let Some(f) = init.and_then(|i| d.fit(frame, i)) {
+            let fit = init.and_then(|i| d.fit(frame, i));
+            // No dense fit (too few of the regions' pixels match, or it did not settle): the
+            // windows' similarity alone is not trusted.
+            doubt |= fit.is_none();
+            if let Some(f) = fit {
                 let mut m = CameraMotion::from_dense(&f, window.as_ref(), always);
                 if !always
                     && window.as_ref().is_some_and(|w| !w.significant)
@@ -460,7 +480,11 @@ impl Tracker {
                     doubt |= f.inlier_share < MIN_PIXEL_INLIERS;
                     self.camera = Some(m);
                 } else {
+                    // Refused for disagreeing with the windows: one of the two is wrong, and
+                    // which is not known. The windows' fit is kept, and the gap between the
+                    // two at each target counts in its sigma (`refused`).
                     doubt = true;
+                    refused = Some(m);
                 }
             }
         }
@@ -550,7 +574,11 @@ impl Tracker {
                     } else {
                         0.0
                     };
-                    let cam = c.sigma_at(p0).hypot(cam_codec_px).hypot(blocks);
+                    let gap = refused.as_ref().map_or(0.0, |r: &CameraMotion| {
+                        let (a, b) = (r.displacement_at(p0), c.displacement_at(p0));
+                        (a.0 - b.0).hypot(a.1 - b.1)
+                    });
+                    let cam = c.sigma_at(p0).hypot(cam_codec_px).hypot(blocks).hypot(gap);
                     (dx, dy, own.hypot(cam))
                 }
                 // The first region's translation, uncertain by its own standard error.

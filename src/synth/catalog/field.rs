@@ -5,7 +5,8 @@
 use std::f64::consts::TAU;
 
 use crate::synth::recipe::{
-    inset_roi, max_abs, photo, photo_scene, plus, shake_path, speckle, Core, Path, Scene,
+    checkerboard, inset_roi, max_abs, path_nodes, photo, photo_scene, plus, shake_path, speckle,
+    Core, Path, Scene,
 };
 use crate::synth::rng::SplitMix64;
 use crate::synth::sequence::Sequence;
@@ -414,30 +415,62 @@ pub(super) fn target_sweep(scale: Scale) -> Result<Sequence, SynthError> {
 /// each turning by 2 degrees about its own centre while translating by about 3 px: a turn
 /// that photographic windows read only in part until their windows are turned with it.
 pub(super) fn rotate_photo(scale: Scale) -> Result<Sequence, SynthError> {
-    turning_photographs("rotate-photo", scale, false, false)
+    turning_photographs("rotate-photo", scale, Look::Photo, false, false)
 }
 
 /// `rotate-photo` at dusk: the image spans about 0 to 20 grey levels with sensor noise of sigma
 /// 1.5 (as `low-light`). Noise-limited, each target gets one or two large windows, too few to
 /// see the turn: the dense fit of the whole region has to.
 pub(super) fn rotate_dark(scale: Scale) -> Result<Sequence, SynthError> {
-    turning_photographs("rotate-dark", scale, true, false)
+    turning_photographs("rotate-dark", scale, Look::Dark, false, false)
 }
 
 /// `rotate-photo` seen by a camera that shakes (2 px), rolls (0.15 degree RMS) and zooms
 /// (0.1 % RMS) as `roll-zoom`'s does, with a reference region on the brick photograph above the
 /// second target: the targets' turns and the camera's roll add in the image.
 pub(super) fn rotate_roll(scale: Scale) -> Result<Sequence, SynthError> {
-    turning_photographs("rotate-roll", scale, false, true)
+    turning_photographs("rotate-roll", scale, Look::Photo, true, false)
 }
 
-/// The scene of `rotate-photo`; `dark`: in low light (0 to 20 grey levels, noise sigma 1.5);
-/// `cam`: seen by a shaking, rolling and zooming camera with a reference region.
+/// Printed checkerboard markers (14 and 18 px squares) in place of `rotate-roll`'s
+/// photographs, with sensor noise (sigma 1): under the camera's roll a reference region's
+/// windows spread by the roll's own field, and a consensus about one displacement kept those
+/// near the middle of the spread, reading the roll short in some frames (0.3-0.4 px off 170
+/// px away, claiming 0.05-0.08).
+pub(super) fn marker_roll(scale: Scale) -> Result<Sequence, SynthError> {
+    turning_photographs("marker-roll", scale, Look::Markers, true, false)
+}
+
+/// `marker-roll` with something passing in front of the reference region (a van, a
+/// passer-by): a coarse-speckle box of 50x70 px (24x50 at Small) coming in from the frame's
+/// right edge and crossing the region leftwards between frames 40 and 260, never over a
+/// target. Half hidden, the region's dense fit was
+/// pulled by the box's pixels, then failed, and the windows left (a handful, on one side) pinned
+/// the zoom poorly, in samples that stayed ok: up to 0.24 px off on a scratch version.
+pub(super) fn marker_pass(scale: Scale) -> Result<Sequence, SynthError> {
+    turning_photographs("marker-pass", scale, Look::Markers, true, true)
+}
+
+/// What the targets of [`turning_photographs`] show, and in what light.
+#[derive(Clone, Copy, PartialEq)]
+enum Look {
+    /// Crops of the astronaut photograph.
+    Photo,
+    /// The photographs in low light: 0 to 20 grey levels, sensor noise sigma 1.5.
+    Dark,
+    /// Checkerboard markers, sensor noise sigma 1.
+    Markers,
+}
+
+/// The scene of `rotate-photo`, its targets painted as `look` says; `cam`: seen by a shaking,
+/// rolling and zooming camera with a reference region; `passer`: something crosses in front
+/// of the reference region.
 fn turning_photographs(
     name: &'static str,
     scale: Scale,
-    dark: bool,
+    look: Look,
     cam: bool,
+    passer: bool,
 ) -> Result<Sequence, SynthError> {
     let (w, h, len, cores): (usize, usize, usize, Vec<Core>) = match scale {
         Scale::Small => (128, 96, 40, vec![(24, 14, 76, 68)]),
@@ -492,11 +525,12 @@ fn turning_photographs(
         let angle_rad: Vec<f64> = (0..len)
             .map(|k| 2f64.to_radians() * (TAU * f * (k as f64 / fps)).sin())
             .collect();
-        s.object(
-            core,
-            plus(&truth, &camera),
-            photo(&astronaut, (150 + 100 * i, 180 + 60 * i)),
-        )?;
+        let paint = if look == Look::Markers {
+            checkerboard(14.0 + 4.0 * i as f64)
+        } else {
+            photo(&astronaut, (150 + 100 * i, 180 + 60 * i))
+        };
+        s.object(core, plus(&truth, &camera), paint)?;
         // 10 px inside the object, clear of the corners' 2-degree sweep.
         let roi = Roi {
             x: core.0 as u32 + 10,
@@ -511,6 +545,24 @@ fn turning_photographs(
         s.spin_last(i, centre, angle_rad);
         rois.push(roi);
         truths.push(truth);
+    }
+    let passer_core: Core = match scale {
+        Scale::Small => (171, 22, 24, 50),
+        Scale::Full => (294, 12, 50, 70),
+    };
+    let passer_run = match scale {
+        Scale::Small => -60.0,
+        Scale::Full => -150.0,
+    };
+    if passer {
+        let path = path_nodes(
+            len,
+            &[
+                (len * 2 / 15, (0.0, 0.0)),
+                (len * 13 / 15, (passer_run, 0.0)),
+            ],
+        );
+        s.occluding_object(passer_core, path, speckle(seed ^ 77, SpeckleStyle::COARSE))?;
     }
     let n = rois.len();
     let description = format!(
@@ -530,6 +582,19 @@ fn turning_photographs(
     } else {
         description
     };
+    let description = if passer {
+        format!(
+            "{description} A coarse-speckle box of {}x{} px crosses in front of the reference \
+             region from right to left ({passer_run} px) between frames {} and {}, never over \
+             a target.",
+            passer_core.2,
+            passer_core.3,
+            len * 2 / 15,
+            len * 13 / 15
+        )
+    } else {
+        description
+    };
     if cam {
         s.shaken(camera, reference);
         let roll_rad = smooth_signal(len, fps, seed ^ 4, 0.15f64.to_radians());
@@ -539,14 +604,23 @@ fn turning_photographs(
             .collect();
         s.roll_zoom(roll_rad, zoom);
     }
-    let description = if dark {
-        s.gains(vec![20.0 / 255.0; len]).noise(1.5);
-        format!(
-            "{description} In low light: the image is scaled to span about 0 to 20 grey \
-             levels, with sensor noise of sigma 1.5 grey levels and 8-bit quantisation."
-        )
-    } else {
-        description
+    let description = match look {
+        Look::Photo => description,
+        Look::Dark => {
+            s.gains(vec![20.0 / 255.0; len]).noise(1.5);
+            format!(
+                "{description} In low light: the image is scaled to span about 0 to 20 grey \
+                 levels, with sensor noise of sigma 1.5 grey levels and 8-bit quantisation."
+            )
+        }
+        Look::Markers => {
+            s.noise(1.0);
+            format!(
+                "{description} The targets are printed checkerboard markers (14 and 18 px \
+                 squares, grey levels 35 and 215, a corner at each region's centre) instead \
+                 of photographs, with sensor noise of sigma 1 grey level."
+            )
+        }
     };
     Ok(s.finish(description, rois, truths))
 }

@@ -41,6 +41,21 @@ const COV_INFLATION: f64 = 2.25;
 /// costs a bounded time per frame; the blocks of the covariance grow with the stride, so each
 /// keeps as many samples. 16,384 is four 64x64 regions in full.
 const MAX_PIXELS: f64 = 16_384.0;
+/// A block of the regions is left out of a frame's fit when its RMS residual, once aligned, is
+/// beyond this many times the lower quartile of the blocks', plus [`OUTSTANDING_GREY`]:
+/// something in front of part of a reference region (a passer-by, a vehicle, a bird, a moving
+/// shadow). Under noise alone the blocks' RMS residuals (16 to 64 pixels each) scatter by 10
+/// to 20 %.
+const OUTSTANDING_RATIO: f64 = 3.0;
+/// A block beside one screened out goes too when its RMS residual is beyond this many times
+/// the lower quartile's: the smoothing spreads what hides a block a few pixels into the next.
+const EDGE_RATIO: f64 = 2.0;
+/// Screenings at most per frame, each followed by the fit made again: the first one, pulled
+/// by what hides the region, may leave part of it in.
+const SCREENS: usize = 3;
+/// Grey levels added to the screening's bound, so that the blocks of the sharpest edges on
+/// a noise-free frame (residuals of a few tenths of a grey level) are never screened out.
+const OUTSTANDING_GREY: f64 = 2.0;
 /// Spare pixels read around the warped regions for the iterations to move in, px.
 const SLACK_PX: i64 = 3;
 
@@ -118,6 +133,11 @@ pub struct DenseCamera {
     res: Vec<f32>,
     abs: Vec<f32>,
     score: Vec<[f64; NP]>,
+    /// Per block: left out of this frame's fit for an outstanding residual
+    /// ([`DenseCamera::screen_blocks`]).
+    block_out: Vec<bool>,
+    /// Per block: sum of squared residuals and the pixels summed, for the screening.
+    block_sse: Vec<(f64, u32)>,
 }
 
 /// Pixels a blur of `sigma_px` reaches, plus one (at least the spline's taps).
@@ -243,6 +263,78 @@ impl DenseCamera {
         })
     }
 
+    /// Marks the blocks whose RMS residual (of the last residuals, `res`) is outstanding
+    /// against the median block's ([`OUTSTANDING_RATIO`], [`OUTSTANDING_GREY`]); the number
+    /// newly marked. Blocks with fewer than 8 pixels in view are not judged.
+    fn screen_blocks(&mut self) -> usize {
+        self.block_sse.clear();
+        self.block_sse.resize(self.blocks, (0.0, 0));
+        for (px, &e) in self.pixels.iter().zip(&self.res) {
+            if e.is_finite() {
+                let b = &mut self.block_sse[px.block as usize];
+                b.0 += (e as f64) * (e as f64);
+                b.1 += 1;
+            }
+        }
+        self.abs.clear();
+        self.abs.extend(
+            self.block_sse
+                .iter()
+                .filter(|b| b.1 >= 8)
+                .map(|b| (b.0 / b.1 as f64).sqrt() as f32),
+        );
+        if self.abs.len() < 4 {
+            return 0;
+        }
+        // The lower quartile: up to three quarters of the blocks may be hidden or, before the
+        // first screening, misaligned by the pull of the hidden ones.
+        let q = self.abs.len() / 4;
+        let (_, low, _) = self.abs.select_nth_unstable_by(q, f32::total_cmp);
+        let bound = OUTSTANDING_RATIO * *low as f64 + OUTSTANDING_GREY;
+        let rms = |b: &(f64, u32)| (b.0 / b.1.max(1) as f64).sqrt();
+        let mut newly = 0;
+        for (b, out) in self.block_sse.iter().zip(self.block_out.iter_mut()) {
+            if b.1 >= 8 && !*out && rms(b) > bound {
+                *out = true;
+                newly += 1;
+            }
+        }
+        if !self.block_out.iter().any(|o| *o) {
+            return 0;
+        }
+        // The smoothing carries what hides a block into its neighbours' pixels: a block beside
+        // one left out that matches worse than most ([`EDGE_RATIO`]) goes too.
+        let edge = EDGE_RATIO * *low as f64;
+        let mut rim = Vec::new();
+        for &(base, bw, bh) in &self.grids {
+            for by in 0..bh {
+                for bx in 0..bw {
+                    let i = base + by * bw + bx;
+                    if self.block_out[i] || rms(&self.block_sse[i]) <= edge {
+                        continue;
+                    }
+                    let beside =
+                        [(-1i64, 0i64), (1, 0), (0, -1), (0, 1)]
+                            .iter()
+                            .any(|&(dx, dy)| {
+                                let (nx, ny) = (bx as i64 + dx, by as i64 + dy);
+                                (0..bw as i64).contains(&nx)
+                                    && (0..bh as i64).contains(&ny)
+                                    && self.block_out[base + ny as usize * bw + nx as usize]
+                            });
+                    if beside {
+                        rim.push(i);
+                    }
+                }
+            }
+        }
+        for i in rim {
+            self.block_out[i] = true;
+            newly += 1;
+        }
+        newly
+    }
+
     /// Centre of the similarity the fit reports, px.
     pub fn centre(&self) -> (f64, f64) {
         self.centre
@@ -307,24 +399,31 @@ impl DenseCamera {
         let (mut gain, mut offset) = (1.0f64, 0.0f64);
         let mut iterations = 0;
         let mut scale;
+        self.block_out.clear();
+        self.block_out.resize(self.blocks, false);
+        let mut screens = 0;
         loop {
             // Residuals at the current warp (NaN: out of view).
             let (sa, sb) = (1.0 + p[0], p[1]);
-            let mut valid = 0usize;
+            let (mut valid, mut hidden) = (0usize, 0usize);
             for (px, e) in self.pixels.iter().zip(self.res.iter_mut()) {
                 let (u, v) = (px.u as f64, px.v as f64);
                 let x = c0 + sa * u - sb * v + p[2];
                 let y = c1 + sb * u + sa * v + p[3];
-                *e = if (lo_x..=hi_x).contains(&x) && (lo_y..=hi_y).contains(&y) {
+                *e = if !((lo_x..=hi_x).contains(&x) && (lo_y..=hi_y).contains(&y)) {
+                    f32::NAN
+                } else if self.block_out[px.block as usize] {
+                    hidden += 1;
+                    f32::NAN
+                } else {
                     valid += 1;
                     (sample(&self.cur, x - ox as f64, y - oy as f64) as f64
                         - gain * px.t as f64
                         - offset) as f32
-                } else {
-                    f32::NAN
                 };
             }
-            if 2 * valid < n || valid < 16 {
+            // Half the regions in view, and a quarter matching (the rest screened out).
+            if 2 * (valid + hidden) < n || 4 * valid < n || valid < 16 {
                 return None;
             }
             // Robust scale: 1.4826 MAD (the residuals' median is near zero once aligned).
@@ -390,15 +489,22 @@ impl DenseCamera {
             if !moved.is_finite() || !gain.is_finite() || gain <= 0.0 {
                 return None;
             }
-            if moved < CONVERGED_PX {
+            let settled = moved < CONVERGED_PX || (iterations >= MAX_ITER && moved <= 0.01);
+            if (settled || iterations >= MAX_ITER) && screens < SCREENS {
+                // Once aligned (or not settling), blocks that match far worse than the others
+                // are something in front of the region: the fit is made again without them.
+                screens += 1;
+                if self.screen_blocks() > 0 {
+                    iterations = 0;
+                    continue;
+                }
+            }
+            if settled {
                 break;
             }
             if iterations >= MAX_ITER {
                 // Not settled: the frame does not match the regions well enough.
-                if moved > 0.01 {
-                    return None;
-                }
-                break;
+                return None;
             }
         }
         // Covariance at the solution: sandwich over blocks.
@@ -407,7 +513,7 @@ impl DenseCamera {
         self.score.resize(self.blocks, [0.0; NP]);
         let mut hm = self.h_all;
         let k = HUBER_K * scale;
-        let (mut used, mut inl) = (0usize, 0usize);
+        let (mut used, mut inl, mut out) = (0usize, 0usize, 0usize);
         for px in &self.pixels {
             let (u, v) = (px.u as f64, px.v as f64);
             let x = c0 + sa * u - sb * v + p[2];
@@ -415,6 +521,11 @@ impl DenseCamera {
             let j = jacobian0(px);
             if !((lo_x..=hi_x).contains(&x) && (lo_y..=hi_y).contains(&y)) {
                 add_outer(&mut hm, &j, -1.0);
+                continue;
+            }
+            if self.block_out[px.block as usize] {
+                add_outer(&mut hm, &j, -1.0);
+                out += 1;
                 continue;
             }
             let e = sample(&self.cur, x - ox as f64, y - oy as f64) as f64
@@ -512,7 +623,8 @@ impl DenseCamera {
             p,
             cov,
             residual_grey: scale,
-            inlier_share: inl as f64 / used.max(1) as f64,
+            // The screened-out pixels count as outliers: a region half hidden is doubted.
+            inlier_share: inl as f64 / (used + out).max(1) as f64,
             pixels: used,
             iterations,
         })

@@ -206,6 +206,62 @@ fn an_intruder_in_the_region_is_outweighed() {
     assert!(f.inlier_share < 0.98);
 }
 
+/// Something in front of a third of the region (a passer-by, a vehicle: texture of its own,
+/// moving on its own) is too much for Huber's weights alone: its pixels still pull the fit,
+/// which claimed a roll 0.03-0.05 degree uncertain, or did not settle at all with the strip at
+/// the region's right edge. Once aligned, the blocks that match far worse than most are left
+/// out and the fit is made again; the hidden third counts against the fit's inlier share, so
+/// the camera is doubted (`MIN_PIXEL_INLIERS`).
+#[test]
+fn a_third_of_the_region_hidden_is_screened_out() {
+    let tex = Texture::new(5);
+    let other = Texture::new(17);
+    let c = (80.0, 60.0);
+    let f0 = frame(&tex, c, 0.0, 1.0, (0.0, 0.0), 1.0, 1.0, 1, None);
+    let mut d = DenseCamera::new(&f0, &[ROI], 1.0).unwrap();
+    let (roll, zoom, shift) = (0.25, 1.0015, (0.9, 0.2));
+    let t = truth_about(d.centre(), c, roll, zoom, shift);
+    let (mut worst_z, mut worst_se, mut worst_share) = (0.0f64, 0.0f64, 0.0f64);
+    for (k, strip_x) in [56usize, 64, 72, 80, 88].repeat(2).into_iter().enumerate() {
+        let fk = frame(&tex, c, roll, zoom, shift, 1.0, 1.0, 2 + k as u64, None);
+        // The intruder: a 16 px strip of another texture over the region's full height.
+        let (w, h) = (fk.width(), fk.height());
+        let mut data = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let inside = (strip_x..strip_x + 16).contains(&x) && (36..84).contains(&y);
+                data.push(if inside {
+                    other
+                        .at(x as f64 * 1.3, y as f64 * 0.7)
+                        .round()
+                        .clamp(0.0, 255.0) as u8
+                } else {
+                    fk.get(x, y) as u8
+                });
+            }
+        }
+        let fk = Frame::from_u8(w, h, data).unwrap();
+        let f = d
+            .fit(&fk, [0.0, 0.0, t[2], t[3]])
+            .unwrap_or_else(|| panic!("no fit with the strip at x {strip_x}"));
+        let droll = (f.p[1] - t[1]).abs().to_degrees();
+        let se = f.cov[1][1].sqrt().to_degrees();
+        let dt = (f.p[2] - t[2]).hypot(f.p[3] - t[3]);
+        eprintln!(
+            "strip at x {strip_x}: roll {droll:.4} degree off (standard error {se:.4}), shift \
+             {dt:.4} px off, inliers {:.2}",
+            f.inlier_share
+        );
+        assert!(dt < 0.03, "strip at x {strip_x}: shift {dt} px off");
+        worst_z = worst_z.max(droll / se);
+        worst_se = worst_se.max(se);
+        worst_share = worst_share.max(f.inlier_share);
+    }
+    assert!(worst_z < 4.0, "roll {worst_z:.1} standard errors off");
+    assert!(worst_se < 0.025, "roll standard error {worst_se} degree");
+    assert!(worst_share < 0.7, "inlier share {worst_share}");
+}
+
 #[test]
 fn two_regions_apart_pin_the_roll_better_than_one() {
     let tex = Texture::new(7);

@@ -228,3 +228,60 @@ fn a_still_target_under_a_rolling_camera_reports_no_turn_of_its_own() {
         "a still target reports a turn of {worst:.4} degree"
     );
 }
+
+/// Under a rolling camera a reference region's windows are spread by the roll's own field.
+/// Their consensus about one displacement kept the windows near the middle of that spread
+/// and dropped the far ones, which pin the roll; fitted to the rest, the windows' similarity
+/// read the roll short, the dense fit was refused for disagreeing with it, and both targets
+/// of `marker-roll` (checkerboard markers 170 px from the reference region) were 0.30-0.38 px
+/// off in frames 12 and 14 with a claimed sigma of 0.04-0.06 px. The camera fit now takes
+/// every window that converged and rejects its own outliers about the similarity.
+#[test]
+fn a_rolling_cameras_reference_windows_are_fitted_whole() {
+    let seq = build("marker-roll", Scale::Full).unwrap();
+    let frames: Vec<_> = seq.frames().take(24).collect();
+    let p = TrackParams::default();
+    let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+    let (mut se, mut n, mut worst_z, mut dense) = (0.0, 0usize, 0.0f64, 0usize);
+    for (k, f) in frames.iter().enumerate().skip(1) {
+        for s in tr.track(f).unwrap() {
+            assert_ne!(s.status, Status::Lost, "frame {k}, target {}", s.target);
+            let (tx, ty) = seq.truth(k, s.target);
+            let e = (s.dx_px - tx).hypot(s.dy_px - ty);
+            se += e * e;
+            n += 1;
+            if e > 0.02 {
+                worst_z = worst_z.max(e / s.sigma_px);
+            }
+            dense += s.camera.is_some_and(|c| c.dense) as usize;
+        }
+    }
+    let rms = (se / n as f64).sqrt();
+    eprintln!("marker-roll, 23 frames: RMS {rms:.4} px, worst error / sigma {worst_z:.2}, dense camera in {dense} of {n} samples");
+    assert!(
+        rms <= 0.02,
+        "RMS {rms:.4} px (0.11 with the consensus's windows)"
+    );
+    assert!(worst_z <= 3.5, "a sample is {worst_z:.1} sigma off");
+    assert_eq!(dense, n, "the dense fit was refused in some frames");
+}
+
+/// Something crossing in front of the reference region (`marker-pass`: a textured box over up
+/// to half of it): the dense fit leaves out the blocks it hides, a camera whose dense fit fails
+/// or whose windows mostly fail is doubted, and when the two fits disagree the gap between
+/// them at each target counts in its sigma. Over the first 150 frames of the Full sequence (the
+/// box comes over the region from frame 46) no ok sample is off and the sigma covers the
+/// errors. Without the screening (and the gap) the RMS error was 0.171 px here, 0.0165 with.
+#[test]
+fn something_passing_in_front_of_the_reference_region_is_covered_by_the_sigma() {
+    let (rms, sigma, worst_ok) = super::turn_tests::calibration("marker-pass", 150);
+    eprintln!(
+        "marker-pass, 149 frames: RMS {rms:.4} px, sigma {sigma:.4} px, worst ok {worst_ok:.4} px"
+    );
+    assert!(worst_ok <= 0.1, "an ok sample is {worst_ok:.3} px off");
+    assert!(
+        rms <= 1.5 * sigma,
+        "RMS {rms:.4} px against a sigma of {sigma:.4} px"
+    );
+    assert!(rms <= 0.05, "RMS {rms:.4} px (0.171 without the screening)");
+}

@@ -194,11 +194,35 @@ impl TargetTracker {
     }
 
     /// Frame-0 position and last displacement of every point that was an inlier in the last
-    /// frame, appended to `out` (for fitting the camera's motion to a reference region).
+    /// frame, appended to `out` (what [`TargetTracker::converged_pairs`] gives when the
+    /// method keeps no per-window results).
     pub fn inlier_pairs(&self, out: &mut Vec<crate::track::camera::PointPair>) {
         for (p, c) in self.points.iter().zip(&self.current_xy) {
             if c.2 {
                 out.push(((p.x, p.y), (c.0 - p.x, c.1 - p.y)));
+            }
+        }
+    }
+
+    /// Frame-0 position and last displacement of every point whose window converged and
+    /// passed its own checks (correlation, forward-backward, residual), whether or not the
+    /// translation consensus kept it, appended to `out`. For a reference region: under a roll
+    /// the consensus about one displacement drops the windows far from the region's centre,
+    /// the very ones that pin the roll, and a similarity fitted to the rest reads the roll
+    /// short; the camera fit rejects its own outliers about the similarity.
+    pub fn converged_pairs(&self, out: &mut Vec<crate::track::camera::PointPair>) {
+        if self.best_results.len() != self.points.len() {
+            self.inlier_pairs(out);
+            return;
+        }
+        for ((p, c), r) in self
+            .points
+            .iter()
+            .zip(&self.current_xy)
+            .zip(&self.best_results)
+        {
+            if c.2 || r.lk_ok {
+                out.push(((p.x, p.y), (r.dx, r.dy)));
             }
         }
     }

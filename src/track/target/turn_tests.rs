@@ -5,8 +5,9 @@ use crate::synth::{build, Scale};
 use crate::track::{Status, TrackParams, Tracker};
 
 /// Tracks the first `frames` frames of `name` (Full scale) with the defaults: (RMS error, RMS
-/// of the claimed sigma, largest error of an ok sample), lost samples left out.
-fn calibration(name: &str, frames: usize) -> (f64, f64, f64) {
+/// of the claimed sigma, largest error of an ok sample), lost samples left out; panics when
+/// fewer than half the samples are not lost.
+pub(super) fn calibration(name: &str, frames: usize) -> (f64, f64, f64) {
     let seq = build(name, Scale::Full).unwrap();
     let frames: Vec<_> = seq.frames().take(frames).collect();
     let p = TrackParams::default();
@@ -27,6 +28,8 @@ fn calibration(name: &str, frames: usize) -> (f64, f64, f64) {
             }
         }
     }
+    let all = (frames.len() - 1) * seq.rois().len();
+    assert!(2 * n >= all, "{name}: {n} of {all} samples not lost");
     let n = n.max(1) as f64;
     ((e2 / n).sqrt(), (s2 / n).sqrt(), worst_ok)
 }
