@@ -264,8 +264,9 @@ impl DenseCamera {
     }
 
     /// Marks the blocks whose RMS residual (of the last residuals, `res`) is outstanding
-    /// against the median block's ([`OUTSTANDING_RATIO`], [`OUTSTANDING_GREY`]); the number
-    /// newly marked. Blocks with fewer than 8 pixels in view are not judged.
+    /// against the lower quartile of the blocks' ([`OUTSTANDING_RATIO`], [`OUTSTANDING_GREY`]),
+    /// and their neighbours beyond [`EDGE_RATIO`] of it; the number newly marked. Blocks with
+    /// fewer than 8 pixels in view are not judged.
     fn screen_blocks(&mut self) -> usize {
         self.block_sse.clear();
         self.block_sse.resize(self.blocks, (0.0, 0));
