@@ -59,6 +59,7 @@ pub(super) const CATALOGUE: &[(&str, Builder)] = &[
     ("rotate-roll", field::rotate_roll),
     ("marker-roll", field::marker_roll),
     ("marker-pass", field::marker_pass),
+    ("marker-cover", field::marker_cover),
 ];
 
 /// Checks the invariants every catalogue sequence keeps: paths as long as the sequence, truth

@@ -128,6 +128,7 @@ const GOLDEN: &[(&str, u64, u64)] = &[
     ("rotate-roll", 0xad7592c69cad183a, 0x9a70bc1044b01264),
     ("marker-roll", 0xf61b7dd211a15176, 0x3ce8a914b47527d1),
     ("marker-pass", 0x71fb2ccf32245fc2, 0xd21660b6a3cfaaf8),
+    ("marker-cover", 0x90f8457197b7578f, 0x4218b57fad2c6fd2),
 ];
 
 #[test]

@@ -415,21 +415,21 @@ pub(super) fn target_sweep(scale: Scale) -> Result<Sequence, SynthError> {
 /// each turning by 2 degrees about its own centre while translating by about 3 px: a turn
 /// that photographic windows read only in part until their windows are turned with it.
 pub(super) fn rotate_photo(scale: Scale) -> Result<Sequence, SynthError> {
-    turning_photographs("rotate-photo", scale, Look::Photo, false, false)
+    turning_photographs("rotate-photo", scale, Look::Photo, false, Passer::None)
 }
 
 /// `rotate-photo` at dusk: the image spans about 0 to 20 grey levels with sensor noise of sigma
 /// 1.5 (as `low-light`). Noise-limited, each target gets one or two large windows, too few to
 /// see the turn: the dense fit of the whole region has to.
 pub(super) fn rotate_dark(scale: Scale) -> Result<Sequence, SynthError> {
-    turning_photographs("rotate-dark", scale, Look::Dark, false, false)
+    turning_photographs("rotate-dark", scale, Look::Dark, false, Passer::None)
 }
 
 /// `rotate-photo` seen by a camera that shakes (2 px), rolls (0.15 degree RMS) and zooms
 /// (0.1 % RMS) as `roll-zoom`'s does, with a reference region on the brick photograph above the
 /// second target: the targets' turns and the camera's roll add in the image.
 pub(super) fn rotate_roll(scale: Scale) -> Result<Sequence, SynthError> {
-    turning_photographs("rotate-roll", scale, Look::Photo, true, false)
+    turning_photographs("rotate-roll", scale, Look::Photo, true, Passer::None)
 }
 
 /// Printed checkerboard markers (14 and 18 px squares) in place of `rotate-roll`'s
@@ -438,7 +438,7 @@ pub(super) fn rotate_roll(scale: Scale) -> Result<Sequence, SynthError> {
 /// near the middle of the spread, reading the roll short in some frames (0.3-0.4 px off 170
 /// px away, claiming 0.05-0.08).
 pub(super) fn marker_roll(scale: Scale) -> Result<Sequence, SynthError> {
-    turning_photographs("marker-roll", scale, Look::Markers, true, false)
+    turning_photographs("marker-roll", scale, Look::Markers, true, Passer::None)
 }
 
 /// `marker-roll` with something passing in front of the reference region (a van, a
@@ -448,7 +448,27 @@ pub(super) fn marker_roll(scale: Scale) -> Result<Sequence, SynthError> {
 /// pulled by the box's pixels, then failed, and the windows left (a handful, on one side) pinned
 /// the zoom poorly, in samples that stayed ok: up to 0.24 px off on a scratch version.
 pub(super) fn marker_pass(scale: Scale) -> Result<Sequence, SynthError> {
-    turning_photographs("marker-pass", scale, Look::Markers, true, true)
+    turning_photographs("marker-pass", scale, Look::Markers, true, Passer::Reference)
+}
+
+/// Checkerboard markers (no camera motion) with the box of `marker-pass` crossing in front of
+/// the upper part of the first marker instead (up to about a third of its region hidden).
+/// The region lies inside the checkerboard, which matches itself one square diagonally away;
+/// with part of it hidden, a search candidate one period off kept more windows than the
+/// true position and won, and the target stayed 19.8 px off (suspect, claiming 0.02-0.2 px)
+/// on a scratch version.
+pub(super) fn marker_cover(scale: Scale) -> Result<Sequence, SynthError> {
+    turning_photographs("marker-cover", scale, Look::Markers, false, Passer::Target)
+}
+
+/// What crosses in front of the scene of [`turning_photographs`].
+#[derive(Clone, Copy, PartialEq)]
+enum Passer {
+    None,
+    /// A box crossing the reference region, never over a target.
+    Reference,
+    /// The same box crossing the upper part of the first target.
+    Target,
 }
 
 /// What the targets of [`turning_photographs`] show, and in what light.
@@ -463,14 +483,14 @@ enum Look {
 }
 
 /// The scene of `rotate-photo`, its targets painted as `look` says; `cam`: seen by a shaking,
-/// rolling and zooming camera with a reference region; `passer`: something crosses in front
-/// of the reference region.
+/// rolling and zooming camera with a reference region; `passer`: what crosses in front of the
+/// reference region or a target, if anything.
 fn turning_photographs(
     name: &'static str,
     scale: Scale,
     look: Look,
     cam: bool,
-    passer: bool,
+    passer: Passer,
 ) -> Result<Sequence, SynthError> {
     let (w, h, len, cores): (usize, usize, usize, Vec<Core>) = match scale {
         Scale::Small => (128, 96, 40, vec![(24, 14, 76, 68)]),
@@ -546,15 +566,20 @@ fn turning_photographs(
         rois.push(roi);
         truths.push(truth);
     }
-    let passer_core: Core = match scale {
-        Scale::Small => (171, 22, 24, 50),
-        Scale::Full => (294, 12, 50, 70),
+    // Over the reference region, or over the upper part of the first target's region.
+    let passer_core: Core = match (scale, passer) {
+        (Scale::Small, Passer::Target) => (100, 8, 24, 34),
+        (Scale::Full, Passer::Target) => (140, 20, 50, 70),
+        (Scale::Small, _) => (171, 22, 24, 50),
+        (Scale::Full, _) => (294, 12, 50, 70),
     };
-    let passer_run = match scale {
-        Scale::Small => -60.0,
-        Scale::Full => -150.0,
+    let passer_run = match (scale, passer) {
+        (Scale::Small, Passer::Target) => -100.0,
+        (Scale::Full, Passer::Target) => -150.0,
+        (Scale::Small, _) => -60.0,
+        (Scale::Full, _) => -150.0,
     };
-    if passer {
+    if passer != Passer::None {
         let path = path_nodes(
             len,
             &[
@@ -582,8 +607,9 @@ fn turning_photographs(
     } else {
         description
     };
-    let description = if passer {
-        format!(
+    let description = match passer {
+        Passer::None => description,
+        Passer::Reference => format!(
             "{description} A coarse-speckle box of {}x{} px crosses in front of the reference \
              region from right to left ({passer_run} px) between frames {} and {}, never over \
              a target.",
@@ -591,9 +617,15 @@ fn turning_photographs(
             passer_core.3,
             len * 2 / 15,
             len * 13 / 15
-        )
-    } else {
-        description
+        ),
+        Passer::Target => format!(
+            "{description} A coarse-speckle box of {}x{} px crosses in front of the upper part \
+             of the first target from right to left ({passer_run} px) between frames {} and {}.",
+            passer_core.2,
+            passer_core.3,
+            len * 2 / 15,
+            len * 13 / 15
+        ),
     };
     if cam {
         s.shaken(camera, reference);

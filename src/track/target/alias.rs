@@ -96,7 +96,54 @@ pub(super) fn find_aliases(
     (out, reach)
 }
 
+/// The least separation of two correlations that makes an alias the better match: below it,
+/// something in front of part of the region can order them (a region inside a checkerboard
+/// matches itself one square diagonally away to within 0.001 in frame 0, and with a box over
+/// part of it a correction on a separation of 0.0004 moved a right result a period off). The
+/// slips of `grating-fast` are corrected on larger separations: at 0.01 some were not.
+const MIN_ALIAS_SEPARATION: f64 = 0.003;
+
+/// Separation of the correlations at a result and at its alias (`gap0`: the alias's loss in
+/// frame 0, `z`: the result's correlation now) within which the two cannot be told: noise and
+/// blur scale both scores alike, so the separation expected now is `gap0 z`, and less than
+/// half of it is no verdict.
+pub(super) fn alias_margin(gap0: f64, z: f64) -> f64 {
+    0.5 * gap0 * z.max(0.0)
+}
+
+/// How much better than the result `z` an alias must correlate to be taken instead: its
+/// [`alias_margin`], and at least [`MIN_ALIAS_SEPARATION`].
+pub(super) fn alias_lead(gap0: f64, z: f64) -> f64 {
+    alias_margin(gap0, z).max(MIN_ALIAS_SEPARATION)
+}
+
+/// The motion pins a result to its period when the prediction, its uncertainty included, is
+/// within this share of the shortest alias lag: a result a period away from it is then a
+/// slip, not the motion.
+pub(super) const PINNED_SHARE: f64 = 0.25;
+
+/// Two results of a periodic texture further apart than this (px) are different places.
+const ALIAS_MATCH_PX: f64 = 1.5;
+
 impl TargetTracker {
+    /// Whether the results `a` and `b` (displacements, px) are to be taken as the same
+    /// periodic texture a period apart: on a texture with aliases, any two results further
+    /// apart than [`ALIAS_MATCH_PX`]. Only the nearest lags are listed, but a periodic texture
+    /// matches itself on every point of its lattice (on `marker-cover` a candidate 44 px off,
+    /// (-14, 42), was not among them). Never without aliases.
+    pub(super) fn one_period_apart(&self, a: (f64, f64), b: (f64, f64)) -> bool {
+        let d = (a.0 - b.0, a.1 - b.1);
+        !self.aliases.is_empty() && d.0.hypot(d.1) > ALIAS_MATCH_PX
+    }
+
+    /// The length of the shortest alias lag, px (infinite without aliases).
+    pub(super) fn shortest_alias_px(&self) -> f64 {
+        self.aliases
+            .iter()
+            .map(|a| a.0 .0.hypot(a.0 .1))
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Compares the windows at `best` with the same windows one alias lag away. The region
     /// is prepared afresh around `best` (one LK pass, which starts at the answer).
     pub(super) fn alias_verdict(&mut self, frame: &Frame, best: &Attempt) -> AliasVerdict {
@@ -139,12 +186,10 @@ impl TargetTracker {
                 continue;
             }
             let (zh, zt) = (sum_here / n as f64, sum_there / n as f64);
-            // In frame 0 the alias scored `1 - gap0`; noise and blur scale both scores by
-            // about the same factor, so the separation expected now is `gap0 * zh`. Less
-            // than half of it cannot be told from noise.
-            let margin = 0.5 * gap0 * zh.max(0.0);
+            // In frame 0 the alias scored `1 - gap0` ([`alias_margin`]).
+            let margin = alias_margin(gap0, zh);
             let sep = zh - zt;
-            if sep < -margin {
+            if sep < -alias_lead(gap0, zh) {
                 if sep < worst {
                     worst = sep;
                     verdict = AliasVerdict::Better(lag);

@@ -285,3 +285,25 @@ fn something_passing_in_front_of_the_reference_region_is_covered_by_the_sigma() 
     );
     assert!(rms <= 0.05, "RMS {rms:.4} px (0.171 without the screening)");
 }
+
+/// A region inside a checkerboard marker (`marker-cover`), with a textured box crossing in
+/// front of its upper part: the checkerboard matches itself one square diagonally away, so
+/// with part of the region hidden a search candidate one period off kept more windows than
+/// the true position. It won on that, the motion model took the jump for velocity, and the
+/// target stayed 19.8-44 px off in samples that were ok (old code: RMS 11.9 px over the run,
+/// 45 ok samples off). While the motion pins the period, a candidate one period off (any
+/// point of the lattice) now has to correlate clearly better, not keep more windows, and an
+/// alias correction needs a separation beyond noise (one on 0.0004 moved a right result off).
+#[test]
+fn a_periodic_target_partly_hidden_keeps_its_period() {
+    let (rms, sigma, worst_ok) = super::turn_tests::calibration("marker-cover", 200);
+    eprintln!(
+        "marker-cover, 199 frames: RMS {rms:.4} px, sigma {sigma:.4} px, worst ok {worst_ok:.4} px"
+    );
+    assert!(worst_ok <= 0.1, "an ok sample is {worst_ok:.3} px off");
+    assert!(rms <= 0.02, "RMS {rms:.4} px (a period is 19.8 px)");
+    assert!(
+        rms <= 2.0 * sigma,
+        "RMS {rms:.4} px against a sigma of {sigma:.4} px"
+    );
+}

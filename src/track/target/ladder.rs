@@ -1,7 +1,7 @@
 //! The escalation ladder: one frame of one target, from the prediction through ever wider
 //! attempts to the judged measurement.
 
-use super::alias::AliasVerdict;
+use super::alias::{AliasVerdict, PINNED_SHARE};
 use super::attempt::Attempt;
 use super::judge::{agrees, judge, Evidence, Sighting};
 use super::{Measurement, Quality, Status, TargetTracker};
@@ -17,6 +17,11 @@ const RADIAL_PER_SPREAD: f64 = std::f64::consts::SQRT_2 / (1.4826 * 1.177_410_02
 /// same confidence for a standard error estimated from few points ([`student_t`]): on a
 /// target that only translates the fitted turn is noise, and the path stays the old one.
 const TURN_Z: f64 = 3.0;
+
+/// Two attempts one period apart whose merits (inlier share times correlation) differ by less
+/// than this are tied: a single window's correlation moves by about this with noise 1 on a
+/// high-contrast texture.
+const ALIAS_TIE: f64 = 0.002;
 
 impl TargetTracker {
     /// Tracks one frame (same size as frame 0; [`super::Tracker`] checks that).
@@ -65,8 +70,28 @@ impl TargetTracker {
         let mut best = self.attempt(frame, pred, l_use);
         std::mem::swap(&mut self.best_results, &mut self.results);
         let mut reacquired = false;
+        // On a periodic texture an attempt one period from the best so far is the same
+        // texture again. Where the motion pins the period (tracked in the last frame, the
+        // prediction, its uncertainty included, well within a period, and the best found
+        // there), it is not taken at all: more windows converging a period away (some
+        // hidden, others not, by something in front of the region), or a higher mean
+        // correlation of other windows, says nothing about which period is right, and the
+        // alias verdict below compares the same windows at both. Elsewhere it must at least
+        // beat a tie ([`ALIAS_TIE`]: a tie stays with the prediction's). Without this, on
+        // `marker-cover` the target slipped by 19.8-44 px in ok samples.
+        let reach = PINNED_SHARE * self.shortest_alias_px();
+        let pinned = pr.gap == 1 && pr.uncertainty_px < reach;
         let consider = |this: &mut Self, a: Attempt, best: &mut Attempt| {
-            if a.merit(npts) > best.merit(npts) + 1e-6 {
+            let aliased =
+                best.inliers > 0 && this.one_period_apart(a.displacement(), best.displacement());
+            let at_pred = (best.dx - pred.0).hypot(best.dy - pred.1) < reach;
+            let (merit, best_merit) = (a.merit(npts) as f64, best.merit(npts) as f64);
+            let better = match aliased {
+                true if pinned && at_pred => false,
+                true => merit > best_merit + ALIAS_TIE,
+                false => merit > best_merit + 1e-6,
+            };
+            if better {
                 *best = a;
                 std::mem::swap(&mut this.best_results, &mut this.results);
                 true
@@ -144,6 +169,15 @@ impl TargetTracker {
                 match self.alias_verdict(frame, &best) {
                     AliasVerdict::Clear => break,
                     AliasVerdict::Ambiguous => {
+                        ambiguous = true;
+                        break;
+                    }
+                    // The motion pins this result's period and the correlation says
+                    // another: one of the two is misled (something in front of part of the
+                    // region can tip the correlation), so the sample is doubted, not moved.
+                    AliasVerdict::Better(_)
+                        if pinned && (best.dx - pred.0).hypot(best.dy - pred.1) < reach =>
+                    {
                         ambiguous = true;
                         break;
                     }

@@ -207,9 +207,9 @@ impl TargetTracker {
             }
             // Noise and blur scale both scores alike: the separation expected is `gap0`
             // times the match's score, and less than half of it is no verdict.
-            let margin = 0.5 * gap0 * (m.2 as f64).max(0.0);
+            let margin = super::alias::alias_margin(gap0, m.2 as f64);
             let sep = m.2 as f64 - there.2 as f64;
-            if sep < -margin {
+            if sep < -super::alias::alias_lead(gap0, m.2 as f64) {
                 if better.is_none_or(|b| there.2 > b.2) {
                     better = Some(there);
                 }
