@@ -455,8 +455,8 @@ pub(super) fn marker_pass(scale: Scale) -> Result<Sequence, SynthError> {
 /// the upper part of the first marker instead (up to about a third of its region hidden).
 /// The region lies inside the checkerboard, which matches itself one square diagonally away;
 /// with part of it hidden, a search candidate one period off kept more windows than the
-/// true position and won, and the target stayed 19.8 px off (suspect, claiming 0.02-0.2 px)
-/// on a scratch version.
+/// true position and won, and the target stayed 19.8-44 px off in ok samples (stop 33's
+/// tracker: 45 of them).
 pub(super) fn marker_cover(scale: Scale) -> Result<Sequence, SynthError> {
     turning_photographs("marker-cover", scale, Look::Markers, false, Passer::Target)
 }

@@ -54,12 +54,12 @@ impl Attempt {
     pub(super) fn share(&self, points: usize) -> f32 {
         self.inliers as f32 / points.max(1) as f32
     }
-    /// Ranking of attempts: more agreeing points and better correlation win.
     /// The displacement found, px.
     pub(super) fn displacement(&self) -> (f64, f64) {
         (self.dx, self.dy)
     }
 
+    /// Ranking of attempts: more agreeing points and better correlation win.
     pub(super) fn merit(&self, points: usize) -> f32 {
         self.share(points) * self.zncc.max(0.0)
     }

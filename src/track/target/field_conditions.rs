@@ -291,9 +291,10 @@ fn something_passing_in_front_of_the_reference_region_is_covered_by_the_sigma() 
 /// with part of the region hidden a search candidate one period off kept more windows than
 /// the true position. It won on that, the motion model took the jump for velocity, and the
 /// target stayed 19.8-44 px off in samples that were ok (old code: RMS 11.9 px over the run,
-/// 45 ok samples off). While the motion pins the period, a candidate one period off (any
-/// point of the lattice) now has to correlate clearly better, not keep more windows, and an
-/// alias correction needs a separation beyond noise (one on 0.0004 moved a right result off).
+/// 45 ok samples off). While the motion pins the period, no candidate a period off (any
+/// point of the lattice) is taken and an alias verdict against the motion doubts the sample
+/// instead of moving it; a correction needs a separation of 0.003 (one on 0.0004 moved a
+/// right result off).
 #[test]
 fn a_periodic_target_partly_hidden_keeps_its_period() {
     let (rms, sigma, worst_ok) = super::turn_tests::calibration("marker-cover", 200);

@@ -81,13 +81,13 @@ impl TargetTracker {
         // `marker-cover` the target slipped by 19.8-44 px in ok samples.
         let reach = PINNED_SHARE * self.shortest_alias_px();
         let pinned = pr.gap == 1 && pr.uncertainty_px < reach;
+        let at_pred = move |b: &Attempt| (b.dx - pred.0).hypot(b.dy - pred.1) < reach;
         let consider = |this: &mut Self, a: Attempt, best: &mut Attempt| {
             let aliased =
                 best.inliers > 0 && this.one_period_apart(a.displacement(), best.displacement());
-            let at_pred = (best.dx - pred.0).hypot(best.dy - pred.1) < reach;
             let (merit, best_merit) = (a.merit(npts) as f64, best.merit(npts) as f64);
             let better = match aliased {
-                true if pinned && at_pred => false,
+                true if pinned && at_pred(best) => false,
                 true => merit > best_merit + ALIAS_TIE,
                 false => merit > best_merit + 1e-6,
             };
@@ -175,9 +175,7 @@ impl TargetTracker {
                     // The motion pins this result's period and the correlation says
                     // another: one of the two is misled (something in front of part of the
                     // region can tip the correlation), so the sample is doubted, not moved.
-                    AliasVerdict::Better(_)
-                        if pinned && (best.dx - pred.0).hypot(best.dy - pred.1) < reach =>
-                    {
+                    AliasVerdict::Better(_) if pinned && at_pred(&best) => {
                         ambiguous = true;
                         break;
                     }
