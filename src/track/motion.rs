@@ -19,6 +19,10 @@ pub struct Prediction {
     pub gap: u64,
     /// Expected error of `d`, px (twice the recent worst innovation, plus a floor).
     pub uncertainty_px: f64,
+    /// How far from `d` the target may be by now, px: `uncertainty_px` once for every frame
+    /// the predictors extrapolate across the gap and, where they hold (a longer gap), the
+    /// distance the last velocity covers in it (infinite there if no velocity is known yet).
+    pub bound_px: f64,
 }
 
 /// Weight of the newest error in each predictor's running average.
@@ -92,11 +96,21 @@ impl MotionModel {
         let gap = self.hist[0]
             .map(|h| k.saturating_sub(h.0))
             .unwrap_or(u64::MAX);
+        let uncertainty_px = self.innov.iter().cloned().fold(0.0, f64::max) * 2.0 + 0.5;
+        let extrapolated = gap.min(MAX_EXTRAPOLATE_FRAMES) as f64;
+        let held = gap > MAX_EXTRAPOLATE_FRAMES;
+        let speed = match self.hist {
+            [Some((k0, x0, y0)), Some((k1, x1, y1)), _] => {
+                (x0 - x1).hypot(y0 - y1) / k0.saturating_sub(k1).max(1) as f64
+            }
+            _ => f64::INFINITY,
+        };
         Prediction {
             d: c[best].unwrap_or(hold),
             hold,
             gap,
-            uncertainty_px: self.innov.iter().cloned().fold(0.0, f64::max) * 2.0 + 0.5,
+            uncertainty_px,
+            bound_px: uncertainty_px * extrapolated + if held { speed * gap as f64 } else { 0.0 },
         }
     }
 
@@ -138,6 +152,7 @@ mod tests {
         assert!((p.d.1 - 50.0).abs() < 1e-9, "{p:?}");
         assert!(p.uncertainty_px < 1.0);
         assert_eq!(p.gap, 1);
+        assert_eq!(p.bound_px, p.uncertainty_px);
     }
 
     #[test]
@@ -160,5 +175,14 @@ mod tests {
         let p = m.predict(10);
         assert_eq!(p.d, (2.0, 0.0));
         assert_eq!(p.gap, 8);
+        // Held: 8 frames at the last speed, 1 px a frame, beyond 3 frames' uncertainty.
+        assert!(
+            (p.bound_px - (p.uncertainty_px * 3.0 + 8.0)).abs() < 1e-9,
+            "{p:?}"
+        );
+        // Across a short gap the predictors extrapolate: only the uncertainty grows.
+        let p = m.predict(4);
+        assert_eq!(p.gap, 2);
+        assert_eq!(p.bound_px, p.uncertainty_px * 2.0);
     }
 }

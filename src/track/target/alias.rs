@@ -7,6 +7,7 @@ use super::region::Region;
 use super::TargetTracker;
 use crate::track::image::ImageF32;
 use crate::track::lk::{self, LevelOffset, LkScratch};
+use crate::track::motion::Prediction;
 use crate::track::template::{score_map, Score, ScoreMap};
 use crate::track::{Frame, Roi, TrackParams};
 /// An alias lag (px) and the mean loss of window correlation there in frame 0.
@@ -125,6 +126,14 @@ pub(super) const PINNED_SHARE: f64 = 0.25;
 /// Two results of a periodic texture further apart than this (px) are different places.
 const ALIAS_MATCH_PX: f64 = 1.5;
 
+/// Whether the motion vouches for the period of the result `r`: the prediction `p`, within
+/// `bound` px ([`Prediction::bound_px`]), is nearer to `r` than to the same texture one
+/// period away (a lag of at least `lag` px from `r`), and no such place is within its bound.
+fn carries_period(r: (f64, f64), p: (f64, f64), bound: f64, lag: f64) -> bool {
+    let d = (r.0 - p.0).hypot(r.1 - p.1);
+    2.0 * d < lag && d + bound < lag
+}
+
 impl TargetTracker {
     /// Whether the results `a` and `b` (displacements, px) are to be taken as the same
     /// periodic texture a period apart: on a texture with aliases, any two results further
@@ -142,6 +151,30 @@ impl TargetTracker {
             .iter()
             .map(|a| a.0 .0.hypot(a.0 .1))
             .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Whether the target's period is in doubt after the result `r` (px) for the prediction
+    /// `pr`, its alias check `clear` or not. Which period it is on is known while the motion
+    /// carries it from a known one ([`carries_period`]); a result the motion cannot vouch for
+    /// puts it in doubt until the texture itself confirms it: a clear alias check on a
+    /// texture whose aliases were each told from it in frame 0 by at least
+    /// [`MIN_ALIAS_SEPARATION`], the least separation a correction needs. Where they were
+    /// not (a checkerboard matches itself a period away to within 0.001), a separation now
+    /// is made by what hides or deforms part of the region, not by the texture, and only the
+    /// motion can carry the period: such a target found away from where the motion said
+    /// stays suspect. (A checkerboard marker hidden with its surroundings was found by the
+    /// search outside the cover, periods away, and was ok there, 56 px off; on
+    /// `marker-cover`, `pyramid` re-acquired the first marker one period down after 5 frames
+    /// lost under the box and kept 28 px off, ok, where the correlation favoured the wrong
+    /// period by 0.05-0.5: the right one was hidden.)
+    pub(super) fn period_in_doubt(&mut self, r: (f64, f64), pr: &Prediction, clear: bool) -> bool {
+        let confirmed = clear && self.aliases.iter().all(|a| a.1 >= MIN_ALIAS_SEPARATION);
+        if confirmed {
+            self.period_doubt = false;
+        } else if !carries_period(r, pr.d, pr.bound_px, self.shortest_alias_px()) {
+            self.period_doubt = true;
+        }
+        self.period_doubt
     }
 
     /// Compares the windows at `best` with the same windows one alias lag away. The region

@@ -308,3 +308,30 @@ fn a_periodic_target_partly_hidden_keeps_its_period() {
         "RMS {rms:.4} px against a sigma of {sigma:.4} px"
     );
 }
+
+/// The same with the translation-only `pyramid` method, which loses the turning marker for
+/// frames while the box hides a third of it (from frame 166) and re-acquires it by search
+/// where the region is not hidden: one period (28 px) down, where the correlation is the
+/// better by 0.05-0.5, since the right period is under the box. Only the motion could have
+/// told which period is right, and it did not vouch for that one: the re-acquired target is
+/// suspect from then on, however well it correlates, since on a checkerboard, which matches
+/// itself a period away to within 0.001 in frame 0, nothing but the motion can confirm a
+/// period. Before, it was ok there, 28 px off.
+#[test]
+fn a_periodic_target_re_acquired_where_the_motion_did_not_say_is_not_ok() {
+    // As `dispwatch analyze --method pyramid` sets it up.
+    let p = TrackParams::for_method(crate::track::Method::Pyramid);
+    let (rms, _, worst_ok, ok) = super::turn_tests::calibration_with("marker-cover", 200, &p);
+    eprintln!(
+        "marker-cover, pyramid, 199 frames: RMS {rms:.3} px, worst ok {worst_ok:.4} px, {:.1} % ok",
+        100.0 * ok
+    );
+    // (Its worst ok sample otherwise is 0.0995 px off, while the translation-only windows
+    // lose the turning marker: this test is about the period.)
+    assert!(
+        worst_ok <= 0.5,
+        "an ok sample is {worst_ok:.3} px off (a period is 28 px)"
+    );
+    // The second marker and the first until it is hidden stay ok.
+    assert!(ok >= 0.6, "only {:.1} % ok", 100.0 * ok);
+}

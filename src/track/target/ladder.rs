@@ -78,7 +78,11 @@ impl TargetTracker {
         // correlation of other windows, says nothing about which period is right, and the
         // alias verdict below compares the same windows at both. Elsewhere it must at least
         // beat a tie ([`ALIAS_TIE`]: a tie stays with the prediction's). Without this, on
-        // `marker-cover` the target slipped by 19.8-44 px in ok samples.
+        // `marker-cover` the target slipped by 19.8-44 px in ok samples. (Refusing, while
+        // pinned, every attempt away from the prediction, also when nothing converged
+        // there, and pinning across lost frames, cost `grating-fast` a tenth of its ok
+        // samples and fixed no slip: a target re-acquired away from the prediction is put in
+        // doubt below instead.)
         let reach = PINNED_SHARE * self.shortest_alias_px();
         let pinned = pr.gap == 1 && pr.uncertainty_px < reach;
         let at_pred = move |b: &Attempt| (b.dx - pred.0).hypot(b.dy - pred.1) < reach;
@@ -165,8 +169,11 @@ impl TargetTracker {
         // is clearly told from the others.
         let mut ambiguous = false;
         if !self.aliases.is_empty() {
+            // The last verdict: a clear one may confirm the period.
+            let mut last = AliasVerdict::Ambiguous;
             for _ in 0..2 {
-                match self.alias_verdict(frame, &best) {
+                last = self.alias_verdict(frame, &best);
+                match last {
                     AliasVerdict::Clear => break,
                     AliasVerdict::Ambiguous => {
                         ambiguous = true;
@@ -198,8 +205,13 @@ impl TargetTracker {
             }
             if ambiguous {
                 // One more look after a correction: clear now means the correction held.
-                ambiguous = !matches!(self.alias_verdict(frame, &best), AliasVerdict::Clear);
+                last = self.alias_verdict(frame, &best);
+                ambiguous = last != AliasVerdict::Clear;
             }
+            // A result the motion cannot vouch for puts the period in doubt until the
+            // texture confirms it ([`Self::period_in_doubt`]).
+            let clear = last == AliasVerdict::Clear;
+            ambiguous |= self.period_in_doubt((best.dx, best.dy), &pr, clear);
         }
         // The standard error of the mean, the largest of three figures (docs/tracker.md,
         // "Noise"):

@@ -88,6 +88,10 @@ pub struct TargetTracker {
     aliases: Vec<Alias>,
     /// Extra reach of the current region so that every alias can be compared, px.
     alias_reach: i64,
+    /// Which period of its texture the target is on is in doubt: it was found where the
+    /// motion could not vouch for it and the texture has not confirmed it since; its
+    /// samples are suspect ([`ladder`]).
+    period_doubt: bool,
     /// Pixels in a typical (median) full-resolution window.
     win_px: f64,
     /// White noise of frame 0's region for the setup's choices (its quietest blocks), grey.

@@ -480,6 +480,7 @@ impl TargetTracker {
             min_eig,
             aliases,
             alias_reach,
+            period_doubt: false,
             win_px,
             setup_noise_px,
             noise: None,

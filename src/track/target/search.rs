@@ -127,6 +127,9 @@ impl TargetTracker {
             let (m, amb) = self.template_alias_check(frame, m);
             found = Some(m);
             ambiguous = amb;
+            if !self.aliases.is_empty() {
+                ambiguous |= self.period_in_doubt((m.0, m.1), pr, !amb);
+            }
         }
         match found {
             Some((dx, dy, score)) if score >= self.params.min_zncc => {

@@ -231,6 +231,77 @@ fn occluded_target_is_lost_then_found_again() {
     }
 }
 
+/// A periodic target hidden for long (a truck in front of a checkerboard marker for 50
+/// frames) and found again where it was: the motion still vouches for its period (a still
+/// target cannot have gone a period while hidden), so it is ok again at once, not doubted
+/// for the rest of the run. A bound that grew by half a pixel for every frame lost would have
+/// reached a period (19.8 px, one square diagonally) after 40 frames.
+#[test]
+fn a_periodic_target_hidden_for_long_is_ok_again_where_it_was() {
+    let board = crate::synth::texture::checkerboard(160, 160, 14.0, 35.0, 215.0);
+    let mut t =
+        TargetTracker::new(&Frame::from_f32_u8(&board), ROI, &TrackParams::default()).unwrap();
+    assert!(!t.alias_lags_px().is_empty(), "a checkerboard has aliases");
+    for k in 1..70u64 {
+        let mut f = board.clone();
+        let hidden = (5..55).contains(&k);
+        if hidden {
+            for y in 0..160 {
+                for x in 0..160 {
+                    f.set(x, y, 90.0);
+                }
+            }
+        }
+        let m = t.track(&Frame::from_f32_u8(&f)).unwrap();
+        if hidden {
+            assert_eq!(m.status, Status::Lost, "frame {k}: {m:?}");
+        } else {
+            assert_eq!(m.status, Status::Ok, "frame {k}: {m:?}");
+            assert!(m.dx_px.hypot(m.dy_px) < 0.01, "frame {k}: {m:?}");
+        }
+    }
+}
+
+/// The same marker with only the region and its surroundings hidden (frames 5-14): the
+/// search finds the checkerboard again outside the cover, periods away (56 px), where it
+/// correlates as well as in place. Nothing but the motion can tell a checkerboard's periods
+/// apart (they match to within 0.001 in frame 0), and it did not vouch for that one: the
+/// target is not ok there, nor after the cover is gone (it stays a period off, in doubt).
+#[test]
+fn a_periodic_target_found_periods_away_is_never_ok_there() {
+    let board = crate::synth::texture::checkerboard(160, 160, 14.0, 35.0, 215.0);
+    for method in [Method::PyramidWarp, Method::Pyramid, Method::Template] {
+        let p = TrackParams::for_method(method);
+        let mut t = TargetTracker::new(&Frame::from_f32_u8(&board), ROI, &p).unwrap();
+        let mut far = 0;
+        for k in 1..30u64 {
+            let mut f = board.clone();
+            if (5..15).contains(&k) {
+                for y in 30..130 {
+                    for x in 30..130 {
+                        f.set(x, y, 90.0);
+                    }
+                }
+            }
+            let m = t.track(&Frame::from_f32_u8(&f)).unwrap();
+            let e = m.dx_px.hypot(m.dy_px);
+            // (The template method cannot tell the board's periods apart even in place: it
+            // is suspect throughout.)
+            if k < 5 && method != Method::Template {
+                assert_eq!(m.status, Status::Ok, "{method:?} frame {k}: {m:?}");
+            }
+            if m.status != Status::Lost && e > 10.0 {
+                far += 1;
+            }
+            assert!(
+                m.status != Status::Ok || e < 0.01,
+                "{method:?} frame {k}: {m:?}"
+            );
+        }
+        eprintln!("{method:?}: {far} samples found periods away");
+    }
+}
+
 #[test]
 fn a_sudden_jump_is_reacquired() {
     let tex = Texture::new(4, 60, 0.9);

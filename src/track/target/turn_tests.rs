@@ -8,10 +8,16 @@ use crate::track::{Status, TrackParams, Tracker};
 /// of the claimed sigma, largest error of an ok sample), lost samples left out; panics when
 /// fewer than half the samples are not lost.
 pub(super) fn calibration(name: &str, frames: usize) -> (f64, f64, f64) {
+    let (rms, sigma, worst_ok, _) = calibration_with(name, frames, &TrackParams::default());
+    (rms, sigma, worst_ok)
+}
+
+/// [`calibration`] with the parameters `p`, also returning the share of ok samples.
+pub(super) fn calibration_with(name: &str, frames: usize, p: &TrackParams) -> (f64, f64, f64, f64) {
     let seq = build(name, Scale::Full).unwrap();
     let frames: Vec<_> = seq.frames().take(frames).collect();
-    let p = TrackParams::default();
-    let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), &p).unwrap();
+    let mut ok = 0usize;
+    let mut tr = Tracker::new(&frames[0], seq.rois(), seq.reference_roi(), p).unwrap();
     let (mut e2, mut s2, mut n, mut worst_ok) = (0.0, 0.0, 0usize, 0.0f64);
     for (k, f) in frames.iter().enumerate().skip(1) {
         for s in tr.track(f).unwrap() {
@@ -25,13 +31,15 @@ pub(super) fn calibration(name: &str, frames: usize) -> (f64, f64, f64) {
             n += 1;
             if s.status == Status::Ok {
                 worst_ok = worst_ok.max(e);
+                ok += 1;
             }
         }
     }
     let all = (frames.len() - 1) * seq.rois().len();
     assert!(2 * n >= all, "{name}: {n} of {all} samples not lost");
+    let share = ok as f64 / all.max(1) as f64;
     let n = n.max(1) as f64;
-    ((e2 / n).sqrt(), (s2 / n).sqrt(), worst_ok)
+    ((e2 / n).sqrt(), (s2 / n).sqrt(), worst_ok, share)
 }
 
 /// The first frames of a turning target, before its turn is significant enough for the
