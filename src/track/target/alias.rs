@@ -126,12 +126,12 @@ pub(super) const PINNED_SHARE: f64 = 0.25;
 /// Two results of a periodic texture further apart than this (px) are different places.
 const ALIAS_MATCH_PX: f64 = 1.5;
 
-/// Whether the motion vouches for the period of the result `r`: the prediction `p`, within
-/// `bound` px ([`Prediction::bound_px`]), is nearer to `r` than to the same texture one
-/// period away (a lag of at least `lag` px from `r`), and no such place is within its bound.
-fn carries_period(r: (f64, f64), p: (f64, f64), bound: f64, lag: f64) -> bool {
+/// Whether the result `r` lies on another period than the motion says: the prediction `p` is
+/// sure of its period (its bound, [`Prediction::bound_px`], within half the shortest alias
+/// lag `lag`) and `r` is further from it than both its bound and half a lag.
+fn against_motion(r: (f64, f64), p: (f64, f64), bound: f64, lag: f64) -> bool {
     let d = (r.0 - p.0).hypot(r.1 - p.1);
-    2.0 * d < lag && d + bound < lag
+    2.0 * bound < lag && d > bound.max(0.5 * lag)
 }
 
 impl TargetTracker {
@@ -154,24 +154,36 @@ impl TargetTracker {
     }
 
     /// Whether the target's period is in doubt after the result `r` (px) for the prediction
-    /// `pr`, its alias check `clear` or not. Which period it is on is known while the motion
-    /// carries it from a known one ([`carries_period`]); a result the motion cannot vouch for
-    /// puts it in doubt until the texture itself confirms it: a clear alias check on a
-    /// texture whose aliases were each told from it in frame 0 by at least
+    /// `pr`, its alias check `clear` or not, `reacquired` by the search or not. A target
+    /// found again (by the search, or after lost frames) on another period than a sure
+    /// motion says ([`against_motion`]) puts its period in doubt: something hid it, and what
+    /// hides part of a periodic texture can make a wrong period correlate better than the
+    /// right one. The doubt lasts until the texture itself confirms the period: a clear
+    /// alias check on a texture whose aliases were each told from it in frame 0 by at least
     /// [`MIN_ALIAS_SEPARATION`], the least separation a correction needs. Where they were
-    /// not (a checkerboard matches itself a period away to within 0.001), a separation now
-    /// is made by what hides or deforms part of the region, not by the texture, and only the
-    /// motion can carry the period: such a target found away from where the motion said
-    /// stays suspect. (A checkerboard marker hidden with its surroundings was found by the
-    /// search outside the cover, periods away, and was ok there, 56 px off; on
-    /// `marker-cover`, `pyramid` re-acquired the first marker one period down after 5 frames
-    /// lost under the box and kept 28 px off, ok, where the correlation favoured the wrong
-    /// period by 0.05-0.5: the right one was hidden.)
-    pub(super) fn period_in_doubt(&mut self, r: (f64, f64), pr: &Prediction, clear: bool) -> bool {
+    /// not (a checkerboard matches itself a period away to within 0.001), only the motion
+    /// could have told, and the target stays suspect. (A checkerboard marker hidden with its
+    /// surroundings was found by the search outside the cover, periods away, and was ok
+    /// there, 56 px off; on `marker-cover`, `pyramid` re-acquired the first marker one period
+    /// down after 5 frames lost under the box and kept 28 px off, ok, where the correlation
+    /// favoured the wrong period by 0.05-0.5: the right one was hidden.) A target tracked
+    /// from frame to frame is left to the alias check as before: on a railing moving half a
+    /// period a frame erratically (`grating-fast` at small scale, aliases told apart by
+    /// 0.002 in frame 0), putting every result away from the prediction in doubt made 9 %
+    /// of its samples ok instead of 59 %, none of which had been off.
+    pub(super) fn period_in_doubt(
+        &mut self,
+        r: (f64, f64),
+        pr: &Prediction,
+        clear: bool,
+        reacquired: bool,
+    ) -> bool {
         let confirmed = clear && self.aliases.iter().all(|a| a.1 >= MIN_ALIAS_SEPARATION);
         if confirmed {
             self.period_doubt = false;
-        } else if !carries_period(r, pr.d, pr.bound_px, self.shortest_alias_px()) {
+        } else if (reacquired || pr.gap > 1)
+            && against_motion(r, pr.d, pr.bound_px, self.shortest_alias_px())
+        {
             self.period_doubt = true;
         }
         self.period_doubt

@@ -81,8 +81,8 @@ impl TargetTracker {
         // `marker-cover` the target slipped by 19.8-44 px in ok samples. (Refusing, while
         // pinned, every attempt away from the prediction, also when nothing converged
         // there, and pinning across lost frames, cost `grating-fast` a tenth of its ok
-        // samples and fixed no slip: a target re-acquired away from the prediction is put in
-        // doubt below instead.)
+        // samples and fixed no slip: a target found again away from the prediction is put
+        // in doubt below instead.)
         let reach = PINNED_SHARE * self.shortest_alias_px();
         let pinned = pr.gap == 1 && pr.uncertainty_px < reach;
         let at_pred = move |b: &Attempt| (b.dx - pred.0).hypot(b.dy - pred.1) < reach;
@@ -208,10 +208,10 @@ impl TargetTracker {
                 last = self.alias_verdict(frame, &best);
                 ambiguous = last != AliasVerdict::Clear;
             }
-            // A result the motion cannot vouch for puts the period in doubt until the
-            // texture confirms it ([`Self::period_in_doubt`]).
+            // A target found again on another period than the motion says puts the period
+            // in doubt until the texture confirms it ([`Self::period_in_doubt`]).
             let clear = last == AliasVerdict::Clear;
-            ambiguous |= self.period_in_doubt((best.dx, best.dy), &pr, clear);
+            ambiguous |= self.period_in_doubt((best.dx, best.dy), &pr, clear, reacquired);
         }
         // The standard error of the mean, the largest of three figures (docs/tracker.md,
         // "Noise"):

@@ -128,7 +128,7 @@ impl TargetTracker {
             found = Some(m);
             ambiguous = amb;
             if !self.aliases.is_empty() {
-                ambiguous |= self.period_in_doubt((m.0, m.1), pr, !amb);
+                ambiguous |= self.period_in_doubt((m.0, m.1), pr, !amb, reacquired);
             }
         }
         match found {

@@ -232,10 +232,9 @@ fn occluded_target_is_lost_then_found_again() {
 }
 
 /// A periodic target hidden for long (a truck in front of a checkerboard marker for 50
-/// frames) and found again where it was: the motion still vouches for its period (a still
-/// target cannot have gone a period while hidden), so it is ok again at once, not doubted
-/// for the rest of the run. A bound that grew by half a pixel for every frame lost would have
-/// reached a period (19.8 px, one square diagonally) after 40 frames.
+/// frames) and found again where it was: that is where the motion says it is (a still
+/// target does not go a period while hidden), so it is ok again at once, not doubted for the
+/// rest of the run.
 #[test]
 fn a_periodic_target_hidden_for_long_is_ok_again_where_it_was() {
     let board = crate::synth::texture::checkerboard(160, 160, 14.0, 35.0, 215.0);
