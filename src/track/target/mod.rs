@@ -88,9 +88,9 @@ pub struct TargetTracker {
     aliases: Vec<Alias>,
     /// Extra reach of the current region so that every alias can be compared, px.
     alias_reach: i64,
-    /// Which period of its texture the target is on is in doubt: it was found where the
-    /// motion could not vouch for it and the texture has not confirmed it since; its
-    /// samples are suspect ([`ladder`]).
+    /// Which period of its texture the target is on is in doubt: it was found again on
+    /// another period than the motion said and the texture has not confirmed it since; its
+    /// samples are suspect ([`TargetTracker::period_in_doubt`]).
     period_doubt: bool,
     /// Pixels in a typical (median) full-resolution window.
     win_px: f64,
