@@ -220,6 +220,9 @@ async fn metrics_are_prometheus_text() {
         "dispwatch_target_displacement_mm{target=\"span-2\",axis=\"y\"}",
         "dispwatch_target_zncc{target=\"span-1\"}",
         "dispwatch_target_status{target=\"span-1\",status=\"ok\"}",
+        "dispwatch_target_doubt{target=\"span-1\",doubt=\"period\"}",
+        "dispwatch_target_doubt{target=\"span-2\",doubt=\"camera_lost\"}",
+        "dispwatch_target_sigma_px{target=\"span-1\"}",
     ] {
         assert!(text.contains(name), "missing {name} in\n{text}");
     }

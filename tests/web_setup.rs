@@ -550,6 +550,17 @@ async fn setup_and_ranges_in_chromium() {
     )
     .await;
     b.screenshot(&img_dir().join("dashboard-desktop.png")).await;
+    // A suspect sample's line says why, and its standard error.
+    let line = b
+        .eval(
+            "(() => { push({name: 'span-1', wall_time_ms: Date.now(), dx_px: 0.5, dy_px: 0.25, dx_mm: null, dy_mm: null, status: 'suspect', quality: {sigma_px: 0.05, doubts: ['period', 'camera_lost']}}); drawAll(); return [...document.querySelectorAll('#plots .now')].map((e) => e.textContent).join('|'); })()",
+        )
+        .await;
+    let line = line.as_str().unwrap_or_default();
+    assert!(
+        line.contains("σ 0.0500 px suspect period, camera lost"),
+        "{line}"
+    );
 
     // Setup: draw a region on the snapshot with the mouse, name it, save.
     b.eval("document.querySelector('#setup-toggle').click()")

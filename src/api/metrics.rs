@@ -182,6 +182,13 @@ pub(crate) fn render(state: &ApiState) -> String {
 
     let batch = h.latest().borrow().clone();
     let samples = batch.as_ref().map(|b| b.samples.as_slice()).unwrap_or(&[]);
+    target_series(&mut o, samples);
+    super::spectrum::metrics_series(&mut o.0, state);
+    o.0
+}
+
+/// Every target's series from the latest frame's samples.
+fn target_series(o: &mut Out, samples: &[crate::pipeline::Sample]) {
     o.head(
         "dispwatch_target_displacement_mm",
         "gauge",
@@ -235,6 +242,34 @@ pub(crate) fn render(state: &ApiState) -> String {
         }
     }
     o.head(
+        "dispwatch_target_doubt",
+        "gauge",
+        "1 for each reason the target's latest sample is not ok (all 0 when it is ok).",
+    );
+    for s in samples {
+        let n = label(&s.name);
+        for (d, name) in crate::track::Doubts::ALL {
+            let v = u8::from(s.quality.doubts.contains(d));
+            let _ = writeln!(
+                o.0,
+                "dispwatch_target_doubt{{target=\"{n}\",doubt=\"{name}\"}} {v}"
+            );
+        }
+    }
+    o.head(
+        "dispwatch_target_sigma_px",
+        "gauge",
+        "Standard error (1 sigma, radial) of the target's latest sample, px (+Inf when lost).",
+    );
+    for s in samples {
+        let _ = writeln!(
+            o.0,
+            "dispwatch_target_sigma_px{{target=\"{}\"}} {}",
+            label(&s.name),
+            prom_f(s.quality.sigma_px)
+        );
+    }
+    o.head(
         "dispwatch_target_zncc",
         "gauge",
         "Template correlation of the target's latest frame (NaN when not computed).",
@@ -265,8 +300,6 @@ pub(crate) fn render(state: &ApiState) -> String {
             label(&s.name)
         );
     }
-    super::spectrum::metrics_series(&mut o.0, state);
-    o.0
 }
 
 /// The MQTT output's series (only when `[mqtt]` is configured).
@@ -555,5 +588,41 @@ mod tests {
         assert_eq!(prom_f(f32::NAN), "NaN");
         assert_eq!(prom_f(f32::INFINITY), "+Inf");
         assert_eq!(prom_f(0.5), "0.5");
+    }
+
+    #[test]
+    fn a_sample_s_doubts_are_each_a_series() {
+        use crate::pipeline::{Sample, SampleQuality};
+        use crate::track::{Doubts, Status};
+        let s = Sample {
+            frame_index: 1,
+            source_time_s: 0.0,
+            wall_time_ms: 0,
+            target: 0,
+            name: "north".into(),
+            dx_px: 0.0,
+            dy_px: 0.0,
+            dx_mm: None,
+            dy_mm: None,
+            status: Status::Suspect,
+            quality: SampleQuality {
+                sigma_px: 0.05,
+                doubts: Doubts::PERIOD | Doubts::IMPRECISE,
+                ..Default::default()
+            },
+        };
+        let mut o = Out(String::new());
+        target_series(&mut o, &[s]);
+        let t = o.0;
+        for (d, name) in Doubts::ALL {
+            let want = u8::from(d == Doubts::PERIOD || d == Doubts::IMPRECISE);
+            let line =
+                format!("dispwatch_target_doubt{{target=\"north\",doubt=\"{name}\"}} {want}\n");
+            assert!(t.contains(&line), "{line} in\n{t}");
+        }
+        assert!(
+            t.contains("dispwatch_target_sigma_px{target=\"north\"} 0.05\n"),
+            "{t}"
+        );
     }
 }

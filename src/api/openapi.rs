@@ -15,6 +15,11 @@ fn id_param() -> Value {
     json!({"name": "id", "in": "path", "required": true, "description": "Target name as configured.", "schema": {"type": "string"}})
 }
 
+/// Every name a sample's `quality.doubts` may hold.
+fn doubt_names() -> Vec<&'static str> {
+    crate::track::Doubts::ALL.iter().map(|(_, n)| *n).collect()
+}
+
 /// The document.
 pub fn document() -> Value {
     json!({
@@ -40,7 +45,8 @@ pub fn document() -> Value {
                     "name": {"type": "string"}, "dx_px": {"type": "number"}, "dy_px": {"type": "number"},
                     "dx_mm": {"type": ["number", "null"]}, "dy_mm": {"type": ["number", "null"]},
                     "status": {"enum": ["ok", "suspect", "lost"]},
-                    "quality": {"type": "object", "description": "The tracker's quality figures: inliers, points, zncc, residual, min_eig, fb_error_px, crosscheck_px, spread_px, reacquired, sigma_px (standard error, 1 sigma, radial, px), sigma_mm (sigma_px times the scale at the target, mm; null without a scale), rot_deg; NaN as null."},
+                    "quality": {"type": "object", "description": "The tracker's quality figures: inliers, points, zncc, residual, min_eig, fb_error_px, crosscheck_px, spread_px, reacquired, sigma_px (standard error, 1 sigma, radial, px), sigma_mm (sigma_px times the scale at the target, mm; null without a scale), rot_deg, doubts (why the sample is not ok, [] when ok: lost by not_seen, outside, set_aside, camera_lost; suspect by few_points, low_zncc, period, imprecise, crosscheck, camera); NaN as null.",
+                        "properties": {"doubts": {"type": "array", "items": {"enum": doubt_names()}}}},
                     "camera": {"oneOf": [{"$ref": "#/components/schemas/Camera"}, {"type": "null"}],
                         "description": "The camera's motion in the sample's frame (fitted to the reference regions, removed from every target); null without a reference region or when its fit failed. In /latest and the stream."}}},
                 "Camera": {"type": "object", "required": ["roll_deg", "zoom", "dx_px", "dy_px"], "properties": {

@@ -160,10 +160,11 @@ pub struct Row {
 }
 
 /// The header of the CSV `analyze` and `export` write.
-/// The last seven columns: the sample's standard error (`sigma_px`, 1 sigma, radial), the
-/// target's rotation (`rot_deg`) and the camera's roll, zoom and shift of the frame (empty
-/// without a reference region).
-pub const CSV_HEADER: &str = "frame,time_s,target,dx_px,dy_px,dx_mm,dy_mm,status,zncc,inliers,points,residual,crosscheck_px,fb_px,reacquired,sigma_px,rot_deg,cam_roll_deg,cam_zoom,cam_dx_px,cam_dy_px";
+/// The last eight columns: the sample's standard error (`sigma_px`, 1 sigma, radial), the
+/// target's rotation (`rot_deg`), the camera's roll, zoom and shift of the frame (empty
+/// without a reference region) and why the sample is not ok (`doubts`: names joined by `+`,
+/// empty for an ok sample; [`crate::track::Doubts`]).
+pub const CSV_HEADER: &str = "frame,time_s,target,dx_px,dy_px,dx_mm,dy_mm,status,zncc,inliers,points,residual,crosscheck_px,fb_px,reacquired,sigma_px,rot_deg,cam_roll_deg,cam_zoom,cam_dx_px,cam_dy_px,doubts";
 
 /// Formats one row; `mm` is the displacement in millimetres (empty columns without a scale).
 pub fn csv_line(row: &Row, mm: Option<(f64, f64)>) -> String {
@@ -195,7 +196,7 @@ pub fn csv_line(row: &Row, mm: Option<(f64, f64)>) -> String {
         None => String::from(",,,"),
     };
     format!(
-        "{},{:.6},{},{:.6},{:.6},{},{},{},{},{},{},{},{},{},{},{},{},{cam}",
+        "{},{:.6},{},{:.6},{:.6},{},{},{},{},{},{},{},{},{},{},{},{},{cam},{}",
         row.frame,
         row.time_s,
         row.target,
@@ -213,7 +214,62 @@ pub fn csv_line(row: &Row, mm: Option<(f64, f64)>) -> String {
         q.reacquired as u8,
         g(s.sigma_px, 5),
         g(s.rot_deg, 4),
+        s.doubts,
     )
+}
+
+/// One target's count of samples by status and of the doubts behind those not ok: the
+/// summary `analyze` prints on standard error at the end of a run.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Tally {
+    pub ok: usize,
+    pub suspect: usize,
+    pub lost: usize,
+    /// Samples with each doubt, in [`crate::track::Doubts::ALL`]'s order.
+    pub doubts: [usize; crate::track::Doubts::ALL.len()],
+}
+
+impl Tally {
+    pub fn add(&mut self, s: &TrackerSample) {
+        match s.status {
+            Status::Ok => self.ok += 1,
+            Status::Suspect => self.suspect += 1,
+            Status::Lost => self.lost += 1,
+        }
+        for (n, (d, _)) in self.doubts.iter_mut().zip(crate::track::Doubts::ALL) {
+            *n += s.doubts.contains(d) as usize;
+        }
+    }
+
+    /// `target 0: 97.2 % ok (812 of 835), 22 suspect, 1 lost; why: imprecise 20, not_seen 1`
+    /// (the doubts most frequent first).
+    pub fn line(&self, target: usize) -> String {
+        let n = self.ok + self.suspect + self.lost;
+        let share = if n > 0 {
+            100.0 * self.ok as f64 / n as f64
+        } else {
+            0.0
+        };
+        let mut out = format!(
+            "target {target}: {share:.1} % ok ({} of {n}), {} suspect, {} lost",
+            self.ok, self.suspect, self.lost
+        );
+        let mut why: Vec<(usize, &str)> = self
+            .doubts
+            .iter()
+            .zip(crate::track::Doubts::ALL)
+            .filter(|(k, _)| **k > 0)
+            .map(|(k, (_, name))| (*k, name))
+            .collect();
+        // Most frequent first; ties in the listed order (the sort is stable).
+        why.sort_by_key(|w| std::cmp::Reverse(w.0));
+        if !why.is_empty() {
+            let list: Vec<String> = why.iter().map(|(k, name)| format!("{name} {k}")).collect();
+            out.push_str("; why: ");
+            out.push_str(&list.join(", "));
+        }
+        out
+    }
 }
 
 /// The tracker parameters the options ask for.
@@ -319,6 +375,7 @@ where
                 dx_px: 0.0,
                 dy_px: 0.0,
                 status: Status::Ok,
+                doubts: crate::track::Doubts::NONE,
                 sigma_px: 0.0,
                 rot_deg: 0.0,
                 camera: None,
@@ -636,6 +693,7 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
     let want_modes = args.vibration.wanted();
     let vib_params = want_modes.then(|| args.vibration.params()).transpose()?;
     let mut observations: Vec<Vec<crate::vibration::Observation>> = vec![Vec::new(); ntargets];
+    let mut tallies = vec![Tally::default(); ntargets];
     let recycler = input.recycler;
     let frames = analyze_frames(
         input.frames,
@@ -647,6 +705,7 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
             let s = &row.sample;
             let mm = to_mm(row.target, s.dx_px, s.dy_px)?;
             writeln!(writer, "{}", csv_line(row, mm)).map_err(werr)?;
+            tallies[row.target].add(s);
             let (vx, vy) = if s.status == Status::Lost {
                 (f64::NAN, f64::NAN)
             } else {
@@ -673,6 +732,11 @@ pub fn run(args: &AnalyzeArgs) -> Result<(usize, usize), AnalyzeError> {
     drop(writer);
     if let Some(b) = bar {
         b.finish_and_clear();
+    }
+    if !args.quiet {
+        for (i, t) in tallies.iter().enumerate() {
+            eprintln!("{}", t.line(i));
+        }
     }
     if let Some(plot) = &args.plot {
         write_plot(plot, &args.input, &series, scale.is_some())?;
@@ -709,4 +773,36 @@ fn write_plot(
             reason: e.to_string(),
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::track::Doubts;
+
+    #[test]
+    fn the_summary_counts_statuses_and_names_the_doubts_most_frequent_first() {
+        let mut t = Tally::default();
+        let mut s = TrackerSample::set_aside(0, None);
+        t.add(&s);
+        s.status = Status::Ok;
+        s.doubts = Doubts::NONE;
+        for _ in 0..5 {
+            t.add(&s);
+        }
+        s.status = Status::Suspect;
+        s.doubts = Doubts::IMPRECISE | Doubts::PERIOD;
+        t.add(&s);
+        s.doubts = Doubts::IMPRECISE;
+        t.add(&s);
+        assert_eq!((t.ok, t.suspect, t.lost), (5, 2, 1));
+        assert_eq!(
+            t.line(3),
+            "target 3: 62.5 % ok (5 of 8), 2 suspect, 1 lost; why: imprecise 2, set_aside 1, period 1"
+        );
+        assert_eq!(
+            Tally::default().line(0),
+            "target 0: 0.0 % ok (0 of 0), 0 suspect, 0 lost"
+        );
+    }
 }

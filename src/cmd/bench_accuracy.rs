@@ -3,7 +3,7 @@
 
 use crate::synth::{self, Scale, Sequence, H264};
 use crate::track::{
-    Frame, FramePixels, Gradient, Method, Status, TrackParams, Tracker, TrackerSample,
+    Doubts, Frame, FramePixels, Gradient, Method, Status, TrackParams, Tracker, TrackerSample,
 };
 
 /// One configuration of the table.
@@ -215,6 +215,12 @@ pub struct Score {
     /// RMS of the claimed standard error `sigma_px` over the samples that claim a value and
     /// give a finite one, px (NaN when none does): beside `rms_px`, the calibration check.
     pub sigma_rms_px: f64,
+    /// Samples not ok, fully occluded ones included.
+    pub not_ok: usize,
+    /// Samples (fully occluded ones included) with each doubt, in [`Doubts::ALL`]'s order.
+    pub doubts: [usize; Doubts::ALL.len()],
+    /// Samples whose status is not what their doubts give ([`Doubts::status`]): always 0.
+    pub unexplained: usize,
 }
 
 /// Tracks `seq` (frames already rendered) with `params`, scoring against the truth. A
@@ -245,6 +251,11 @@ pub fn score(
     for (k, f) in frames.iter().enumerate().skip(1) {
         tr.track_into(f, &mut out).ok()?;
         for s in &out {
+            r.unexplained += (s.doubts.status() != s.status) as usize;
+            r.not_ok += (s.status != Status::Ok) as usize;
+            for (i, (d, _)) in Doubts::ALL.iter().enumerate() {
+                r.doubts[i] += s.doubts.contains(*d) as usize;
+            }
             if seq.occluded(k, s.target) {
                 occ += 1;
                 occ_flag += (s.status != Status::Ok) as usize;
@@ -313,6 +324,9 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
             format!("{:.1} %", 100.0 * v)
         }
     };
+    let mut why = String::from(
+        "\nWhy the default's samples were not ok (share of the samples with each doubt; a sample can have several):\n\n| sequence | not ok | doubts |\n|---|---|---|\n",
+    );
     let mut calib = String::from(
         "\nCalibration of the default's sigma_px (1 sigma, radial) against its errors:\n\n| sequence | claimed sigma px (RMS) | measured RMS px | measured / claimed |\n|---|---|---|---|\n",
     );
@@ -342,6 +356,21 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
             let row = match score(&seq, &frames, &c.params) {
                 Some(r) => {
                     if c.label == DEFAULT_LABEL {
+                        let n = (r.samples as f64).max(1.0);
+                        let listed: Vec<String> = Doubts::ALL
+                            .iter()
+                            .zip(r.doubts)
+                            .filter(|(_, k)| *k > 0)
+                            .map(|((_, name), k)| format!("{name} {}", pct(k as f64 / n)))
+                            .collect();
+                        let mut cell = listed.join(", ");
+                        if r.unexplained > 0 {
+                            cell.push_str(&format!("; {} UNEXPLAINED", r.unexplained));
+                        }
+                        why.push_str(&format!(
+                            "| {name} | {} | {cell} |\n",
+                            pct(r.not_ok as f64 / n)
+                        ));
                         calib.push_str(&format!(
                             "| {name} | {:.4} | {:.4} | {:.2} |\n",
                             r.sigma_rms_px,
@@ -385,5 +414,6 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
         }
     }
     s.push_str(&calib);
+    s.push_str(&why);
     Ok(s)
 }

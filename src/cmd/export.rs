@@ -155,6 +155,8 @@ pub fn csv_of(r: &ExportRow) -> String {
         dx_px: nan(r.dx_px),
         dy_px: nan(r.dy_px),
         status,
+        // (Rows stored before schema 3 have none: empty in the CSV.)
+        doubts: r.doubts.unwrap_or_default(),
         sigma_px: nan(r.sigma_px),
         rot_deg: f64::NAN,
         camera: None,
@@ -185,7 +187,7 @@ fn json_of(r: &ExportRow, name: &str) -> serde_json::Value {
         "dx_px": r.dx_px, "dy_px": r.dy_px, "dx_mm": r.dx_mm, "dy_mm": r.dy_mm,
         "status": r.status, "zncc": r.zncc, "inliers": r.inliers, "points": r.points,
         "residual": r.residual, "crosscheck_px": r.crosscheck_px, "fb_px": r.fb_px,
-        "reacquired": r.reacquired, "sigma_px": r.sigma_px,
+        "reacquired": r.reacquired, "sigma_px": r.sigma_px, "doubts": r.doubts,
     })
 }
 
@@ -324,6 +326,7 @@ mod tests {
             fb_px: Some(0.0125),
             reacquired: true,
             sigma_px: Some(0.0312),
+            doubts: Some(crate::track::Doubts::LOW_ZNCC | crate::track::Doubts::IMPRECISE),
         };
         let line = csv_of(&r);
         assert_eq!(
@@ -333,7 +336,7 @@ mod tests {
         );
         assert_eq!(
             line,
-            "7,0.250000,1,1.500000,-0.250000,0.750000,-0.125000,suspect,0.9876,9,12,1.234,,0.0125,1,0.03120,,,,,"
+            "7,0.250000,1,1.500000,-0.250000,0.750000,-0.125000,suspect,0.9876,9,12,1.234,,0.0125,1,0.03120,,,,,,low_zncc+imprecise"
         );
     }
 }

@@ -54,6 +54,9 @@ pub struct SampleQuality {
     pub sigma_mm: Option<f32>,
     /// Rotation of the target about its region's centre, degrees (camera roll removed).
     pub rot_deg: f32,
+    /// Why the sample is not ok (`["period", "imprecise"]`; `[]` when ok): the target's own
+    /// doubts, the camera's and `imprecise` when three `sigma_px` exceed the ok limit.
+    pub doubts: crate::track::Doubts,
 }
 
 impl From<Quality> for SampleQuality {
@@ -71,6 +74,7 @@ impl From<Quality> for SampleQuality {
             sigma_px: q.sigma_px,
             sigma_mm: None,
             rot_deg: q.rot_deg,
+            doubts: q.doubts,
         }
     }
 }
@@ -190,15 +194,28 @@ mod tests {
             status: Status::Suspect,
             quality: SampleQuality {
                 fb_error_px: f32::NAN,
+                doubts: crate::track::Doubts::CAMERA | crate::track::Doubts::FEW_POINTS,
                 ..Default::default()
             },
         };
         let j = serde_json::to_value(&s).unwrap();
+        assert_eq!(
+            j["quality"]["doubts"],
+            serde_json::json!(["few_points", "camera"])
+        );
         assert_eq!(j["name"], "north");
         assert_eq!(j["status"], "suspect");
         assert!(j["dx_mm"].is_null());
         assert!(j["quality"]["fb_error_px"].is_null());
         assert!(j["quality"]["sigma_mm"].is_null());
         assert!(j["quality"]["sigma_px"].is_number());
+        // An ok sample has none: an empty list, never null.
+        let ok = Sample {
+            status: Status::Ok,
+            quality: SampleQuality::default(),
+            ..s
+        };
+        let j = serde_json::to_value(&ok).unwrap();
+        assert_eq!(j["quality"]["doubts"], serde_json::json!([]));
     }
 }

@@ -785,6 +785,7 @@ impl Worker {
                     sigma_px: s.sigma_px as f32,
                     sigma_mm,
                     rot_deg: s.rot_deg as f32,
+                    doubts: s.doubts,
                     ..s.raw.quality.into()
                 },
             });

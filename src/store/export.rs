@@ -5,7 +5,9 @@ use rusqlite::{params, Connection};
 
 use super::query::{self, RollupPoint};
 use super::retention::{self, MINUTE_MS};
-use super::schema::{from_fixed, E3, E4, NM_PER_MM, SIGMA_SINCE_VERSION, UPX_PER_PX, US_PER_S};
+use super::schema::{
+    from_fixed, DOUBTS_SINCE_VERSION, E3, E4, NM_PER_MM, SIGMA_SINCE_VERSION, UPX_PER_PX, US_PER_S,
+};
 use super::StoreError;
 
 /// One stored sample with every column the analyze CSV has.
@@ -32,6 +34,8 @@ pub struct ExportRow {
     pub reacquired: bool,
     /// Standard error of the displacement, px; `None` in rows of files older than schema 2.
     pub sigma_px: Option<f64>,
+    /// Why the sample is not ok; `None` in rows of files older than schema 3.
+    pub doubts: Option<crate::track::Doubts>,
 }
 
 /// A target of the file: row id, config index, name.
@@ -99,16 +103,24 @@ pub fn for_each<E>(
     to_ms: i64,
     mut f: impl FnMut(&ExportRow) -> Result<(), E>,
 ) -> Result<Result<u64, E>, StoreError> {
-    // A file of an older schema (opened read-only, never migrated) has no sigma column.
-    let sigma = if super::schema::version(conn)? >= SIGMA_SINCE_VERSION {
+    // A file of an older schema (opened read-only, never migrated) has no sigma or doubts
+    // column.
+    let version = super::schema::version(conn)?;
+    let sigma = if version >= SIGMA_SINCE_VERSION {
         "sigma_e4"
+    } else {
+        "NULL"
+    };
+    let doubts = if version >= DOUBTS_SINCE_VERSION {
+        "doubts"
     } else {
         "NULL"
     };
     let mut st = conn
         .prepare(&format!(
             "SELECT t_ms, run, frame, source_time_us, dx_upx, dy_upx, dx_nm, dy_nm, status,
-                zncc_e4, inliers, points, residual_e3, crosscheck_e4, fb_e4, reacquired, {sigma}
+                zncc_e4, inliers, points, residual_e3, crosscheck_e4, fb_e4, reacquired, {sigma},
+                {doubts}
              FROM samples WHERE target = ?1 AND t_ms BETWEEN ?2 AND ?3 ORDER BY t_ms, run, frame"
         ))
         .map_err(StoreError::sql("prepare the export"))?;
@@ -144,6 +156,7 @@ pub fn for_each<E>(
             fb_px: from_fixed(get(14)?, E4),
             reacquired: get(15)?.unwrap_or(0) != 0,
             sigma_px: from_fixed(get(16)?, E4),
+            doubts: get(17)?.map(|b| crate::track::Doubts::from_bits(b.clamp(0, 0xffff) as u16)),
         };
         if let Err(e) = f(&row) {
             return Ok(Err(e));

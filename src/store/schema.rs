@@ -16,11 +16,15 @@ use rusqlite::{Connection, OpenFlags};
 use super::StoreError;
 
 /// The schema this program writes.
-pub const SCHEMA_VERSION: i64 = 2;
+pub const SCHEMA_VERSION: i64 = 3;
 
 /// The first schema whose `samples` have `sigma_e4` (sigma_px, 1e-4 px); files before it
 /// are read with NULL there.
 pub const SIGMA_SINCE_VERSION: i64 = 2;
+
+/// The first schema whose `samples` have `doubts` (why a sample is not ok, one bit per
+/// [`crate::track::Doubts`]); files before it are read with NULL there.
+pub const DOUBTS_SINCE_VERSION: i64 = 3;
 
 /// Scale of `*_upx` columns (micro-pixels).
 pub const UPX_PER_PX: f64 = 1e6;
@@ -107,6 +111,10 @@ pub(crate) const MIGRATIONS: &[&str] = &[
     // 1 -> 2: the standard error of each sample (issue 18), 1e-4 px; NULL in older rows.
     r#"
     ALTER TABLE samples ADD COLUMN sigma_e4 INTEGER;
+    "#,
+    // 2 -> 3: why each sample is not ok (one bit per doubt, 0 for ok); NULL in older rows.
+    r#"
+    ALTER TABLE samples ADD COLUMN doubts INTEGER;
     "#,
 ];
 

@@ -458,7 +458,7 @@ fn exported(path: &std::path::Path, key: &str) -> Vec<export::ExportRow> {
 }
 
 #[test]
-fn a_schema_1_file_stays_readable_and_gains_the_sigma_column() {
+fn a_schema_1_file_stays_readable_and_gains_the_sigma_and_doubts_columns() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join(HISTORY_FILE);
     {
@@ -482,10 +482,12 @@ fn a_schema_1_file_stays_readable_and_gains_the_sigma_column() {
     assert_eq!(old.len(), 1);
     assert_eq!(old[0].dx_px, Some(1.5));
     assert_eq!(old[0].sigma_px, None);
-    // The writer migrates it and stores sigma_px from then on.
+    assert_eq!(old[0].doubts, None);
+    // The writer migrates it and stores sigma_px and the doubts from then on.
     let store = start(options(dir.path())).unwrap();
-    let mut b = (*batch(1, T0, &[(2.0, Status::Ok)])).clone();
+    let mut b = (*batch(1, T0, &[(2.0, Status::Suspect)])).clone();
     b.samples[0].quality.sigma_px = 0.0312;
+    b.samples[0].quality.doubts = crate::track::Doubts::IMPRECISE | crate::track::Doubts::CAMERA;
     assert!(store.record_batch(Arc::new(b)));
     assert!(store.flush_blocking(Duration::from_secs(10)));
     assert!(store.close(Duration::from_secs(10)));
@@ -497,8 +499,15 @@ fn a_schema_1_file_stays_readable_and_gains_the_sigma_column() {
     assert_eq!(rows[0].sigma_px, None, "the old row keeps no sigma");
     assert_eq!(rows[0].dx_px, Some(1.5));
     assert_eq!(rows[1].sigma_px, Some(0.0312));
+    assert_eq!(rows[0].doubts, None, "the old row has no doubts");
+    assert_eq!(
+        rows[1].doubts,
+        Some(crate::track::Doubts::IMPRECISE | crate::track::Doubts::CAMERA)
+    );
     let line = crate::cmd::export::csv_of(&rows[1]);
     let header: Vec<&str> = crate::cmd::analyze::CSV_HEADER.split(',').collect();
     let col = header.iter().position(|h| *h == "sigma_px").unwrap();
     assert_eq!(line.split(',').nth(col), Some("0.03120"), "{line}");
+    let col = header.iter().position(|h| *h == "doubts").unwrap();
+    assert_eq!(line.split(',').nth(col), Some("imprecise+camera"), "{line}");
 }

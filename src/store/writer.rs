@@ -328,7 +328,7 @@ fn target_id(db: &mut Open, name: &Arc<str>, idx: usize) -> Result<i64, StoreErr
 }
 
 const INSERT_SAMPLE: &str = "INSERT OR IGNORE INTO samples VALUES
-    (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18)";
+    (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19)";
 
 const INSERT_TRANSITION: &str = "INSERT OR IGNORE INTO transitions
     (at_ms, target, rule, kind, level, phase, value, threshold, unit, since_ms, fingerprint,
@@ -378,6 +378,7 @@ pub(crate) fn write_batches<'a>(
                     to_fixed(f64::from(q.fb_error_px), E4),
                     q.reacquired,
                     to_fixed(f64::from(q.sigma_px), E4),
+                    q.doubts.bits(),
                 ])
                 .map_err(StoreError::sql("insert a sample"))?;
                 n += 1;

@@ -33,7 +33,7 @@ mod tracker;
 pub use camera::CameraMotion;
 pub use image::{Frame, FramePixels, Image, ImageF32};
 pub use params::{FeatureKind, Gradient, Interp, Method, TargetModel, TrackParams};
-pub use target::{Measurement, Quality, Status, TargetTracker};
+pub use target::{Doubts, Measurement, Quality, Status, TargetTracker};
 pub use tracker::{Tracker, TrackerSample, Untextured, RETRY_SETUP_FRAMES};
 
 /// A rectangular region of interest in frame pixels: top-left corner and size.

@@ -2,7 +2,7 @@
 
 use super::camera::{CameraMotion, DenseCamera, PointPair};
 use super::noise::CodedMotion;
-use super::target::{Measurement, Status, TargetTracker};
+use super::target::{Doubts, Measurement, Status, TargetTracker};
 use super::{FeatureKind, Frame, Method, Roi, TargetModel, TrackError, TrackParams};
 
 /// Weight of a frame in the running share of frames with a significant roll or zoom.
@@ -94,6 +94,10 @@ pub struct TrackerSample {
     /// Worst of the target's and the camera estimate's status; suspect when three standard
     /// errors (`sigma_px`) exceed 0.1 px.
     pub status: Status,
+    /// Why it is not ok: the target's own doubts, the camera estimate's (`camera`,
+    /// `camera_lost`) and `imprecise` when three `sigma_px` exceed the ok limit. Empty exactly
+    /// when `status` is ok ([`Doubts::status`]).
+    pub doubts: Doubts,
     /// Standard error of `(dx_px, dy_px)`, 1 sigma, radial (the RMS length of the error
     /// vector), px: the target's own and the camera motion's at the target's position (with,
     /// for inter-coded frames, the motion vectors' rounding of the reference regions).
@@ -113,6 +117,7 @@ impl TrackerSample {
     /// displacement (zero, infinite sigma), no points.
     pub fn set_aside(i: usize, camera: Option<CameraMotion>) -> Self {
         let quality = super::Quality {
+            doubts: Doubts::SET_ASIDE,
             zncc: f32::NAN,
             residual: f32::NAN,
             fb_error_px: f32::NAN,
@@ -126,6 +131,7 @@ impl TrackerSample {
             dx_px: 0.0,
             dy_px: 0.0,
             status: Status::Lost,
+            doubts: Doubts::SET_ASIDE,
             sigma_px: f64::INFINITY,
             rot_deg: 0.0,
             camera,
@@ -508,6 +514,11 @@ impl Tracker {
             (Some(c), _) if doubt || 2 * c.points < c.offered || c.points < 6 => Status::Suspect,
             (Some(_), _) => Status::Ok,
         };
+        let cam_doubts = match cam_status {
+            Status::Ok => Doubts::NONE,
+            Status::Suspect => Doubts::CAMERA,
+            Status::Lost => Doubts::CAMERA_LOST,
+        };
         // The camera's roll and zoom as kept: each target's windows see them at their own
         // positions (taken out of the scatter behind the target's standard error).
         let linear = self.camera.map(|c| {
@@ -616,15 +627,19 @@ impl Tracker {
                 sigma = sigma.hypot(l.base_sigma_px);
             }
             let mut status = m.status.worst(cam_status);
+            let mut doubts = m.quality.doubts | cam_doubts;
             // (NaN: a method without a standard error, judged by its own rules.)
-            if status == Status::Ok && 3.0 * sigma > t.params().ok_error_px as f64 {
+            if status != Status::Lost && 3.0 * sigma > t.params().ok_error_px as f64 {
                 status = Status::Suspect;
+                doubts |= Doubts::IMPRECISE;
             }
+            debug_assert_eq!(status, doubts.status(), "{doubts:?}");
             out.push(TrackerSample {
                 target: i,
                 dx_px: dx,
                 dy_px: dy,
                 status,
+                doubts,
                 sigma_px: sigma,
                 rot_deg,
                 camera: self.camera,

@@ -7,7 +7,7 @@
 use super::{Tracker, Untextured, RETRY_SETUP_FRAMES};
 use crate::track::image::ImageF32;
 use crate::track::testscene::Texture;
-use crate::track::{Frame, Roi, Status, TrackError, TrackParams};
+use crate::track::{Doubts, Frame, Roi, Status, TrackError, TrackParams};
 
 const W: usize = 320;
 const H: usize = 160;
@@ -119,6 +119,7 @@ fn check(shake: bool) {
         assert_eq!(s.target, 1);
         if k < setup {
             assert_eq!(s.status, Status::Lost, "frame {k}");
+            assert_eq!(s.doubts, Doubts::SET_ASIDE, "frame {k}");
             assert!(s.sigma_px.is_infinite(), "frame {k}: {}", s.sigma_px);
             assert!(both.target(1).is_none(), "frame {k}");
             continue;
@@ -165,6 +166,7 @@ fn a_tracker_whose_every_target_is_bare_reports_them_lost() {
         let out = t.track(&scene.frame(k, false)).unwrap();
         assert_eq!(out.len(), 1);
         assert_eq!(out[0].status, Status::Lost);
+        assert_eq!(out[0].doubts.to_string(), "set_aside");
     }
     // A region outside the frame is refused whatever the choice.
     let outside = Roi { x: 300, ..B };
@@ -172,4 +174,49 @@ fn a_tracker_whose_every_target_is_bare_reports_them_lost() {
         Tracker::set_up_on(&f0, &[A, outside], &[], &p, Untextured::Lost),
         Err(TrackError::RoiOutside { .. })
     ));
+}
+
+#[test]
+fn a_target_whose_reference_region_is_hidden_is_lost_for_the_camera_and_says_so() {
+    let scene = Scene::new();
+    let p = TrackParams::default();
+    let f0 = scene.frame(0, true);
+    let mut t = Tracker::with_references(&f0, &[A], &[REFERENCE], &p).unwrap();
+    let hidden = 20..30;
+    let mut lost = 0;
+    for k in 1..45 {
+        let f = scene.frame(k, true);
+        let f = if hidden.contains(&k) {
+            // Something flat in front of the whole reference region.
+            let mut img = ImageF32::new(W, H);
+            for y in 0..H {
+                for x in 0..W {
+                    let v = if x >= 235 { 60.0 } else { f.get(x, y) };
+                    img.set(x, y, v);
+                }
+            }
+            Frame::from_f32_u8(&img)
+        } else {
+            f
+        };
+        let s = &t.track(&f).unwrap()[0];
+        assert_eq!(s.status, s.doubts.status(), "frame {k}: {:?}", s.doubts);
+        if hidden.contains(&k) {
+            // The target itself is seen; the camera's motion is not known.
+            assert_eq!(s.status, Status::Lost, "frame {k}");
+            assert!(
+                s.doubts.contains(Doubts::CAMERA_LOST),
+                "frame {k}: {}",
+                s.doubts
+            );
+            assert!(
+                !s.raw.quality.doubts.contains(Doubts::NOT_SEEN),
+                "frame {k}"
+            );
+            lost += 1;
+        } else if k < 20 {
+            assert_eq!(s.status, Status::Ok, "frame {k}: {}", s.doubts);
+        }
+    }
+    assert_eq!(lost, hidden.len());
 }

@@ -3,7 +3,7 @@
 //! not seen is lost; a seen one is ok only when its points agree, its period is certain, its
 //! mean is precise and the template cross-check does not dispute it; otherwise it is suspect.
 
-use super::Status;
+use super::Doubts;
 use crate::track::TrackParams;
 
 /// Fewer than this share of the points agreeing is no measurement at all.
@@ -35,6 +35,18 @@ impl Sighting {
             || self.inside.is_nan()
             || self.inside < MIN_INSIDE_SHARE
     }
+
+    /// Why a sighting that [`Sighting::is_lost`] is lost: outside the frame, or not seen.
+    pub(super) fn lost_doubts(&self, p: &TrackParams) -> Doubts {
+        let mut d = Doubts::NONE;
+        if self.inside.is_nan() || self.inside < MIN_INSIDE_SHARE {
+            d |= Doubts::OUTSIDE;
+        }
+        if self.inliers == 0 || self.share < MIN_SEEN_SHARE || self.zncc < p.min_zncc {
+            d |= Doubts::NOT_SEEN;
+        }
+        d
+    }
 }
 
 /// Everything the verdict reads about one sample.
@@ -62,26 +74,43 @@ pub(super) fn agrees(share: f32, zncc: f32, p: &TrackParams) -> bool {
     share >= p.min_inlier_share && zncc >= p.ok_zncc
 }
 
-/// Ok, suspect or lost.
-pub(super) fn judge(e: &Evidence, p: &TrackParams) -> Status {
+/// Ok, suspect or lost, with every doubt that applies ([`Doubts::status`] is the verdict):
+/// lost when not seen; otherwise each of too few agreeing points, windows below the ok
+/// correlation, an uncertain period, three standard errors beyond the ok limit and a
+/// disputing cross-check makes it suspect.
+pub(super) fn judge(e: &Evidence, p: &TrackParams) -> Doubts {
     if e.seen.is_lost(p) {
-        return Status::Lost;
+        return e.seen.lost_doubts(p);
     }
-    let agreeing = agrees(e.share, e.zncc, p);
+    let mut d = Doubts::NONE;
+    // (Each test is "passes", so that a NaN figure doubts, as in `agrees`.)
+    let enough_points = e.share >= p.min_inlier_share;
+    let correlates = e.zncc >= p.ok_zncc;
+    if !enough_points {
+        d |= Doubts::FEW_POINTS;
+    }
+    if !correlates {
+        d |= Doubts::LOW_ZNCC;
+    }
+    if e.period_ambiguous {
+        d |= Doubts::PERIOD;
+    }
     // An ok sample's error should stay below `ok_error_px`: three standard errors of the
     // mean beyond it are suspect.
     let precise = 3.0 * e.std_error_px <= p.ok_error_px as f64;
-    let disputed = e.crosscheck_px.is_some_and(|d| d > p.crosscheck_px as f64);
-    if agreeing && !e.period_ambiguous && precise && !disputed {
-        Status::Ok
-    } else {
-        Status::Suspect
+    if !precise {
+        d |= Doubts::IMPRECISE;
     }
+    if e.crosscheck_px.is_some_and(|x| x > p.crosscheck_px as f64) {
+        d |= Doubts::CROSSCHECK;
+    }
+    d
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::track::Status;
 
     fn p() -> TrackParams {
         TrackParams::default()
@@ -107,12 +136,12 @@ mod tests {
 
     #[test]
     fn a_clean_sample_is_ok_and_without_a_crosscheck_too() {
-        assert_eq!(judge(&clean(), &p()), Status::Ok);
+        assert_eq!(judge(&clean(), &p()), Doubts::NONE);
         let e = Evidence {
             crosscheck_px: None,
             ..clean()
         };
-        assert_eq!(judge(&e, &p()), Status::Ok);
+        assert_eq!(judge(&e, &p()).status(), Status::Ok);
     }
 
     #[test]
@@ -139,7 +168,7 @@ mod tests {
             },
         ] {
             let e = Evidence { seen: s, ..clean() };
-            assert_eq!(judge(&e, &p), Status::Lost, "{s:?}");
+            assert_eq!(judge(&e, &p).status(), Status::Lost, "{s:?}");
             assert!(s.is_lost(&p));
         }
         // At the limits it is still seen.
@@ -153,37 +182,91 @@ mod tests {
     }
 
     #[test]
-    fn each_doubt_makes_a_seen_sample_suspect() {
+    fn each_doubt_makes_a_seen_sample_suspect_and_names_itself() {
         let p = p();
         let doubts = [
-            Evidence {
-                share: p.min_inlier_share - 0.01,
-                ..clean()
-            },
-            Evidence {
-                zncc: p.ok_zncc - 0.01,
-                ..clean()
-            },
-            Evidence {
-                period_ambiguous: true,
-                ..clean()
-            },
-            Evidence {
-                std_error_px: p.ok_error_px as f64 / 3.0 + 1e-3,
-                ..clean()
-            },
-            Evidence {
-                std_error_px: f64::NAN,
-                ..clean()
-            },
-            Evidence {
-                crosscheck_px: Some(p.crosscheck_px as f64 + 0.01),
-                ..clean()
-            },
+            (
+                Evidence {
+                    share: p.min_inlier_share - 0.01,
+                    ..clean()
+                },
+                Doubts::FEW_POINTS,
+            ),
+            (
+                Evidence {
+                    zncc: p.ok_zncc - 0.01,
+                    ..clean()
+                },
+                Doubts::LOW_ZNCC,
+            ),
+            (
+                Evidence {
+                    period_ambiguous: true,
+                    ..clean()
+                },
+                Doubts::PERIOD,
+            ),
+            (
+                Evidence {
+                    std_error_px: p.ok_error_px as f64 / 3.0 + 1e-3,
+                    ..clean()
+                },
+                Doubts::IMPRECISE,
+            ),
+            (
+                Evidence {
+                    std_error_px: f64::NAN,
+                    ..clean()
+                },
+                Doubts::IMPRECISE,
+            ),
+            (
+                Evidence {
+                    crosscheck_px: Some(p.crosscheck_px as f64 + 0.01),
+                    ..clean()
+                },
+                Doubts::CROSSCHECK,
+            ),
         ];
-        for e in doubts {
-            assert_eq!(judge(&e, &p), Status::Suspect, "{e:?}");
+        for (e, want) in doubts {
+            let d = judge(&e, &p);
+            assert_eq!(d, want, "{e:?}");
+            assert_eq!(d.status(), Status::Suspect, "{e:?}");
         }
+        // Every doubt that applies is named, not only the first.
+        let e = Evidence {
+            zncc: p.ok_zncc - 0.01,
+            period_ambiguous: true,
+            std_error_px: 1.0,
+            ..clean()
+        };
+        let d = judge(&e, &p);
+        assert_eq!(d, Doubts::LOW_ZNCC | Doubts::PERIOD | Doubts::IMPRECISE);
+        assert_eq!(d.to_string(), "low_zncc+period+imprecise");
+    }
+
+    #[test]
+    fn a_lost_sample_says_whether_it_was_outside_or_not_seen() {
+        let p = p();
+        let seen = clean().seen;
+        let outside = Sighting {
+            inside: MIN_INSIDE_SHARE - 0.01,
+            ..seen
+        };
+        let e = Evidence {
+            seen: outside,
+            ..clean()
+        };
+        assert_eq!(judge(&e, &p), Doubts::OUTSIDE);
+        let hidden = Sighting { inliers: 0, ..seen };
+        let e = Evidence {
+            seen: hidden,
+            // A lost sample names only why it is lost.
+            period_ambiguous: true,
+            ..clean()
+        };
+        assert_eq!(judge(&e, &p), Doubts::NOT_SEEN);
+        assert_eq!(judge(&e, &p).status(), Status::Lost);
     }
 
     #[test]
@@ -196,13 +279,13 @@ mod tests {
             crosscheck_px: Some(p.crosscheck_px as f64),
             ..clean()
         };
-        assert_eq!(judge(&e, &p), Status::Ok);
+        assert_eq!(judge(&e, &p).status(), Status::Ok);
         // A cross-check distance that is not a number disputes nothing (as before the split).
         let e = Evidence {
             crosscheck_px: Some(f64::NAN),
             ..clean()
         };
-        assert_eq!(judge(&e, &p), Status::Ok);
+        assert_eq!(judge(&e, &p).status(), Status::Ok);
     }
 
     #[test]
@@ -212,11 +295,11 @@ mod tests {
             std_error_px: 0.05,
             ..clean()
         };
-        assert_eq!(judge(&e, &p()), Status::Suspect);
+        assert_eq!(judge(&e, &p()).status(), Status::Suspect);
         let wide = TrackParams {
             ok_error_px: 0.2,
             ..p()
         };
-        assert_eq!(judge(&e, &wide), Status::Ok);
+        assert_eq!(judge(&e, &wide).status(), Status::Ok);
     }
 }

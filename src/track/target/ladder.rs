@@ -4,7 +4,7 @@
 use super::alias::{AliasVerdict, PINNED_SHARE};
 use super::attempt::Attempt;
 use super::judge::{agrees, judge, Evidence, Sighting};
-use super::{Measurement, Quality, Status, TargetTracker};
+use super::{Doubts, Measurement, Quality, Status, TargetTracker};
 use crate::track::{Frame, Method, TrackError, TrackParams};
 /// Basin of attraction assumed per level, level px: how far off a start may be at a level.
 const BASIN_LEVEL_PX: f64 = 2.5;
@@ -151,6 +151,7 @@ impl TargetTracker {
             reacquired,
             sigma_px: f32::NAN,
             rot_deg: best.rot_rad.to_degrees() as f32,
+            doubts: Doubts::NONE,
         };
         self.current_xy.clear();
         for (p, r) in self.points.iter().zip(&self.best_results) {
@@ -158,6 +159,7 @@ impl TargetTracker {
         }
         if seen.is_lost(&self.params) {
             quality.sigma_px = f32::INFINITY;
+            quality.doubts = seen.lost_doubts(&self.params);
             return Ok(Measurement {
                 dx_px: pred.0,
                 dy_px: pred.1,
@@ -334,7 +336,7 @@ impl TargetTracker {
         if let Some(d) = crosscheck_px {
             quality.crosscheck_px = d as f32;
         }
-        let status = judge(
+        let doubts = judge(
             &Evidence {
                 seen,
                 share: best.share(npts),
@@ -345,13 +347,14 @@ impl TargetTracker {
             },
             &self.params,
         );
+        quality.doubts = doubts;
         self.motion.accept(self.frame_no, (best.dx, best.dy));
         let (fit, significant) = best.turn.map_or((None, false), |(f, s)| (Some(f), s));
         self.scratch.turn.record(self.frame_no, fit, significant);
         Ok(Measurement {
             dx_px: best.dx,
             dy_px: best.dy,
-            status,
+            status: doubts.status(),
             quality,
         })
     }

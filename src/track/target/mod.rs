@@ -54,7 +54,7 @@ mod tests;
 #[cfg(test)]
 mod turn_tests;
 
-pub use measurement::{Measurement, Quality, Status};
+pub use measurement::{Doubts, Measurement, Quality, Status};
 pub use memory::TargetMemory;
 
 use super::image::ImageF32;

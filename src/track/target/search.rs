@@ -2,7 +2,7 @@
 //! cross-check of an LK result, and the template-only methods (`template`, `template-ssd`).
 
 use super::region::round_up;
-use super::{Measurement, Quality, Status, TargetTracker};
+use super::{Doubts, Measurement, Quality, Status, TargetTracker};
 use crate::track::motion::Prediction;
 use crate::track::template::{score_map, Score, ScoreMap};
 use crate::track::{Frame, Method};
@@ -140,20 +140,27 @@ impl TargetTracker {
                     Some(t) => t.sigma(frame, self.roi, (dx, dy), score, self.params.inter_coded),
                     None => f64::INFINITY,
                 };
+                let mut doubts = Doubts::NONE;
+                if score < self.params.ok_zncc {
+                    doubts |= Doubts::LOW_ZNCC;
+                }
                 let precise = 3.0 * sigma <= self.params.ok_error_px as f64;
+                if !precise {
+                    doubts |= Doubts::IMPRECISE;
+                }
+                if ambiguous {
+                    doubts |= Doubts::PERIOD;
+                }
                 Measurement {
                     dx_px: dx,
                     dy_px: dy,
-                    status: if score >= self.params.ok_zncc && precise && !ambiguous {
-                        Status::Ok
-                    } else {
-                        Status::Suspect
-                    },
+                    status: doubts.status(),
                     quality: Quality {
                         inliers: 1,
                         zncc: score,
                         reacquired,
                         sigma_px: sigma as f32,
+                        doubts,
                         ..quality
                     },
                 }
@@ -164,6 +171,7 @@ impl TargetTracker {
                 status: Status::Lost,
                 quality: Quality {
                     zncc: other.map(|m| m.2).unwrap_or(f32::NAN),
+                    doubts: Doubts::NOT_SEEN,
                     ..quality
                 },
             },

@@ -291,12 +291,22 @@ fn a_periodic_target_found_periods_away_is_never_ok_there() {
             }
             if m.status != Status::Lost && e > 10.0 {
                 far += 1;
+                // It says why: the period.
+                assert!(
+                    m.quality.doubts.contains(crate::track::Doubts::PERIOD),
+                    "{method:?} frame {k}: {m:?}"
+                );
             }
+            assert_eq!(m.status, m.quality.doubts.status(), "{method:?} frame {k}");
             assert!(
                 m.status != Status::Ok || e < 0.01,
                 "{method:?} frame {k}: {m:?}"
             );
         }
+        assert!(
+            far > 0,
+            "{method:?}: the board was never found periods away"
+        );
         eprintln!("{method:?}: {far} samples found periods away");
     }
 }
