@@ -329,7 +329,7 @@ impl TargetTracker {
         quality.sigma_px = std_error as f32;
         // `None` (the region of the last attempt does not cover the result) is no verdict.
         let crosscheck_px = if self.params.crosscheck_px > 0.0 {
-            self.crosscheck(best.dx, best.dy)
+            self.crosscheck(best.dx, best.dy, best.rot_rad)
         } else {
             None
         };

@@ -38,6 +38,7 @@ impl TargetTracker {
             windows,
             search: self.search_tmpl.heap_bytes()
                 + self.xcheck_tmpl.heap_bytes()
+                + self.xcheck_turned.heap_bytes()
                 + self.search.heap_bytes()
                 + 4 * self.map.scores.capacity()
                 + self.template_sigma.as_ref().map_or(0, |t| t.heap_bytes()),

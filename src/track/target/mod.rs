@@ -81,6 +81,9 @@ pub struct TargetTracker {
     search_level: usize,
     /// ROI of frame 0, smoothed, for the cross-check.
     xcheck_tmpl: ImageF32,
+    /// The current frame read on a grid turned with the target, for the cross-check of a
+    /// turned target (reused; empty until one is needed).
+    xcheck_turned: ImageF32,
     min_eig: f32,
     /// Displacements at which the region looks like itself in frame 0 (a periodic texture:
     /// bars, bricks, a grid), with the mean loss of window correlation there (`1 - ZNCC`),

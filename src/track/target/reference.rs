@@ -477,6 +477,7 @@ impl TargetTracker {
             search_tmpl,
             search_level,
             xcheck_tmpl,
+            xcheck_turned: ImageF32::new(0, 0),
             min_eig,
             aliases,
             alias_reach,

@@ -5,7 +5,7 @@ use super::region::round_up;
 use super::{Doubts, Measurement, Quality, Status, TargetTracker};
 use crate::track::motion::Prediction;
 use crate::track::template::{score_map, Score, ScoreMap};
-use crate::track::{Frame, Method};
+use crate::track::{Frame, ImageF32, Method};
 impl TargetTracker {
     /// Candidate displacements from a ZNCC template search around `centre` (frame px), best
     /// first.
@@ -64,9 +64,29 @@ impl TargetTracker {
             .collect()
     }
 
-    /// ZNCC template match of the whole region around the LK result; returns the distance
-    /// between the two, px, or `None` when the region left the prepared area.
-    pub(super) fn crosscheck(&mut self, dx: f64, dy: f64) -> Option<f64> {
+    /// ZNCC template match of the whole region around the LK result (turned by the result's
+    /// `rot_rad` where that matters); returns the distance between the two, px, or `None`
+    /// when the region left the prepared area.
+    pub(super) fn crosscheck(&mut self, dx: f64, dy: f64, rot_rad: f64) -> Option<f64> {
+        let d = self.crosscheck_unturned(dx, dy);
+        // A disputed target turned so far that its region's corners move by half a pixel or
+        // more: an unturned template matches it poorly and off its centre (`target-sweep`:
+        // at 4-10 degrees half the samples were disputed 1.2-2.2 px away while 0.006 px
+        // right), so the dispute is checked again on the frame read on a grid turned with
+        // the target. (Only then: an unturned check that agrees is kept as it is, and costs
+        // a turned target nothing more.)
+        let half_diagonal = 0.5 * (self.roi.w as f64).hypot(self.roi.h as f64);
+        let disputed = d.is_some_and(|d| d > self.params.crosscheck_px as f64);
+        if disputed && rot_rad.abs() * half_diagonal >= 0.5 {
+            // (A turned grid that leaves the current region gives no verdict: the dispute
+            // stands.)
+            return self.crosscheck_turned(dx, dy, rot_rad).or(d);
+        }
+        d
+    }
+
+    /// [`Self::crosscheck`] with the template as it is (unturned).
+    fn crosscheck_unturned(&mut self, dx: f64, dy: f64) -> Option<f64> {
         let img = self.cur.pyr.level(0);
         let px = (self.roi.x as f64 + dx - self.cur.ox as f64).round() as i64;
         let py = (self.roi.y as f64 + dy - self.cur.oy as f64).round() as i64;
@@ -88,6 +108,75 @@ impl TargetTracker {
         let tx = m.x + self.cur.ox as f64 - self.roi.x as f64;
         let ty = m.y + self.cur.oy as f64 - self.roi.y as f64;
         Some(((tx - dx).powi(2) + (ty - dy).powi(2)).sqrt())
+    }
+
+    /// [`Self::crosscheck`] of a target turned by `rot_rad` about its region's centre: the
+    /// current frame is read (bilinear, from the smoothed level 0) on the region's grid,
+    /// with a 2 px border for the search, turned by `rot_rad` about the centre displaced by
+    /// `(dx, dy)`, and the template is matched on that within 2 px of where the result puts
+    /// it. The distance is the same in the turned grid as in the image. `None` (no verdict)
+    /// when the turned grid leaves the current region.
+    fn crosscheck_turned(&mut self, dx: f64, dy: f64, rot_rad: f64) -> Option<f64> {
+        const B: usize = 2;
+        let img = self.cur.pyr.level(0);
+        let (tw, th) = (self.xcheck_tmpl.width(), self.xcheck_tmpl.height());
+        let (pw, ph) = (tw + 2 * B, th + 2 * B);
+        if self.xcheck_turned.width() != pw || self.xcheck_turned.height() != ph {
+            self.xcheck_turned = ImageF32::new(pw, ph);
+        }
+        let (c, s) = (rot_rad.cos(), rot_rad.sin());
+        let (cx, cy) = self.roi.centre();
+        // The centre in the current region's coordinates.
+        let (qx, qy) = (cx + dx - self.cur.ox as f64, cy + dy - self.cur.oy as f64);
+        let (iw, ih) = (img.width(), img.height());
+        if iw < 2 || ih < 2 {
+            return None;
+        }
+        // The grid's point (i, j), in the current region's coordinates.
+        let at = |i: usize, j: usize| {
+            let u = (self.roi.x as f64 + i as f64 - B as f64) - cx;
+            let v = (self.roi.y as f64 + j as f64 - B as f64) - cy;
+            (qx + c * u - s * v, qy + s * u + c * v)
+        };
+        // The grid is a turned rectangle: inside when its corners are.
+        for (i, j) in [(0, 0), (pw - 1, 0), (0, ph - 1), (pw - 1, ph - 1)] {
+            let (x, y) = at(i, j);
+            if !(x >= 0.0 && y >= 0.0 && x < (iw - 1) as f64 && y < (ih - 1) as f64) {
+                return None;
+            }
+        }
+        let data = img.data();
+        let out = self.xcheck_turned.data_mut();
+        for j in 0..ph {
+            let (mut x, mut y) = at(0, j);
+            for o in &mut out[j * pw..(j + 1) * pw] {
+                // (Inside by the corners; `min` keeps a rounding at the edge in bounds.)
+                let (x0, y0) = ((x as usize).min(iw - 2), (y as usize).min(ih - 2));
+                let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+                let k = y0 * iw + x0;
+                let top = data[k] + fx * (data[k + 1] - data[k]);
+                let bottom = data[k + iw] + fx * (data[k + iw + 1] - data[k + iw]);
+                *o = top + fy * (bottom - top);
+                x += c;
+                y += s;
+            }
+        }
+        let area = tw * th;
+        let stride = ((area as f64 / 1000.0).sqrt().floor() as usize).max(1);
+        let b = B as i64;
+        score_map(
+            &self.xcheck_turned,
+            &self.xcheck_tmpl,
+            Score::Zncc,
+            0,
+            0,
+            2 * b,
+            2 * b,
+            stride,
+            &mut self.map,
+        );
+        let m = self.map.best()?;
+        Some((m.x - B as f64).hypot(m.y - B as f64))
     }
 
     /// The `template` method: ZNCC matching of the whole region, no LK.

@@ -156,3 +156,50 @@ fn a_turn_the_plain_fit_explains_poorly_is_taken_again_by_the_levers() {
         assert_eq!(off, 0, "{method}: {off} of {ok} ok samples > 0.1 px off");
     }
 }
+
+/// `target-sweep`'s brick photograph turns to 10 degrees: a cross-check with the unturned
+/// template disputed half its samples (1.2-2.2 px away while they were 0.006 px right); read
+/// on a grid turned with the target, it agrees with a right result and still disputes one
+/// 1.5 px off.
+#[test]
+fn the_crosscheck_of_a_turned_target_is_read_turned_and_still_disputes_a_wrong_result() {
+    use crate::track::{Frame, TargetTracker};
+    let seq = build("target-sweep", Scale::Full).unwrap();
+    let frames: Vec<Frame> = seq.frames().take(151).collect();
+    let p = TrackParams::default();
+    let mut t = TargetTracker::new(&frames[0], seq.rois()[0], &p).unwrap();
+    let mut m = None;
+    for f in &frames[1..] {
+        m = Some(t.track(f).unwrap());
+    }
+    let m = m.unwrap();
+    let rot = (m.quality.rot_deg as f64).to_radians();
+    let truth = seq.truth(150, 0);
+    assert!(
+        rot.to_degrees() > 8.0,
+        "turned {} degrees",
+        rot.to_degrees()
+    );
+    assert!((m.dx_px - truth.0).hypot(m.dy_px - truth.1) < 0.05, "{m:?}");
+    assert_eq!(m.status, Status::Ok, "{m:?}");
+    let right = t.crosscheck(m.dx_px, m.dy_px, rot).unwrap();
+    assert!(right < 0.3, "right result disputed by {right} px");
+    let wrong = t.crosscheck(m.dx_px + 1.5, m.dy_px, rot).unwrap();
+    assert!((wrong - 1.5).abs() < 0.3, "1.5 px off read as {wrong} px");
+    // The unturned template, as before: the right result looked more than 1 px off.
+    let unturned = t.crosscheck(m.dx_px, m.dy_px, 0.0).unwrap();
+    assert!(unturned > p.crosscheck_px as f64, "{unturned}");
+}
+
+/// The whole sweep: ok almost throughout, none off.
+#[test]
+fn a_target_sweeping_to_10_degrees_is_ok_where_it_is_right() {
+    let (rms, sigma, worst_ok, ok) = calibration_with("target-sweep", 300, &TrackParams::default());
+    assert!(worst_ok <= 0.05, "an ok sample {worst_ok} px off");
+    assert!(
+        ok >= 0.85,
+        "{:.1} % ok (47 % with the unturned cross-check)",
+        100.0 * ok
+    );
+    assert!(rms / sigma < 1.5 && rms / sigma > 0.5, "{rms} {sigma}");
+}
