@@ -13,7 +13,7 @@ use super::{Daemon, DaemonError, Parts, StopToken};
 use crate::capture::FrameSource;
 use crate::config::Config;
 use crate::pipeline::notify::Notifier;
-use crate::pipeline::{Handle, PipelineOptions, ShutdownReport, SourceState};
+use crate::pipeline::{Handle, PipelineOptions, Sample, ShutdownReport, SourceState};
 
 /// What the service is told to do.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -65,7 +65,8 @@ fn status_line(h: &Handle) -> String {
     }
 }
 
-/// One line per target: displacement (mm when scaled), status, frame rate, drops.
+/// One line per target: displacement (mm when scaled), status, frame rate, drops, and why
+/// the sample is not ok when it is not.
 pub fn target_lines(h: &Handle) -> Vec<String> {
     let src = h.source_status();
     let c = h.counters();
@@ -76,31 +77,39 @@ pub fn target_lines(h: &Handle) -> Vec<String> {
         .enumerate()
         .map(|(i, name)| {
             let s = batch.as_ref().and_then(|b| b.samples.get(i));
-            let disp = match s {
-                Some(s) => match (s.dx_mm, s.dy_mm) {
-                    (Some(x), Some(y)) => {
-                        format!("dx {x:+9.4} mm  dy {y:+9.4} mm  {:<7}", s.status.name())
-                    }
-                    _ => format!(
-                        "dx {:+9.3} px  dy {:+9.3} px  {:<7}",
-                        s.dx_px,
-                        s.dy_px,
-                        s.status.name()
-                    ),
-                },
-                None => format!("{:<42}", "no sample yet"),
-            };
             let state = match src.state {
                 SourceState::Up => format!("{:6.1} fps", src.fps),
                 other => format!("source {other:?}").to_lowercase(),
             };
-            format!(
-                "{name:<12} {disp} {state}  dropped {}  frame {}",
-                c.dropped,
-                s.map(|s| s.frame_index).unwrap_or(0)
-            )
+            target_line(name, s, &state, c.dropped)
         })
         .collect()
+}
+
+/// One target's line of [`target_lines`].
+fn target_line(name: &str, s: Option<&Sample>, state: &str, dropped: u64) -> String {
+    let disp = match s {
+        Some(s) => match (s.dx_mm, s.dy_mm) {
+            (Some(x), Some(y)) => {
+                format!("dx {x:+9.4} mm  dy {y:+9.4} mm  {:<7}", s.status.name())
+            }
+            _ => format!(
+                "dx {:+9.3} px  dy {:+9.3} px  {:<7}",
+                s.dx_px,
+                s.dy_px,
+                s.status.name()
+            ),
+        },
+        None => format!("{:<42}", "no sample yet"),
+    };
+    let why = match s {
+        Some(s) if !s.quality.doubts.is_empty() => format!("  why: {}", s.quality.doubts),
+        _ => String::new(),
+    };
+    format!(
+        "{name:<12} {disp} {state}  dropped {dropped}  frame {}{why}",
+        s.map(|s| s.frame_index).unwrap_or(0)
+    )
 }
 
 /// Runs the daemon until `Control::Shutdown` (or the control channel closes), then stops it
@@ -250,4 +259,53 @@ fn until_stop(
             () = stop.stopped() => {}
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::SampleQuality;
+    use crate::track::{Doubts, Status};
+
+    fn sample(status: Status, doubts: Doubts) -> Sample {
+        Sample {
+            frame_index: 42,
+            source_time_s: 1.4,
+            wall_time_ms: 0,
+            target: 0,
+            name: "span-1".into(),
+            dx_px: 0.5,
+            dy_px: -0.25,
+            dx_mm: Some(0.125),
+            dy_mm: Some(-0.0625),
+            status,
+            quality: SampleQuality {
+                doubts,
+                ..Default::default()
+            },
+        }
+    }
+
+    #[test]
+    fn a_target_line_says_why_a_sample_is_not_ok_and_nothing_when_it_is() {
+        let ok = target_line(
+            "span-1",
+            Some(&sample(Status::Ok, Doubts::NONE)),
+            "30.0 fps",
+            0,
+        );
+        assert_eq!(
+            ok,
+            "span-1       dx   +0.1250 mm  dy   -0.0625 mm  ok      30.0 fps  dropped 0  frame 42"
+        );
+        let s = sample(Status::Suspect, Doubts::PERIOD | Doubts::IMPRECISE);
+        let line = target_line("span-1", Some(&s), "30.0 fps", 3);
+        assert!(
+            line.ends_with("dropped 3  frame 42  why: period+imprecise"),
+            "{line}"
+        );
+        let none = target_line("pier", None, "source down", 0);
+        assert!(none.starts_with("pier         no sample yet"), "{none}");
+        assert!(!none.contains("why"), "{none}");
+    }
 }
