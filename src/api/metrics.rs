@@ -29,6 +29,25 @@ impl Out {
         self.head(name, kind, help);
         let _ = writeln!(self.0, "{name} {v}");
     }
+
+    /// A gauge with one series per target: `value` of its latest sample's quality.
+    fn per_target(
+        &mut self,
+        samples: &[crate::pipeline::Sample],
+        name: &str,
+        help: &str,
+        value: impl Fn(&crate::pipeline::SampleQuality) -> f32,
+    ) {
+        self.head(name, "gauge", help);
+        for s in samples {
+            let _ = writeln!(
+                self.0,
+                "{name}{{target=\"{}\"}} {}",
+                label(&s.name),
+                prom_f(value(&s.quality))
+            );
+        }
+    }
 }
 
 /// The whole exposition.
@@ -256,32 +275,18 @@ fn target_series(o: &mut Out, samples: &[crate::pipeline::Sample]) {
             );
         }
     }
-    o.head(
+    o.per_target(
+        samples,
         "dispwatch_target_sigma_px",
-        "gauge",
         "Standard error (1 sigma, radial) of the target's latest sample, px (+Inf when lost).",
+        |q| q.sigma_px,
     );
-    for s in samples {
-        let _ = writeln!(
-            o.0,
-            "dispwatch_target_sigma_px{{target=\"{}\"}} {}",
-            label(&s.name),
-            prom_f(s.quality.sigma_px)
-        );
-    }
-    o.head(
+    o.per_target(
+        samples,
         "dispwatch_target_zncc",
-        "gauge",
         "Template correlation of the target's latest frame (NaN when not computed).",
+        |q| q.zncc,
     );
-    for s in samples {
-        let _ = writeln!(
-            o.0,
-            "dispwatch_target_zncc{{target=\"{}\"}} {}",
-            label(&s.name),
-            prom_f(s.quality.zncc)
-        );
-    }
     o.head(
         "dispwatch_target_inlier_ratio",
         "gauge",

@@ -215,10 +215,8 @@ pub struct Score {
     /// RMS of the claimed standard error `sigma_px` over the samples that claim a value and
     /// give a finite one, px (NaN when none does): beside `rms_px`, the calibration check.
     pub sigma_rms_px: f64,
-    /// Samples not ok, fully occluded ones included.
-    pub not_ok: usize,
-    /// Samples (fully occluded ones included) with each doubt, in [`Doubts::ALL`]'s order.
-    pub doubts: [usize; Doubts::ALL.len()],
+    /// Every sample's status and doubts, fully occluded ones included.
+    pub tally: super::analyze::Tally,
     /// Samples whose status is not what their doubts give ([`Doubts::status`]): always 0.
     pub unexplained: usize,
 }
@@ -252,10 +250,7 @@ pub fn score(
         tr.track_into(f, &mut out).ok()?;
         for s in &out {
             r.unexplained += (s.doubts.status() != s.status) as usize;
-            r.not_ok += (s.status != Status::Ok) as usize;
-            for (i, (d, _)) in Doubts::ALL.iter().enumerate() {
-                r.doubts[i] += s.doubts.contains(*d) as usize;
-            }
+            r.tally.add(s);
             if seq.occluded(k, s.target) {
                 occ += 1;
                 occ_flag += (s.status != Status::Ok) as usize;
@@ -359,7 +354,7 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
                         let n = (r.samples as f64).max(1.0);
                         let listed: Vec<String> = Doubts::ALL
                             .iter()
-                            .zip(r.doubts)
+                            .zip(r.tally.doubts)
                             .filter(|(_, k)| *k > 0)
                             .map(|((_, name), k)| format!("{name} {}", pct(k as f64 / n)))
                             .collect();
@@ -369,7 +364,7 @@ pub fn run(scale: Scale, only: Option<&str>) -> Result<String, synth::SynthError
                         }
                         why.push_str(&format!(
                             "| {name} | {} | {cell} |\n",
-                            pct(r.not_ok as f64 / n)
+                            pct((r.tally.suspect + r.tally.lost) as f64 / n)
                         ));
                         calib.push_str(&format!(
                             "| {name} | {:.4} | {:.4} | {:.2} |\n",
